@@ -1,0 +1,155 @@
+"""The robot-side model the controllers use: pinocchio, built from the same description.
+
+`RobotModel` holds the upper body (waist and both arms, 17 joints) of a compiled G1
+`MjModel` as a pinocchio model rooted at the pelvis. The pelvis is the model's fixed
+base: a real G1 knows its joint angles and its IMU orientation, not its world position,
+so everything here is expressed in the pelvis frame and gravity is rotated into that frame
+from the IMU quaternion. Legs do not enter the upper body's dynamics while the pelvis is
+held by the whole-body controller, so they are left out.
+
+Built from the compiled `MjModel` (bodies, joint axes, inertias, armature, sites), it works
+for the project's own G1 and for a user's `--robot-xml` alike.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from hmc_app.errors import RobotDescriptionError
+from hmc_app.robot.g1_constants import PALM_SITES, UPPER_BODY_JOINTS
+
+__all__ = ["RobotModel", "GRAVITY"]
+
+GRAVITY = 9.81
+
+
+def _quat_wxyz_to_rot(q: np.ndarray) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float))
+    return m.reshape(3, 3)
+
+
+def _body_se3(model: mujoco.MjModel, body: int) -> pin.SE3:
+    return pin.SE3(_quat_wxyz_to_rot(model.body_quat[body]), model.body_pos[body].copy())
+
+
+class RobotModel:
+    """Kinematics and dynamics of the G1's upper body in the pelvis frame.
+
+    Joint vectors `q`, `dq` are in `joints` order (default `UPPER_BODY_JOINTS`), in [rad]
+    and [rad/s]. Call `update(q, dq, imu_quat)` once per control tick; the accessors then
+    return cached results for that state.
+    """
+
+    def __init__(self, mj_model: mujoco.MjModel, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS,
+                 root_body: str = "pelvis", frames: tuple[str, ...] = PALM_SITES) -> None:
+        self.joints = tuple(joints)
+        self.model = self._build(mj_model, root_body, frames)
+        self.data = self.model.createData()
+        self._frame_ids = {name: self.model.getFrameId(name) for name in frames}
+        self.nq = self.model.nq
+        self._q = np.zeros(self.nq)
+        self._dq = np.zeros(self.nq)
+
+    def _build(self, mj: mujoco.MjModel, root_body: str, frames: tuple[str, ...]) -> pin.Model:
+        root = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, root_body)
+        if root < 0:
+            raise RobotDescriptionError(f"robot description has no body named {root_body!r}")
+        joint_of_body: dict[int, int] = {}
+        for name in self.joints:
+            jid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if jid < 0:
+                raise RobotDescriptionError(f"robot description has no joint named {name!r}")
+            joint_of_body[int(mj.jnt_bodyid[jid])] = jid
+
+        model = pin.Model()
+        model.name = "g1_upper_body"
+        # Each MuJoCo body maps to (pinocchio parent joint, placement of the body in that joint's frame).
+        where: dict[int, tuple[int, pin.SE3]] = {root: (0, pin.SE3.Identity())}
+        armature: list[float] = []
+        for body in range(root + 1, mj.nbody):
+            parent = int(mj.body_parentid[body])
+            if parent not in where:
+                continue
+            pj, parent_in_joint = where[parent]
+            body_in_joint = parent_in_joint * _body_se3(mj, body)
+            if body in joint_of_body:
+                jid = joint_of_body[body]
+                if mj.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
+                    raise RobotDescriptionError(f"joint {mj.joint(jid).name!r} is not a hinge")
+                offset = pin.SE3(np.eye(3), mj.jnt_pos[jid].copy())
+                placement = body_in_joint * offset
+                pj = model.addJoint(pj, pin.JointModelRevoluteUnaligned(mj.jnt_axis[jid].copy()),
+                                    placement, mj.joint(jid).name)
+                armature.append(float(mj.dof_armature[mj.jnt_dofadr[jid]]))
+                body_in_joint = offset.inverse()
+            elif mj.body_jntnum[body] > 0:
+                continue  # a leg or another joint we do not model: its subtree is left out
+            inertia = pin.Inertia(float(mj.body_mass[body]), mj.body_ipos[body].copy(),
+                                  _quat_wxyz_to_rot(mj.body_iquat[body]) @ np.diag(mj.body_inertia[body])
+                                  @ _quat_wxyz_to_rot(mj.body_iquat[body]).T)
+            model.appendBodyToJoint(pj, inertia, body_in_joint)
+            model.addFrame(pin.Frame(mj.body(body).name, pj, 0, body_in_joint, pin.FrameType.BODY))
+            where[body] = (pj, body_in_joint)
+        for name in frames:
+            sid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, name)
+            if sid < 0:
+                raise RobotDescriptionError(f"robot description has no site named {name!r}")
+            body = int(mj.site_bodyid[sid])
+            if body not in where:
+                raise RobotDescriptionError(f"site {name!r} is not on the upper body")
+            pj, body_in_joint = where[body]
+            site = pin.SE3(_quat_wxyz_to_rot(mj.site_quat[sid]), mj.site_pos[sid].copy())
+            model.addFrame(pin.Frame(name, pj, 0, body_in_joint * site, pin.FrameType.OP_FRAME))
+        order = [model.names[i] for i in range(1, model.njoints)]
+        if order != list(self.joints):
+            raise RobotDescriptionError(f"upper-body joints are not in the expected tree order: {order}")
+        model.armature = np.array(armature)
+        return model
+
+    # -- state ------------------------------------------------------------------------
+    def update(self, q: np.ndarray, dq: np.ndarray, imu_quat: np.ndarray | None = None) -> None:
+        """Set the state: joint angles [rad], velocities [rad/s], and the pelvis orientation
+        (w, x, y, z) from the IMU, which sets the direction of gravity in the pelvis frame."""
+        self._q = np.asarray(q, dtype=float)
+        self._dq = np.asarray(dq, dtype=float)
+        r = np.eye(3) if imu_quat is None else _quat_wxyz_to_rot(imu_quat)
+        self.model.gravity.linear = r.T @ np.array([0.0, 0.0, -GRAVITY])
+        pin.computeAllTerms(self.model, self.data, self._q, self._dq)
+        pin.updateFramePlacements(self.model, self.data)
+
+    # -- dynamics ---------------------------------------------------------------------
+    def gravity_torques(self) -> np.ndarray:
+        """tau_g(q) in [N m]: the joint torques that hold the upper body still against gravity."""
+        return pin.computeGeneralizedGravity(self.model, self.data, self._q).copy()
+
+    def mass_matrix(self) -> np.ndarray:
+        """Joint-space inertia M(q) in [kg m^2], armature included (symmetric)."""
+        m = self.data.M.copy()
+        return np.triu(m) + np.triu(m, 1).T
+
+    def coriolis_matrix(self) -> np.ndarray:
+        """C(q, dq) with C dq the Coriolis and centrifugal torques and M' = C + C^T, [N m s]."""
+        return self.data.C.copy()
+
+    def nonlinear_effects(self) -> np.ndarray:
+        """C(q, dq) dq + tau_g(q) in [N m]."""
+        return self.data.nle.copy()
+
+    # -- frames -----------------------------------------------------------------------
+    def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
+        """(position [m], rotation matrix) of a frame (e.g. a palm site) in the pelvis frame."""
+        oMf = self.data.oMf[self._frame_ids[frame]]
+        return oMf.translation.copy(), oMf.rotation.copy()
+
+    def frame_jacobian(self, frame: str) -> np.ndarray:
+        """6 x nq Jacobian of a frame, rows (linear [m/rad], angular [1]) in pelvis axes,
+        at the frame's origin."""
+        return pin.getFrameJacobian(self.model, self.data, self._frame_ids[frame],
+                                    pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+
+    def frame_velocity(self, frame: str) -> np.ndarray:
+        """6-D velocity (linear [m/s], angular [rad/s]) of a frame in pelvis axes."""
+        return self.frame_jacobian(frame) @ self._dq

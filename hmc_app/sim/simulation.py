@@ -1,0 +1,205 @@
+"""The simulator loop: owns MjModel/MjData, the whole-body stand-in, motor heating and a task.
+
+Only this module writes MjData. One `step()` is one 500 Hz control tick (one 2 ms physics
+step): the latest upper-body `MotorCommand` and the stand-in's leg commands are loaded into
+the SDK2-law actuators, task forces are applied, physics advances, motors heat, the task
+updates, and the state is checked for divergence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from hmc_app.errors import CommandError, SimulationInstabilityError
+from hmc_app.robot.g1_constants import (
+    ALL_JOINTS,
+    HOME_QPOS,
+    LEG_JOINTS,
+    UPPER_BODY_JOINTS,
+    torque_limits,
+)
+from hmc_app.robot.robot_xml import load_robot_spec
+from hmc_app.sim.motor_thermal import MotorThermalModel
+from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.sim.scene import PELVIS_TARGET, PHYSICS_DT, build_scene
+from hmc_app.sim.tasks import make_task
+from hmc_app.sim.tasks.task import Task, TaskContext, TaskStatus
+from hmc_app.sim.whole_body import WholeBodyCommand, WholeBodyStandIn
+
+__all__ = ["Simulation", "DEFAULT_HOLD_KP", "DEFAULT_HOLD_KD", "CONTROL_DT"]
+
+CONTROL_DT = 0.002
+
+#: Position-hold gains for the 17 upper-body joints (waist, left arm, right arm):
+#: [N m/rad] and [N m s/rad]. Firm enough to hold the arms, soft enough for 2 ms steps.
+_ARM_KP = [80.0, 80.0, 60.0, 60.0, 20.0, 10.0, 10.0]
+_ARM_KD = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.3]
+DEFAULT_HOLD_KP = np.array([200.0, 200.0, 200.0] + _ARM_KP * 2)
+DEFAULT_HOLD_KD = np.array([5.0, 5.0, 5.0] + _ARM_KD * 2)
+
+_WARNINGS = (
+    (mujoco.mjtWarning.mjWARN_BADQACC, "bad acceleration (physics diverged)"),
+    (mujoco.mjtWarning.mjWARN_BADQPOS, "bad position"),
+    (mujoco.mjtWarning.mjWARN_BADQVEL, "bad velocity"),
+    (mujoco.mjtWarning.mjWARN_BADCTRL, "bad control"),
+)
+
+
+@dataclass(frozen=True)
+class _Index:
+    act_upper: np.ndarray
+    act_legs: np.ndarray
+    qpos_upper: np.ndarray
+    dof_upper: np.ndarray
+    qpos_all: np.ndarray
+
+
+class Simulation:
+    """A G1 in a task scene.
+
+    task: task name or a `Task`; variation, seed: as the task takes them; robot_xml: path to
+    a G1 MJCF to use instead of the built-in description.
+    """
+
+    def __init__(self, task: str | Task = "wipe_table", *, variation: str = "seen", seed: int = 0,
+                 robot_xml: str | None = None) -> None:
+        self.task = make_task(task, variation=variation, seed=seed) if isinstance(task, str) else task
+        robot_spec = load_robot_spec(robot_xml) if robot_xml else None
+        self.spec = build_scene(self.task, robot_spec)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        act = {m.actuator(i).name: i for i in range(m.nu)}
+        self._ix = _Index(
+            act_upper=np.array([act[j] for j in UPPER_BODY_JOINTS]),
+            act_legs=np.array([act[j] for j in LEG_JOINTS]),
+            qpos_upper=np.array([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS]),
+            dof_upper=np.array([m.joint(j).dofadr[0] for j in UPPER_BODY_JOINTS]),
+            qpos_all=np.array([m.joint(j).qposadr[0] for j in ALL_JOINTS]),
+        )
+        self._act_all = np.array([act[j] for j in ALL_JOINTS])
+        self._mocap = m.body(PELVIS_TARGET).mocapid[0]
+        self.whole_body = WholeBodyStandIn(m)
+        self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
+        self.task.bind(m)
+        self.control_dt = CONTROL_DT
+        self._substeps = max(1, int(round(CONTROL_DT / m.opt.timestep)))
+        self.episode_end: str | None = None
+        self.reset()
+
+    # -- episode ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None) -> None:
+        """Back to the task's initial state (a new seed re-draws the task only if the task
+        object is rebuilt; use a new Simulation for a new scene)."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        cmd = self.task.initial_whole_body()
+        self.whole_body.reset(cmd)
+        pos, quat = self.whole_body.pelvis_target()
+        d.qpos[0:3] = pos
+        d.qpos[3:7] = quat
+        arm = {**HOME_QPOS, **self.task.initial_arm_posture()}
+        d.qpos[self._ix.qpos_upper] = [arm.get(j, 0.0) for j in UPPER_BODY_JOINTS]
+        d.qpos[self._ix.qpos_upper[:3]] = [cmd.waist_yaw, cmd.waist_roll, cmd.waist_pitch]
+        d.qpos[[m.joint(j).qposadr[0] for j in LEG_JOINTS]] = self.whole_body.leg_targets()
+        d.mocap_pos[self._mocap] = pos
+        d.mocap_quat[self._mocap] = quat
+        self.task.reset(m, d)
+        mujoco.mj_forward(m, d)
+        self.thermal.reset()
+        self.episode_end = None
+        self._warn_counts = self._warning_counts()
+        self.command = MotorCommand.hold(d.qpos[self._ix.qpos_upper].copy(), kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD)
+        self._load_upper(self.command)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    # -- commands --------------------------------------------------------------------
+    def set_upper_command(self, command: MotorCommand) -> None:
+        """Take a validated upper-body command; a non-finite one raises `CommandError` and
+        the previous command stays in force."""
+        if command.joints != UPPER_BODY_JOINTS:
+            raise CommandError("MotorCommand must name the 17 upper-body joints in UPPER_BODY_JOINTS order")
+        stacked = np.concatenate([command.q_d, command.dq_d, command.kp, command.kd, command.tau_ff])
+        if not np.isfinite(stacked).all():
+            raise CommandError("MotorCommand holds a non-finite value; the last valid command stays")
+        self.command = command
+        self._load_upper(command)
+
+    def set_whole_body(self, command: WholeBodyCommand) -> None:
+        self.whole_body.set_command(command)
+
+    def _load_upper(self, c: MotorCommand) -> None:
+        m, d, a = self.model, self.data, self._ix.act_upper
+        m.actuator_biasprm[a, 1] = -c.kp
+        m.actuator_biasprm[a, 2] = -c.kd
+        d.ctrl[a] = c.kp * c.q_d + c.kd * c.dq_d + c.tau_ff
+
+    def _load_legs(self) -> None:
+        m, d, a, wb = self.model, self.data, self._ix.act_legs, self.whole_body
+        m.actuator_biasprm[a, 1] = -wb.kp_leg
+        m.actuator_biasprm[a, 2] = -wb.kd_leg
+        d.ctrl[a] = wb.kp_leg * wb.leg_targets()
+
+    # -- stepping --------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance one control tick. Raises `SimulationInstabilityError` (and records the
+        reason in `episode_end`) if the physics diverged."""
+        if self.episode_end is not None:
+            raise SimulationInstabilityError(f"episode has ended: {self.episode_end}")
+        m, d = self.model, self.data
+        self.whole_body.step(self.control_dt)
+        pos, quat = self.whole_body.pelvis_target()
+        d.mocap_pos[self._mocap] = pos
+        d.mocap_quat[self._mocap] = quat
+        self._load_legs()
+        for _ in range(self._substeps):
+            self.task.before_step(m, d)
+            mujoco.mj_step(m, d)
+        self.thermal.step(d.actuator_force[self._act_all], self.control_dt)
+        self._check_stability()
+        self.task.after_step(m, d, self.context())
+
+    def _warning_counts(self) -> list[int]:
+        return [self.data.warning[int(w)].number for w, _ in _WARNINGS]
+
+    def _check_stability(self) -> None:
+        counts = self._warning_counts()
+        for (_, text), before, now in zip(_WARNINGS, self._warn_counts, counts):
+            if now > before:
+                self.episode_end = f"simulation unstable at t={self.time:.3f} s: MuJoCo warning, {text}"
+                raise SimulationInstabilityError(self.episode_end)
+        if not np.isfinite(self.data.qvel).all():
+            self.episode_end = f"simulation unstable at t={self.time:.3f} s: non-finite velocity"
+            raise SimulationInstabilityError(self.episode_end)
+
+    # -- reading ---------------------------------------------------------------------
+    def context(self) -> TaskContext:
+        return TaskContext(self.time, dict(zip(ALL_JOINTS, self.thermal.temperature.tolist())),
+                           self.thermal.params.overheat)
+
+    def task_status(self) -> TaskStatus:
+        """The task's success/failure/stages now, with the time limit applied."""
+        s = self.task.status(self.model, self.data, self.context())
+        if not s.done and self.time >= self.task.time_limit:
+            return TaskStatus(s.success, s.failure, s.stages, s.metrics, timed_out=True)
+        return s
+
+    def upper_qpos(self) -> np.ndarray:
+        return self.data.qpos[self._ix.qpos_upper].copy()
+
+    def upper_qvel(self) -> np.ndarray:
+        return self.data.qvel[self._ix.dof_upper].copy()
+
+    def upper_torque(self) -> np.ndarray:
+        """Torques actually applied to the upper-body joints after clamping [N m]."""
+        return self.data.actuator_force[self._ix.act_upper].copy()
+
+    def upper_temperature(self) -> np.ndarray:
+        t = self.thermal.temperature
+        return t[len(LEG_JOINTS):].copy()
