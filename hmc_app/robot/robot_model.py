@@ -132,7 +132,7 @@ class RobotModel:
 
     def coriolis_matrix(self) -> np.ndarray:
         """C(q, dq) with C dq the Coriolis and centrifugal torques and M' = C + C^T, [N m s]."""
-        return self.data.C.copy()
+        return pin.computeCoriolisMatrix(self.model, self.data, self._q, self._dq).copy()
 
     def nonlinear_effects(self) -> np.ndarray:
         """C(q, dq) dq + tau_g(q) in [N m]."""

@@ -1,0 +1,1 @@
+"""Benchmarks behind `hmc bench ...` (speed is measured here, never in tests)."""

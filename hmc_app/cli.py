@@ -1,0 +1,131 @@
+"""The `hmc` command.
+
+    hmc teleop   run the G1 in a task scene (the web UI arrives with the teleop issue;
+                 until then it runs the simulation headless in real time)
+    hmc bench    benchmarks (`hmc bench sim`)
+    hmc info     describe the robot model and the task scenes
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from hmc_app.errors import HmcError
+
+__all__ = ["main", "build_parser"]
+
+_TASK_NAMES = ("wipe_table", "lift_bottle", "open_drawer")
+
+
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", default="wipe_table", help="task scene: wipe_table, lift_bottle or open_drawer (default wipe_table)")
+    p.add_argument("--variation", default="seen", help="variation set: seen or unseen (default seen)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default 0)")
+    p.add_argument("--robot-xml", default=None, metavar="PATH",
+                   help="a G1 29-DoF MJCF to use instead of the built-in description (same joint names)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hmc", description="HMC teleoperation, control and learning for a simulated Unitree G1.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    tp = sub.add_parser("teleop", help="run the G1 in a task scene (web UI at http://HOST:PORT once the teleop issue lands)",
+                        description="Run the simulated G1 in a task scene in real time. The browser UI is not built yet: "
+                                    "this runs the simulation headless, holding the arms, and prints the task status once a second.")
+    _add_scene_args(tp)
+    tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
+    tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
+    tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
+
+    bp = sub.add_parser("bench", help="benchmarks", description="Measure speed. `hmc bench sim`: per task scene, mj_step time, "
+                        "one 500 Hz control tick with a PD hold through RobotInterface, and the real-time factor, on one core.")
+    bsub = bp.add_subparsers(dest="bench", metavar="WHAT")
+    bsub.required = True
+    bs = bsub.add_parser("sim", help="simulation cost per task scene", description="Simulation cost per task scene, on one core.")
+    bs.add_argument("--tasks", default=",".join(_TASK_NAMES), help="comma-separated task names (default: all)")
+    bs.add_argument("--ticks", type=int, default=2000, help="control ticks per timing block (default 2000)")
+    bs.add_argument("--robot-xml", default=None, metavar="PATH", help="benchmark a user G1 MJCF instead")
+
+    ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
+                        "masses and motor limits, and each task's variation ranges for a seed.")
+    _add_scene_args(ip)
+    return parser
+
+
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from hmc_app.sim.sim_robot import SimRobot
+    from hmc_app.sim.simulation import Simulation
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot", file=sys.stderr)
+    sim = Simulation(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml)
+    robot = SimRobot(sim)
+    print(f"hmc teleop: {args.task} ({args.variation}, seed {args.seed}). The web UI (http://{args.host}:{args.port}) "
+          "is not built yet; running the simulation headless in real time, arms holding. Ctrl-C stops.", flush=True)
+    start = time.perf_counter()
+    next_report = 1.0
+    try:
+        while args.duration is None or sim.time < args.duration:
+            robot.step()
+            ahead = sim.time - (time.perf_counter() - start)
+            if ahead > 0.005:
+                time.sleep(ahead)
+            if sim.time >= next_report:
+                s = sim.task_status()
+                stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in s.stages.items())
+                print(f"t={sim.time:5.1f} s  success={'yes' if s.success else 'no'}  failure={s.failure or '-'}  {stages}", flush=True)
+                next_report += 1.0
+    except KeyboardInterrupt:
+        print("stopped")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.bench == "sim":
+        from hmc_app.bench.sim_bench import bench_sim, format_sim_bench
+
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+        from hmc_app.sim.tasks import task_class
+
+        for t in tasks:
+            task_class(t)  # unknown names fail here, before any timing
+        print(format_sim_bench(bench_sim(tasks, ticks=args.ticks, robot_xml=args.robot_xml)))
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    import mujoco
+
+    from hmc_app.robot.g1_constants import ALL_JOINTS, JOINT_MOTOR
+    from hmc_app.sim.simulation import Simulation
+
+    sim = Simulation(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml)
+    m = sim.model
+    robot_mass = sum(m.body_mass[b] for b in range(m.nbody) if m.body_rootid[b] == m.body("pelvis").id)
+    print(f"robot: {m.njnt - 1} joints in the scene model, robot mass {robot_mass:.3f} kg, timestep {m.opt.timestep} s")
+    for j in ALL_JOINTS:
+        lo, hi = m.joint(j).range
+        print(f"  {j:28s} range [{lo:+.3f}, {hi:+.3f}] rad  torque limit {JOINT_MOTOR[j].torque_limit:5.1f} N m  "
+              f"armature {m.dof_armature[m.joint(j).dofadr[0]]:.6f}")
+    print(f"task {sim.task.name} ({args.variation}, seed {args.seed}): time limit {sim.task.time_limit} s")
+    print(f"  parameters: {sim.task.params}")
+    del mujoco
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {"teleop": _cmd_teleop, "bench": _cmd_bench, "info": _cmd_info}[args.command](args)
+    except HmcError as exc:
+        print(f"hmc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

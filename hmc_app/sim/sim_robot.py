@@ -1,0 +1,73 @@
+"""`SimRobot`: the simulator behind the `RobotInterface` a real G1 would present.
+
+It reports only what SDK2's LowState carries (joint angles, velocities, applied torques,
+IMU, motor temperatures, and the head camera on request) and takes only `MotorCommand`s.
+The whole-body stand-in drives the legs underneath, as the real robot's locomotion
+controller would.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmc_app.robot.g1_constants import HEAD_CAMERA, UPPER_BODY_JOINTS
+from hmc_app.sim.robot_interface import MotorCommand, RobotInterface, RobotState
+from hmc_app.sim.simulation import Simulation
+from hmc_app.sim.whole_body import WholeBodyCommand
+
+__all__ = ["SimRobot"]
+
+
+class SimRobot(RobotInterface):
+    """A `RobotInterface` over a `Simulation`. `step()` advances one 500 Hz control tick
+    (a real robot advances on its own clock)."""
+
+    def __init__(self, sim: Simulation, *, camera_size: tuple[int, int] = (240, 424)) -> None:
+        self.sim = sim
+        self.control_dt = sim.control_dt
+        self.camera_size = camera_size  # (height, width) of images returned by read(camera=True)
+        self._renderer = None
+        m = sim.model
+        self._quat_adr = m.sensor_adr[m.sensor("imu_quat").id]
+        self._gyro_adr = m.sensor_adr[m.sensor("imu_gyro").id]
+
+    def read(self, *, camera: bool = False) -> RobotState:
+        sim = self.sim
+        d = sim.data
+        return RobotState(
+            time=sim.time,
+            joints=UPPER_BODY_JOINTS,
+            q=sim.upper_qpos(),
+            dq=sim.upper_qvel(),
+            tau=sim.upper_torque(),
+            imu_quat=d.sensordata[self._quat_adr:self._quat_adr + 4].copy(),
+            imu_gyro=d.sensordata[self._gyro_adr:self._gyro_adr + 3].copy(),
+            motor_temperature=sim.upper_temperature(),
+            rgb=self.render_head_camera() if camera else None,
+        )
+
+    def write(self, command: MotorCommand) -> None:
+        self.sim.set_upper_command(command)
+
+    def command_whole_body(self, command: WholeBodyCommand) -> None:
+        """Send base velocity / height / waist commands to the lower-body controller."""
+        self.sim.set_whole_body(command)
+
+    def step(self) -> None:
+        self.sim.step()
+
+    def render_head_camera(self) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 from the D435i-like head camera (needs an OpenGL
+        context: set MUJOCO_GL=egl on a machine without a screen)."""
+        import mujoco
+
+        if self._renderer is None:
+            h, w = self.camera_size
+            self._renderer = mujoco.Renderer(self.sim.model, height=h, width=w)
+        self._renderer.update_scene(self.sim.data, camera=HEAD_CAMERA)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
