@@ -54,6 +54,7 @@ class MotorThermalModel:
         self.params = params
         self._tau_cont = params.continuous_fraction * np.asarray(torque_limits, dtype=float)
         self.temperature = np.full(len(self._tau_cont), params.ambient)
+        self._dt, self._alpha = 0.0, 0.0
 
     def reset(self) -> None:
         self.temperature[:] = self.params.ambient
@@ -61,9 +62,14 @@ class MotorThermalModel:
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Advance by `dt` [s] with applied torques `tau` [N m] held over the step."""
         p = self.params
-        target = p.ambient + p.rise_at_continuous * np.square(tau / self._tau_cont)
-        alpha = 1.0 - np.exp(-dt / p.time_constant)
-        self.temperature += alpha * (target - self.temperature)
+        if dt != self._dt:
+            self._dt, self._alpha = dt, 1.0 - np.exp(-dt / p.time_constant)
+        target = np.square(tau / self._tau_cont)
+        target *= p.rise_at_continuous
+        target += p.ambient
+        target -= self.temperature
+        target *= self._alpha
+        self.temperature += target  # in place: views of this array stay valid
 
     def overheated(self) -> np.ndarray:
         """Boolean mask of motors at or above the over-temperature limit."""

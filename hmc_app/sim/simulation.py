@@ -26,7 +26,7 @@ from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.sim.robot_interface import MotorCommand
 from hmc_app.sim.scene import PELVIS_TARGET, PHYSICS_DT, build_scene
 from hmc_app.sim.tasks import make_task
-from hmc_app.sim.tasks.task import Task, TaskContext, TaskStatus
+from hmc_app.sim.tasks.task import JointValues, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand, WholeBodyStandIn
 
 __all__ = ["Simulation", "DEFAULT_HOLD_KP", "DEFAULT_HOLD_KD", "CONTROL_DT"]
@@ -81,10 +81,13 @@ class Simulation:
             qpos_all=np.array([m.joint(j).qposadr[0] for j in ALL_JOINTS]),
         )
         self._act_all = np.array([act[j] for j in ALL_JOINTS])
+        self._act_in_order = m.nu == len(ALL_JOINTS) and bool((self._act_all == np.arange(m.nu)).all())
         self._mocap = m.body(PELVIS_TARGET).mocapid[0]
         self.whole_body = WholeBodyStandIn(m)
         self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
         self.task.bind(m)
+        self._context = TaskContext(0.0, JointValues(ALL_JOINTS, self.thermal.temperature),
+                                    self.thermal.params.overheat)
         self.control_dt = CONTROL_DT
         self._substeps = max(1, int(round(CONTROL_DT / m.opt.timestep)))
         self.episode_end: str | None = None
@@ -111,7 +114,9 @@ class Simulation:
         mujoco.mj_forward(m, d)
         self.thermal.reset()
         self.episode_end = None
+        self._warning_stats = [d.warning[int(w)] for w, _ in _WARNINGS]
         self._warn_counts = self._warning_counts()
+        self._legs_height = None
         self.command = MotorCommand.hold(d.qpos[self._ix.qpos_upper].copy(), kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD)
         self._load_upper(self.command)
 
@@ -153,20 +158,22 @@ class Simulation:
         if self.episode_end is not None:
             raise SimulationInstabilityError(f"episode has ended: {self.episode_end}")
         m, d = self.model, self.data
-        self.whole_body.step(self.control_dt)
-        pos, quat = self.whole_body.pelvis_target()
-        d.mocap_pos[self._mocap] = pos
-        d.mocap_quat[self._mocap] = quat
-        self._load_legs()
+        if self.whole_body.step(self.control_dt):
+            pos, quat = self.whole_body.pelvis_target()
+            d.mocap_pos[self._mocap] = pos
+            d.mocap_quat[self._mocap] = quat
+        if self._legs_height != self.whole_body.height:  # leg targets change only with height
+            self._load_legs()
+            self._legs_height = self.whole_body.height
         for _ in range(self._substeps):
             self.task.before_step(m, d)
             mujoco.mj_step(m, d)
-        self.thermal.step(d.actuator_force[self._act_all], self.control_dt)
+        self.thermal.step(d.actuator_force if self._act_in_order else d.actuator_force[self._act_all], self.control_dt)
         self._check_stability()
         self.task.after_step(m, d, self.context())
 
     def _warning_counts(self) -> list[int]:
-        return [self.data.warning[int(w)].number for w, _ in _WARNINGS]
+        return [w.number for w in self._warning_stats]
 
     def _check_stability(self) -> None:
         counts = self._warning_counts()
@@ -180,8 +187,8 @@ class Simulation:
 
     # -- reading ---------------------------------------------------------------------
     def context(self) -> TaskContext:
-        return TaskContext(self.time, dict(zip(ALL_JOINTS, self.thermal.temperature.tolist())),
-                           self.thermal.params.overheat)
+        self._context.time = self.time
+        return self._context
 
     def task_status(self) -> TaskStatus:
         """The task's success/failure/stages now, with the time limit applied."""

@@ -22,6 +22,7 @@ and leg motor commands plus a base pose out.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -167,16 +168,24 @@ class WholeBodyStandIn:
     def set_command(self, cmd: WholeBodyCommand) -> None:
         self.command = cmd
 
-    def step(self, dt: float) -> None:
-        """Advance the pelvis target by `dt` [s] under the current command."""
+    def step(self, dt: float) -> bool:
+        """Advance the pelvis target by `dt` [s] under the current command; True when the
+        target moved."""
         c = self.command
-        cy, sy = np.cos(self.yaw), np.sin(self.yaw)
-        self.xy += dt * np.array([cy * c.vx - sy * c.vy, sy * c.vx + cy * c.vy])
-        self.yaw += dt * c.yaw_rate
-        dh = np.clip(c.base_height - self.height, -self.height_rate * dt, self.height_rate * dt)
+        moved = False
+        if c.vx or c.vy or c.yaw_rate:
+            moved = True
+            cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+            self.xy[0] += dt * (cy * c.vx - sy * c.vy)
+            self.xy[1] += dt * (sy * c.vx + cy * c.vy)
+            self.yaw += dt * c.yaw_rate
+        limit = self.height_rate * dt
+        dh = min(max(c.base_height - self.height, -limit), limit)
         if dh != 0.0:
+            moved = True
             self.height += dh
             self._legs = self.leg_posture(self.height)
+        return moved
 
     def pelvis_target(self) -> tuple[np.ndarray, np.ndarray]:
         """Target pelvis position [m] and orientation (w, x, y, z) in the world."""

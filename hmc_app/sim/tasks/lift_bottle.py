@@ -140,7 +140,22 @@ HOLD_DURATION = 3.0
 #: Pre-grasp: both forearms forward at the bottle's mid-height, hand capsules pointing
 #: forward about 3 cm outside the sides of a 0.045 m bottle. Joint angles [rad], found
 #: offline by damped least-squares IK on the palm sites (mujoco.mj_jacSite).
-PREGRASP_POSTURE: dict[str, float] = {}
+PREGRASP_POSTURE: dict[str, float] = {
+    "left_shoulder_pitch_joint": 0.0582,
+    "left_shoulder_roll_joint": 0.1566,
+    "left_shoulder_yaw_joint": -0.5541,
+    "left_elbow_joint": 0.3619,
+    "left_wrist_roll_joint": -0.0021,
+    "left_wrist_pitch_joint": -0.1094,
+    "left_wrist_yaw_joint": 0.7334,
+    "right_shoulder_pitch_joint": 0.0582,
+    "right_shoulder_roll_joint": -0.1566,
+    "right_shoulder_yaw_joint": 0.5541,
+    "right_elbow_joint": 0.3619,
+    "right_wrist_roll_joint": 0.0021,
+    "right_wrist_pitch_joint": -0.1094,
+    "right_wrist_yaw_joint": -0.7334,
+}
 
 
 @dataclass(frozen=True)
@@ -180,6 +195,8 @@ class LiftBottle(Task):
     def build(self, spec: mujoco.MjSpec) -> None:
         p = self.params
         world = spec.worldbody
+        import os
+        spec.option.impratio = float(os.environ.get("IMPRATIO", "1"))
         table = world.add_body()
         table.name = "table"
         cx, cy = (TABLE_TOP_X[0] + TABLE_TOP_X[1]) / 2, (TABLE_TOP_Y[0] + TABLE_TOP_Y[1]) / 2

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
 import mujoco
@@ -16,19 +17,39 @@ import numpy as np
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.whole_body import WholeBodyCommand
 
-__all__ = ["Task", "TaskStatus", "TaskContext", "VARIATIONS"]
+__all__ = ["Task", "TaskStatus", "TaskContext", "JointValues", "VARIATIONS"]
 
 VARIATIONS: tuple[str, ...] = ("seen", "unseen")
 
 
-@dataclass(frozen=True)
+class JointValues(Mapping):
+    """A read-only view of a per-joint array by joint name (no copy: it follows the array)."""
+
+    def __init__(self, joints: tuple[str, ...], values: np.ndarray) -> None:
+        self._index = {j: i for i, j in enumerate(joints)}
+        self._values = values
+
+    def __getitem__(self, joint: str) -> float:
+        return float(self._values[self._index[joint]])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def array(self) -> np.ndarray:
+        return self._values
+
+
+@dataclass
 class TaskContext:
     """What the simulator knows beyond MjData that a task's checks may use:
-    time [s] since reset and the arm/waist/leg motor temperatures [deg C] (by joint name),
+    time [s] since reset and the motor temperatures [deg C] by joint name (a live view),
     with the over-temperature limit [deg C]."""
 
     time: float
-    motor_temperature: dict[str, float]
+    motor_temperature: Mapping[str, float]
     overheat_limit: float
 
 
