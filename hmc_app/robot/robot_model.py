@@ -52,6 +52,7 @@ class RobotModel:
         self.nq = self.model.nq
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
+        self.update(self._q, self._dq)
 
     def _build(self, mj: mujoco.MjModel, root_body: str, frames: tuple[str, ...]) -> pin.Model:
         root = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, root_body)
@@ -119,20 +120,28 @@ class RobotModel:
         self.model.gravity.linear = r.T @ np.array([0.0, 0.0, -GRAVITY])
         pin.computeAllTerms(self.model, self.data, self._q, self._dq)
         pin.updateFramePlacements(self.model, self.data)
+        self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self._q).copy()
+        self._mass = None
+        self._coriolis = None
 
     # -- dynamics ---------------------------------------------------------------------
     def gravity_torques(self) -> np.ndarray:
-        """tau_g(q) in [N m]: the joint torques that hold the upper body still against gravity."""
-        return pin.computeGeneralizedGravity(self.model, self.data, self._q).copy()
+        """tau_g(q) in [N m]: the joint torques that hold the upper body still against gravity
+        (cached per `update`; do not modify the returned array)."""
+        return self._gravity
 
     def mass_matrix(self) -> np.ndarray:
         """Joint-space inertia M(q) in [kg m^2], armature included (symmetric)."""
-        m = self.data.M.copy()
-        return np.triu(m) + np.triu(m, 1).T
+        if self._mass is None:
+            m = self.data.M
+            self._mass = np.triu(m) + np.triu(m, 1).T
+        return self._mass
 
     def coriolis_matrix(self) -> np.ndarray:
         """C(q, dq) with C dq the Coriolis and centrifugal torques and M' = C + C^T, [N m s]."""
-        return pin.computeCoriolisMatrix(self.model, self.data, self._q, self._dq).copy()
+        if self._coriolis is None:
+            self._coriolis = pin.computeCoriolisMatrix(self.model, self.data, self._q, self._dq).copy()
+        return self._coriolis
 
     def nonlinear_effects(self) -> np.ndarray:
         """C(q, dq) dq + tau_g(q) in [N m]."""

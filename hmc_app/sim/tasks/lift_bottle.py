@@ -17,7 +17,9 @@ Contact physics (MuJoCo terms): the bottle geom has ``condim`` 4 (tangential plu
 friction), so a two-point squeeze resists the bottle spinning about the line between the
 palms, and ``priority`` 1, so its own friction and condim are used for every contact it
 makes (the robot's capsules have friction 1.0, which would otherwise win the max-mixing).
-The scene uses elliptic friction cones.
+The scene uses elliptic friction cones; this task raises ``option.impratio`` to
+``IMPRATIO`` = 10 so that a squeezed bottle does not creep down the palms (with the
+default 1 it slid ~5 mm/s at twice the needed squeeze).
 
 Physical parameters drawn per episode (`LiftBottleParams`, seeded by the task's `rng`):
 
@@ -25,18 +27,20 @@ Physical parameters drawn per episode (`LiftBottleParams`, seeded by the task's 
 parameter       seen                   unseen (outside seen, both sides)
 ==============  =====================  ==================================================
 radius [m]      [0.035, 0.045]         [0.028, 0.032] or [0.048, 0.055]
-mass [kg]       [0.30, 0.60]           [0.15, 0.25] or [0.70, 0.90]
+mass [kg]       [0.30, 0.60]           [0.15, 0.25] or [0.65, 0.80]
 friction [-]    [0.60, 0.90]           [0.40, 0.52] or [0.98, 1.10]
 ==============  =====================  ==================================================
 
 plus bottle position noise of up to ``POSITION_NOISE`` = 1 cm in x and y (both sets).
 
 Holding the bottle needs a squeeze (the sum of both palms' normal forces) of at least
-``m g / mu``: 3.3 N to 9.8 N over the seen set, up to 22 N in the worst unseen case. A
+``m g / mu``: 3.3 N to 9.8 N over the seen set, up to 20 N in the worst unseen case. A
 plastic bottle crushes at ``CRUSH_LIMIT`` = 60 N of squeeze, so a compliant squeeze of
-5-20 N holds it, while a stiff position controller with a few centimetres of target
-error pushes tens of newtons into it (crushed) or, a few centimetres short, leaves it
-loose (dropped).
+5-20 N per hand holds it. A position controller's squeeze is its Cartesian stiffness
+times the target error, which nobody controls to a few newtons: a target a few
+centimetres inside the bottle pushes tens of newtons (with the simulator's default hold
+gains tripled, 3 cm inside gave ~25 N; stiffer gains or deeper targets pass 60 N), one a
+few centimetres short leaves the bottle loose (it slips).
 
 Outcome (`status`), from simulator ground truth:
 
@@ -58,7 +62,9 @@ above the table top [m]), ``squeeze_force`` and ``squeeze_force_filtered`` [N],
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import mujoco
 import numpy as np
@@ -85,6 +91,7 @@ __all__ = [
     "TIPPED_ANGLE",
     "HOLD_DURATION",
     "PREGRASP_POSTURE",
+    "IMPRATIO",
 ]
 
 # -- scene geometry [m] ------------------------------------------------------------------
@@ -112,13 +119,16 @@ SEEN_RANGES: dict[str, tuple[float, float]] = {
 #: an unseen bottle is never a seen one. One band per parameter is picked per episode.
 UNSEEN_RANGES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "radius": ((0.028, 0.032), (0.048, 0.055)),
-    "mass": ((0.15, 0.25), (0.70, 0.90)),
+    "mass": ((0.15, 0.25), (0.65, 0.80)),
     "friction": ((0.40, 0.52), (0.98, 1.10)),
 }
 #: Torsional friction of the bottle's contacts [m] (condim 4): resists the bottle spinning
 #: about the contact normal, i.e. pivoting between the two palms.
 _TORSIONAL_FRICTION = 0.01
 _ROLLING_FRICTION = 0.0001
+#: MuJoCo `option.impratio` this scene sets (ratio of frictional to normal constraint
+#: impedance); see `LiftBottle.build`.
+IMPRATIO = 10.0
 
 # -- outcome thresholds -------------------------------------------------------------------
 #: Squeeze (sum of the robot's normal forces on the bottle) that crushes it [N].
@@ -137,10 +147,13 @@ TIPPED_ANGLE = np.deg2rad(60.0)
 #: Time the bottle must stay at the success height [s].
 HOLD_DURATION = 3.0
 
-#: Pre-grasp: both forearms forward at the bottle's mid-height, hand capsules pointing
-#: forward about 3 cm outside the sides of a 0.045 m bottle. Joint angles [rad], found
-#: offline by damped least-squares IK on the palm sites (mujoco.mj_jacSite).
-PREGRASP_POSTURE: dict[str, float] = {
+#: Pre-grasp: forearms forward, the hand capsules' centres at (0.25, +-0.11, 0.75) (the
+#: nominal bottle's mid-height, 3 cm outside the sides of a 0.045 m bottle) with their axes
+#: in vertical x-z planes, parallel to the bottle's sides (pointing forward, 16 deg down).
+#: Joint angles [rad] found offline by damped least-squares IK (mujoco.mj_jac at the
+#: capsule centre; the elbows pushed out in the null space to clear the torso capsule).
+#: Under the default hold gains the hands sag about 2 cm from it.
+PREGRASP_POSTURE: Mapping[str, float] = MappingProxyType({
     "left_shoulder_pitch_joint": 0.0582,
     "left_shoulder_roll_joint": 0.1566,
     "left_shoulder_yaw_joint": -0.5541,
@@ -155,7 +168,7 @@ PREGRASP_POSTURE: dict[str, float] = {
     "right_wrist_roll_joint": 0.0021,
     "right_wrist_pitch_joint": -0.1094,
     "right_wrist_yaw_joint": -0.7334,
-}
+})
 
 
 @dataclass(frozen=True)
@@ -195,8 +208,10 @@ class LiftBottle(Task):
     def build(self, spec: mujoco.MjSpec) -> None:
         p = self.params
         world = spec.worldbody
-        import os
-        spec.option.impratio = float(os.environ.get("IMPRATIO", "1"))
+        # A friction-only grasp under elliptic cones with impratio 1 creeps: the squeezed
+        # bottle slid down the palms at ~5 mm/s with twice the needed squeeze. A ratio of
+        # 10 makes friction ~10x stiffer than the normal direction, and the grasp holds.
+        spec.option.impratio = IMPRATIO
         table = world.add_body()
         table.name = "table"
         cx, cy = (TABLE_TOP_X[0] + TABLE_TOP_X[1]) / 2, (TABLE_TOP_Y[0] + TABLE_TOP_Y[1]) / 2

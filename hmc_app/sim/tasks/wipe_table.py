@@ -27,7 +27,9 @@ Erasing (checked every 2 ms control tick from simulator ground truth: `data.cont
 * The hand's summed normal force on the table must lie in `ERASE_FORCE_BAND` = 5 .. 40 N
   (lighter touches only smear the ink; harder is outside a pad's working range), and the
   hand must slide: the speed of the hand at the contact point, tangential to the table
-  top, at least `ERASE_MIN_SLIDE_SPEED` = 0.01 m/s.
+  top, at least `ERASE_MIN_SLIDE_SPEED` = 0.01 m/s. The force must have stayed in the band
+  for `ERASE_MIN_TICKS` = 5 consecutive ticks (10 ms), so the force spike of a touch-down
+  impact, which lasts a tick or two, does not rub ink off.
 * Then every cell whose square lies within `WIPE_RADIUS` = 0.01 m of one of that hand's
   contact points is erased (the radius stands for the pad's contact patch, which a point
   contact model shrinks to a point).
@@ -41,9 +43,9 @@ Outcome
 * failure `FAILURE_OVERHEAT` ("motor overheated"): any arm motor at or above
   `ctx.overheat_limit` (the paper's stiff policy overheated its motors on this task).
 * stages: `contact` (a hand touched the table), `wiping_force` (a hand pressed within the
-  band), `first_erased`, `half_erased`. metrics: `erased_fraction`, `normal_force` [N] (hand
-  normal force now), `max_force` [N] (largest robot-table contact force so far),
-  `slide_speed` [m/s], `max_arm_temperature` [deg C].
+  band for `ERASE_MIN_TICKS`), `first_erased`, `half_erased`. metrics: `erased_fraction`,
+  `normal_force` [N] (hand normal force now), `max_force` [N] (largest robot-table contact
+  force so far), `slide_speed` [m/s], `max_arm_temperature` [deg C].
 
 Variations (drawn from `self.rng`, so a seed fixes the scene)
 
@@ -57,7 +59,7 @@ Initial state: the whole-body command leans the torso forward (`INITIAL_WAIST_PI
 sets the pelvis height so the table top sits a fixed distance below the shoulders
 (clipped to the stand-in's height range); the right arm holds the palm flat, pointing
 +x, about 5 cm above the top near the region (joint angles from an offline numerical IK
-with `mujoco.mj_jacSite`/`mj_jac` at the nominal table top 0.66 m).
+with `mujoco.mj_jac` at the nominal table top 0.66 m).
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ __all__ = [
     "WIPE_RADIUS",
     "ERASE_FORCE_BAND",
     "ERASE_MIN_SLIDE_SPEED",
+    "ERASE_MIN_TICKS",
     "EXCESSIVE_FORCE",
     "EXCESSIVE_FORCE_TICKS",
     "SUCCESS_FRACTION",
@@ -126,6 +129,8 @@ WIPE_RADIUS = 0.01
 #: Hand normal force that erases [N] and the least sliding speed [m/s].
 ERASE_FORCE_BAND = (5.0, 40.0)
 ERASE_MIN_SLIDE_SPEED = 0.01
+#: Consecutive control ticks in the band before a contact erases (impacts are shorter).
+ERASE_MIN_TICKS = 5
 #: Total robot-table contact force that is a failure [N] when held this many ticks.
 EXCESSIVE_FORCE = 80.0
 EXCESSIVE_FORCE_TICKS = 10
@@ -201,6 +206,7 @@ class WipeTable(Task):
         self._table_geom = -1
         self._hand_geoms: tuple[int, int] = (-1, -1)
         self._arm_joints = ARM_JOINTS
+        self._arm_index: np.ndarray | None = None  # arm joints' places in ctx.motor_temperature
         self._clear_state()
 
     # -- parameters --------------------------------------------------------------------
@@ -271,6 +277,7 @@ class WipeTable(Task):
         self.slide_speed = 0.0  # [m/s], tangential hand speed at the contacts
         self.max_arm_temperature = 0.0  # [deg C]
         self._over_force_ticks = 0
+        self._band_ticks = [0, 0]  # per hand (left, right): consecutive ticks in the band
         self._failure: str | None = None
         self._stages = {"contact": False, "wiping_force": False, "first_erased": False, "half_erased": False}
 
@@ -286,23 +293,24 @@ class WipeTable(Task):
         return dict(_RIGHT_ARM_POSTURE)
 
     # -- ground truth ----------------------------------------------------------------
-    def table_contacts(self, model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    def table_contacts(self, model: mujoco.MjModel,
+                       data: mujoco.MjData) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """Every contact of the table geom: (other geom id, contact point [m], force in the
         contact frame (normal, tangential 1, tangential 2) [N]) from mj_contactForce."""
         out = []
+        n = data.ncon
+        if n == 0:
+            return out
+        con = data.contact
+        g1, g2 = con.geom1[:n], con.geom2[:n]
+        # Vectorised pick of the table's contacts; excluded/inactive ones have no force row.
+        touches = (g1 == self._table_geom) | (g2 == self._table_geom)
+        mine = np.flatnonzero(touches & (con.efc_address[:n] >= 0))
         f = np.zeros(6)
-        for i in range(data.ncon):
-            c = data.contact[i]
-            if c.geom1 == self._table_geom:
-                other = c.geom2
-            elif c.geom2 == self._table_geom:
-                other = c.geom1
-            else:
-                continue
-            if c.efc_address < 0:  # excluded or inactive contact: no force
-                continue
-            mujoco.mj_contactForce(model, data, i, f)
-            out.append((int(other), c.pos.copy(), f[:3].copy()))
+        for i in mine:
+            other = g2[i] if g1[i] == self._table_geom else g1[i]
+            mujoco.mj_contactForce(model, data, int(i), f)
+            out.append((int(other), con.pos[i].copy(), f[:3].copy()))
         return out
 
     def _point_speed_tangential(self, model: mujoco.MjModel, data: mujoco.MjData, body: int,
@@ -326,9 +334,10 @@ class WipeTable(Task):
 
         hand_normal = 0.0
         speed = 0.0
-        for hand_geom, body in zip(self._hand_geoms, self._hand_bodies):
+        for h, (hand_geom, body) in enumerate(zip(self._hand_geoms, self._hand_bodies)):
             mine = [(pos, f) for g, pos, f in contacts if g == hand_geom]
             if not mine:
+                self._band_ticks[h] = 0
                 continue
             normal = float(sum(f[0] for _, f in mine))
             hand_normal += normal
@@ -336,7 +345,9 @@ class WipeTable(Task):
             speed = max(speed, v)
             if normal >= _TOUCH_FORCE:
                 self._stages["contact"] = True
-            if ERASE_FORCE_BAND[0] <= normal <= ERASE_FORCE_BAND[1]:
+            in_band = ERASE_FORCE_BAND[0] <= normal <= ERASE_FORCE_BAND[1]
+            self._band_ticks[h] = self._band_ticks[h] + 1 if in_band else 0
+            if self._band_ticks[h] >= ERASE_MIN_TICKS:
                 self._stages["wiping_force"] = True
                 if v >= ERASE_MIN_SLIDE_SPEED:
                     for pos, _ in mine:
@@ -344,10 +355,21 @@ class WipeTable(Task):
         self.normal_force = hand_normal
         self.slide_speed = speed
 
-        arm_t = max(ctx.motor_temperature.get(j, -np.inf) for j in self._arm_joints)
+        arm_t = self._arm_temperature(ctx)
         self.max_arm_temperature = max(self.max_arm_temperature, arm_t)
         if self._failure is None and arm_t >= ctx.overheat_limit:
             self._failure = FAILURE_OVERHEAT
+
+    def _arm_temperature(self, ctx: TaskContext) -> float:
+        """Hottest arm motor [deg C]; reads the simulator's array view when it offers one."""
+        temps = ctx.motor_temperature
+        array = getattr(temps, "array", None)
+        if array is not None:
+            if self._arm_index is None:
+                names = list(temps)
+                self._arm_index = np.array([names.index(j) for j in self._arm_joints if j in temps])
+            return float(array()[self._arm_index].max())
+        return max(temps.get(j, -np.inf) for j in self._arm_joints)
 
     @property
     def erased_fraction(self) -> float:
@@ -355,7 +377,7 @@ class WipeTable(Task):
 
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:
         failure = self._failure
-        arm_t = max(ctx.motor_temperature.get(j, -np.inf) for j in self._arm_joints)
+        arm_t = self._arm_temperature(ctx)
         if failure is None and arm_t >= ctx.overheat_limit:
             failure = FAILURE_OVERHEAT  # also seen between ticks (e.g. a reading after reset)
         fraction = self.erased_fraction
