@@ -1,0 +1,55 @@
+"""The `hmc` command: help texts, one-line errors, and the commands doing real work."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from hmc_app.cli import main
+
+
+def _hmc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("args", [[], ["teleop"], ["bench"], ["bench", "sim"], ["info"]])
+def test_every_command_explains_itself(args, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([*args, "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: hmc" in out and len(out.splitlines()) > 4
+
+
+@pytest.mark.parametrize("args,message", [
+    (["teleop", "--task", "sweep_floor", "--duration", "0.1"], "unknown task 'sweep_floor'; valid: wipe_table, lift_bottle, open_drawer"),
+    (["teleop", "--variation", "novel", "--duration", "0.1"], "unknown variation 'novel'; valid: seen, unseen"),
+    (["teleop", "--robot-xml", "/nonexistent/g1.xml", "--duration", "0.1"], "no such file"),
+    (["bench", "sim", "--tasks", "sweep_floor"], "unknown task"),
+])
+def test_user_mistakes_get_one_line_errors_not_tracebacks(args, message):
+    result = _hmc(*args)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_teleop_runs_the_simulation_in_real_time_and_reports_status():
+    result = _hmc("teleop", "--task", "lift_bottle", "--duration", "1.2")
+    assert result.returncode == 0, result.stderr
+    assert "t=  1.0 s" in result.stdout and "success=no" in result.stdout
+
+
+def test_teleop_warns_when_serving_beyond_this_machine():
+    result = _hmc("teleop", "--host", "0.0.0.0", "--duration", "0.05")
+    assert "anyone who can reach port 8080 can drive the robot" in result.stderr
+
+
+def test_bench_sim_prints_a_row_per_task():
+    result = _hmc("bench", "sim", "--ticks", "50")
+    assert result.returncode == 0, result.stderr
+    for task in ("wipe_table", "lift_bottle", "open_drawer"):
+        assert f"| {task} |" in result.stdout
