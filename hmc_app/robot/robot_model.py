@@ -133,8 +133,9 @@ class RobotModel:
     def mass_matrix(self) -> np.ndarray:
         """Joint-space inertia M(q) in [kg m^2], armature included (symmetric)."""
         if self._mass is None:
-            m = self.data.M
-            self._mass = np.triu(m) + np.triu(m, 1).T
+            m = self.data.M  # pinocchio fills the upper triangle
+            self._mass = np.triu(m)
+            self._mass += np.triu(m, 1).T
         return self._mass
 
     def coriolis_matrix(self) -> np.ndarray:

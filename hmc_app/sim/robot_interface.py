@@ -54,17 +54,26 @@ class MotorCommand:
 
     def __post_init__(self) -> None:
         n = len(self.joints)
-        for name in ("q_d", "dq_d", "kp", "kd", "tau_ff"):
-            value = np.asarray(getattr(self, name), dtype=float)
-            if value.shape != (n,):
-                raise CommandError(f"MotorCommand.{name} has shape {value.shape}, expected ({n},)")
-            bad = ~np.isfinite(value)
-            if bad.any():
-                joints = ", ".join(self.joints[i] for i in np.flatnonzero(bad)[:3])
-                raise CommandError(f"MotorCommand.{name} is not finite at {joints}")
-            if name in ("kp", "kd") and (value < 0).any():
-                raise CommandError(f"MotorCommand.{name} is negative at {self.joints[int(np.argmin(value))]}")
-            object.__setattr__(self, name, value)
+        try:
+            stacked = np.array([self.q_d, self.dq_d, self.kp, self.kd, self.tau_ff], dtype=float)
+        except ValueError:
+            stacked = None
+        if stacked is None or stacked.shape != (5, n):
+            shapes = {k: np.shape(getattr(self, k)) for k in ("q_d", "dq_d", "kp", "kd", "tau_ff")}
+            raise CommandError(f"MotorCommand fields must each have shape ({n},); got {shapes}")
+        if not np.isfinite(stacked).all():
+            row, col = np.argwhere(~np.isfinite(stacked))[0]
+            name = ("q_d", "dq_d", "kp", "kd", "tau_ff")[row]
+            raise CommandError(f"MotorCommand.{name} is not finite at {self.joints[col]}")
+        if (stacked[2:4] < 0).any():
+            row, col = np.argwhere(stacked[2:4] < 0)[0]
+            raise CommandError(f"MotorCommand.{('kp', 'kd')[row]} is negative at {self.joints[col]}")
+        for i, name in enumerate(("q_d", "dq_d", "kp", "kd", "tau_ff")):
+            object.__setattr__(self, name, stacked[i])
+        object.__setattr__(self, "packed", stacked)
+
+    #: The five fields as rows of one (5, n) array; the fields are views of it.
+    packed: np.ndarray = field(init=False, repr=False, compare=False)
 
     @classmethod
     def hold(cls, q_d: np.ndarray, *, kp: np.ndarray | float, kd: np.ndarray | float,

@@ -48,13 +48,21 @@ _WARNINGS = (
 )
 
 
+def _as_slice(indices: list[int]) -> slice | np.ndarray:
+    """A slice when the indices are contiguous (much cheaper to index with every tick)."""
+    arr = np.asarray(indices)
+    if len(arr) and (np.diff(arr) == 1).all():
+        return slice(int(arr[0]), int(arr[-1]) + 1)
+    return arr
+
+
 @dataclass(frozen=True)
 class _Index:
-    act_upper: np.ndarray
-    act_legs: np.ndarray
-    qpos_upper: np.ndarray
-    dof_upper: np.ndarray
-    qpos_all: np.ndarray
+    act_upper: slice | np.ndarray
+    act_legs: slice | np.ndarray
+    qpos_upper: slice | np.ndarray
+    dof_upper: slice | np.ndarray
+    qpos_all: slice | np.ndarray
 
 
 class Simulation:
@@ -74,11 +82,11 @@ class Simulation:
         m = self.model
         act = {m.actuator(i).name: i for i in range(m.nu)}
         self._ix = _Index(
-            act_upper=np.array([act[j] for j in UPPER_BODY_JOINTS]),
-            act_legs=np.array([act[j] for j in LEG_JOINTS]),
-            qpos_upper=np.array([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS]),
-            dof_upper=np.array([m.joint(j).dofadr[0] for j in UPPER_BODY_JOINTS]),
-            qpos_all=np.array([m.joint(j).qposadr[0] for j in ALL_JOINTS]),
+            act_upper=_as_slice([act[j] for j in UPPER_BODY_JOINTS]),
+            act_legs=_as_slice([act[j] for j in LEG_JOINTS]),
+            qpos_upper=_as_slice([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS]),
+            dof_upper=_as_slice([m.joint(j).dofadr[0] for j in UPPER_BODY_JOINTS]),
+            qpos_all=_as_slice([m.joint(j).qposadr[0] for j in ALL_JOINTS]),
         )
         self._act_all = np.array([act[j] for j in ALL_JOINTS])
         self._act_in_order = m.nu == len(ALL_JOINTS) and bool((self._act_all == np.arange(m.nu)).all())
@@ -106,7 +114,8 @@ class Simulation:
         d.qpos[3:7] = quat
         arm = {**HOME_QPOS, **self.task.initial_arm_posture()}
         d.qpos[self._ix.qpos_upper] = [arm.get(j, 0.0) for j in UPPER_BODY_JOINTS]
-        d.qpos[self._ix.qpos_upper[:3]] = [cmd.waist_yaw, cmd.waist_roll, cmd.waist_pitch]
+        waist = [m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS[:3]]
+        d.qpos[waist] = [cmd.waist_yaw, cmd.waist_roll, cmd.waist_pitch]
         d.qpos[[m.joint(j).qposadr[0] for j in LEG_JOINTS]] = self.whole_body.leg_targets()
         d.mocap_pos[self._mocap] = pos
         d.mocap_quat[self._mocap] = quat
@@ -130,8 +139,7 @@ class Simulation:
         the previous command stays in force."""
         if command.joints != UPPER_BODY_JOINTS:
             raise CommandError("MotorCommand must name the 17 upper-body joints in UPPER_BODY_JOINTS order")
-        stacked = np.concatenate([command.q_d, command.dq_d, command.kp, command.kd, command.tau_ff])
-        if not np.isfinite(stacked).all():
+        if not np.isfinite(command.packed).all():
             raise CommandError("MotorCommand holds a non-finite value; the last valid command stays")
         self.command = command
         self._load_upper(command)
@@ -181,9 +189,6 @@ class Simulation:
             if now > before:
                 self.episode_end = f"simulation unstable at t={self.time:.3f} s: MuJoCo warning, {text}"
                 raise SimulationInstabilityError(self.episode_end)
-        if not np.isfinite(self.data.qvel).all():
-            self.episode_end = f"simulation unstable at t={self.time:.3f} s: non-finite velocity"
-            raise SimulationInstabilityError(self.episode_end)
 
     # -- reading ---------------------------------------------------------------------
     def context(self) -> TaskContext:

@@ -69,6 +69,7 @@ from types import MappingProxyType
 import mujoco
 import numpy as np
 
+from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 
@@ -251,6 +252,7 @@ class LiftBottle(Task):
     def bind(self, model: mujoco.MjModel) -> None:
         self._bottle_body = model.body("bottle").id
         self._bottle_geom = model.geom("bottle_geom").id
+        self._is_bottle_geom = np.arange(model.ngeom) == self._bottle_geom
         jnt = model.joint("bottle_joint")
         self._qadr = int(jnt.qposadr[0])
         self._dadr = int(jnt.dofadr[0])
@@ -294,20 +296,9 @@ class LiftBottle(Task):
         """Squeeze force [N] (sum of the normal forces of robot-bottle contacts) and
         whether the left and right hands touch the bottle."""
         squeeze, left, right = 0.0, False, False
-        bg = self._bottle_geom
-        for i in range(data.ncon):
-            c = data.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if g1 == bg:
-                other = g2
-            elif g2 == bg:
-                other = g1
-            else:
-                continue
-            if not self._robot_geom[other] or c.efc_address < 0:
-                continue
-            mujoco.mj_contactForce(model, data, i, self._force6)
-            squeeze += abs(float(self._force6[0]))
+        idx, robot_geoms = contacts_between(data, self._robot_geom, self._is_bottle_geom)
+        for i, other in zip(idx, robot_geoms):
+            squeeze += abs(float(contact_force(model, data, i, self._force6)[0]))
             left = left or bool(self._hand_geom["left"][other])
             right = right or bool(self._hand_geom["right"][other])
         return squeeze, left, right

@@ -76,6 +76,7 @@ from types import MappingProxyType
 import mujoco
 import numpy as np
 
+from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand
@@ -331,12 +332,9 @@ class OpenDrawer(Task):
     def _contact_force(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
         """Sum of normal forces [N] of robot-cabinet/drawer contacts in `data.contact`."""
         total = 0.0
-        for i in range(data.ncon):
-            c = data.contact[i]
-            g1, g2 = c.geom1, c.geom2
-            if (self._robot_geom[g1] and self._task_geom[g2]) or (self._robot_geom[g2] and self._task_geom[g1]):
-                mujoco.mj_contactForce(model, data, i, self._wrench)
-                total += abs(self._wrench[0])
+        idx, _ = contacts_between(data, self._robot_geom, self._task_geom)
+        for i in idx:
+            total += abs(float(contact_force(model, data, i, self._wrench)[0]))
         return total
 
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:

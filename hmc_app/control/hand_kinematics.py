@@ -1,0 +1,64 @@
+"""Per-tick palm kinematics shared by the Cartesian experts and the force estimator.
+
+For both hands at once (arrays indexed by hand: 0 left, 1 right), from the robot-side
+model at the current state:
+
+* palm position p [m] and rotation R in the pelvis frame;
+* the 6 x 7 palm Jacobian J over that arm's joints (rows: linear, angular; pelvis axes)
+  and the palm twist v = J dq_arm;
+* A = (J J^T + lambda^2 I)^-1 J, the damped pseudo-inverse of J^T (7 x 6 transposed),
+  lambda^2 = 1e-3: it maps arm torques to a palm wrench (force estimator) and gives the
+  null-space projector N = I - J^T A of the Cartesian experts;
+* the pose error to the current targets, e = (p_d - p, log(R_d R^T)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from hmc_app.robot.g1_constants import LEFT_ARM_JOINTS, RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS
+from hmc_app.robot.robot_model import RobotModel
+
+__all__ = ["HandKinematics", "ARM_INDEX", "WAIST_COLUMNS", "LAMBDA2"]
+
+_IDX = {j: i for i, j in enumerate(UPPER_BODY_JOINTS)}
+#: (2, 7) columns of each arm's joints in the 17-joint vectors (left row, right row).
+ARM_INDEX = np.array([[_IDX[j] for j in LEFT_ARM_JOINTS], [_IDX[j] for j in RIGHT_ARM_JOINTS]])
+WAIST_COLUMNS = np.array([0, 1, 2])
+LAMBDA2 = 1e-3
+_PALMS = ("left_palm", "right_palm")
+_EYE6 = LAMBDA2 * np.eye(6)
+_EYE7 = np.eye(7)
+
+
+class HandKinematics:
+    """Filled by `update` once per tick."""
+
+    def __init__(self) -> None:
+        self.position = np.zeros((2, 3))
+        self.rotation = np.tile(np.eye(3), (2, 1, 1))
+        self.jacobian = np.zeros((2, 6, 7))
+        self.twist = np.zeros((2, 6))
+        self.jt_pinv = np.zeros((2, 6, 7))
+        self.nullspace = np.tile(np.eye(7), (2, 1, 1))
+        self.error = np.zeros((2, 6))
+
+    def update(self, model: RobotModel, dq: np.ndarray) -> None:
+        for h, palm in enumerate(_PALMS):
+            p, r = model.frame_pose(palm)
+            self.position[h] = p
+            self.rotation[h] = r
+            self.jacobian[h] = model.frame_jacobian(palm)[:, ARM_INDEX[h]]
+        jac = self.jacobian
+        self.twist = (jac @ dq[ARM_INDEX][:, :, None])[:, :, 0]
+        jt = jac.transpose(0, 2, 1)
+        self.jt_pinv = np.linalg.solve(jac @ jt + _EYE6, jac)
+        self.nullspace = _EYE7 - jt @ self.jt_pinv
+
+    def update_error(self, palm_position: np.ndarray, palm_rotation: np.ndarray) -> np.ndarray:
+        """Pose error (2, 6) to the targets: translation [m], rotation vector [rad]."""
+        self.error[:, :3] = palm_position - self.position
+        for h in range(2):
+            self.error[h, 3:] = pin.log3(palm_rotation[h] @ self.rotation[h].T)
+        return self.error

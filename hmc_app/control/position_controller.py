@@ -1,0 +1,49 @@
+"""Joint position expert: a PD on joint angles (the paper's "pure position" controller).
+
+    tau = Kp (q_d - q) + Dp (dq_d - dq)
+
+No gravity compensation: a stiff PD rejects gravity by stiffness, which is what makes
+position control stiff, and what makes it press hard when its target is wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmc_app.control.validation import non_negative, per_joint
+from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+
+__all__ = ["PositionProfile", "position_torque", "STIFF_KP", "STIFF_KD"]
+
+_N = len(UPPER_BODY_JOINTS)
+#: Stiff default gains (waist, then each arm: shoulder p/r/y, elbow, wrist r/p/y).
+STIFF_KP = np.array([300.0, 300.0, 300.0] + [100.0, 100.0, 60.0, 80.0, 25.0, 15.0, 15.0] * 2)
+STIFF_KD = np.array([6.0, 6.0, 6.0] + [3.0, 3.0, 2.0, 2.0, 0.6, 0.3, 0.3] * 2)
+
+
+@dataclass(frozen=True)
+class PositionProfile:
+    """kp [N m/rad] and kd [N m s/rad] per upper-body joint (17, `UPPER_BODY_JOINTS` order)."""
+
+    kp: np.ndarray = field(default_factory=lambda: STIFF_KP)
+    kd: np.ndarray = field(default_factory=lambda: STIFF_KD)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kp", non_negative("PositionProfile", "kp", self.kp, (_N,)))
+        object.__setattr__(self, "kd", non_negative("PositionProfile", "kd", self.kd, (_N,)))
+
+    @classmethod
+    def from_joints(cls, kp: dict[str, float] | None = None, kd: dict[str, float] | None = None) -> "PositionProfile":
+        """Defaults with some joints overridden by name; unknown names raise `ConfigError`."""
+        return cls(per_joint("PositionProfile", "kp", kp or {}, UPPER_BODY_JOINTS, STIFF_KP),
+                   per_joint("PositionProfile", "kd", kd or {}, UPPER_BODY_JOINTS, STIFF_KD))
+
+    def gains(self) -> dict[str, np.ndarray]:
+        return {"kp": self.kp, "kd": self.kd}
+
+
+def position_torque(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray, g: dict[str, np.ndarray]) -> np.ndarray:
+    """PD torque [N m] for the 17 upper-body joints."""
+    return g["kp"] * (q_d - q) + g["kd"] * (dq_d - dq)
