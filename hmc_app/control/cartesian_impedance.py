@@ -3,13 +3,13 @@
 For each hand with palm pose error e = (p_d - p, log(R_d R^T)) and palm twist v = J dq:
 
     w        = Kx e + Dx (v_d - v)                                 (6-D wrench at the palm)
-    tau_arm  = J^T w + (I - J^T J^T#) (Kn (q_d - q) - Dn dq)       (7 arm joints)
+    tau_arm  = J^T w + (I - J^T J^T#) (Kn (q_d - q) - Dn dq) - Dj dq   (7 arm joints)
     tau_waist = Kw (q_d - q) - Dw dq                               (waist holds its posture)
     tau      = [tau_waist, tau_left, tau_right] + tau_gravity(q)
 
-J^T# = (J J^T + lambda^2 I)^-1 J (lambda^2 = 1e-3) is the damped pseudo-inverse of J^T, so the posture term
+J^T# = (J J^T + lambda^2 I)^-1 J (lambda^2 = 1e-6) is the damped pseudo-inverse of J^T, so the posture term
 acts only in the arm's null space (the 7th degree of freedom, the elbow swivel) and
-does not disturb the palm. Units: Kx translational [N/m], rotational [N m/rad]; Dx [N s/m],
+does not disturb the palm; Dj is a light joint damping. Units: Kx translational [N/m], rotational [N m/rad]; Dx [N s/m],
 [N m s/rad]; Kn, Kw [N m/rad]; Dn, Dw [N m s/rad].
 """
 
@@ -23,7 +23,7 @@ from hmc_app.control.hand_kinematics import ARM_INDEX, WAIST_COLUMNS, HandKinema
 from hmc_app.control.targets import ControlTargets
 from hmc_app.control.validation import non_negative
 
-__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "default_cartesian_damping", "arm_torque"]
+__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "default_cartesian_damping", "arm_torque", "JOINT_DAMPING"]
 
 
 
@@ -35,24 +35,29 @@ def default_cartesian_damping(stiffness: np.ndarray) -> np.ndarray:
 
 
 _DEFAULT_K = np.array([300.0, 300.0, 300.0, 10.0, 10.0, 10.0])
+#: Light joint damping on the arms [N m s/rad] (shoulder p/r/y, elbow, wrist r/p/y): where the
+#: palm Jacobian is weak (reaching along the forearm) Cartesian damping barely reaches the
+#: joints, and this keeps those motions from ringing.
+JOINT_DAMPING = np.array([0.15, 0.15, 0.1, 0.1, 0.02, 0.01, 0.01])
 
 
 @dataclass(frozen=True)
 class CartesianImpedanceProfile:
     """stiffness, damping: (2, 6) per hand (left, right), translation then rotation.
-    nullspace_stiffness, nullspace_damping: per arm joint (7,), shared by both arms.
+    nullspace_stiffness, nullspace_damping, joint_damping: per arm joint (7,), both arms.
     waist_stiffness, waist_damping: (3,)."""
 
     stiffness: np.ndarray = field(default_factory=lambda: np.tile(_DEFAULT_K, (2, 1)))
     damping: np.ndarray = field(default_factory=lambda: np.tile(default_cartesian_damping(_DEFAULT_K), (2, 1)))
     nullspace_stiffness: np.ndarray = field(default_factory=lambda: np.full(7, 2.0))
     nullspace_damping: np.ndarray = field(default_factory=lambda: np.full(7, 0.1))
+    joint_damping: np.ndarray = field(default_factory=lambda: JOINT_DAMPING.copy())
     waist_stiffness: np.ndarray = field(default_factory=lambda: np.full(3, 200.0))
     waist_damping: np.ndarray = field(default_factory=lambda: np.full(3, 5.0))
 
     def __post_init__(self) -> None:
         for name, shape in (("stiffness", (2, 6)), ("damping", (2, 6)), ("nullspace_stiffness", (7,)),
-                            ("nullspace_damping", (7,)), ("waist_stiffness", (3,)), ("waist_damping", (3,))):
+                            ("nullspace_damping", (7,)), ("joint_damping", (7,)), ("waist_stiffness", (3,)), ("waist_damping", (3,))):
             object.__setattr__(self, name, non_negative("CartesianImpedanceProfile", name, getattr(self, name), shape))
 
     @classmethod
@@ -62,7 +67,7 @@ class CartesianImpedanceProfile:
         return cls(stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1)), **kw)
 
     def gains(self) -> dict[str, np.ndarray]:
-        return {n: getattr(self, n) for n in ("stiffness", "damping", "nullspace_stiffness", "nullspace_damping",
+        return {n: getattr(self, n) for n in ("stiffness", "damping", "nullspace_stiffness", "nullspace_damping", "joint_damping",
                                               "waist_stiffness", "waist_damping")}
 
 
@@ -75,7 +80,7 @@ def cartesian_impedance_torque(q, dq, t: ControlTargets, hands: HandKinematics, 
     tau[w] += g["waist_stiffness"] * (t.q_d[w] - q[w]) - g["waist_damping"] * dq[w]
     wrench = g["stiffness"] * hands.error + g["damping"] * (t.palm_velocity - hands.twist)
     posture = g["nullspace_stiffness"] * (t.q_d[ARM_INDEX] - q[ARM_INDEX]) - g["nullspace_damping"] * dq[ARM_INDEX]
-    tau[ARM_INDEX] += arm_torque(hands, wrench, posture)
+    tau[ARM_INDEX] += arm_torque(hands, wrench, posture) - g["joint_damping"] * dq[ARM_INDEX]
     return tau
 
 

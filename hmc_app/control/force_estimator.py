@@ -16,7 +16,7 @@ Everything is computed from RobotState only.
 Wrench at each palm: the arm's share of r maps to the palm through the damped
 pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm's joints):
 
-    F_ext = (J J^T + lambda^2 I)^-1 J r_arm         (lambda^2 = 1e-3, `HandKinematics`)
+    F_ext = (J J^T + lambda^2 I)^-1 J r_arm         (lambda^2 = 1e-4, `HandKinematics`)
 
 F_ext is the wrench the environment applies to the palm; the force the palm exerts on the
 environment is -F_ext[:3]. A dead-band is not applied: the bias at rest is what the model

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmc_app.control.cartesian_impedance import arm_torque, default_cartesian_damping
+from hmc_app.control.cartesian_impedance import JOINT_DAMPING, arm_torque, default_cartesian_damping
 from hmc_app.control.hand_kinematics import ARM_INDEX, WAIST_COLUMNS, HandKinematics
 from hmc_app.control.targets import ControlTargets
 from hmc_app.control.validation import as_vector, non_negative
@@ -57,6 +57,7 @@ class HybridForcePositionProfile:
     waist_damping: np.ndarray = field(default_factory=lambda: np.full(3, 5.0))
     nullspace_stiffness: np.ndarray = field(default_factory=lambda: np.full(7, 2.0))
     nullspace_damping: np.ndarray = field(default_factory=lambda: np.full(7, 0.1))
+    joint_damping: np.ndarray = field(default_factory=lambda: JOINT_DAMPING.copy())
 
     def __post_init__(self) -> None:
         owner = "HybridForcePositionProfile"
@@ -102,7 +103,7 @@ class HybridForcePositionProfile:
     def gains(self) -> dict[str, np.ndarray]:
         out = {n: np.asarray(getattr(self, n), dtype=float) for n in
                ("task_frame", "force_selection", "force", "stiffness", "damping", "waist_stiffness", "waist_damping",
-                "nullspace_stiffness", "nullspace_damping")}
+                "nullspace_stiffness", "nullspace_damping", "joint_damping")}
         for n in ("force_gain", "force_integral_gain", "force_damping", "integral_limit"):
             out[n] = np.array(float(getattr(self, n)))
         return out
@@ -143,5 +144,5 @@ def hybrid_torque(q, dq, t: ControlTargets, hands: HandKinematics, tau_gravity, 
     wrench[:, :3] = (s_p @ position_part[:, :, None] + s_f @ force_part[:, :, None])[:, :, 0]
     wrench[:, 3:] = k[:, 3:] * err[:, 3:] + d[:, 3:] * dv[:, 3:]
     posture = g["nullspace_stiffness"] * (t.q_d[ARM_INDEX] - q[ARM_INDEX]) - g["nullspace_damping"] * dq[ARM_INDEX]
-    tau[ARM_INDEX] += arm_torque(hands, wrench, posture)
+    tau[ARM_INDEX] += arm_torque(hands, wrench, posture) - g["joint_damping"] * dq[ARM_INDEX]
     return tau

@@ -25,8 +25,9 @@ exception is the damping fallback, which uses the SDK's native kd (tau = -kd dq 
 tau_gravity): the motor driver evaluates it every cycle, so it stays stable on the light
 wrists where a 500 Hz explicit kd of 8 would not.
 
-Bumpless start: the first tick holds the current posture and palm poses, and the filter
-and rate limiter start from the torque the motors are applying. Watchdog: if no
+Bumpless start: until the first command the controller holds the current posture and
+palm poses with a stiff, gravity-compensated joint impedance, and the filter and rate
+limiter start from the torque the motors are applying. Watchdog: if no
 `set_command` arrives for `watchdog_timeout` (default 0.5 s of robot time), the controller
 falls back to damping (kp = 0, kd = `damping_kd`, gravity compensation on) and says so in
 its status; the next command resumes from the current state. `estop()` forces the same
@@ -44,7 +45,7 @@ from hmc_app.control.force_estimator import MomentumObserver, palm_wrenches
 from hmc_app.control.hand_kinematics import HandKinematics
 from hmc_app.control.hybrid_force_position import HybridForcePositionProfile, HybridForceState, hybrid_torque
 from hmc_app.control.joint_impedance import JointImpedanceProfile, joint_impedance_torque
-from hmc_app.control.position_controller import PositionProfile, position_torque
+from hmc_app.control.position_controller import STIFF_KD, STIFF_KP, PositionProfile, position_torque
 from hmc_app.control.targets import ControlTargets
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
@@ -122,6 +123,9 @@ class ControllerStatus:
     non_finite: bool
 
 
+_HOLD_PROFILES = ExpertProfiles(joint_impedance=JointImpedanceProfile(stiffness=STIFF_KP, damping=STIFF_KD))
+
+
 class _FlatGains:
     """All profile arrays in one buffer, so the parameter filter is one operation."""
 
@@ -176,8 +180,12 @@ class MetaController:
         self._started = False
         self._has_command = False
         self._targets: ControlTargets | None = None
-        self._weights_target = np.array([1.0, 0.0, 0.0, 0.0])
+        # Until the first command: hold the current posture with a stiff, gravity-compensated
+        # joint impedance (the position expert alone would sag under gravity first).
+        self._weights_target = np.array([0.0, 1.0, 0.0, 0.0])
         self._weights = self._weights_target.copy()
+        self._gains.set_target(_HOLD_PROFILES.gains())
+        self._gains.values[:] = self._gains.target
         self._last_command_time: float | None = None
         self._estop = False
         self._last_tau = np.zeros(_N)

@@ -1,0 +1,395 @@
+"""HMC-Controller against the simulator's ground truth: gravity compensation, Cartesian
+stiffness, hybrid force control, the sensorless force estimator, blending, safety."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hmc_app.control import (
+    EXPERTS,
+    CartesianImpedanceProfile,
+    ControlTargets,
+    ExpertProfiles,
+    HybridForcePositionProfile,
+    JointImpedanceProfile,
+    MetaController,
+    MetaControllerConfig,
+    PositionProfile,
+    check_weights,
+)
+from hmc_app.errors import ConfigError
+from hmc_app.robot.g1_constants import RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS, torque_limits
+from hmc_app.robot.g1_description import build_g1_spec
+from hmc_app.robot.robot_model import RobotModel
+from hmc_app.sim.contacts import contact_force, contacts_between
+from hmc_app.sim.robot_interface import MotorCommand, RobotState
+from hmc_app.sim.sim_robot import SimRobot
+from hmc_app.sim.simulation import Simulation
+from hmc_app.sim.whole_body import WholeBodyCommand
+from tests.conftest import EmptyScene
+
+N = len(UPPER_BODY_JOINTS)
+LIMITS = torque_limits(UPPER_BODY_JOINTS)
+RATE_STEP = 1000.0 * 0.002  # default torque-rate limit per tick [N m]
+# A right-arm reach in front of the robot, clear of the body, where the 6 x 7 palm Jacobian
+# is well conditioned (smallest singular value 0.11). Near an elbow angle of 1.3-1.6 rad the
+# G1's palm Jacobian is nearly singular; see the controller notes.
+REACH = dict(zip(RIGHT_ARM_JOINTS, [-0.18, -0.47, -0.08, -0.46, 0.98, 0.02, 0.18]))
+# A right-arm pose over a table at hand height, also well conditioned (0.07).
+TABLE_POSE = dict(zip(RIGHT_ARM_JOINTS, [-0.24, -0.35, -0.3, 0.37, 0.77, -0.05, 0.41]))
+
+
+class ArmScene(EmptyScene):
+    """The empty scene with a chosen right-arm posture and, optionally, a table whose top
+    lies `table_gap` below the right hand's lowest point."""
+
+    def __init__(self, posture, *, table_top: float | None = None, waist_pitch: float = 0.0) -> None:
+        self._posture = posture
+        self._table_top = table_top
+        super().__init__(whole_body=WholeBodyCommand(waist_pitch=waist_pitch))
+
+    def build(self, spec) -> None:
+        if self._table_top is None:
+            return
+        body = spec.worldbody.add_body()
+        body.name = "table"
+        body.pos = [0.40, -0.15, self._table_top - 0.02]
+        g = body.add_geom()
+        g.name = "table"
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = [0.3, 0.3, 0.02]
+        g.friction = [0.3, 0.005, 0.0001]
+        g.priority = 1
+
+    def initial_arm_posture(self):
+        return dict(self._posture)
+
+
+class Rig:
+    """A simulator, its RobotInterface and a meta-controller closing the loop."""
+
+    def __init__(self, scene: EmptyScene, config: MetaControllerConfig = MetaControllerConfig()) -> None:
+        self.sim = Simulation(scene)
+        self.robot = SimRobot(self.sim)
+        self.mc = MetaController(RobotModel(self.sim.model), config)
+        self.sent: list[np.ndarray] = []
+        state = self.robot.read()
+        self.robot.write(self.mc.step(state))
+        self.start = self.mc._targets  # the bumpless-start targets: the current posture and palm poses
+        self.robot.step()
+
+    def run(self, seconds: float, command=None, each=None) -> None:
+        for _ in range(int(round(seconds / self.sim.control_dt))):
+            state = self.robot.read()
+            if command is not None:
+                self.mc.set_command(*command(state))
+            if each is not None:
+                each(self.sim)
+            cmd = self.mc.step(state)
+            self.sent.append(cmd.tau_ff.copy())
+            self.robot.write(cmd)
+            self.robot.step()
+
+    def palm_in_pelvis(self, side: str = "right") -> np.ndarray:
+        d = self.sim.data
+        r = d.xmat[self.sim.model.body("pelvis").id].reshape(3, 3)
+        return r.T @ (d.site(f"{side}_palm").xpos - d.xpos[self.sim.model.body("pelvis").id])
+
+    def push_palm(self, force: np.ndarray, side: str = "right"):
+        m = self.sim.model
+
+        def apply(sim):
+            sim.data.qfrc_applied[:] = 0.0
+            mujoco.mj_applyFT(m, sim.data, force, np.zeros(3), sim.data.site(f"{side}_palm").xpos,
+                              m.body(f"{side}_wrist_yaw_link").id, sim.data.qfrc_applied)
+        return apply
+
+
+def _weights(name: str) -> np.ndarray:
+    w = np.zeros(len(EXPERTS))
+    w[EXPERTS.index(name)] = 1.0
+    return w
+
+
+# -- experts against ground truth ------------------------------------------------------------
+
+def test_joint_impedance_with_zero_stiffness_holds_the_arms_still():
+    rig = Rig(ArmScene({}))
+    stiffness = np.r_[np.full(3, 200.0), np.zeros(N - 3)]  # the waist holds, the arms float
+    profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile(stiffness=stiffness))
+    command = lambda s: (rig.start, profiles, _weights("joint_impedance"))  # noqa: E731
+    rig.run(1.0, command)
+    start = {side: rig.sim.data.site(f"{side}_palm").xpos.copy() for side in ("left", "right")}
+    rig.run(2.0, command)
+    for side, p0 in start.items():
+        drift = np.linalg.norm(rig.sim.data.site(f"{side}_palm").xpos - p0)
+        assert drift < 0.01, f"{side} palm drifted {drift * 100:.2f} cm"
+
+
+@pytest.mark.parametrize("stiffness", [100.0, 300.0, 1000.0])
+def test_cartesian_impedance_apparent_stiffness_matches_the_command(stiffness):
+    rig = Rig(ArmScene(REACH))
+    profiles = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(stiffness))
+    command = lambda s: (rig.start, profiles, _weights("cartesian_impedance"))  # noqa: E731
+    rig.run(0.8, command)
+    force = 0.015 * stiffness  # a push that should move the palm 1.5 cm
+    for direction in ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [0, 0, -1.0]):
+        direction = np.array(direction)
+        p0 = rig.palm_in_pelvis()
+        rig.run(1.2, command, rig.push_palm(force * direction))
+        moved = (rig.palm_in_pelvis() - p0) @ direction
+        apparent = force / moved
+        assert apparent == pytest.approx(stiffness, rel=0.15), f"K={stiffness} along {direction}: {apparent:.0f} N/m"
+        rig.sim.data.qfrc_applied[:] = 0.0
+        rig.run(0.8, command)
+
+
+def _table_rig() -> Rig:
+    probe = Simulation(ArmScene(TABLE_POSE, waist_pitch=0.3))
+    mujoco.mj_kinematics(probe.model, probe.data)
+    g = probe.model.geom("right_hand_collision").id
+    centre, axis = probe.data.geom_xpos[g], probe.data.geom_xmat[g].reshape(3, 3)[:, 2]
+    radius, half = probe.model.geom_size[g][:2]
+    lowest = min((centre + s * half * axis)[2] for s in (-1, 1)) - radius
+    return Rig(ArmScene(TABLE_POSE, table_top=lowest - 0.015, waist_pitch=0.3))
+
+
+def test_hybrid_force_control_presses_the_set_force_while_sliding():
+    """f_d = 15 N down on a table while the palm slides 10 cm: the simulator's contact
+    force stays within 10 % of f_d in steady state."""
+    rig = _table_rig()
+    m = rig.sim.model
+    table = np.arange(m.ngeom) == m.geom("table").id
+    robot_geoms = m.body_rootid[m.geom_bodyid] == m.body("pelvis").id
+    profiles = ExpertProfiles(hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 15.0))
+    t0 = {"start": None}
+    normal: list[tuple[float, float]] = []
+
+    def command(state):
+        if t0["start"] is None:
+            t0["start"] = state.time
+        slide = 0.10 * np.clip((state.time - t0["start"] - 1.5) / 2.0, 0.0, 1.0)
+        pos = rig.start.palm_position.copy()
+        pos[1, 1] += slide  # along +y, in the pelvis frame
+        return ControlTargets(rig.start.q_d, rig.start.dq_d, pos, rig.start.palm_rotation), profiles, _weights("hybrid")
+
+    def measure(sim):
+        idx, _ = contacts_between(sim.data, robot_geoms, table)
+        normal.append((sim.time, sum(contact_force(m, sim.data, i)[0] for i in idx)))
+
+    y0 = rig.sim.data.site("right_palm").xpos[1]
+    rig.run(4.5, command, measure)
+    t, f = np.array(normal).T
+    slid = rig.sim.data.site("right_palm").xpos[1] - y0
+    assert slid > 0.08, f"palm slid only {slid * 100:.1f} cm"
+    for window in ((1.0, 1.5), (2.0, 3.5), (3.8, 4.5)):  # pressing still, sliding, after the slide
+        mean = f[(t >= window[0]) & (t < window[1])].mean()
+        print(f"normal force {window}: {mean:.2f} N")
+        assert abs(mean - 15.0) < 1.5, f"normal force {mean:.1f} N in {window}"
+
+
+@pytest.mark.parametrize("posture", [REACH, dict(zip(RIGHT_ARM_JOINTS, [-0.43, -0.16, 0.08, -0.45, 1.13, -0.38, -0.95]))])
+def test_estimated_palm_force_matches_a_static_push(posture):
+    rig = Rig(ArmScene(posture))
+    profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
+    command = lambda s: (rig.start, profiles, _weights("joint_impedance"))  # noqa: E731
+    rig.run(1.0, command)
+    bias = np.linalg.norm(rig.mc.palm_wrench[1, :3])
+    assert bias < 1.0, f"bias at rest {bias:.2f} N"
+    for magnitude, direction in ((10.0, [1, 0, 0]), (20.0, [0, 1, 0]), (30.0, [0, 0, -1]), (15.0, [-1, -1, 1])):
+        direction = np.array(direction, dtype=float) / np.linalg.norm(direction)
+        applied = magnitude * direction
+        rig.run(1.0, command, rig.push_palm(applied))
+        estimate = rig.mc.palm_wrench[1, :3]  # wrench of the environment on the palm
+        error = np.linalg.norm(estimate) - magnitude
+        angle = np.degrees(np.arccos(np.clip(estimate @ applied / (np.linalg.norm(estimate) * magnitude), -1, 1)))
+        assert abs(error) <= max(0.15 * magnitude, 2.0), f"{applied}: estimated {estimate}"
+        assert angle <= 10.0, f"{applied}: direction off by {angle:.1f} deg"
+        rig.sim.data.qfrc_applied[:] = 0.0
+        rig.run(0.6, command)
+
+
+# -- blending and switching ---------------------------------------------------------------
+
+def _max_step(sent: list[np.ndarray]) -> float:
+    return float(np.abs(np.diff(np.array(sent), axis=0)).max())
+
+
+def test_sweeping_the_weights_steps_the_torque_far_less_than_a_hard_switch():
+    """Position expert with a target 0.25 rad off on the shoulder vs Cartesian impedance
+    holding the current pose: a 0.5 s sweep between them against an instant switch."""
+
+    def scenario(sweep: bool) -> float:
+        rig = Rig(ArmScene(REACH), MetaControllerConfig(hard_switch=not sweep))
+        q_target = rig.start.q_d.copy()
+        q_target[UPPER_BODY_JOINTS.index("right_shoulder_pitch_joint")] -= 0.25
+        targets = ControlTargets(q_target, rig.start.dq_d, rig.start.palm_position, rig.start.palm_rotation)
+        profiles = ExpertProfiles()
+        rig.run(1.0, lambda s: (targets, profiles, _weights("position")))
+        rig.sent.clear()
+        t_switch = rig.sim.time
+
+        def command(state):
+            a = np.clip((state.time - t_switch) / 0.5, 0.0, 1.0) if sweep else 1.0
+            return targets, profiles, (1 - a) * _weights("position") + a * _weights("cartesian_impedance")
+
+        rig.run(1.0, command)
+        return _max_step(rig.sent)
+
+    soft, hard = scenario(True), scenario(False)
+    print(f"max per-tick torque step: sweep {soft:.3f} N m, hard switch {hard:.3f} N m")
+    assert soft <= hard / 5
+
+
+def test_a_stiffness_slider_jump_is_filtered_not_passed_through():
+    rig = Rig(ArmScene(REACH))
+    targets = ControlTargets(rig.start.q_d, rig.start.dq_d, rig.start.palm_position + [[0, 0, 0], [0.0, 0.0, 0.02]],
+                             rig.start.palm_rotation)
+    soft = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(100.0))
+    stiff = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(1000.0))
+    rig.run(1.0, lambda s: (targets, soft, _weights("cartesian_impedance")))
+    rig.sent.clear()
+    rig.run(0.5, lambda s: (targets, stiff, _weights("cartesian_impedance")))
+    assert _max_step(rig.sent) < 0.5 * RATE_STEP  # the filter, not the rate limiter, smooths it
+
+
+def test_hard_switch_mode_uses_only_the_argmax_expert():
+    rig = Rig(ArmScene(REACH), MetaControllerConfig(hard_switch=True))
+    rig.run(0.1, lambda s: (rig.start, ExpertProfiles(), [0.3, 0.5, 0.2, 0.0]))
+    np.testing.assert_array_equal(rig.mc.weights, [0, 1, 0, 0])
+
+
+# -- safety ------------------------------------------------------------------------------------
+
+def test_bumpless_start_reproduces_the_current_torque():
+    sim = Simulation(ArmScene(REACH))
+    robot = SimRobot(sim)
+    for _ in range(500):  # the simulator's own PD hold is applying torques now
+        sim.step()
+    state = robot.read()
+    mc = MetaController(RobotModel(sim.model))
+    first = mc.step(state)
+    assert np.abs(first.tau_ff - state.tau).max() <= RATE_STEP + 1e-9
+    p0 = sim.data.site("right_palm").xpos.copy()
+    for _ in range(250):
+        robot.write(mc.step(robot.read()))
+        robot.step()
+    assert np.linalg.norm(sim.data.site("right_palm").xpos - p0) < 0.01
+
+
+def test_watchdog_falls_back_to_damping_and_resumes_without_a_jump():
+    rig = Rig(ArmScene(REACH))
+    rig.run(0.3, lambda s: (rig.start, ExpertProfiles(), _weights("cartesian_impedance")))
+    assert rig.mc.status.mode == "active"
+    rig.run(0.6)  # the command stream stops
+    assert rig.mc.status.mode == "damping: watchdog"
+    cmd = rig.mc.step(rig.robot.read())
+    assert np.all(cmd.kp == 0) and np.allclose(cmd.kd, 8.0)
+    rig.sent.clear()
+    rig.run(0.3, lambda s: (rig.start, ExpertProfiles(), _weights("cartesian_impedance")))
+    assert rig.mc.status.mode == "active"
+    assert _max_step(rig.sent) <= RATE_STEP + 1e-9
+
+
+def test_estop_holds_damping_until_released():
+    rig = Rig(ArmScene(REACH))
+    command = lambda s: (rig.start, ExpertProfiles(), _weights("position"))  # noqa: E731
+    rig.mc.estop()
+    rig.run(0.2, command)
+    assert rig.mc.status.mode == "damping: e-stop"
+    rig.mc.release()
+    rig.run(0.1, command)
+    assert rig.mc.status.mode == "active"
+
+
+def _hand_built_state(rng: np.random.Generator, *, nan: bool = False) -> RobotState:
+    q = rng.uniform(-0.5, 0.5, N)
+    dq = rng.uniform(-1, 1, N)
+    tau = rng.uniform(-1, 1, N) * LIMITS * 0.3
+    if nan:
+        q[rng.integers(N)] = np.nan
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    return RobotState(0.0, UPPER_BODY_JOINTS, q, dq, tau, quat, np.zeros(3), np.full(N, 30.0))
+
+
+def test_the_controller_runs_from_a_hand_built_state_without_any_simulator():
+    """No MjData anywhere: a RobotState made by hand and the robot-side model suffice."""
+    model = RobotModel(build_g1_spec().compile())
+    mc = MetaController(model)
+    rng = np.random.default_rng(0)
+    state = _hand_built_state(rng)
+    cmd = mc.step(state)
+    assert isinstance(cmd, MotorCommand) and np.isfinite(cmd.tau_ff).all()
+    assert np.abs(cmd.tau_ff - state.tau).max() <= RATE_STEP + 1e-9
+
+
+_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64), st.floats(-1e6, 1e6))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), bad=_values, where=st.sampled_from(["q_d", "palm", "stiffness", "force", "weights", "state"]),
+       raw_weights=st.lists(st.floats(-2, 2), min_size=4, max_size=4))
+def test_fuzzed_targets_profiles_and_weights_never_yield_an_unsafe_torque(seed, bad, where, raw_weights):
+    rng = np.random.default_rng(seed)
+    mc = MetaController(_FUZZ_MODEL)
+    state = _hand_built_state(rng)
+    last = mc.step(state).tau_ff
+    targets = ControlTargets(state.q + rng.normal(0, 0.3, N))
+    profiles = ExpertProfiles()
+    weights = np.abs(raw_weights)
+    weights = weights / weights.sum() if weights.sum() > 0 else np.array([1.0, 0, 0, 0])
+    try:
+        if where == "weights":
+            w = weights.copy()
+            w[rng.integers(4)] = bad
+            mc.set_command(targets, profiles, w)
+        else:
+            mc.set_command(targets, profiles, weights)
+    except ConfigError:
+        pass  # refused with a typed error: the last valid command stays
+    # Values that bypass validation (a buggy caller mutating arrays in place):
+    if where == "q_d":
+        targets.q_d[rng.integers(N)] = bad
+    elif where == "palm":
+        targets.palm_position[1, rng.integers(3)] = bad
+    elif where == "stiffness":
+        mc._gains.target[rng.integers(len(mc._gains.target))] = bad
+    elif where == "force":
+        mc._gains.views["hybrid"]["force"][1, 2] = bad
+    for k in range(20):
+        s = _hand_built_state(rng, nan=(where == "state" and k % 3 == 0))
+        tau = mc.step(s).tau_ff
+        assert np.isfinite(tau).all()
+        assert (np.abs(tau) <= LIMITS + 1e-9).all()
+        assert np.abs(tau - last).max() <= RATE_STEP + 1e-9
+        last = tau
+
+
+_FUZZ_MODEL = RobotModel(build_g1_spec().compile())
+
+
+# -- validation ------------------------------------------------------------------------------
+
+def test_weights_must_lie_on_the_simplex():
+    np.testing.assert_allclose(check_weights([0.5, 0.5 + 1e-4, 0, -1e-5]).sum(), 1.0)
+    for bad in ([0.5, 0.6, 0, 0], [1.2, -0.2, 0, 0], [1, 0, 0], [np.nan, 1, 0, 0]):
+        with pytest.raises(ConfigError, match="weights"):
+            check_weights(bad)
+
+
+@pytest.mark.parametrize("build,field", [
+    (lambda: JointImpedanceProfile(stiffness=-np.ones(N)), "stiffness"),
+    (lambda: PositionProfile(kd=np.full(N, np.inf)), "kd"),
+    (lambda: CartesianImpedanceProfile(damping=-np.ones((2, 6))), "damping"),
+    (lambda: PositionProfile.from_joints(kp={"left_pinky_joint": 3.0}), "unknown joint 'left_pinky_joint'"),
+    (lambda: HybridForcePositionProfile.pressing("right", [0, 0, 2.0], 10.0), "unit"),
+    (lambda: HybridForcePositionProfile(task_frame=np.tile(np.diag([1, 1, 2.0]), (2, 1, 1))), "task_frame"),
+    (lambda: HybridForcePositionProfile(force_selection=np.full((2, 3), 0.5)), "force_selection"),
+])
+def test_out_of_range_profiles_name_the_bad_field(build, field):
+    with pytest.raises(ConfigError, match=field):
+        build()
