@@ -2,18 +2,17 @@
 
     hmc teleop   run the G1 in a task scene (the web UI arrives with the teleop issue;
                  until then it runs the simulation headless in real time)
-    hmc bench    benchmarks (`hmc bench sim`)
+    hmc bench    benchmarks (`hmc bench sim`, `hmc bench control`)
     hmc info     describe the robot model and the task scenes
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
-from hmc_app.errors import HmcError
+from hmc_app.errors import ConfigError, HmcError
 
 __all__ = ["main", "build_parser"]
 
@@ -50,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--ticks", type=int, default=2000, help="control ticks per timing block (default 2000)")
     bs.add_argument("--robot-xml", default=None, metavar="PATH", help="benchmark a user G1 MJCF instead")
 
+    bc = bsub.add_parser("control", help="HMC-Controller tick cost beside mj_step",
+                         description="Cost of one full meta-controller tick (robot model, force estimator, all four "
+                                     "experts, blend, filter, safety) beside mj_step of the same scene, as a ratio.")
+    bc.add_argument("--tasks", default=",".join(_TASK_NAMES), help="comma-separated task names (default: all)")
+    bc.add_argument("--ticks", type=int, default=2000, help="ticks per timing block (default 2000)")
+
     ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
                         "masses and motor limits, and each task's variation ranges for a seed.")
     _add_scene_args(ip)
@@ -85,16 +90,21 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from hmc_app.sim.tasks import task_class
+
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    for t in tasks:
+        task_class(t)  # unknown names fail here, before any timing
+    if args.ticks < 1:
+        raise ConfigError("--ticks must be at least 1")
     if args.bench == "sim":
         from hmc_app.bench.sim_bench import bench_sim, format_sim_bench
 
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
-        from hmc_app.sim.tasks import task_class
-
-        for t in tasks:
-            task_class(t)  # unknown names fail here, before any timing
         print(format_sim_bench(bench_sim(tasks, ticks=args.ticks, robot_xml=args.robot_xml)))
+    elif args.bench == "control":
+        from hmc_app.bench.control_bench import bench_control, format_control_bench
+
+        print(format_control_bench(bench_control(tasks, ticks=args.ticks)))
     return 0
 
 

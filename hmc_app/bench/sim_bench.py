@@ -18,7 +18,7 @@ from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
 from hmc_app.sim.tasks import TASKS
 
-__all__ = ["SimBenchResult", "bench_sim", "format_sim_bench"]
+__all__ = ["SimBenchResult", "bench_sim", "format_sim_bench", "time_per_call"]
 
 
 @dataclass(frozen=True)
@@ -31,10 +31,11 @@ class SimBenchResult:
     real_time_factor: float
 
 
-def _time_per_call(fn, n: int) -> float:
-    # Best of three blocks: the least disturbed by other work on the machine.
+def time_per_call(fn, n: int) -> float:
+    """Microseconds per call of `fn`, best of seven blocks of `n` calls."""
+    # Best of seven blocks: the least disturbed by other work on the machine.
     best = np.inf
-    for _ in range(3):
+    for _ in range(7):
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
@@ -50,17 +51,17 @@ def bench_sim(tasks: list[str] | None = None, *, ticks: int = 2000, robot_xml: s
         scratch = mujoco.MjData(model)
         scratch.qpos[:] = data.qpos
         scratch.ctrl[:] = data.ctrl
-        step_us = _time_per_call(lambda: mujoco.mj_step(model, scratch), ticks)
+        step_us = time_per_call(lambda: mujoco.mj_step(model, scratch), ticks)
 
         robot = SimRobot(sim)
-        q_hold = robot.read().q
+        hold = MotorCommand.hold(robot.read().q, kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD)
 
-        def tick() -> None:
+        def tick() -> None:  # what a PD-hold loop on the robot does each 2 ms
             robot.read()
-            robot.write(MotorCommand.hold(q_hold, kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD))
+            robot.write(hold)
             robot.step()
 
-        tick_us = _time_per_call(tick, ticks)
+        tick_us = time_per_call(tick, ticks)
         results.append(SimBenchResult(name, step_us, tick_us, sim.control_dt * 1e6 / tick_us))
     return results
 

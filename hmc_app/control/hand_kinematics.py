@@ -30,6 +30,9 @@ _IDX = {j: i for i, j in enumerate(UPPER_BODY_JOINTS)}
 #: (2, 7) columns of each arm's joints in the 17-joint vectors (left row, right row).
 ARM_INDEX = np.array([[_IDX[j] for j in LEFT_ARM_JOINTS], [_IDX[j] for j in RIGHT_ARM_JOINTS]])
 WAIST_COLUMNS = np.array([0, 1, 2])
+# Each arm's columns are contiguous in UPPER_BODY_JOINTS: slicing is cheaper than indexing.
+_ARM_SLICES = tuple(slice(int(row[0]), int(row[-1]) + 1) for row in ARM_INDEX)
+assert all((np.diff(row) == 1).all() for row in ARM_INDEX)
 LAMBDA2_ESTIMATOR = np.diag([1e-5] * 3 + [1e-5] * 3)
 LAMBDA2_NULLSPACE = 1e-6
 _PALMS = ("left_palm", "right_palm")
@@ -51,10 +54,10 @@ class HandKinematics:
 
     def update(self, model: RobotModel, dq: np.ndarray) -> None:
         for h, palm in enumerate(_PALMS):
-            p, r = model.frame_pose(palm)
+            p, r = model.frame_pose_view(palm)
             self.position[h] = p
             self.rotation[h] = r
-            self.jacobian[h] = model.frame_jacobian(palm)[:, ARM_INDEX[h]]
+            self.jacobian[h] = model.frame_jacobian(palm)[:, _ARM_SLICES[h]]
         jac = self.jacobian
         self.twist = (jac @ dq[ARM_INDEX][:, :, None])[:, :, 0]
         jt = jac.transpose(0, 2, 1)

@@ -52,6 +52,11 @@ class RobotModel:
         self.nq = self.model.nq
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
+        # Whether this pinocchio fills all of M in computeAllTerms (older ones fill only the
+        # upper triangle); checked once so the per-tick path need not symmetrise.
+        self.update(np.linspace(-0.3, 0.3, self.nq), np.zeros(self.nq))
+        m = self.data.M
+        self._full_mass = bool(np.array_equal(m, m.T) and np.abs(np.tril(m, -1)).max() > 0)
         self.update(self._q, self._dq)
 
     def _build(self, mj: mujoco.MjModel, root_body: str, frames: tuple[str, ...]) -> pin.Model:
@@ -133,9 +138,12 @@ class RobotModel:
     def mass_matrix(self) -> np.ndarray:
         """Joint-space inertia M(q) in [kg m^2], armature included (symmetric)."""
         if self._mass is None:
-            m = self.data.M  # pinocchio fills the upper triangle
-            self._mass = np.triu(m)
-            self._mass += np.triu(m, 1).T
+            m = self.data.M
+            if self._full_mass:
+                self._mass = m.copy()
+            else:
+                self._mass = np.triu(m)
+                self._mass += np.triu(m, 1).T
         return self._mass
 
     def coriolis_matrix(self) -> np.ndarray:
@@ -153,6 +161,11 @@ class RobotModel:
         """(position [m], rotation matrix) of a frame (e.g. a palm site) in the pelvis frame."""
         oMf = self.data.oMf[self._frame_ids[frame]]
         return oMf.translation.copy(), oMf.rotation.copy()
+
+    def frame_pose_view(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
+        """As `frame_pose`, without copies (valid until the next `update`)."""
+        oMf = self.data.oMf[self._frame_ids[frame]]
+        return oMf.translation, oMf.rotation
 
     def frame_jacobian(self, frame: str) -> np.ndarray:
         """6 x nq Jacobian of a frame, rows (linear [m/rad], angular [1]) in pelvis axes,

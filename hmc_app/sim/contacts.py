@@ -9,19 +9,25 @@ import numpy as np
 
 __all__ = ["contacts_between", "contact_force"]
 
+_EMPTY = np.zeros(0, dtype=int)
+
 
 def contacts_between(data: mujoco.MjData, geoms_a: np.ndarray, geoms_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Active contacts between a geom of set A and a geom of set B (boolean masks over geom
     ids). Returns (contact indices, the A-side geom id of each)."""
     n = data.ncon
     if n == 0:
-        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+        return _EMPTY, _EMPTY
     con = data.contact
-    g1, g2 = con.geom1[:n], con.geom2[:n]
-    ab = geoms_a[g1] & geoms_b[g2]
-    ba = geoms_a[g2] & geoms_b[g1]
-    idx = np.flatnonzero((ab | ba) & (con.efc_address[:n] >= 0))
-    return idx, np.where(ab[idx], g1[idx], g2[idx])
+    pairs = con.geom[:n]
+    in_a, in_b = geoms_a[pairs], geoms_b[pairs]
+    ab = in_a[:, 0] & in_b[:, 1]
+    ba = in_a[:, 1] & in_b[:, 0]
+    hit = ab | ba
+    if not hit.any():
+        return _EMPTY, _EMPTY
+    idx = np.flatnonzero(hit & (con.efc_address[:n] >= 0))
+    return idx, np.where(ab[idx], pairs[idx, 0], pairs[idx, 1])
 
 
 def contact_force(model: mujoco.MjModel, data: mujoco.MjData, index: int, out: np.ndarray | None = None) -> np.ndarray:

@@ -86,9 +86,21 @@ class MotorCommand:
     @classmethod
     def torque(cls, tau_ff: np.ndarray, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> "MotorCommand":
         """A pure feed-forward torque command (kp = kd = 0)."""
+        tau = np.asarray(tau_ff, dtype=float)
         n = len(joints)
-        z = np.zeros(n)
-        return cls(z, z, z, z, np.asarray(tau_ff, dtype=float), joints)
+        if tau.shape != (n,):
+            raise CommandError(f"MotorCommand.tau_ff has shape {tau.shape}, expected ({n},)")
+        if not np.isfinite(tau).all():
+            raise CommandError(f"MotorCommand.tau_ff is not finite at {joints[int(np.argmin(np.isfinite(tau)))]}")
+        # Built directly: the other rows are zeros, so only tau_ff needs checking.
+        packed = np.zeros((5, n))
+        packed[4] = tau
+        cmd = object.__new__(cls)
+        for i, name in enumerate(("q_d", "dq_d", "kp", "kd", "tau_ff")):
+            object.__setattr__(cmd, name, packed[i])
+        object.__setattr__(cmd, "joints", joints)
+        object.__setattr__(cmd, "packed", packed)
+        return cmd
 
 
 class RobotInterface(ABC):
