@@ -14,7 +14,7 @@ def _hmc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("args", [[], ["teleop"], ["bench"], ["bench", "sim"], ["info"]])
+@pytest.mark.parametrize("args", [[], ["teleop"], ["bench"], ["bench", "sim"], ["bench", "control"], ["info"]])
 def test_every_command_explains_itself(args, capsys):
     with pytest.raises(SystemExit) as exit_:
         main([*args, "--help"])
@@ -53,3 +53,9 @@ def test_bench_sim_prints_a_row_per_task():
     assert result.returncode == 0, result.stderr
     for task in ("wipe_table", "lift_bottle", "open_drawer"):
         assert f"| {task} |" in result.stdout
+
+
+def test_bench_control_prints_the_ratio_per_task():
+    result = _hmc("bench", "control", "--ticks", "20", "--tasks", "lift_bottle")
+    assert result.returncode == 0, result.stderr
+    assert "| lift_bottle |" in result.stdout and "ratio" in result.stdout
