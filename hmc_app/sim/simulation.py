@@ -24,6 +24,7 @@ from hmc_app.robot.g1_constants import (
 from hmc_app.robot.robot_xml import load_robot_spec
 from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.sim.contacts import contacts_between
 from hmc_app.sim.scene import PELVIS_TARGET, PHYSICS_DT, build_scene
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.task import JointValues, Task, TaskContext, TaskStatus
@@ -46,6 +47,15 @@ _WARNINGS = (
     (mujoco.mjtWarning.mjWARN_BADQVEL, "bad velocity"),
     (mujoco.mjtWarning.mjWARN_BADCTRL, "bad control"),
 )
+
+
+def _subtree(model: mujoco.MjModel, root: int) -> set[int]:
+    """Body ids of `root` and all its descendants."""
+    out = {root}
+    for b in range(root + 1, model.nbody):
+        if model.body_parentid[b] in out:
+            out.add(b)
+    return out
 
 
 def _as_slice(indices: list[int]) -> slice | np.ndarray:
@@ -91,6 +101,11 @@ class Simulation:
         self._act_all = np.array([act[j] for j in ALL_JOINTS])
         self._act_in_order = m.nu == len(ALL_JOINTS) and bool((self._act_all == np.arange(m.nu)).all())
         self._mocap = m.body(PELVIS_TARGET).mocapid[0]
+        robot_root = m.body("pelvis").id
+        self._not_robot_geom = m.body_rootid[m.geom_bodyid] != robot_root
+        hand_bodies = {side: _subtree(m, m.body(f"{side}_wrist_roll_link").id) for side in ("left", "right")}
+        self._hand_geom_left = np.isin(m.geom_bodyid, list(hand_bodies["left"]))
+        self._hand_geom_any = self._hand_geom_left | np.isin(m.geom_bodyid, list(hand_bodies["right"]))
         self.whole_body = WholeBodyStandIn(m)
         self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
         self.task.bind(m)
@@ -201,6 +216,21 @@ class Simulation:
         if not s.done and self.time >= self.task.time_limit:
             return TaskStatus(s.success, s.failure, s.stages, s.metrics, timed_out=True)
         return s
+
+    def true_palm_forces(self) -> np.ndarray:
+        """Ground truth, not available on a real robot: the total contact force [N] the
+        environment applies to each hand (left, right), summed over the contacts of the
+        bodies from the wrist-roll link outward, world frame."""
+        out = np.zeros((2, 3))
+        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
+        for i, g in zip(idx, robot_geoms):
+            f_contact = np.zeros(6)
+            mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
+            frame = self.data.contact.frame[i].reshape(3, 3)
+            f_world = frame.T @ f_contact[:3]  # force of geom1 on geom2 (contact normal from geom1 to geom2)
+            on_robot = f_world if self.data.contact.geom[i, 1] == g else -f_world
+            out[0 if self._hand_geom_left[g] else 1] += on_robot
+        return out
 
     def upper_qpos(self) -> np.ndarray:
         return self.data.qpos[self._ix.qpos_upper].copy()

@@ -1,0 +1,145 @@
+"""A control session: the 500 Hz loop that joins an operator to the robot.
+
+Operators (the teleop page, a scripted expert, a policy) send `OperatorCommand`s at their
+own rate; `ControlSession.step()` runs one control tick: read the robot, hand the latest
+command to the HMC-Controller (and the whole-body commands to the lower body), send the
+controller's `MotorCommand`, advance the robot, and pass a `TickRecord` to every
+listener (recorder, UI, plots). The controller sees only `RobotState`; the simulator's
+ground truth (true palm forces, task status) is added to the record, labelled as truth,
+for recording, the UI overlay and evaluation.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmc_app.control import EXPERTS, ControlTargets, ExpertProfiles, MetaController, MetaControllerConfig, check_weights
+from hmc_app.errors import ConfigError
+from hmc_app.robot.robot_model import RobotModel
+from hmc_app.sim.robot_interface import MotorCommand, RobotState
+from hmc_app.sim.sim_robot import SimRobot
+from hmc_app.sim.simulation import Simulation
+from hmc_app.sim.tasks.task import TaskStatus
+from hmc_app.sim.whole_body import WholeBodyCommand
+
+__all__ = ["OperatorCommand", "TickRecord", "ControlSession"]
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """What an operator sends: expert targets and profiles, blend weights (on the simplex,
+    `EXPERTS` order), the lower-body command, and `modality`: the expert the operator chose
+    (an index into `EXPERTS`; the router's training target)."""
+
+    targets: ControlTargets
+    profiles: ExpertProfiles = field(default_factory=ExpertProfiles)
+    weights: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    whole_body: WholeBodyCommand = field(default_factory=WholeBodyCommand)
+    modality: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "weights", check_weights(self.weights))
+        if not 0 <= int(self.modality) < len(EXPERTS):
+            raise ConfigError(f"OperatorCommand.modality must index EXPERTS (0..{len(EXPERTS) - 1})")
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """One control tick. `state` and `motor` are what the robot reported and was sent;
+    `command` the operator command in force (None before the first); `weights` the
+    controller's filtered blend weights; `palm_wrench_estimate` (2, 6) the sensorless
+    estimate of the environment's wrench on each palm [N, N m]; `palm_force_truth` (2, 3)
+    the simulator's true contact force on each hand [N] (ground truth, not available on a
+    real robot); `mode` the controller mode; `task` the task status when sampled (every
+    `status_every` ticks), else None."""
+
+    tick: int
+    state: RobotState
+    motor: MotorCommand
+    command: OperatorCommand | None
+    weights: np.ndarray
+    palm_wrench_estimate: np.ndarray
+    palm_force_truth: np.ndarray
+    mode: str
+    task: TaskStatus | None
+
+
+class ControlSession:
+    """Runs `sim` under the HMC-Controller. `command()` may be called from another thread
+    (the web server); `step()` runs on the loop's thread."""
+
+    def __init__(self, sim: Simulation, *, config: MetaControllerConfig = MetaControllerConfig(),
+                 status_every: int = 10, camera: bool = False) -> None:
+        self.sim = sim
+        self.robot = SimRobot(sim)
+        self.model = RobotModel(sim.model)
+        self.controller = MetaController(self.model, config, control_dt=sim.control_dt)
+        self.status_every = max(1, int(status_every))
+        self.camera = camera
+        self.listeners: list[Callable[[TickRecord], None]] = []
+        self._lock = threading.Lock()
+        self._pending: OperatorCommand | None = None
+        self._command: OperatorCommand | None = None
+        self._tick = 0
+        self.last: TickRecord | None = None
+
+    # -- operator side -------------------------------------------------------------------
+    def command(self, cmd: OperatorCommand) -> None:
+        """Queue a command for the next tick (thread-safe)."""
+        if not isinstance(cmd, OperatorCommand):
+            raise ConfigError("ControlSession.command takes an OperatorCommand")
+        with self._lock:
+            self._pending = cmd
+
+    def hold_command(self) -> OperatorCommand:
+        """A command that holds the robot where it is now (the controller's bumpless
+        targets), with the whole-body command in force."""
+        state = self.robot.read()
+        self.model.update(state.q, state.dq, state.imu_quat)
+        from hmc_app.control.hand_kinematics import HandKinematics
+
+        hands = HandKinematics()
+        hands.update(self.model, state.dq)
+        targets = ControlTargets(state.q.copy(), np.zeros_like(state.q), hands.position.copy(), hands.rotation.copy())
+        wb = self._command.whole_body if self._command else self.sim.whole_body.command
+        return OperatorCommand(targets, ExpertProfiles(), np.array([0.0, 1.0, 0.0, 0.0]), wb, 1)
+
+    # -- loop side ----------------------------------------------------------------------
+    def reset(self) -> None:
+        self.sim.reset()
+        self.controller.reset()
+        with self._lock:
+            self._pending = None
+        self._command = None
+        self._tick = 0
+        self.last = None
+
+    def step(self) -> TickRecord:
+        """One control tick."""
+        with self._lock:
+            pending, self._pending = self._pending, None
+        state = self.robot.read(camera=self.camera)
+        if pending is not None:
+            self.controller.set_command(pending.targets, pending.profiles, pending.weights)
+            if self._command is None or pending.whole_body != self._command.whole_body:
+                self.robot.command_whole_body(pending.whole_body)
+            self._command = pending
+        motor = self.controller.step(state)
+        self.robot.write(motor)
+        self.robot.step()
+        task = self.sim.task_status() if self._tick % self.status_every == 0 else None
+        rec = TickRecord(self._tick, state, motor, self._command, self.controller.weights.copy(),
+                         self.controller.palm_wrench.copy(), self.sim.true_palm_forces(), self.controller.status.mode, task)
+        self._tick += 1
+        self.last = rec
+        for listener in self.listeners:
+            listener(rec)
+        return rec
+
+    def run(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / self.sim.control_dt))):
+            self.step()

@@ -1,0 +1,55 @@
+"""ControlSession: operator commands reach the robot; the true palm force is the
+simulator's contact force."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmc_app.control import ControlTargets, ExpertProfiles, HybridForcePositionProfile
+from hmc_app.session import ControlSession, OperatorCommand
+from hmc_app.sim.simulation import Simulation
+from tests.test_control import ArmScene, TABLE_POSE, _table_rig
+
+
+def _stream(session: ControlSession, cmd: OperatorCommand, seconds: float, every: int = 10) -> None:
+    """Send `cmd` at 50 Hz (every 10th tick) as an operator would, for `seconds`."""
+    for k in range(int(round(seconds / session.sim.control_dt))):
+        if k % every == 0:
+            session.command(cmd)
+        session.step()
+
+
+def test_the_watchdog_stops_a_session_whose_operator_went_quiet():
+    session = ControlSession(Simulation(ArmScene(TABLE_POSE)))
+    session.command(session.hold_command())
+    session.run(0.6)
+    assert session.last.mode == "damping: watchdog"
+
+
+def test_an_operator_command_moves_the_palm_and_is_recorded():
+    session = ControlSession(Simulation(ArmScene(TABLE_POSE)))
+    hold = session.hold_command()
+    target = hold.targets.palm_position.copy()
+    target[1, 2] += 0.05
+    cmd = OperatorCommand(ControlTargets(hold.targets.q_d, palm_position=target, palm_rotation=hold.targets.palm_rotation),
+                          ExpertProfiles(), [0, 0, 1, 0], modality=2)
+    seen = []
+    session.listeners.append(seen.append)
+    _stream(session, cmd, 1.5)
+    assert len(seen) == 750 and seen[-1].command is cmd and seen[-1].mode == "active"
+    p = session.sim.data.site("right_palm").xpos
+    pelvis = session.sim.data.xpos[session.sim.model.body("pelvis").id]
+    rot = session.sim.data.xmat[session.sim.model.body("pelvis").id].reshape(3, 3)
+    assert np.linalg.norm(rot.T @ (p - pelvis) - target[1]) < 0.02
+    assert seen[0].task is not None and seen[1].task is None  # sampled every 10 ticks
+
+
+def test_true_palm_force_is_the_table_reaction_while_pressing():
+    rig = _table_rig()  # reuse the table scene of the controller tests
+    session = ControlSession(rig.sim)
+    hold = session.hold_command()
+    profiles = ExpertProfiles(hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 15.0))
+    _stream(session, OperatorCommand(hold.targets, profiles, [0, 0, 0, 1], modality=3), 1.5)
+    truth = session.last.palm_force_truth
+    assert truth[1, 2] > 13.0 and np.linalg.norm(truth[0]) < 0.5  # the table pushes the right hand up
+    np.testing.assert_allclose(session.last.palm_wrench_estimate[1, 2], truth[1, 2], rtol=0.1)
