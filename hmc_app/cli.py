@@ -9,17 +9,21 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 
 from hmc_app.errors import ConfigError, HmcError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "add_scene_args", "TASK_NAMES"]
 
 _TASK_NAMES = ("wipe_table", "lift_bottle", "open_drawer")
+#: Modules that add subcommands (see build_parser).
+_PLUGINS = ("hmc_app.record.cli",)
+TASK_NAMES = _TASK_NAMES
 
 
-def _add_scene_args(p: argparse.ArgumentParser) -> None:
+def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe_table", help="task scene: wipe_table, lift_bottle or open_drawer (default wipe_table)")
     p.add_argument("--variation", default="seen", help="variation set: seen or unseen (default seen)")
     p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default 0)")
@@ -35,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp = sub.add_parser("teleop", help="run the G1 in a task scene (web UI at http://HOST:PORT once the teleop issue lands)",
                         description="Run the simulated G1 in a task scene in real time. The browser UI is not built yet: "
                                     "this runs the simulation headless, holding the arms, and prints the task status once a second.")
-    _add_scene_args(tp)
+    add_scene_args(tp)
     tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
     tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
     tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
@@ -57,7 +61,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
                         "masses and motor limits, and each task's variation ranges for a seed.")
-    _add_scene_args(ip)
+    add_scene_args(ip)
+
+    # Subsystems that bring their own subcommands: each module has
+    # register(subparsers, bench_subparsers), and sets `func` on its parsers.
+    for module in _PLUGINS:
+        try:
+            plugin = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            continue
+        plugin.register(sub, bsub)
     return parser
 
 
@@ -131,6 +146,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "func", None) is not None:
+            return int(args.func(args) or 0)
         return {"teleop": _cmd_teleop, "bench": _cmd_bench, "info": _cmd_info}[args.command](args)
     except HmcError as exc:
         print(f"hmc: error: {exc}", file=sys.stderr)
