@@ -70,16 +70,18 @@ class TickRecord:
 
 class ControlSession:
     """Runs `sim` under the HMC-Controller. `command()` may be called from another thread
-    (the web server); `step()` runs on the loop's thread."""
+    (the web server); `step()` runs on the loop's thread. `status_every`: ticks between task
+    status samples; `camera_every`: ticks between head-camera images (0: none)."""
 
     def __init__(self, sim: Simulation, *, config: MetaControllerConfig = MetaControllerConfig(),
-                 status_every: int = 10, camera: bool = False) -> None:
+                 status_every: int = 10, camera_every: int = 0) -> None:
         self.sim = sim
         self.robot = SimRobot(sim)
         self.model = RobotModel(sim.model)
         self.controller = MetaController(self.model, config, control_dt=sim.control_dt)
         self.status_every = max(1, int(status_every))
-        self.camera = camera
+        #: Render the head camera into `TickRecord.state.rgb` every this many ticks (0: never).
+        self.camera_every = max(0, int(camera_every))
         self.listeners: list[Callable[[TickRecord], None]] = []
         self._lock = threading.Lock()
         self._pending: OperatorCommand | None = None
@@ -122,7 +124,7 @@ class ControlSession:
         """One control tick."""
         with self._lock:
             pending, self._pending = self._pending, None
-        state = self.robot.read(camera=self.camera)
+        state = self.robot.read(camera=bool(self.camera_every) and self._tick % self.camera_every == 0)
         if pending is not None:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)
             if self._command is None or pending.whole_body != self._command.whole_body:
