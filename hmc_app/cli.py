@@ -124,8 +124,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    import mujoco
-
     from hmc_app.robot.g1_constants import ALL_JOINTS, JOINT_MOTOR
     from hmc_app.sim.simulation import Simulation
 
@@ -139,7 +137,6 @@ def _cmd_info(args: argparse.Namespace) -> int:
               f"armature {m.dof_armature[m.joint(j).dofadr[0]]:.6f}")
     print(f"task {sim.task.name} ({args.variation}, seed {args.seed}): time limit {sim.task.time_limit} s")
     print(f"  parameters: {sim.task.params}")
-    del mujoco
     return 0
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from hmc_app.control import EXPERTS, ControlTargets, ExpertProfiles, MetaController, MetaControllerConfig, check_weights
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.sim.robot_interface import MotorCommand, RobotState
+from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.tasks.task import TaskStatus

@@ -26,7 +26,7 @@ from hmc_app.robot.g1_constants import RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS, torq
 from hmc_app.robot.g1_description import build_g1_spec
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.sim.contacts import contact_force, contacts_between
-from hmc_app.sim.robot_interface import MotorCommand, RobotState
+from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import WholeBodyCommand
@@ -393,3 +393,13 @@ def test_weights_must_lie_on_the_simplex():
 def test_out_of_range_profiles_name_the_bad_field(build, field):
     with pytest.raises(ConfigError, match=field):
         build()
+
+
+def test_the_controller_package_does_not_import_the_simulator():
+    import subprocess
+    import sys
+
+    code = ("import sys, hmc_app.control, hmc_app.robot; "
+            "bad = [m for m in sys.modules if m.startswith('hmc_app.sim')]; print(bad); assert not bad")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr

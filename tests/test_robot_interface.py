@@ -10,7 +10,7 @@ import pytest
 from hmc_app.errors import CommandError, SimulationInstabilityError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.sim_robot import SimRobot
 from tests.conftest import run
 

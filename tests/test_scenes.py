@@ -9,7 +9,7 @@ import pytest
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.tasks import TASKS, make_task
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hmc_app.errors import UnknownNameError
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.lift_bottle import (

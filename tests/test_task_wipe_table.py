@@ -14,7 +14,7 @@ import pytest
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.robot.g1_constants import RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.wipe_table import (

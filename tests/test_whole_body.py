@@ -7,7 +7,7 @@ import pytest
 
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
 from hmc_app.sim.whole_body import WholeBodyCommand
 from tests.conftest import EmptyScene, run

@@ -50,7 +50,7 @@ from hmc_app.control.targets import ControlTargets
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.sim.robot_interface import MotorCommand, RobotState
+from hmc_app.robot.robot_interface import MotorCommand, RobotState
 
 __all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController", "ControllerStatus", "check_weights"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from hmc_app.robot.g1_constants import HEAD_CAMERA, UPPER_BODY_JOINTS
-from hmc_app.sim.robot_interface import MotorCommand, RobotInterface, RobotState
+from hmc_app.robot.robot_interface import MotorCommand, RobotInterface, RobotState
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import WholeBodyCommand
 

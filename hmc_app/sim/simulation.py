@@ -23,7 +23,7 @@ from hmc_app.robot.g1_constants import (
 )
 from hmc_app.robot.robot_xml import load_robot_spec
 from hmc_app.sim.motor_thermal import MotorThermalModel
-from hmc_app.sim.robot_interface import MotorCommand
+from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.contacts import contacts_between
 from hmc_app.sim.scene import PELVIS_TARGET, PHYSICS_DT, build_scene
 from hmc_app.sim.tasks import make_task
@@ -117,9 +117,9 @@ class Simulation:
         self.reset()
 
     # -- episode ---------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None) -> None:
-        """Back to the task's initial state (a new seed re-draws the task only if the task
-        object is rebuilt; use a new Simulation for a new scene)."""
+    def reset(self) -> None:
+        """Back to the task's initial state (the same scene: a new seed or variation needs a
+        new Simulation, since the scene's geometry is compiled in)."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         cmd = self.task.initial_whole_body()

@@ -194,7 +194,3 @@ class WholeBodyStandIn:
     def leg_targets(self) -> np.ndarray:
         """Leg joint position targets [rad] for the current pelvis height."""
         return self._legs
-
-    @staticmethod
-    def waist_joints() -> tuple[str, ...]:
-        return WAIST_JOINTS
