@@ -18,12 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-from hmc_app.control.hand_kinematics import ARM_INDEX, WAIST_COLUMNS, HandKinematics
-from hmc_app.control.targets import ControlTargets
 from hmc_app.control.validation import non_negative
 
-__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "default_cartesian_damping", "arm_torque", "JOINT_DAMPING"]
+__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "default_cartesian_damping", "JOINT_DAMPING"]
 
 
 
@@ -71,20 +70,18 @@ class CartesianImpedanceProfile:
                                               "waist_stiffness", "waist_damping")}
 
 
-def cartesian_impedance_torque(q, dq, t: ControlTargets, hands: HandKinematics, tau_gravity,
-                               g: dict[str, np.ndarray]) -> np.ndarray:
-    """Torque [N m] for the 17 upper-body joints; `hands` must hold this tick's state and
-    pose error (`HandKinematics.update`, `update_error`)."""
+@njit(cache=True)
+def cartesian_impedance_torque(q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start,
+                               stiffness, damping, nullspace_stiffness, nullspace_damping, joint_damping,
+                               waist_stiffness, waist_damping):
+    """Torque [N m] for the 17 upper-body joints, from this tick's palm terms
+    (`HandKinematics`: Jacobian, twist, null-space projector, pose error)."""
     tau = tau_gravity.copy()
-    w = WAIST_COLUMNS
-    tau[w] += g["waist_stiffness"] * (t.q_d[w] - q[w]) - g["waist_damping"] * dq[w]
-    wrench = g["stiffness"] * hands.error + g["damping"] * (t.palm_velocity - hands.twist)
-    posture = g["nullspace_stiffness"] * (t.q_d[ARM_INDEX] - q[ARM_INDEX]) - g["nullspace_damping"] * dq[ARM_INDEX]
-    tau[ARM_INDEX] += arm_torque(hands, wrench, posture) - g["joint_damping"] * dq[ARM_INDEX]
+    tau[:3] += waist_stiffness * (q_d[:3] - q[:3]) - waist_damping * dq[:3]
+    for h in range(2):
+        c0 = arm_start[h]
+        wrench = stiffness[h] * error[h] + damping[h] * (palm_velocity[h] - twist[h])
+        dqa = dq[c0:c0 + 7]
+        posture = nullspace_stiffness * (q_d[c0:c0 + 7] - q[c0:c0 + 7]) - nullspace_damping * dqa
+        tau[c0:c0 + 7] += jacobian[h].T @ wrench + nullspace[h] @ posture - joint_damping * dqa
     return tau
-
-
-def arm_torque(hands: HandKinematics, wrench: np.ndarray, posture: np.ndarray) -> np.ndarray:
-    """(2, 7) arm torques J^T w + N posture for palm wrenches (2, 6) and posture torques (2, 7)."""
-    jt_w = (hands.jacobian.transpose(0, 2, 1) @ wrench[:, :, None])[:, :, 0]
-    return jt_w + (hands.nullspace @ posture[:, :, None])[:, :, 0]

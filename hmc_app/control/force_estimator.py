@@ -26,8 +26,9 @@ error leaves (under 1 N on the simulated G1).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from hmc_app.control.hand_kinematics import ARM_INDEX, HandKinematics
+from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
 
@@ -57,15 +58,31 @@ class MomentumObserver:
 
     def update(self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
         """Advance by dt [s] with measured joint velocities dq and applied torques tau."""
-        p = model.mass_matrix() @ dq
         if self._p0 is None:
-            self._p0 = p.copy()
-        beta = model.gravity_torques() - model.coriolis_matrix().T @ dq
-        self._integral += (tau - beta + self.residual) * dt
-        self.residual = self.gain * (p - self._p0 - self._integral)
+            self._p0 = model.mass_matrix() @ dq
+        _observer_step(model.mass_matrix(), model.coriolis_matrix(), model.gravity_torques(),
+                       np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(tau, dtype=float),
+                       self._p0, self._integral, self.residual, self.gain, dt)
         return self.residual
+
+
+@njit(cache=True)
+def _observer_step(mass, coriolis, gravity, dq, tau, p0, integral, residual, gain, dt):
+    """r = K_o (M dq - p0 - integral(tau + C^T dq - g + r) dt), in place."""
+    p = mass @ dq
+    beta = gravity - coriolis.T @ dq
+    integral += (tau - beta + residual) * dt
+    residual[:] = gain * (p - p0 - integral)
 
 
 def palm_wrenches(residual: np.ndarray, hands: HandKinematics) -> np.ndarray:
     """(2, 6) external wrench on each palm (force [N], moment [N m], pelvis axes)."""
-    return (hands.jt_pinv @ residual[ARM_INDEX][:, :, None])[:, :, 0]
+    return _palm_wrenches(residual, hands.jt_pinv, ARM_START)
+
+
+@njit(cache=True)
+def _palm_wrenches(residual, jt_pinv, arm_start):
+    out = np.empty((2, 6))
+    for h in range(2):
+        out[h] = jt_pinv[h] @ residual[arm_start[h]:arm_start[h] + 7]
+    return out

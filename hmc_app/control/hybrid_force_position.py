@@ -23,16 +23,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-from hmc_app.control.cartesian_impedance import JOINT_DAMPING, arm_torque, default_cartesian_damping
-from hmc_app.control.hand_kinematics import ARM_INDEX, WAIST_COLUMNS, HandKinematics
-from hmc_app.control.targets import ControlTargets
+from hmc_app.control.cartesian_impedance import JOINT_DAMPING, default_cartesian_damping
 from hmc_app.control.validation import as_vector, non_negative
 from hmc_app.errors import ConfigError
 
 __all__ = ["HybridForcePositionProfile", "HybridForceState", "hybrid_torque"]
 
-_EYE3 = np.eye(3)
 _DEFAULT_K = np.array([500.0, 500.0, 500.0, 10.0, 10.0, 10.0])
 
 
@@ -104,8 +102,8 @@ class HybridForcePositionProfile:
         out = {n: np.asarray(getattr(self, n), dtype=float) for n in
                ("task_frame", "force_selection", "force", "stiffness", "damping", "waist_stiffness", "waist_damping",
                 "nullspace_stiffness", "nullspace_damping", "joint_damping")}
-        for n in ("force_gain", "force_integral_gain", "force_damping", "integral_limit"):
-            out[n] = np.array(float(getattr(self, n)))
+        out["scalars"] = np.array([self.force_gain, self.force_integral_gain, self.force_damping, self.integral_limit],
+                                  dtype=float)
         return out
 
 
@@ -119,30 +117,35 @@ class HybridForceState:
         self.integral[:] = 0.0
 
 
-def hybrid_torque(q, dq, t: ControlTargets, hands: HandKinematics, tau_gravity, palm_force: np.ndarray,
-                  g: dict[str, np.ndarray], state: HybridForceState, dt: float, active: bool) -> np.ndarray:
+@njit(cache=True)
+def hybrid_torque(q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start, palm_force,
+                  task_frame, force_selection, force, stiffness, damping, scalars, waist_stiffness, waist_damping,
+                  nullspace_stiffness, nullspace_damping, joint_damping, integral, dt, active):
     """Torque [N m] for the 17 upper-body joints. palm_force (2, 3): estimated force each
-    palm exerts on the environment, pelvis frame [N]. `active`: integrate the force error.
-    `hands` must hold this tick's state and pose error."""
+    palm exerts on the environment, pelvis frame [N]. scalars: (force_gain, force_integral_gain,
+    force_damping, integral_limit). integral (2, 3) is updated in place while `active`."""
+    kf, ki, df, limit = scalars[0], scalars[1], scalars[2], scalars[3]
+    bound = limit / max(ki, 1e-9)
     tau = tau_gravity.copy()
-    w = WAIST_COLUMNS
-    tau[w] += g["waist_stiffness"] * (t.q_d[w] - q[w]) - g["waist_damping"] * dq[w]
-    frame = g["task_frame"]
-    s_f = (frame * g["force_selection"][:, None, :]) @ frame.transpose(0, 2, 1)  # R diag(s) R^T
-    s_p = _EYE3 - s_f
-    f_d = (frame @ g["force"][:, :, None])[:, :, 0]
-    force_error = (s_f @ (f_d - palm_force)[:, :, None])[:, :, 0]
-    ki = float(g["force_integral_gain"])
-    if active:
-        bound = float(g["integral_limit"]) / max(ki, 1e-9)
-        state.integral = np.minimum(np.maximum(state.integral + force_error * dt, -bound), bound)
-    err, dv, k, d = hands.error, t.palm_velocity - hands.twist, g["stiffness"], g["damping"]
-    f_cmd = f_d + float(g["force_gain"]) * force_error + ki * (s_f @ state.integral[:, :, None])[:, :, 0]
-    position_part = k[:, :3] * err[:, :3] + d[:, :3] * dv[:, :3]
-    force_part = f_cmd - float(g["force_damping"]) * hands.twist[:, :3]
-    wrench = np.empty((2, 6))
-    wrench[:, :3] = (s_p @ position_part[:, :, None] + s_f @ force_part[:, :, None])[:, :, 0]
-    wrench[:, 3:] = k[:, 3:] * err[:, 3:] + d[:, 3:] * dv[:, 3:]
-    posture = g["nullspace_stiffness"] * (t.q_d[ARM_INDEX] - q[ARM_INDEX]) - g["nullspace_damping"] * dq[ARM_INDEX]
-    tau[ARM_INDEX] += arm_torque(hands, wrench, posture) - g["joint_damping"] * dq[ARM_INDEX]
+    tau[:3] += waist_stiffness * (q_d[:3] - q[:3]) - waist_damping * dq[:3]
+    eye3 = np.eye(3)
+    for h in range(2):
+        c0 = arm_start[h]
+        frame = task_frame[h]
+        s_f = (frame * force_selection[h]) @ frame.T  # R diag(s) R^T
+        s_p = eye3 - s_f
+        f_d = frame @ force[h]
+        force_error = s_f @ (f_d - palm_force[h])
+        if active:
+            for k in range(3):
+                integral[h, k] = min(max(integral[h, k] + force_error[k] * dt, -bound), bound)
+        dv = palm_velocity[h] - twist[h]
+        f_cmd = f_d + kf * force_error + ki * (s_f @ integral[h])
+        position_part = stiffness[h, :3] * error[h, :3] + damping[h, :3] * dv[:3]
+        wrench = np.empty(6)
+        wrench[:3] = s_p @ position_part + s_f @ (f_cmd - df * twist[h, :3])
+        wrench[3:] = stiffness[h, 3:] * error[h, 3:] + damping[h, 3:] * dv[3:]
+        dqa = dq[c0:c0 + 7]
+        posture = nullspace_stiffness * (q_d[c0:c0 + 7] - q[c0:c0 + 7]) - nullspace_damping * dqa
+        tau[c0:c0 + 7] += jacobian[h].T @ wrench + nullspace[h] @ posture - joint_damping * dqa
     return tau

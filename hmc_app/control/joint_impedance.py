@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from hmc_app.control.validation import non_negative, per_joint
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
@@ -42,6 +43,7 @@ class JointImpedanceProfile:
         return {"stiffness": self.stiffness, "damping": self.damping}
 
 
-def joint_impedance_torque(q, dq, q_d, dq_d, tau_gravity, g: dict[str, np.ndarray]) -> np.ndarray:
+@njit(cache=True)
+def joint_impedance_torque(q, dq, q_d, dq_d, tau_gravity, stiffness, damping):
     """Impedance torque [N m] for the 17 upper-body joints."""
-    return g["stiffness"] * (q_d - q) + g["damping"] * (dq_d - dq) + tau_gravity
+    return stiffness * (q_d - q) + damping * (dq_d - dq) + tau_gravity

@@ -14,6 +14,12 @@ Every tick, from `RobotState` and the robot-side model only:
    and is reported), per-motor torque clamp, torque-rate limit relative to the last sent
    torque (default 1000 N m/s, as libfranka; 2 N m per 2 ms tick).
 
+A reading with a non-finite joint state or IMU repeats the last sent torque for that tick
+(nothing can be computed from it) and is reported as non-finite in the status.
+
+The array work of steps 2-5 is one numba-compiled call (`_blend_tick`); the first call in
+a fresh checkout compiles it (some seconds, then cached on disk).
+
 Profile values (stiffness, damping, force, selection) and the weights g pass through a
 first-order filter with time constant `parameter_time_constant` (default 50 ms), so a slider
 jump becomes a ramp rather than a torque step.
@@ -39,10 +45,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
 from hmc_app.control.force_estimator import MomentumObserver, palm_wrenches
-from hmc_app.control.hand_kinematics import HandKinematics
+from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
 from hmc_app.control.hybrid_force_position import HybridForcePositionProfile, HybridForceState, hybrid_torque
 from hmc_app.control.joint_impedance import JointImpedanceProfile, joint_impedance_torque
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP, PositionProfile, position_torque
@@ -52,7 +59,8 @@ from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
 
-__all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController", "ControllerStatus", "check_weights"]
+__all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController", "ControllerStatus", "check_weights",
+           "apply_safety"]
 
 #: Expert order of the weight vector g.
 EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
@@ -243,11 +251,16 @@ class MetaController:
         """One control tick: the command to send for this state."""
         q, dq = state.q, state.dq
         self._time = state.time
+        if not (np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(state.imu_quat).all()):
+            # A corrupt reading: nothing can be computed from it. Repeat the last torque
+            # (through the safety stage) and say so; the next good reading resumes.
+            tau, sat, rate, _ = apply_safety(self._last_tau, self._last_tau, self._limits, self._max_step)
+            self._publish(sat, rate, True)
+            return MotorCommand.torque(tau)
         self.model.update(q, dq, state.imu_quat)
         if not self._started:
             self._bumpless_start(state)
-        self.hands.update(self.model, dq)
-        self.hands.update_error(self._targets.palm_position, self._targets.palm_rotation)
+        self.hands.update(self.model, dq, self._targets.palm_position, self._targets.palm_rotation)
         residual = self.observer.update(self.model, dq, state.tau, self.dt)
         self.palm_wrench = palm_wrenches(residual, self.hands)
         tau_g = self.model.gravity_torques()
@@ -255,7 +268,7 @@ class MetaController:
         stale = self._time - self._last_command_time > self.config.watchdog_timeout
         if self._estop or stale:
             self._mode = "damping: e-stop" if self._estop else "damping: watchdog"
-            tau_ff, sat, rate, bad = self._safe(tau_g.copy())
+            tau_ff, sat, rate, bad = apply_safety(tau_g, self._last_tau, self._limits, self._max_step)
             self._filtered_tau = tau_ff.copy()
             self.hybrid_state.reset()
             self._publish(sat, rate, bad)
@@ -269,36 +282,88 @@ class MetaController:
         self._weights += self._alpha_param * (self._weights_target - self._weights)
         w = self._effective_weights()
         v = gf.views
-        t = self._targets
-        taus = self.expert_torques
-        taus[0] = position_torque(q, dq, t.q_d, t.dq_d, v["position"])
-        taus[1] = joint_impedance_torque(q, dq, t.q_d, t.dq_d, tau_g, v["joint_impedance"])
-        taus[2] = cartesian_impedance_torque(q, dq, t, self.hands, tau_g, v["cartesian_impedance"])
-        taus[3] = hybrid_torque(q, dq, t, self.hands, tau_g, -self.palm_wrench[:, :3], v["hybrid"],
-                                self.hybrid_state, self.dt, active=w[3] > 1e-3)
-        blended = w @ taus
-        bad = ~np.isfinite(blended)
-        if bad.any():
-            blended[bad] = self._last_tau[bad]
-        self._filtered_tau += self._alpha_tau * (blended - self._filtered_tau)
-        tau_ff, sat, rate, bad2 = self._safe(self._filtered_tau.copy())
-        self._publish(sat, rate, bool(bad.any() or bad2))
-        return MotorCommand.torque(tau_ff)
-
-    def _safe(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Non-finite guard, clamp, rate limit (in that order), relative to the last sent torque."""
-        bad = ~np.isfinite(tau)
-        any_bad = bool(bad.any())
-        if any_bad:
-            tau[bad] = self._last_tau[bad]
-        limits = self._limits
-        saturated = np.abs(tau) > limits
-        tau = np.minimum(np.maximum(tau, -limits), limits)
-        delta = tau - self._last_tau
-        rate_limited = np.abs(delta) > self._max_step
-        tau = self._last_tau + np.minimum(np.maximum(delta, -self._max_step), self._max_step)
-        self._last_tau = tau
-        return tau.copy(), saturated, rate_limited, any_bad
+        t, h = self._targets, self.hands
+        pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
+        tau, saturated, rate_limited, bad = _blend_tick(
+            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(dq, dtype=float), t.q_d, t.dq_d, t.palm_velocity,
+            tau_g, h.jacobian, h.twist, h.nullspace, h.error, ARM_START, -self.palm_wrench[:, :3],
+            pos["kp"], pos["kd"], ji["stiffness"], ji["damping"],
+            ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
+            ca["waist_stiffness"], ca["waist_damping"],
+            hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
+            hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
+            hy["joint_damping"], self.hybrid_state.integral, self.dt, w[3] > 1e-3,
+            w, self.expert_torques, self._filtered_tau, self._last_tau, self._alpha_tau, self._limits, self._max_step)
+        self._publish(saturated, rate_limited, bad)
+        return MotorCommand.torque(tau)
 
     def _publish(self, saturated, rate_limited, non_finite: bool) -> None:
         self.status = ControllerStatus(self._mode, self._effective_weights().copy(), saturated, rate_limited, non_finite)
+
+
+@njit(cache=True)
+def _blend_tick(q, dq, q_d, dq_d, palm_velocity, tau_g, jacobian, twist, nullspace, error, arm_start, palm_force,
+                kp, kd, ji_stiffness, ji_damping,
+                ca_stiffness, ca_damping, ca_ns_stiffness, ca_ns_damping, ca_joint_damping, ca_waist_stiffness,
+                ca_waist_damping,
+                hy_frame, hy_selection, hy_force, hy_stiffness, hy_damping, hy_scalars, hy_waist_stiffness,
+                hy_waist_damping, hy_ns_stiffness, hy_ns_damping, hy_joint_damping, hy_integral, dt, hy_active,
+                weights, expert_torques, filtered_tau, last_tau, alpha_tau, limits, max_step):
+    """Steps 2-5 of the tick (experts, blend, low-pass, safety) in one compiled call.
+    Updates expert_torques, filtered_tau, last_tau and hy_integral in place; returns the
+    torque to send, the saturated and rate-limited masks and whether a non-finite value
+    was caught."""
+    expert_torques[0] = position_torque(q, dq, q_d, dq_d, kp, kd)
+    expert_torques[1] = joint_impedance_torque(q, dq, q_d, dq_d, tau_g, ji_stiffness, ji_damping)
+    expert_torques[2] = cartesian_impedance_torque(q, dq, q_d, palm_velocity, tau_g, jacobian, twist, nullspace, error,
+                                                   arm_start, ca_stiffness, ca_damping, ca_ns_stiffness, ca_ns_damping,
+                                                   ca_joint_damping, ca_waist_stiffness, ca_waist_damping)
+    expert_torques[3] = hybrid_torque(q, dq, q_d, palm_velocity, tau_g, jacobian, twist, nullspace, error, arm_start,
+                                      palm_force, hy_frame, hy_selection, hy_force, hy_stiffness, hy_damping, hy_scalars,
+                                      hy_waist_stiffness, hy_waist_damping, hy_ns_stiffness, hy_ns_damping,
+                                      hy_joint_damping, hy_integral, dt, hy_active)
+    n = q.shape[0]
+    bad = False
+    for i in range(n):
+        b = 0.0
+        for e in range(4):
+            if weights[e] != 0.0:  # an unused expert's non-finite torque must not poison the blend
+                b += weights[e] * expert_torques[e, i]
+        if not np.isfinite(b):
+            b = last_tau[i]
+            bad = True
+        filtered_tau[i] += alpha_tau * (b - filtered_tau[i])
+    for i in range(n):
+        if not np.isfinite(filtered_tau[i]):
+            filtered_tau[i] = last_tau[i]
+            bad = True
+    tau, saturated, rate_limited, bad_out = apply_safety(filtered_tau, last_tau, limits, max_step)
+    bad = bad or bad_out
+    return tau, saturated, rate_limited, bad
+
+
+@njit(cache=True)
+def apply_safety(tau_in, last_tau, limits, max_step):
+    """Safety, in order: non-finite guard (keep the last sent torque), per-motor clamp to
+    +/- limits [N m], rate limit of +/- max_step [N m] per tick relative to the last sent
+    torque. Updates last_tau in place; returns (torque, saturated, rate_limited, bad)."""
+    n = tau_in.shape[0]
+    tau = np.empty(n)
+    saturated = np.zeros(n, dtype=np.bool_)
+    rate_limited = np.zeros(n, dtype=np.bool_)
+    bad = False
+    for i in range(n):
+        x = tau_in[i]
+        if not np.isfinite(x):
+            x = last_tau[i]
+            bad = True
+        if abs(x) > limits[i]:
+            saturated[i] = True
+            x = limits[i] if x > 0 else -limits[i]
+        d = x - last_tau[i]
+        if abs(d) > max_step:
+            rate_limited[i] = True
+            d = max_step if d > 0 else -max_step
+        tau[i] = last_tau[i] + d
+        last_tau[i] = tau[i]
+    return tau, saturated, rate_limited, bad

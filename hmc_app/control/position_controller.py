@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from hmc_app.control.validation import non_negative, per_joint
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
@@ -44,6 +45,7 @@ class PositionProfile:
         return {"kp": self.kp, "kd": self.kd}
 
 
-def position_torque(q: np.ndarray, dq: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray, g: dict[str, np.ndarray]) -> np.ndarray:
+@njit(cache=True)
+def position_torque(q, dq, q_d, dq_d, kp, kd):
     """PD torque [N m] for the 17 upper-body joints."""
-    return g["kp"] * (q_d - q) + g["kd"] * (dq_d - dq)
+    return kp * (q_d - q) + kd * (dq_d - dq)

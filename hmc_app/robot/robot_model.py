@@ -123,7 +123,10 @@ class RobotModel:
         self._dq = np.asarray(dq, dtype=float)
         r = np.eye(3) if imu_quat is None else _quat_wxyz_to_rot(imu_quat)
         self.model.gravity.linear = r.T @ np.array([0.0, 0.0, -GRAVITY])
-        pin.computeAllTerms(self.model, self.data, self._q, self._dq)
+        # Only what the controllers use: kinematics and joint Jacobians, the mass matrix and
+        # gravity now; Coriolis on demand (computeAllTerms would add centroidal terms too).
+        pin.computeJointJacobians(self.model, self.data, self._q)
+        pin.crba(self.model, self.data, self._q)
         pin.updateFramePlacements(self.model, self.data)
         self._gravity = pin.computeGeneralizedGravity(self.model, self.data, self._q).copy()
         self._mass = None
@@ -154,7 +157,7 @@ class RobotModel:
 
     def nonlinear_effects(self) -> np.ndarray:
         """C(q, dq) dq + tau_g(q) in [N m]."""
-        return self.data.nle.copy()
+        return pin.nonLinearEffects(self.model, self.data, self._q, self._dq).copy()
 
     # -- frames -----------------------------------------------------------------------
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
