@@ -179,6 +179,16 @@ class MetaController:
         tc = config.parameter_time_constant
         self._alpha_param = 1.0 if tc == 0 else 1.0 - np.exp(-self.dt / tc)
         self._gains = _FlatGains(ExpertProfiles().gains())
+        # The filtered gains as the kernel takes them: views into one buffer, bound once.
+        v = self._gains.views
+        pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
+        self._kernel_gains = (
+            pos["kp"], pos["kd"], ji["stiffness"], ji["damping"],
+            ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
+            ca["waist_stiffness"], ca["waist_damping"],
+            hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
+            hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
+            hy["joint_damping"])
         self.palm_wrench = np.zeros((2, 6))
         self.expert_torques = np.zeros((len(EXPERTS), _N))
         self.reset()
@@ -251,7 +261,7 @@ class MetaController:
         """One control tick: the command to send for this state."""
         q, dq = state.q, state.dq
         self._time = state.time
-        if not (np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(state.imu_quat).all()):
+        if not _all_finite(q, dq, state.imu_quat):
             # A corrupt reading: nothing can be computed from it. Repeat the last torque
             # (through the safety stage) and say so; the next good reading resumes.
             tau, sat, rate, _ = apply_safety(self._last_tau, self._last_tau, self._limits, self._max_step)
@@ -281,18 +291,10 @@ class MetaController:
         gf.values += self._alpha_param * (gf.target - gf.values)
         self._weights += self._alpha_param * (self._weights_target - self._weights)
         w = self._effective_weights()
-        v = gf.views
         t, h = self._targets, self.hands
-        pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
         tau, saturated, rate_limited, bad = _blend_tick(
-            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(dq, dtype=float), t.q_d, t.dq_d, t.palm_velocity,
-            tau_g, h.jacobian, h.twist, h.nullspace, h.error, ARM_START, -self.palm_wrench[:, :3],
-            pos["kp"], pos["kd"], ji["stiffness"], ji["damping"],
-            ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
-            ca["waist_stiffness"], ca["waist_damping"],
-            hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
-            hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
-            hy["joint_damping"], self.hybrid_state.integral, self.dt, w[3] > 1e-3,
+            q, dq, t.q_d, t.dq_d, t.palm_velocity, tau_g, h.jacobian, h.twist, h.nullspace, h.error, ARM_START,
+            -self.palm_wrench[:, :3], *self._kernel_gains, self.hybrid_state.integral, self.dt, w[3] > 1e-3,
             w, self.expert_torques, self._filtered_tau, self._last_tau, self._alpha_tau, self._limits, self._max_step)
         self._publish(saturated, rate_limited, bad)
         return MotorCommand.torque(tau)
@@ -367,3 +369,12 @@ def apply_safety(tau_in, last_tau, limits, max_step):
         tau[i] = last_tau[i] + d
         last_tau[i] = tau[i]
     return tau, saturated, rate_limited, bad
+
+
+@njit(cache=True)
+def _all_finite(q, dq, quat):
+    for x in (q, dq, quat):
+        for i in range(x.shape[0]):
+            if not np.isfinite(x[i]):
+                return False
+    return True
