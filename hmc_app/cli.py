@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import time
 
 from hmc_app.errors import ConfigError, HmcError
 
@@ -36,9 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    tp = sub.add_parser("teleop", help="run the G1 in a task scene (web UI at http://HOST:PORT once the teleop issue lands)",
-                        description="Run the simulated G1 in a task scene in real time. The browser UI is not built yet: "
-                                    "this runs the simulation headless, holding the arms, and prints the task status once a second.")
+    tp = sub.add_parser("teleop", help="teleoperate the G1 in a task scene from the browser (http://HOST:PORT)",
+                        description="Serve the teleoperation page (viser) at http://HOST:PORT: the simulated G1 in a task "
+                                    "scene in real time, hand and head gizmos (mink IK), contact-force arrows, and the "
+                                    "second operator's dashboard (modes and blend, gains, force, whole body, e-stop, "
+                                    "scene, recording, live plots). Prints the task status once a simulated second.")
     add_scene_args(tp)
     tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
     tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
@@ -59,6 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--tasks", default=",".join(_TASK_NAMES), help="comma-separated task names (default: all)")
     bc.add_argument("--ticks", type=int, default=2000, help="ticks per timing block (default 2000)")
 
+    bt = bsub.add_parser("teleop", help="teleop page: IK cost, scene rate, gizmo latency",
+                         description="IK solve time per 50 Hz tick, the scene update rate while the simulation runs "
+                                     "in real time with the page serving, and the latency from a gizmo update to the "
+                                     "command and to the robot state reflecting it.")
+    bt.add_argument("--task", default="wipe_table", help="task scene (default wipe_table)")
+
     ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
                         "masses and motor limits, and each task's variation ranges for a seed.")
     add_scene_args(ip)
@@ -77,36 +84,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_teleop(args: argparse.Namespace) -> int:
-    from hmc_app.sim.sim_robot import SimRobot
-    from hmc_app.sim.simulation import Simulation
+    from hmc_app.teleop.app import serve
 
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot", file=sys.stderr)
-    sim = Simulation(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml)
-    robot = SimRobot(sim)
-    print(f"hmc teleop: {args.task} ({args.variation}, seed {args.seed}). The web UI (http://{args.host}:{args.port}) "
-          "is not built yet; running the simulation headless in real time, arms holding. Ctrl-C stops.", flush=True)
-    start = time.perf_counter()
-    next_report = 1.0
-    try:
-        while args.duration is None or sim.time < args.duration:
-            robot.step()
-            ahead = sim.time - (time.perf_counter() - start)
-            if ahead > 0.005:
-                time.sleep(ahead)
-            if sim.time >= next_report:
-                s = sim.task_status()
-                stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in s.stages.items())
-                print(f"t={sim.time:5.1f} s  success={'yes' if s.success else 'no'}  failure={s.failure or '-'}  {stages}", flush=True)
-                next_report += 1.0
-    except KeyboardInterrupt:
-        print("stopped")
-    return 0
+    return serve(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml,
+                 host=args.host, port=args.port, duration=args.duration)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hmc_app.sim.tasks import task_class
 
+    if args.bench == "teleop":
+        from hmc_app.teleop.bench import bench_teleop, format_teleop_bench
+
+        task_class(args.task)
+        print(format_teleop_bench(bench_teleop(task=args.task)))
+        return 0
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     for t in tasks:
         task_class(t)  # unknown names fail here, before any timing

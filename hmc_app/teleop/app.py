@@ -1,0 +1,254 @@
+"""`hmc teleop`: the browser teleoperation page (viser) for the simulated G1.
+
+Threads, and who writes what:
+
+* `hmc-sim` (`SimRunner`): the 500 Hz `ControlSession.step` loop, paced to real time; the
+  only writer of MjData. It publishes a pose snapshot after every tick.
+* `hmc-operator` (50 Hz): IK and one `OperatorCommand` per tick (`TeleopEngine.operator_tick`),
+  only while at least one browser tab is connected. When the last tab closes (or its
+  connection dies), commands stop, and the controller's watchdog takes the arms to damping
+  after 0.5 s. When a tab connects again, the gizmos are first snapped to the current palm
+  poses and the IK to the measured posture, so control resumes without a jump.
+* `hmc-render` (40 Hz): poses the 3D scene from snapshots, force arrows, markers, plots
+  (20 Hz) and the status panel (4 Hz).
+* viser's worker threads run the widget callbacks; they only call thread-safe setters.
+
+Several tabs: every tab sees the same robot, the same gizmos and the same dashboard (viser's
+shared scene and GUI). Any tab can drag a gizmo or change a setting; the last change wins,
+and every other tab sees it at once. There is no control lock: who drives is agreed between
+the operators (typically one teleoperator on the gizmos, one second operator on the
+dashboard). Anyone who can reach the port can drive the robot, hence the 127.0.0.1 default.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import viser
+
+from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.teleop.dashboard import Dashboard, saturation_text
+from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
+from hmc_app.teleop.gizmos import Gizmos
+from hmc_app.teleop.recording import RecordingControl
+from hmc_app.teleop.runner import RateMeter
+from hmc_app.teleop.scene_view import SceneView
+
+__all__ = ["TeleopApp", "RENDER_RATE"]
+
+RENDER_RATE = 40.0
+
+
+class TeleopApp:
+    """The page. host, port: where to serve; the scene arguments as `TeleopEngine` takes them.
+    `drive_without_client`: send operator commands even with no tab open (benchmarks)."""
+
+    def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
+                 robot_xml: str | None = None, host: str = "127.0.0.1", port: int = 8080,
+                 recordings: str = "recordings", drive_without_client: bool = False) -> None:
+        self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
+        self.recording = RecordingControl(self.engine, recordings)
+        self.drive_without_client = drive_without_client
+        self.server = viser.ViserServer(host=host, port=port, label="HMC teleop (G1)", verbose=False)
+        self.server.gui.configure_theme(control_width="large", dark_mode=False)
+        self.render_rate = RateMeter()
+        self.gizmos: Gizmos | None = None
+        self.scene_view: SceneView | None = None
+        self._last_task = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._clients = 0
+        self._client_lock = threading.Lock()
+        self._build_scene()
+        self.gizmos = Gizmos(self.server, self.engine)
+        self.dashboard = Dashboard(self.server, self)
+        self.gizmos.on_waist.append(self.dashboard.sync_waist)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    # -- scene ---------------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        e = self.engine
+        markers = getattr(e.sim.task, "marker_geom_ids", None)
+        self.scene_view = SceneView(self.server, e.sim.model, e.snapshot(), marker_geoms=markers)
+        e.session.listeners.append(self._on_tick)
+
+    def _on_tick(self, rec) -> None:  # on the 500 Hz loop: keep the task status only
+        if rec.task is not None:
+            self._last_task = rec.task
+
+    def reset_scene(self, task: str, variation: str, seed: int) -> None:
+        self.recording.stop() if self.recording.recording else None
+        with self.engine.lock:
+            show = self.scene_view.show_truth
+            self.scene_view.remove()
+            self.engine.rebuild(task, variation, seed)
+            self._last_task = None
+            self._build_scene()
+            self.scene_view.show_truth = show
+        self.snap_gizmos()
+
+    def snap_gizmos(self) -> None:
+        self.engine.snap_to_hands()
+        if self.gizmos is not None:
+            self.gizmos.snap()
+        if getattr(self, "dashboard", None) is not None:
+            self.dashboard.sync_waist()
+
+    def set_show_truth(self, show: bool) -> None:
+        self.scene_view.show_truth = bool(show)
+
+    # -- clients -------------------------------------------------------------------------------
+    @property
+    def client_count(self) -> int:
+        return len(self.server.get_clients())
+
+    def _on_connect(self, client) -> None:
+        # Start each tab with a view of the robot and its workspace from the front-left,
+        # rather than viser's default far-away camera.
+        client.camera.position = (1.6, 1.1, 1.35)
+        client.camera.look_at = (0.3, 0.0, 0.7)
+        with self._client_lock:
+            self._clients += 1
+            first = self._clients == 1
+        if first:  # nobody was driving: resume from the current state
+            self.snap_gizmos()
+
+    def _on_disconnect(self, client) -> None:
+        with self._client_lock:
+            self._clients = max(0, self._clients - 1)
+
+    # -- threads -------------------------------------------------------------------------------
+    def start(self) -> None:
+        self.engine.runner.start()
+        for target, name in ((self._operator_loop, "hmc-operator"), (self._render_loop, "hmc-render")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self.engine.runner.stop()
+        if self.recording.recording:
+            self.recording.stop()
+        self.server.stop()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def _operator_loop(self) -> None:
+        period = 1.0 / OPERATOR_RATE
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            if (self._clients > 0 or self.drive_without_client) and self.engine.runner.error is None:
+                try:
+                    self.engine.operator_tick(period)
+                except Exception as exc:  # a bad input must not kill the loop; shown in the status
+                    self.engine.last_error = f"operator tick: {exc}"
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.perf_counter()
+
+    def _render_loop(self) -> None:
+        period = 1.0 / RENDER_RATE
+        next_t = time.perf_counter()
+        frame = 0
+        while not self._stop.is_set():
+            try:
+                self.render_once(status=frame % 10 == 0, plots=frame % 2 == 0)
+            except Exception as exc:  # keep rendering; say what went wrong
+                self.engine.last_error = f"render: {exc}"
+            frame += 1
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.perf_counter()
+
+    def render_once(self, *, status: bool = True, plots: bool = True) -> None:
+        e = self.engine
+        with e.lock:
+            snap = e.snapshot()
+            rec = e.session.last
+            view = self.scene_view
+            with self.server.atomic():
+                view.update(snap)
+                if rec is not None:
+                    r = snap.pelvis_rot
+                    est_world = rec.palm_wrench_estimate[:, :3] @ r.T
+                    view.update_forces(snap, est_world, rec.palm_force_truth)
+                erased = getattr(e.sim.task, "erased", None)
+                view.update_markers(None if erased is None else np.asarray(erased).copy())
+            self.render_rate.tick()
+            if rec is not None and plots:
+                self.dashboard.plots.sample(rec)
+            if status:
+                self.dashboard.update_status(*self.status_text(rec))
+
+    def status_text(self, rec) -> tuple[str, str]:
+        e = self.engine
+        ctrl = e.session.controller.status
+        task = self._last_task
+        lines = [f"**{e.task_name}** ({e.variation}, seed {e.seed}) | t = {e.sim.time:.1f} s | "
+                 f"controller: **{ctrl.mode}** | tabs: {self._clients}"]
+        if task is not None:
+            stages = " ".join(f"[{'x' if v else ' '}] {k}" for k, v in task.stages.items())
+            outcome = "**SUCCESS**" if task.success else (f"failure: {task.failure}" if task.failure else
+                                                         ("timed out" if task.timed_out else "in progress"))
+            lines.append(f"{outcome} | {stages}")
+        rt = e.runner.sim_rate
+        lines.append(f"rates: sim {rt:.0f} Hz ({rt * e.sim.control_dt:.2f}x real time), control {rt:.0f} Hz, "
+                     f"commands {e.command_rate.rate:.0f} Hz, IK {e.ik_time.rate:.0f} Hz "
+                     f"({1e3 * e.ik_seconds:.2f} ms), render {self.render_rate.rate:.0f} Hz")
+        warn = []
+        if rec is not None:
+            temp = rec.state.motor_temperature
+            hot = np.argsort(temp)[::-1][:3]
+            lines.append("hottest motors: " + ", ".join(f"{UPPER_BODY_JOINTS[i].replace('_joint', '')} {temp[i]:.0f} °C"
+                                                        for i in hot))
+        if ctrl.saturated.any():
+            warn.append(f"⚠️ torque saturation: {saturation_text(ctrl.saturated)}")
+        if ctrl.mode.startswith("damping"):
+            warn.append("⚠️ arms in damping mode" + (" (press Release)" if "e-stop" in ctrl.mode else
+                                                    " (no commands: reconnect or wait)"))
+        if e.runner.error:
+            warn.append(f"❌ simulation stopped: {e.runner.error} (reset the scene)")
+        if getattr(e, "last_error", None):
+            warn.append(f"⚠️ {e.last_error}")
+        return "  \n".join(lines), "  \n".join(warn)
+
+
+def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, robot_xml: str | None = None,
+          host: str = "127.0.0.1", port: int = 8080, duration: float | None = None) -> int:
+    """Run the page until Ctrl-C (or for `duration` simulated seconds)."""
+    app = TeleopApp(task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port)
+    app.start()
+    print(f"hmc teleop: {task} ({variation}, seed {seed}) at {app.url}  (Ctrl-C stops)", flush=True)
+    next_report = 1.0
+    try:
+        while duration is None or app.engine.sim.time < duration:
+            time.sleep(0.05)
+            if app.engine.runner.error and duration is not None:
+                print(f"hmc teleop: {app.engine.runner.error}", flush=True)
+                break
+            if app.engine.sim.time >= next_report:
+                st = app._last_task
+                if st is not None:
+                    stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in st.stages.items())
+                    print(f"t={next_report:5.1f} s  success={'yes' if st.success else 'no'}  "
+                          f"failure={st.failure or '-'}  {stages}", flush=True)
+                next_report += 1.0
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+    return 0

@@ -1,0 +1,99 @@
+"""`hmc bench teleop`: IK cost, scene update rate, gizmo-to-robot latency.
+
+* IK: `ArmWaistIK.solve` time per 50 Hz operator tick while both hand targets move on
+  circles (headless lockstep, wipe_table: torso and table collision pairs active).
+* Scene: the page's render-loop rate and the simulation rate while the sim runs in real
+  time with the app serving (no browser attached; the scene messages are still built).
+* Latency: a 5 cm step of a hand target, as a gizmo callback sets it, to (a) the first
+  control tick whose command carries it, (b) the palm having moved 1 mm toward it (the
+  robot state reflecting it) and (c) 5 mm (most of it is the arm accelerating).
+Goals (issue 4): IK under 1 ms, 30 Hz or more, under 50 ms.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+
+__all__ = ["bench_teleop", "format_teleop_bench"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds: float = 4.0, steps: int = 5) -> dict:
+    from hmc_app.teleop.app import TeleopApp
+    from hmc_app.teleop.engine import TeleopEngine
+
+    engine = TeleopEngine(task, realtime=False)
+    engine.operator.set_mode("cartesian_impedance")
+    engine.advance(0.2)
+    p0, _ = engine.operator.hand_targets()
+    ik_times = []
+    for i in range(ik_ticks):
+        phase = 2 * np.pi * i / 100
+        for h, sign in enumerate((1, -1)):
+            engine.set_hand_target(h, p0[h] + 0.05 * np.array([np.cos(phase) - 1, sign * np.sin(phase), 0.5 * np.sin(phase)]))
+        engine.runner.advance(0.02)
+        engine.operator_tick()
+        ik_times.append(engine.ik_seconds)
+    ik = np.array(ik_times[10:]) * 1e3
+
+    app = TeleopApp(task, port=_free_port(), drive_without_client=True)
+    app.start()
+    try:
+        time.sleep(scene_seconds)
+        render_hz, sim_hz = app.render_rate.rate, app.engine.runner.sim_rate
+        cmd_lat, start_lat, move_lat = [], [], []
+        e = app.engine
+        for k in range(steps):
+            start_palm = e.snapshot().palm_pos[0].copy()
+            target = start_palm + np.array([0.05, 0.0, 0.0]) * (1 if k % 2 == 0 else -1)
+            t0 = time.perf_counter()
+            e.set_hand_target(0, target)
+            t_cmd = t_start = t_move = None
+            while time.perf_counter() - t0 < 2.0 and (t_cmd is None or t_move is None):
+                rec = e.session.last
+                if t_cmd is None and rec is not None and rec.command is not None:
+                    r, x = e.snapshot().pelvis_rot, e.snapshot().pelvis_pos
+                    if np.linalg.norm(rec.command.targets.palm_position[0] - r.T @ (target - x)) < 0.01:
+                        t_cmd = time.perf_counter() - t0
+                moved = (e.snapshot().palm_pos[0] - start_palm) @ (target - start_palm) / 0.05
+                if t_start is None and moved > 0.001:
+                    t_start = time.perf_counter() - t0
+                if t_move is None and moved > 0.005:
+                    t_move = time.perf_counter() - t0
+                time.sleep(0.0005)
+            cmd_lat.append(t_cmd if t_cmd is not None else np.nan)
+            start_lat.append(t_start if t_start is not None else np.nan)
+            move_lat.append(t_move if t_move is not None else np.nan)
+            time.sleep(1.0)
+    finally:
+        app.stop()
+    return {"task": task, "ik_ms_mean": float(ik.mean()), "ik_ms_p95": float(np.percentile(ik, 95)),
+            "render_hz": float(render_hz), "sim_hz": float(sim_hz),
+            "command_latency_ms": float(np.nanmedian(cmd_lat) * 1e3),
+            "response_latency_ms": float(np.nanmedian(start_lat) * 1e3),
+            "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3)}
+
+
+def format_teleop_bench(r: dict) -> str:
+    rows = [
+        ("IK solve per 50 Hz tick (mean / p95)", f"{r['ik_ms_mean']:.2f} / {r['ik_ms_p95']:.2f} ms", "< 1 ms"),
+        ("scene update rate (sim in real time)", f"{r['render_hz']:.0f} Hz (sim {r['sim_hz']:.0f} Hz)", ">= 30 Hz"),
+        ("gizmo update -> command in force (median)", f"{r['command_latency_ms']:.0f} ms", ""),
+        ("gizmo update -> palm moved 1 mm (median)", f"{r['response_latency_ms']:.0f} ms", "< 50 ms"),
+        ("gizmo update -> palm moved 5 mm (median)", f"{r['motion_latency_ms']:.0f} ms", ""),
+    ]
+    out = [f"hmc bench teleop ({r['task']})", "| measure | value | goal |", "|---|---|---|"]
+    out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(format_teleop_bench(bench_teleop()))

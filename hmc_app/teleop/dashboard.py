@@ -1,0 +1,215 @@
+"""The second operator's dashboard: modes and blend, gains, force, whole body, safety,
+scene selection, recording and policy, plus the status panel.
+
+All widgets live in viser's shared GUI, so every tab shows the same values and any tab may
+change them (the last change wins). Callbacks run on viser's worker threads and only call
+the thread-safe `OperatorState` setters, `MetaController.estop/release` (flags read by
+the loop) or `TeleopEngine.rebuild`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from hmc_app.control import EXPERTS
+from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
+from hmc_app.teleop.operator_state import FORCE_AXES
+from hmc_app.teleop.recording import RecordingControl
+
+__all__ = ["Dashboard", "MODE_LABELS", "TASKS"]
+
+MODE_LABELS = {"position": "Position", "joint_impedance": "Joint impedance",
+               "cartesian_impedance": "Cartesian impedance", "hybrid": "Hybrid force-position"}
+TASKS = ("wipe_table", "lift_bottle", "open_drawer")
+_HANDS = ("left", "right")
+
+
+class Dashboard:
+    """Builds the GUI on `server` for `app` (a `TeleopApp`)."""
+
+    def __init__(self, server: viser.ViserServer, app) -> None:
+        self.server = server
+        self.app = app
+        engine = app.engine
+        op = engine.operator
+        gui = server.gui
+        self.status = gui.add_markdown("starting...")
+        self.warning = gui.add_markdown("")
+        with gui.add_folder("Safety"):
+            self.estop = gui.add_button("E-STOP (damping)", color="red")
+            self.release = gui.add_button("Release e-stop", color="green")
+            self.snap = gui.add_button("Snap gizmos to hands")
+        self.estop.on_click(lambda _: app.engine.session.controller.estop())
+        self.release.on_click(lambda _: self._release())
+        self.snap.on_click(lambda _: app.snap_gizmos())
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Mode"):
+            self.mode_buttons = {}
+            for name in EXPERTS:
+                b = gui.add_button(MODE_LABELS[name])
+                b.on_click(lambda _, name=name: self._set_mode(name))
+                self.mode_buttons[name] = b
+            self.transition = gui.add_slider("Transition [s]", 0.0, 5.0, 0.1, op.transition_time)
+            self.transition.on_update(lambda _: app.engine.operator.set_transition_time(self.transition.value))
+            self.direct = gui.add_checkbox("Direct weights", False)
+            self.weight_sliders = [gui.add_slider(f"g {MODE_LABELS[n]}", 0.0, 1.0, 0.01, float(op.weights[i]))
+                                   for i, n in enumerate(EXPERTS)]
+            for s in self.weight_sliders:
+                s.on_update(lambda _: self._direct_weights())
+            self.direct.on_update(lambda _: self._direct_weights())
+            self.mode_text = gui.add_markdown("")
+        with tabs.add_tab("Gains"):
+            self.gain_sliders = {}
+            for h, side in enumerate(_HANDS):
+                with gui.add_folder(f"{side.capitalize()} hand"):
+                    ks = gui.add_slider(f"{side} Cartesian stiffness [N/m]", 0.0, 2000.0, 10.0, float(op.cartesian_stiffness[h]))
+                    kd = gui.add_slider(f"{side} Cartesian damping [N s/m]", 0.0, 150.0, 1.0, float(op.cartesian_damping[h]))
+                    js = gui.add_slider(f"{side} joint stiffness [x default]", 0.0, 4.0, 0.05, float(op.joint_stiffness_scale[h]))
+                    jd = gui.add_slider(f"{side} joint damping [x default]", 0.0, 4.0, 0.05, float(op.joint_damping_scale[h]))
+                    ks.on_update(lambda _, h=h, s=ks: app.engine.operator.set_cartesian_gains(h, stiffness=s.value))
+                    kd.on_update(lambda _, h=h, s=kd: app.engine.operator.set_cartesian_gains(h, damping=s.value))
+                    js.on_update(lambda _, h=h, s=js: app.engine.operator.set_joint_gains(h, stiffness_scale=s.value))
+                    jd.on_update(lambda _, h=h, s=jd: app.engine.operator.set_joint_gains(h, damping_scale=s.value))
+                    self.gain_sliders[side] = (ks, kd, js, jd)
+        with tabs.add_tab("Force"):
+            gui.add_markdown("Hybrid force-position: force set-point along a pelvis-frame axis, per hand "
+                             "(0 N: the hybrid expert holds position on every axis).")
+            self.force_widgets = {}
+            for h, side in enumerate(_HANDS):
+                f = gui.add_slider(f"{side} force [N]", 0.0, 40.0, 0.5, float(op.force[h]))
+                a = gui.add_dropdown(f"{side} force axis", tuple(FORCE_AXES), initial_value=op.force_axis[h])
+                f.on_update(lambda _, h=h, s=f: app.engine.operator.set_force(h, force=s.value))
+                a.on_update(lambda _, h=h, s=a: app.engine.operator.set_force(h, axis=s.value))
+                self.force_widgets[side] = (f, a)
+        with tabs.add_tab("Body"):
+            lo, hi = BASE_HEIGHT_RANGE
+            self.height = gui.add_slider("Base height [m]", lo, hi, 0.01, float(op.base_height))
+            self.vx = gui.add_slider("Base vx [m/s]", -0.5, 0.5, 0.01, 0.0)
+            self.vy = gui.add_slider("Base vy [m/s]", -0.5, 0.5, 0.01, 0.0)
+            self.wz = gui.add_slider("Base yaw rate [rad/s]", -1.0, 1.0, 0.01, 0.0)
+            self.stop_base = gui.add_button("Stop base")
+            self.waist = [gui.add_slider(f"Waist {n} [rad]", -lim, lim, 0.01, float(op.waist_rpy[i]))
+                          for i, (n, lim) in enumerate((("roll", 0.52), ("pitch", 0.52), ("yaw", 2.6)))]
+            for s in (self.height, self.vx, self.vy, self.wz):
+                s.on_update(lambda _: self._whole_body())
+            for s in self.waist:
+                s.on_update(lambda _: self._waist())
+            self.stop_base.on_click(lambda _: self._stop_base())
+            gui.add_markdown("The head gizmo steers the waist too.")
+        with tabs.add_tab("Scene"):
+            self.task = gui.add_dropdown("Task", TASKS, initial_value=engine.task_name if engine.task_name in TASKS else TASKS[0])
+            self.variation = gui.add_dropdown("Variation", ("seen", "unseen"), initial_value=engine.variation)
+            self.seed = gui.add_number("Seed", engine.seed, min=0, max=10**6, step=1)
+            self.reset = gui.add_button("Reset scene")
+            self.reset.on_click(lambda _: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value)))
+            self.show_truth = gui.add_checkbox("Show true contact force (simulator)", False)
+            self.show_truth.on_update(lambda _: app.set_show_truth(self.show_truth.value))
+        with tabs.add_tab("Record"):
+            self._build_recording(gui, app.recording)
+        with tabs.add_tab("Policy"):
+            models = sorted(p.name for p in Path("models").glob("*") if p.is_file()) if Path("models").is_dir() else []
+            self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none)",), disabled=True)
+            self.policy_run = gui.add_button("Run policy", disabled=True)
+            gui.add_markdown("Policy mode is not available yet: it is wired when the HMC-Policy issue lands.")
+        with gui.add_folder("Plots (last 10 s)"):
+            from hmc_app.teleop.plots import Plots
+
+            self.plots = Plots(server)
+
+    # -- recording ---------------------------------------------------------------------------
+    def _build_recording(self, gui, rc: RecordingControl) -> None:
+        self.rec_name = gui.add_text("Episode name", "episode")
+        disabled = not rc.available
+        self.rec_start = gui.add_button("Start recording", disabled=disabled, color="red")
+        self.rec_stop = gui.add_button("Stop and save", disabled=disabled)
+        self.rec_discard = gui.add_button("Discard", disabled=disabled)
+        self.rec_success = gui.add_button("Mark success", disabled=disabled, color="green")
+        self.rec_failure = gui.add_button("Mark failure", disabled=disabled, color="orange")
+        self.rec_download = gui.add_button("Download last recording", disabled=disabled)
+        self.rec_text = gui.add_markdown("Recording is unavailable: the recorder (hmc_app.record) is not installed."
+                                         if disabled else "Not recording. Files go to recordings/.")
+        if disabled:
+            return
+        self.rec_start.on_click(lambda _: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`"))
+        self.rec_stop.on_click(lambda _: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording."))
+        self.rec_discard.on_click(lambda _: self._rec(lambda: (rc.discard(), "Discarded.")[1]))
+        self.rec_success.on_click(lambda _: self._rec(lambda: (rc.mark(True), "Marked: success.")[1]))
+        self.rec_failure.on_click(lambda _: self._rec(lambda: (rc.mark(False), "Marked: failure.")[1]))
+        self.rec_download.on_click(lambda event: self._download(event, rc))
+
+    def _rec(self, action) -> None:
+        try:
+            self.rec_text.content = action()
+        except Exception as exc:  # shown to the operator, the app keeps running
+            self.rec_text.content = f"Recording error: {exc}"
+
+    def _download(self, event, rc: RecordingControl) -> None:
+        path = rc.last_path
+        if path is None or not path.is_file():
+            self.rec_text.content = "No saved recording yet."
+            return
+        target = event.client if event.client is not None else self.server
+        target.send_file_download(path.name, path.read_bytes())
+
+    # -- callbacks ---------------------------------------------------------------------------
+    def _set_mode(self, name: str) -> None:
+        self.direct.value = False
+        self.app.engine.operator.set_mode(name)
+
+    def _direct_weights(self) -> None:
+        if not self.direct.value:
+            return
+        w = np.array([s.value for s in self.weight_sliders], dtype=float)
+        if w.sum() > 0:
+            self.app.engine.operator.set_direct_weights(w)
+
+    def _whole_body(self) -> None:
+        self.app.engine.operator.set_whole_body(base_height=self.height.value, vx=self.vx.value, vy=self.vy.value,
+                                                yaw_rate=self.wz.value)
+
+    def _stop_base(self) -> None:
+        for s in (self.vx, self.vy, self.wz):
+            s.value = 0.0
+        self._whole_body()
+
+    def _waist(self) -> None:
+        if getattr(self, "_syncing_waist", False):
+            return
+        self.app.engine.operator.set_whole_body(waist_rpy=[s.value for s in self.waist])
+        if self.app.gizmos is not None:
+            self.app.gizmos.place_head()
+
+    def sync_waist(self) -> None:
+        """Waist sliders to the operator state (after the head gizmo moved)."""
+        self._syncing_waist = True
+        try:
+            for s, v in zip(self.waist, self.app.engine.operator.waist_rpy):
+                s.value = float(v)
+        finally:
+            self._syncing_waist = False
+
+    def _release(self) -> None:
+        self.app.snap_gizmos()  # resume from where the arms drifted in damping: no jump
+        self.app.engine.session.controller.release()
+
+    # -- status --------------------------------------------------------------------------------
+    def update_status(self, text: str, warning: str) -> None:
+        if self.status.content != text:
+            self.status.content = text
+        if self.warning.content != warning:
+            self.warning.content = warning
+        op = self.app.engine.operator
+        w = op.weights
+        mode_text = ("direct weights" if op.direct else f"mode **{MODE_LABELS[op.mode]}**") + \
+            " | g = " + ", ".join(f"{x:.2f}" for x in w)
+        if self.mode_text.content != mode_text:
+            self.mode_text.content = mode_text
+
+
+def saturation_text(saturated: np.ndarray) -> str:
+    names = [UPPER_BODY_JOINTS[i].replace("_joint", "") for i in np.flatnonzero(saturated)]
+    return ", ".join(names)

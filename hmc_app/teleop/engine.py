@@ -1,0 +1,192 @@
+"""The headless core of the teleop page: simulation, control session, IK and operator state.
+
+`TeleopEngine` is everything the page drives, without the page: tests and the benchmark use
+it directly. Per operator tick (50 Hz, `operator_tick`):
+
+1. the world-frame hand targets (gizmos) are mapped into the pelvis frame with the pelvis
+   pose of the latest snapshot: p_pelvis = R_wp^T (p_world - x_wp), R_pelvis = R_wp^T R_world;
+2. mink IK (`ArmWaistIK`) turns them, with the waist posture from the head gizmo / waist
+   sliders, into q_d for the joint-space experts; the Cartesian experts get the pelvis-frame
+   palm targets themselves;
+   gravity sag pre-compensation: the position expert has no gravity term, so it settles at
+   q = q_d - tau_g/Kp; with blend weights g the joint-space experts together settle at
+   (g_p Kp + g_j Kq) (q_d - q) = g_p tau_g, so q_d = q_ik + g_p tau_g(q_ik) / (g_p Kp + g_j Kq)
+   makes the palm land where the IK put it in every blend (tau_g from the robot-side model
+   at q_ik with the pelvis orientation of the snapshot);
+3. the blend moves on (`OperatorState.advance`), and one `OperatorCommand` goes to
+   `ControlSession.command` (thread-safe; the 500 Hz loop picks it up at its next tick).
+
+The 500 Hz loop runs in `SimRunner`'s thread; nothing here writes MjData. The IK also keeps
+the hands out of the static furniture: every static box of the scene becomes an IK obstacle,
+placed in the pelvis frame each tick.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import mujoco
+import numpy as np
+
+from hmc_app.control import EXPERTS, ControlTargets
+from hmc_app.robot.robot_model import RobotModel
+from hmc_app.robot.ik import ArmWaistIK, IKObstacle
+from hmc_app.session import ControlSession, OperatorCommand
+from hmc_app.sim.simulation import Simulation
+from hmc_app.sim.whole_body import waist_joint_targets
+from hmc_app.teleop.operator_state import OperatorState
+from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
+
+__all__ = ["TeleopEngine", "OPERATOR_RATE"]
+
+#: Operator command and IK rate [Hz].
+OPERATOR_RATE = 50.0
+
+
+def _static_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """(name, half size, world position, world rotation) of every static colliding box."""
+    out = []
+    for g in range(model.ngeom):
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX or model.body_weldid[model.geom_bodyid[g]] != 0:
+            continue
+        if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
+            continue
+        out.append((f"g{g}", model.geom_size[g].copy(), data.geom_xpos[g].copy(), data.geom_xmat[g].reshape(3, 3).copy()))
+    return out
+
+
+class TeleopEngine:
+    """task, variation, seed, robot_xml: the scene (as `Simulation` takes them);
+    realtime: pace the background loop to the wall clock."""
+
+    def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
+                 robot_xml: str | None = None, realtime: bool = True) -> None:
+        self.robot_xml = robot_xml
+        self.realtime = realtime
+        self.lock = threading.RLock()  # held while the scene is rebuilt
+        self.operator: OperatorState | None = None
+        self.ik_time = RateMeter()
+        self.command_rate = RateMeter()
+        self.ik_seconds = 0.0  # last IK solve [s]
+        self.last_command: OperatorCommand | None = None
+        self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
+        self.on_rebuild: list = []  # callbacks after a new scene is built
+        self._build(task, variation, seed)
+
+    # -- scene -----------------------------------------------------------------------------
+    def _build(self, task: str, variation: str, seed: int) -> None:
+        self.task_name, self.variation, self.seed = task, variation, int(seed)
+        self.sim = Simulation(task, variation=variation, seed=int(seed), robot_xml=self.robot_xml)
+        self.session = ControlSession(self.sim)
+        self.runner = SimRunner(self.session, realtime=self.realtime)
+        self._gravity_model = RobotModel(self.sim.model)  # the operator thread's own copy
+        self._pelvis_body = self.sim.model.body("pelvis").id
+        boxes = _static_boxes(self.sim.model, self.sim.data)
+        self._obstacles = boxes
+        if self.robot_xml:
+            from hmc_app.robot.robot_xml import load_robot_spec
+
+            spec = load_robot_spec(self.robot_xml)
+        else:
+            spec = None
+        self.ik = ArmWaistIK(spec, dt=1.0 / OPERATOR_RATE,
+                             obstacles=tuple(IKObstacle(n, tuple(float(x) for x in size)) for n, size, _, _ in boxes))
+        wb = self.sim.whole_body.command if hasattr(self.sim.whole_body, "command") else None
+        old = self.operator
+        self.operator = OperatorState(self.sim.task.initial_whole_body() if wb is None else wb)
+        if old is not None:  # keep the operator's settings (not the targets) across a reset
+            for name in ("transition_time", "joint_stiffness_scale", "joint_damping_scale", "cartesian_stiffness",
+                         "cartesian_damping", "force", "force_axis"):
+                setattr(self.operator, name, getattr(old, name))
+            if old.direct:
+                self.operator.set_direct_weights(old.weights)
+            else:
+                self.operator.set_mode(old.mode)
+                self.operator.hold_weights(self.operator._w_to)
+        self.snap_to_hands()
+
+    def rebuild(self, task: str | None = None, variation: str | None = None, seed: int | None = None) -> None:
+        """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
+        with self.lock:
+            was_running = self.runner.running
+            self.runner.stop()
+            self._build(task or self.task_name, variation or self.variation, self.seed if seed is None else seed)
+            if was_running:
+                self.runner.start()
+        for cb in self.on_rebuild:
+            cb()
+
+    # -- operator side -----------------------------------------------------------------------
+    def snapshot(self) -> SceneSnapshot:
+        return self.runner.snapshot()
+
+    def snap_to_hands(self) -> None:
+        """Hand targets to the palms' current poses, IK to the measured posture, waist to its
+        current angles: the next command asks for where the robot is (no jump)."""
+        snap = self.runner.snapshot()
+        q = self.session.last.state.q if self.session.last is not None else self.sim.upper_qpos()
+        for h in range(2):
+            self.operator.set_hand_target(h, snap.palm_pos[h], snap.palm_rot[h])
+        self.ik.reset(q)
+        yaw, roll, pitch = q[:3]
+        self.operator.set_whole_body(waist_rpy=(roll, pitch, yaw))
+        for cb in self.on_snap:
+            cb()
+
+    def set_hand_target(self, hand: int, position, rotation=None) -> None:
+        """World-frame palm target (what a gizmo sends); rotation None keeps the current one."""
+        if rotation is None:
+            rotation = self.operator.hand_targets()[1][hand]
+        self.operator.set_hand_target(hand, position, rotation)
+
+    def pelvis_frame_targets(self, snap: SceneSnapshot | None = None) -> tuple[np.ndarray, np.ndarray]:
+        snap = snap or self.runner.snapshot()
+        pos_w, rot_w = self.operator.hand_targets()
+        r_wp, x_wp = snap.pelvis_rot, snap.pelvis_pos
+        return (pos_w - x_wp) @ r_wp, np.einsum("ji,hjk->hik", r_wp, rot_w)
+
+    def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand:
+        """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session."""
+        with self.lock:
+            snap = self.runner.snapshot()
+            op = self.operator
+            p_local, r_local = self.pelvis_frame_targets(snap)
+            r_wp, x_wp = snap.pelvis_rot, snap.pelvis_pos
+            for name, _, pos, rot in self._obstacles:
+                self.ik.set_obstacle_pose(name, r_wp.T @ (pos - x_wp), r_wp.T @ rot)
+            wb = op.whole_body()
+            t0 = time.perf_counter()
+            q_d = self.ik.solve(p_local, r_local, waist=waist_joint_targets(wb))
+            self.ik_seconds = time.perf_counter() - t0
+            self.ik_time.tick()
+            weights = op.advance(dt)
+            profiles = op.profiles()
+            q_cmd = q_d
+            if weights[0] > 1e-4:
+                k_eff = weights[0] * profiles.position.kp + weights[1] * profiles.joint_impedance.stiffness
+                self._gravity_model.update(q_d, np.zeros_like(q_d), snap.body_quat[self._pelvis_body])
+                q_cmd = q_d + weights[0] * self._gravity_model.gravity_torques() / np.maximum(k_eff, 1e-6)
+            targets = ControlTargets(q_cmd, np.zeros_like(q_d), p_local, r_local)
+            cmd = OperatorCommand(targets, profiles, weights, wb, op.modality)
+            self.session.command(cmd)
+            self.last_command = cmd
+            self.command_rate.tick()
+            return cmd
+
+    # -- headless lockstep ---------------------------------------------------------------------
+    def advance(self, seconds: float) -> None:
+        """Run `seconds` of simulated time on this thread with an operator tick every 20 ms
+        (deterministic; for tests and scripts, not while the background loop runs)."""
+        every = int(round(1.0 / (OPERATOR_RATE * self.sim.control_dt)))
+        self.runner.hook_every = every
+        hook = lambda tick: self.operator_tick()  # noqa: E731
+        self.runner.hooks.append(hook)
+        try:
+            self.runner.advance(seconds)
+        finally:
+            self.runner.hooks.remove(hook)
+
+    @property
+    def expert_names(self) -> tuple[str, ...]:
+        return EXPERTS

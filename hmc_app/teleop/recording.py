@@ -1,0 +1,99 @@
+"""Recording controls: start, stop, discard, episode name, success/failure, download.
+
+Recordings land in `recordings/` (MCAP, through `hmc_app.record.EpisodeRecorder`). The name
+typed in the page is sanitised to `[A-Za-z0-9_-]` (at most 64 characters) and the path is
+checked to stay inside the recordings folder, so no name can write elsewhere. When
+`hmc_app.record` is not importable, the buttons are disabled and say so.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+__all__ = ["RecordingControl", "sanitize_episode_name", "recorder_available"]
+
+_SAFE = re.compile(r"[^A-Za-z0-9_-]+")
+
+
+def sanitize_episode_name(name: str) -> str:
+    """A file stem made of letters, digits, '_' and '-' only (never empty, at most 64 chars)."""
+    stem = _SAFE.sub("_", str(name)).strip("_-")[:64]
+    return stem or time.strftime("episode_%Y%m%d_%H%M%S")
+
+
+def recorder_available() -> bool:
+    try:
+        from hmc_app.record import EpisodeRecorder  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class RecordingControl:
+    """Wraps one `EpisodeRecorder` at a time for the engine's session."""
+
+    def __init__(self, engine, folder: str | Path = "recordings") -> None:
+        self.engine = engine
+        self.folder = Path(folder).resolve()
+        self.available = recorder_available()
+        self.recorder = None
+        self.path: Path | None = None
+        self.last_path: Path | None = None
+        self.outcome: bool | None = None
+
+    def path_for(self, name: str) -> Path:
+        path = (self.folder / f"{sanitize_episode_name(name)}.mcap").resolve()
+        if path.parent != self.folder:
+            raise ValueError("episode path escapes the recordings folder")
+        return path
+
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
+
+    def start(self, name: str) -> Path:
+        if not self.available:
+            raise RuntimeError("recording is unavailable: hmc_app.record is not installed yet")
+        if self.recorder is not None:
+            self.stop()
+        from hmc_app.record import EpisodeRecorder
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.path_for(name)
+        e = self.engine
+        meta = {"task": e.task_name, "variation": e.variation, "seed": e.seed, "source": "teleop"}
+        self.recorder = EpisodeRecorder(path, meta=meta)
+        self.path = path
+        self.outcome = None
+        e.session.listeners.append(self.recorder.on_tick)
+        return path
+
+    def mark(self, success: bool) -> None:
+        self.outcome = bool(success)
+        if self.recorder is not None:
+            self.recorder.event("operator_outcome", success=bool(success))
+
+    def _detach(self):
+        rec, self.recorder = self.recorder, None
+        if rec is not None and rec.on_tick in self.engine.session.listeners:
+            self.engine.session.listeners.remove(rec.on_tick)
+        return rec
+
+    def stop(self) -> Path | None:
+        rec = self._detach()
+        if rec is None:
+            return None
+        last = self.engine.session.last
+        status = last.task if last is not None and last.task is not None else self.engine.sim.task_status()
+        success = status.success if self.outcome is None else self.outcome
+        rec.close(success=success, stages=dict(status.stages))
+        self.last_path, self.path = self.path, None
+        return self.last_path
+
+    def discard(self) -> None:
+        rec = self._detach()
+        if rec is not None:
+            rec.discard()
+        self.path = None

@@ -1,0 +1,166 @@
+"""The simulation thread: `ControlSession.step` paced to real time, and scene snapshots.
+
+`SimRunner` owns the only thread that steps the simulator (so only the simulator writes
+MjData). After every tick it copies what the UI needs (body poses, palm poses, pelvis pose)
+into a `SceneSnapshot` under a lock; the render and operator threads read snapshots and
+never touch MjData while it is being written. Real-time pacing: the loop sleeps whenever
+simulated time runs more than 2 ms ahead of the wall clock, and does not try to catch up
+more than 0.1 s after a stall (the sim then runs slower than real time rather than
+fast-forwarding).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmc_app.errors import HmcError
+from hmc_app.robot.g1_constants import PALM_SITES
+from hmc_app.session import ControlSession
+
+__all__ = ["SceneSnapshot", "SimRunner", "RateMeter"]
+
+
+@dataclass(frozen=True)
+class SceneSnapshot:
+    """World-frame poses after tick `tick` at simulated time `time` [s]: body_pos (nbody, 3)
+    [m], body_quat (nbody, 4) wxyz; palm_pos (2, 3), palm_rot (2, 3, 3); pelvis_pos (3,),
+    pelvis_rot (3, 3). These are simulator ground truth, used for display and for mapping
+    world-frame gizmos into the pelvis frame."""
+
+    tick: int
+    time: float
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    palm_pos: np.ndarray
+    palm_rot: np.ndarray
+    pelvis_pos: np.ndarray
+    pelvis_rot: np.ndarray
+
+
+class RateMeter:
+    """Events per second over a sliding window of `window` [s] (thread-safe enough: one writer)."""
+
+    def __init__(self, window: float = 1.0) -> None:
+        self.window = float(window)
+        self._times: list[float] = []
+
+    def tick(self, now: float | None = None) -> None:
+        now = time.perf_counter() if now is None else now
+        self._times.append(now)
+        cut = now - self.window
+        while self._times and self._times[0] < cut:
+            self._times.pop(0)
+
+    @property
+    def rate(self) -> float:
+        times = list(self._times)
+        if len(times) < 2:
+            return 0.0
+        span = times[-1] - times[0]
+        return (len(times) - 1) / span if span > 0 else 0.0
+
+
+class SimRunner:
+    """Steps `session` on a background thread (`start`) or synchronously (`advance`).
+
+    realtime: pace to the wall clock (False: as fast as possible). `on_ticks`: called on the
+    loop thread every `hook_every` ticks with the tick number (used by the headless lockstep
+    mode to interleave operator ticks; keep it cheap).
+    """
+
+    def __init__(self, session: ControlSession, *, realtime: bool = True) -> None:
+        self.session = session
+        self.realtime = bool(realtime)
+        m = session.sim.model
+        self._palm_sites = np.array([m.site(s).id for s in PALM_SITES])
+        self._pelvis = m.body("pelvis").id
+        self._lock = threading.Lock()
+        self._snapshot: SceneSnapshot | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.paused = threading.Event()
+        self.error: str | None = None
+        self.tick_rate = RateMeter()
+        self._tick_count = 0
+        self._rate_t0 = time.perf_counter()
+        self.sim_rate = 0.0
+        self.hooks: list[Callable[[int], None]] = []
+        self.hook_every = 10
+        self._take_snapshot(-1)
+
+    # -- snapshots ---------------------------------------------------------------------------
+    def _take_snapshot(self, tick: int) -> None:
+        d = self.session.sim.data
+        snap = SceneSnapshot(tick, float(d.time), d.xpos.copy(), d.xquat.copy(), d.site_xpos[self._palm_sites].copy(),
+                             d.site_xmat[self._palm_sites].reshape(2, 3, 3).copy(), d.xpos[self._pelvis].copy(),
+                             d.xmat[self._pelvis].reshape(3, 3).copy())
+        with self._lock:
+            self._snapshot = snap
+
+    def snapshot(self) -> SceneSnapshot:
+        with self._lock:
+            return self._snapshot
+
+    # -- stepping ----------------------------------------------------------------------------
+    def _one_tick(self) -> None:
+        rec = self.session.step()
+        self._take_snapshot(rec.tick)
+        self._tick_count += 1
+        now = time.perf_counter()
+        if now - self._rate_t0 >= 0.5:
+            self.sim_rate = self._tick_count / (now - self._rate_t0)
+            self._tick_count, self._rate_t0 = 0, now
+        if self.hooks and rec.tick % self.hook_every == 0:
+            for hook in self.hooks:
+                hook(rec.tick)
+
+    def advance(self, seconds: float) -> None:
+        """Run `seconds` of simulated time now, on the calling thread (no pacing). Only when
+        the background thread is not running."""
+        if self.running:
+            raise HmcError("SimRunner.advance while the background thread runs")
+        for _ in range(int(round(seconds / self.session.sim.control_dt))):
+            self._one_tick()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        if self.running:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="hmc-sim", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._thread = None
+
+    def _loop(self) -> None:
+        dt = self.session.sim.control_dt
+        wall0 = time.perf_counter()
+        sim0 = self.session.sim.time
+        while not self._stop.is_set():
+            if self.paused.is_set() or self.error is not None:
+                time.sleep(0.02)
+                wall0, sim0 = time.perf_counter(), self.session.sim.time
+                continue
+            try:
+                self._one_tick()
+            except Exception as exc:  # an unstable simulation stops the loop, the UI says why
+                self.error = f"{type(exc).__name__}: {exc}"
+                continue
+            if self.realtime:
+                ahead = (self.session.sim.time - sim0) - (time.perf_counter() - wall0)
+                if ahead > dt:
+                    time.sleep(ahead)
+                elif ahead < -0.1:  # fell behind (stall): re-anchor instead of fast-forwarding
+                    wall0, sim0 = time.perf_counter(), self.session.sim.time

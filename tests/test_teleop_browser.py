@@ -1,0 +1,108 @@
+"""The teleop page in a real headless Chromium (Debian's `chromium`), driven by Playwright.
+
+Skips, saying why, when /usr/bin/chromium or the playwright package is missing (install:
+`apt-get install chromium` and `pip install playwright`; no browser download is needed).
+The screenshot lands in test-artifacts/teleop_page.png.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+if not os.path.exists(CHROMIUM):
+    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for(predicate, timeout: float = 15.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture(scope="module")
+def app():
+    from hmc_app.teleop.app import TeleopApp
+
+    app = TeleopApp("wipe_table", port=_free_port())
+    app.start()
+    yield app
+    app.stop()
+
+
+@pytest.fixture(scope="module")
+def page(app):
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+        page.wait_for_selector("canvas", timeout=60_000)
+        yield page
+        browser.close()
+
+
+def test_page_renders_the_robot_in_the_3d_canvas(app, page):
+    from PIL import Image
+
+    assert _wait_for(lambda: app.client_count >= 1, 30), "the page never connected"
+    page.get_by_role("button", name="Cartesian impedance").wait_for(timeout=30_000)
+    time.sleep(2.0)  # let the scene stream in and the renderer draw a few frames
+    canvas = page.locator("canvas").first
+    shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), dtype=float)
+    assert shot.std() > 10.0, "the 3D canvas is blank"
+    assert len(np.unique(shot.reshape(-1, 3) // 16, axis=0)) > 20, "the 3D canvas shows too few colours"
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "teleop_page.png"))
+
+
+def test_connected_page_drives_the_robot(app, page):
+    assert _wait_for(lambda: app.engine.session.controller.status.mode == "active", 10)
+    assert _wait_for(lambda: app.engine.command_rate.rate > 20, 10)
+
+
+def test_mode_button_changes_the_blend_weights(app, page):
+    before = app.engine.operator.weights.copy()
+    assert before[2] < 0.5
+    page.get_by_role("button", name="Cartesian impedance").click()
+    assert _wait_for(lambda: app.engine.operator.mode == "cartesian_impedance")
+    assert _wait_for(lambda: app.engine.session.controller.weights[2] > 0.9), app.engine.session.controller.weights
+
+
+def test_stiffness_slider_changes_the_controller_stiffness(app, page):
+    def stiffness() -> float:
+        rec = app.engine.session.last
+        return float(rec.command.profiles.cartesian_impedance.stiffness[0, 0])
+
+    assert _wait_for(lambda: app.engine.session.last.command is not None)
+    before = stiffness()
+    page.get_by_role("tab", name="Gains").click()
+    thumb = page.get_by_role("slider").first
+    thumb.wait_for(timeout=10_000)
+    thumb.focus()
+    for _ in range(10):
+        page.keyboard.press("ArrowRight")
+    assert _wait_for(lambda: stiffness() > before + 50.0), (before, stiffness())
+    assert app.engine.operator.cartesian_stiffness[0] > before
+    page.screenshot(path=str(ARTIFACTS / "teleop_gains.png"))
