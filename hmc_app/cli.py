@@ -10,9 +10,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from hmc_app.errors import ConfigError, HmcError
+
+# Headless rendering (the head camera) needs an OpenGL back-end chosen before MuJoCo loads:
+# EGL on a Linux machine without a display, unless the user picked one.
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 __all__ = ["main", "build_parser", "add_scene_args", "TASK_NAMES"]
 

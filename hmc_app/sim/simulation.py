@@ -25,7 +25,7 @@ from hmc_app.robot.robot_xml import load_robot_spec
 from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.contacts import contacts_between
-from hmc_app.sim.scene import PELVIS_TARGET, PHYSICS_DT, build_scene
+from hmc_app.sim.scene import PELVIS_TARGET, build_scene
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.task import JointValues, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand, WholeBodyStandIn

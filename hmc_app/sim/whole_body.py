@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.errors import ConfigError
-from hmc_app.robot.g1_constants import LEG_JOINTS, WAIST_JOINTS
+from hmc_app.robot.g1_constants import LEG_JOINTS
 
 __all__ = ["WholeBodyCommand", "WholeBodyStandIn", "waist_joint_targets", "BASE_HEIGHT_RANGE"]
 

@@ -1,0 +1,56 @@
+"""Episode recording: one MCAP file per episode (JSON messages with JSON schemas that
+Foxglove shows), written by `EpisodeRecorder` while the control loop runs, read back by
+`read_episode`, checked by `check_recording` (`hmc record check`). The format is described
+in `hmc_app.record.schema`.
+
+Names are imported lazily, so `hmc_app.record.cli` (loaded by every `hmc` command) does not
+pull in MuJoCo or the controller.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "EpisodeRecorder": "episode_recorder",
+    "EpisodeMeta": "episode_meta",
+    "RecordingError": "episode_meta",
+    "recording_path": "episode_meta",
+    "default_episode_name": "episode_meta",
+    "robot_description_hash": "episode_meta",
+    "DEFAULT_RECORDINGS_DIR": "episode_meta",
+    "read_episode": "episode_reader",
+    "check_recording": "episode_reader",
+    "format_check": "episode_reader",
+    "Episode": "episode_reader",
+    "Series": "episode_reader",
+    "ImageSequence": "episode_reader",
+    "OperatorEvent": "episode_reader",
+    "CheckReport": "episode_reader",
+    "CHANNELS": "schema",
+    "REQUIRED_CHANNELS": "schema",
+    "SCHEMA_VERSION": "schema",
+}
+__all__ = list(_EXPORTS)
+
+if TYPE_CHECKING:
+    from hmc_app.record.episode_meta import (  # noqa: F401
+        DEFAULT_RECORDINGS_DIR, EpisodeMeta, RecordingError, default_episode_name, recording_path, robot_description_hash)
+    from hmc_app.record.episode_reader import (  # noqa: F401
+        CheckReport, Episode, ImageSequence, OperatorEvent, Series, check_recording, format_check, read_episode)
+    from hmc_app.record.episode_recorder import EpisodeRecorder  # noqa: F401
+    from hmc_app.record.schema import CHANNELS, REQUIRED_CHANNELS, SCHEMA_VERSION  # noqa: F401
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hmc_app.record' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"hmc_app.record.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

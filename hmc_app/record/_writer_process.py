@@ -1,0 +1,243 @@
+"""The recorder's writer process: JSON encoding, JPEG compression and MCAP writing.
+
+It runs in its own process (`python -m hmc_app.record._writer_process`) so that encoding at 500 Hz does not
+compete with the control loop for the GIL. It imports neither MuJoCo nor the controller.
+Messages from `EpisodeRecorder` arrive on stdin as length-prefixed pickles, in order
+(first a dict with path, start_ns, episode, joints, options):
+
+* ("layout", [(name, size), ...]) once, then ("ticks", block (n, width) float64, modes)
+* ("command", t, dict), ("profiles", t, gains), ("whole_body", t, dict), ("task", t, dict),
+  ("image", t, rgb), ("event", t, bytes)
+* ("close", result) or ("discard",)
+
+If the recording process dies without closing, this process sees its stdin close,
+writes what it received and the MCAP summary, but no ``hmc.result``: the file reads back
+with ``recover=True`` and reports "not closed cleanly".
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import pickle
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from hmc_app.record import schema as S
+
+EXPERTS = S.EXPERTS
+_DUMPS = json.JSONEncoder(separators=(",", ":")).encode
+
+
+def _same_gains(a: dict, b: dict | None) -> bool:
+    if b is None or a.keys() != b.keys():
+        return False
+    for e, d in a.items():
+        if d.keys() != b[e].keys():
+            return False
+        for k, v in d.items():
+            if not np.array_equal(v, b[e][k]):
+                return False
+    return True
+
+
+class _EpisodeWriter:
+    def __init__(self, path: Path, start_ns: int, episode: dict[str, str], joints: list[str], chunk_seconds: float,
+                 jpeg_quality: int, image_every: int) -> None:
+        self.path = path
+        self.start_ns = start_ns
+        self.chunk_seconds = chunk_seconds
+        self.jpeg_quality = jpeg_quality
+        self.image_every = image_every
+        self.file = open(path, "r+b")
+        self.file.truncate(0)
+        self.writer = Writer(self.file, chunk_size=64 * 1024 * 1024, compression=CompressionType.ZSTD)
+        self.writer.start(profile=S.PROFILE, library=f"hmc_app {episode.get('software_version', '')}")
+        self.ids: dict[str, int] = {}
+        for spec in S.CHANNELS.values():
+            sid = self.writer.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec))
+            md = {"schema_version": str(S.SCHEMA_VERSION)}
+            if spec.topic in (S.STATE, S.MOTOR):
+                md["joints"] = json.dumps(joints)
+            if spec.topic == S.IMAGE:
+                md["frame_id"] = "head_camera"
+            self.ids[spec.topic] = self.writer.register_channel(spec.topic, "json", sid, md)
+        self.writer.add_metadata(S.EPISODE_METADATA, episode)
+        self.writer.flush()
+        self.file.flush()
+        self.layout: list[tuple[str, slice]] = []
+        self.last_flush = 0.0
+        self.last_gains: dict | None = None
+        self.images_seen = 0
+        self.images = 0
+
+    def write(self, topic: str, t: float, payload: bytes) -> None:
+        ns = self.start_ns + int(round(t * 1e9))
+        self.writer.add_message(self.ids[topic], ns, payload, ns)
+
+    def set_layout(self, sizes: list[tuple[str, int]]) -> None:
+        start = 0
+        self.layout = []
+        for name, size in sizes:
+            self.layout.append((name, slice(start, start + size)))
+            start += size
+
+    def ticks(self, block: np.ndarray, modes: list[str]) -> None:
+        cols = {name: block[:, sl].tolist() for name, sl in self.layout}
+        w = self.write
+        for i, mode in enumerate(modes):
+            t = cols["time"][i][0]
+            w(S.STATE, t, _DUMPS({"time": t, "q": cols["q"][i], "dq": cols["dq"][i], "tau": cols["tau"][i],
+                                  "imu_quat": cols["imu_quat"][i], "imu_gyro": cols["imu_gyro"][i],
+                                  "motor_temperature": cols["motor_temperature"][i]}).encode())
+            w(S.MOTOR, t, _DUMPS({"time": t, "q_d": cols["q_d"][i], "dq_d": cols["dq_d"][i], "kp": cols["kp"][i],
+                                  "kd": cols["kd"][i], "tau_ff": cols["tau_ff"][i]}).encode())
+            g = cols["weights"][i]
+            w(S.STATUS, t, _DUMPS({"time": t, "tick": int(cols["tick"][i][0]),
+                                   "weights": {EXPERTS[0]: g[0], EXPERTS[1]: g[1], EXPERTS[2]: g[2], EXPERTS[3]: g[3]},
+                                   "mode": mode, "modality": int(cols["modality"][i][0])}).encode())
+            we = cols["wrench"][i]
+            w(S.WRENCH, t, _DUMPS({"time": t, "left": we[:6], "right": we[6:]}).encode())
+            ft = cols["force_truth"][i]
+            w(S.TRUTH_FORCE, t, _DUMPS({"time": t, "left": ft[:3], "right": ft[3:]}).encode())
+            if t - self.last_flush >= self.chunk_seconds:
+                self.flush()
+                self.last_flush = t
+
+    def flush(self) -> None:
+        self.writer.flush()  # finishes the chunk and flushes the file to the OS
+
+    def command(self, t: float, c: dict) -> None:
+        m = int(c["modality"])
+        g = np.asarray(c["weights"], dtype=float).tolist()
+        self.write(S.COMMAND, t, _DUMPS({
+            "time": t, "modality": m, "modality_name": EXPERTS[m] if 0 <= m < len(EXPERTS) else "",
+            "weights": dict(zip(EXPERTS, g)), **{k: np.asarray(c[k], dtype=float).tolist() for k in
+                                                 ("q_d", "dq_d", "palm_position", "palm_rotation", "palm_velocity")}}).encode())
+
+    def profiles(self, t: float, gains: dict) -> None:
+        gains = {e: {k: np.asarray(v, dtype=float) for k, v in d.items()} for e, d in gains.items()}
+        if _same_gains(gains, self.last_gains):
+            return
+        self.last_gains = gains
+        body = {e: {k: v.tolist() for k, v in d.items()} for e, d in gains.items()}
+        self.write(S.PROFILES, t, _DUMPS({"time": t, **body}).encode())
+
+    def whole_body(self, t: float, wb: dict) -> None:
+        self.write(S.WHOLE_BODY, t, _DUMPS({"time": t, **{k: float(v) for k, v in wb.items()}}).encode())
+
+    def task(self, t: float, s: dict) -> None:
+        self.write(S.TASK, t, json.dumps({"time": t, **s}, separators=(",", ":")).encode())
+
+    def image(self, t: float, rgb: np.ndarray) -> None:
+        self.images_seen += 1
+        if (self.images_seen - 1) % self.image_every:
+            return
+        from PIL import Image
+
+        buf = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="JPEG", quality=self.jpeg_quality)
+        ns = self.start_ns + int(round(t * 1e9))
+        self.write(S.IMAGE, t, _DUMPS({"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+                                       "frame_id": "head_camera", "data": base64.b64encode(buf.getvalue()).decode("ascii"),
+                                       "format": "jpeg", "time": t}).encode())
+        self.images += 1
+
+    def finish(self, result: dict[str, str] | None) -> None:
+        if result is not None:
+            result = dict(result, images=str(self.images))
+            self.writer.add_metadata(S.RESULT_METADATA, result)
+        self.writer.finish()
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+
+
+def _frames(stream) -> "Iterator":
+    """Length-prefixed pickles from the recorder, until the pipe closes."""
+    while True:
+        head = stream.read(8)
+        if len(head) < 8:
+            return
+        n = int.from_bytes(head, "little")
+        body = stream.read(n)
+        if len(body) < n:
+            return
+        yield pickle.loads(body)
+
+
+def _reply(line: str) -> None:
+    sys.stdout.write(line.replace("\n", " ") + "\n")
+    sys.stdout.flush()
+
+
+def main() -> int:
+    """Entry point of the writer process (`python -m hmc_app.record._writer_process`)."""
+    frames = _frames(sys.stdin.buffer)
+    try:
+        init = next(frames)
+        w = _EpisodeWriter(Path(init["path"]), init["start_ns"], init["episode"], init["joints"], **init["options"])
+    except StopIteration:
+        return 1
+    except BaseException as exc:  # reported to the recorder
+        _reply(f"error cannot write the recording: {exc}")
+        return 1
+    _reply("ready")
+    failed = False
+    for item in frames:
+        kind = item[0]
+        if failed:
+            if kind in ("close", "discard"):
+                return 1
+            continue
+        try:
+            if kind == "ticks":
+                w.ticks(item[1], item[2])
+            elif kind == "layout":
+                w.set_layout(item[1])
+            elif kind == "command":
+                w.command(item[1], item[2])
+            elif kind == "profiles":
+                w.profiles(item[1], item[2])
+            elif kind == "whole_body":
+                w.whole_body(item[1], item[2])
+            elif kind == "task":
+                w.task(item[1], item[2])
+            elif kind == "image":
+                w.image(item[1], item[2])
+            elif kind == "event":
+                w.write(S.EVENTS, item[1], item[2])
+            elif kind == "close":
+                w.finish(item[1])
+                _reply(f"closed {w.images}")
+                return 0
+            elif kind == "discard":
+                w.file.close()
+                w.path.unlink(missing_ok=True)
+                _reply("closed 0")
+                return 0
+        except BaseException as exc:
+            _reply(f"error {type(exc).__name__}: {exc}")
+            failed = True
+            try:
+                w.file.flush()
+            except OSError:
+                pass
+    # The pipe closed without "close": the recording process died. Keep the data (summary
+    # and footer, so the file reads), but no result record: it was not closed cleanly.
+    if not failed:
+        try:
+            w.finish(None)
+        except OSError:
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""`hmc record check FILE...` and `hmc bench record` (plugged into `hmc_app.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["register"]
+
+
+
+def register(subparsers, bench_subparsers) -> None:
+    rp = subparsers.add_parser("record", help="inspect episode recordings (MCAP)",
+                               description="Episode recordings: one MCAP file per episode (see hmc_app.record.schema).")
+    rsub = rp.add_subparsers(dest="record_command", metavar="WHAT")
+    rsub.required = True
+    cp = rsub.add_parser("check", help="report what recordings hold and whether they were closed cleanly",
+                         description="For each FILE: channels, message counts and rates, duration, whether the file "
+                                     "was closed cleanly and, if not, what its complete chunks recovered. Exit status: "
+                                     "0 all closed cleanly, 1 some had to be recovered, 2 some could not be read.")
+    cp.add_argument("files", nargs="+", metavar="FILE", help="episode files (.mcap)")
+    cp.set_defaults(func=_cmd_check)
+
+    bp = bench_subparsers.add_parser("record", help="cost of recording to the 500 Hz loop",
+                                     description="Control ticks per second of a ControlSession without and with an "
+                                                 "EpisodeRecorder attached, in alternating blocks, and the overhead in %.")
+    bp.add_argument("--task", default="lift_bottle", help="task scene (default lift_bottle)")
+    bp.add_argument("--seconds", type=float, default=2.0, help="robot time per block [s] (default 2)")
+    bp.add_argument("--repeats", type=int, default=3, help="blocks of each kind (default 3)")
+    bp.add_argument("--camera-every", type=int, default=25,
+                    help="ticks between head-camera images, 0 for none (default 25: 20 Hz)")
+    bp.add_argument("--command-every", type=int, default=10,
+                    help="ticks between streamed operator commands (default 10: 50 Hz)")
+    bp.set_defaults(func=_cmd_bench)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from hmc_app.record.episode_meta import RecordingError
+    from hmc_app.record.episode_reader import check_recording, format_check
+
+    status = 0
+    for i, name in enumerate(args.files):
+        try:
+            report = check_recording(name)
+        except RecordingError as exc:
+            print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
+            status = 2
+            continue
+        if i:
+            print()
+        print(format_check(report), flush=True)
+        if not report.closed_cleanly:
+            status = max(status, 1)
+    return status
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from hmc_app.record.bench import bench_record, format_record_bench
+    from hmc_app.sim.tasks import task_class
+
+    task_class(args.task)  # an unknown name fails before any timing
+    print(format_record_bench(bench_record(args.task, seconds=args.seconds, repeats=args.repeats,
+                                           camera_every=args.camera_every, command_every=args.command_every)))
+    return 0

@@ -1,0 +1,493 @@
+"""Reading and checking episode files.
+
+`read_episode(path)` returns an `Episode` with one `Series` of numpy arrays per channel
+(values exactly as recorded) and the metadata. A file that was not closed cleanly (the
+recording process died) raises `RecordingError` unless `recover=True`, which returns what
+its complete chunks hold. `check_recording(path)` is the cheap look `hmc record check`
+prints: channels, message counts, duration, clean close, what was recovered.
+
+Every problem with a file (missing, empty, not MCAP, truncated without `recover`, not an
+hmc episode, unknown schema version, missing required channel, undecodable message) is one
+`RecordingError` whose message names the file and the problem.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from hmc_app.record import schema as S
+from hmc_app.record.schema import EXPERTS
+from hmc_app.record.episode_meta import RecordingError
+
+__all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "ChannelInfo", "CheckReport",
+           "read_episode", "check_recording", "format_check"]
+
+_MAGIC = b"\x89MCAP0\r\n"
+_READ_ERRORS = (McapError, struct.error, ValueError, OverflowError, EOFError, MemoryError, zlib.error, UnicodeDecodeError)
+
+
+# -- low level: one pass over the file, tolerant of a cut-off tail ----------------------------
+@dataclass
+class _Scan:
+    path: Path
+    size: int
+    profile: str = ""
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: dict[int, list[Message]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    chunks: int = 0
+    footer: bool = False
+    data_end: bool = False
+    truncated: bool = False
+    bad_chunks: int = 0
+    problem: str = ""
+    good_bytes: int = 0
+
+
+def _scan(path: str | Path) -> _Scan:
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file")
+    if not p.is_file():
+        raise RecordingError(f"{p}: not a file")
+    size = p.stat().st_size
+    if size == 0:
+        raise RecordingError(f"{p}: empty file, not an MCAP recording")
+    out = _Scan(p, size)
+    try:
+        f = open(p, "rb")
+    except OSError as exc:
+        raise RecordingError(f"{p}: cannot open: {exc.strerror or exc}") from None
+    with f:
+        if f.read(8) != _MAGIC:
+            raise RecordingError(f"{p}: not an MCAP file (it does not start with the MCAP magic bytes)")
+        f.seek(0)
+        records: Iterator = StreamReader(f, emit_chunks=True, record_size_limit=size).records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                break
+            except _READ_ERRORS as exc:
+                out.truncated = True
+                out.problem = f"the file ends inside a record after byte {out.good_bytes} of {size} ({type(exc).__name__})"
+                break
+            out.good_bytes = f.tell()
+            if isinstance(rec, Header):
+                out.profile = rec.profile
+            elif isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except _READ_ERRORS:
+                    out.bad_chunks += 1
+                    continue
+                out.chunks += 1
+                for r in inner:
+                    _take(out, r)
+            elif isinstance(rec, Metadata):
+                out.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, DataEnd):
+                out.data_end = True
+            elif isinstance(rec, Footer):
+                out.footer = True
+            else:
+                _take(out, rec)
+    if not out.footer and not out.truncated:
+        out.truncated = True
+        out.problem = "the file ends without the MCAP footer"
+    return out
+
+
+def _take(out: _Scan, r) -> None:
+    if isinstance(r, Schema):
+        out.schemas[r.id] = r
+    elif isinstance(r, Channel):
+        out.channels[r.id] = r
+        out.messages.setdefault(r.id, [])
+    elif isinstance(r, Message):
+        out.messages.setdefault(r.channel_id, []).append(r)
+
+
+def _validate(scan: _Scan) -> dict[str, str]:
+    p = scan.path
+    meta = scan.metadata.get(S.EPISODE_METADATA)
+    if meta is None:
+        raise RecordingError(f"{p}: not an hmc episode recording (no {S.EPISODE_METADATA!r} metadata record)")
+    version = meta.get("schema_version", "")
+    if version != str(S.SCHEMA_VERSION):
+        raise RecordingError(f"{p}: unknown schema version {version!r} (this hmc_app reads version {S.SCHEMA_VERSION})")
+    for ch in scan.channels.values():
+        v = ch.metadata.get("schema_version")
+        if ch.topic in S.CHANNELS and v is not None and v != str(S.SCHEMA_VERSION):
+            raise RecordingError(f"{p}: channel {ch.topic} has unknown schema version {v!r} "
+                                 f"(this hmc_app reads version {S.SCHEMA_VERSION})")
+    if scan.chunks == 0 and not scan.channels:
+        why = f": {scan.problem}" if scan.problem else ""
+        raise RecordingError(f"{p}: no complete chunk could be recovered, the recording holds no data{why}")
+    topics = {ch.topic for ch in scan.channels.values()}
+    missing = [t for t in S.REQUIRED_CHANNELS if t not in topics]
+    if missing:
+        raise RecordingError(f"{p}: missing required channel{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    return meta
+
+
+# -- check ----------------------------------------------------------------------------------
+class ChannelInfo(NamedTuple):
+    topic: str
+    schema: str
+    messages: int
+    first: float  # [s] robot time of the first message (log time relative to the start)
+    last: float
+
+
+@dataclass
+class CheckReport:
+    """What `hmc record check` prints for one file."""
+
+    path: Path
+    size: int
+    closed_cleanly: bool
+    chunks: int
+    bad_chunks: int
+    problem: str
+    meta: dict[str, str]
+    result: dict[str, str] | None
+    channels: list[ChannelInfo]
+    duration: float
+
+    @property
+    def messages(self) -> int:
+        return sum(c.messages for c in self.channels)
+
+
+def check_recording(path: str | Path) -> CheckReport:
+    """Scan a file and say what is in it. Raises `RecordingError` for a file that is not
+    an hmc episode (or cannot be read at all); a file that was not closed cleanly is
+    reported with what its complete chunks hold."""
+    scan = _scan(path)
+    meta = _validate(scan)
+    start = int(meta.get("start_time_ns", "0") or 0)
+    infos = []
+    for cid, ch in sorted(scan.channels.items()):
+        msgs = scan.messages.get(cid, [])
+        schema = scan.schemas.get(ch.schema_id)
+        first = (msgs[0].log_time - start) / 1e9 if msgs else float("nan")
+        last = (msgs[-1].log_time - start) / 1e9 if msgs else float("nan")
+        infos.append(ChannelInfo(ch.topic, schema.name if schema else "?", len(msgs), first, last))
+    state = next((i for i in infos if i.topic == S.STATE), None)
+    duration = (state.last - state.first) if state and state.messages else 0.0
+    result = scan.metadata.get(S.RESULT_METADATA)
+    return CheckReport(scan.path, scan.size, scan.footer and result is not None, scan.chunks, scan.bad_chunks,
+                       scan.problem, meta, result, infos, duration)
+
+
+def format_check(r: CheckReport) -> str:
+    """The human-readable report of one file."""
+    m = r.meta
+    lines = [f"{r.path}: {'closed cleanly' if r.closed_cleanly else 'NOT closed cleanly (recording was interrupted)'}"]
+    lines.append(f"  episode: task {m.get('task') or '?'} ({m.get('variation') or '?'}, seed {m.get('seed', '?')}), "
+                 f"source {m.get('source', '?')}, software {m.get('software_version', '?')}, schema version "
+                 f"{m.get('schema_version')}, robot sha256 {m.get('robot_sha256', '')[:12] or '?'}")
+    if r.result is not None:
+        stages = json.loads(r.result.get("stages", "{}") or "{}")
+        st = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in stages.items()) or "-"
+        lines.append(f"  result: success {r.result.get('success')}, stages {st}")
+    else:
+        lines.append("  result: none (no hmc.result record)")
+    lines.append(f"  duration {r.duration:.3f} s, {r.messages} messages in {r.chunks} chunks, {r.size / 1e6:.2f} MB")
+    if not r.closed_cleanly:
+        lost = f"; {r.bad_chunks} corrupt chunk(s) skipped" if r.bad_chunks else ""
+        lines.append(f"  recovered: {r.chunks} complete chunks ({r.duration:.3f} s of robot time, {r.messages} messages)"
+                     f"; lost: what was not yet in a finished chunk ({r.problem or 'no footer'}){lost}")
+    width = max([len(c.topic) for c in r.channels] + [7])
+    lines.append(f"  {'channel':{width}s}  {'schema':26s} {'messages':>8s}  {'rate':>9s}")
+    for c in r.channels:
+        span = c.last - c.first
+        rate = f"{(c.messages - 1) / span:7.1f} Hz" if c.messages > 1 and span > 0 else "        -"
+        lines.append(f"  {c.topic:{width}s}  {c.schema:26s} {c.messages:8d}  {rate}")
+    return "\n".join(lines)
+
+
+# -- episodes -------------------------------------------------------------------------------
+class OperatorEvent(NamedTuple):
+    time: float
+    kind: str
+    data: dict[str, Any]
+
+
+class Series:
+    """The messages of one channel as arrays: `time` (N,) robot time [s] and one array per
+    field, first axis the message index. Nested objects are flattened with dots
+    ('hybrid.force', 'stages.grasped'); blend weights become (N, 4) in `EXPERTS` order.
+    Fields are attributes (`series.q`) and items (`series['hybrid.force']`)."""
+
+    def __init__(self, topic: str, fields: dict[str, np.ndarray]) -> None:
+        self.topic = topic
+        self.fields = fields
+        if "time" not in fields:
+            fields["time"] = np.zeros(0)
+
+    def __len__(self) -> int:
+        return len(self.fields["time"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.fields[name]
+        except KeyError:
+            raise KeyError(f"{self.topic} has no field {name!r}; fields: {', '.join(self.fields)}") from None
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        if name.startswith("_") or name in ("topic", "fields"):
+            raise AttributeError(name)
+        try:
+            return self.fields[name]
+        except KeyError:
+            raise AttributeError(f"{self.topic} has no field {name!r}; fields: {', '.join(self.fields)}") from None
+
+    def keys(self) -> list[str]:
+        return list(self.fields)
+
+    def index_at(self, times) -> np.ndarray:
+        """Index of the message in force at each of `times` (the last one at or before it;
+        -1 before the first message). For on-change channels (command, profiles,
+        whole body) this is the zero-order hold the controller applied."""
+        return np.searchsorted(self.fields["time"], np.asarray(times, dtype=float), side="right") - 1
+
+    def at(self, times) -> dict[str, np.ndarray]:
+        """Every field sampled at `times` by zero-order hold; times before the first message
+        take the first message. Raises `RecordingError` if the channel has no message."""
+        if len(self) == 0:
+            raise RecordingError(f"{self.topic} has no messages to sample")
+        idx = np.clip(self.index_at(times), 0, None)
+        return {k: v[idx] for k, v in self.fields.items()}
+
+
+class ImageSequence:
+    """Head-camera images, decoded lazily: `times` (N,) [s]; `images[i]` is an (H, W, 3)
+    uint8 array; `jpeg(i)` the stored JPEG bytes."""
+
+    def __init__(self, path: Path, times: np.ndarray, payloads: list[bytes]) -> None:
+        self._path = path
+        self.times = times
+        self._payloads = payloads
+
+    def __len__(self) -> int:
+        return len(self._payloads)
+
+    def jpeg(self, i: int) -> bytes:
+        try:
+            msg = json.loads(self._payloads[i])
+            return base64.b64decode(msg["data"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise RecordingError(f"{self._path}: image {i} on {S.IMAGE} cannot be decoded ({exc})") from None
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        from PIL import Image, UnidentifiedImageError
+
+        data = self.jpeg(i)
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                return np.asarray(im.convert("RGB"))
+        except (UnidentifiedImageError, OSError) as exc:
+            raise RecordingError(f"{self._path}: image {i} on {S.IMAGE} is not a readable image ({exc})") from None
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
+
+
+@dataclass
+class Episode:
+    """One recorded episode.
+
+    meta: the ``hmc.episode`` record (task, variation, seed (int), robot_sha256,
+    scene_sha256, software_version, schema_version (int), experts, joints (lists),
+    start_time_ns (int), control_dt (float), camera_every (int), source, operator, notes
+    and user fields); result: the ``hmc.result`` record (success: bool or None, stages:
+    dict, ticks, duration) or None when the file was not closed cleanly; closed_cleanly;
+    recovered_chunks: complete chunks read.
+
+    Per-tick series (one message per control tick): state (q, dq, tau, imu_quat, imu_gyro,
+    motor_temperature), motor (q_d, dq_d, kp, kd, tau_ff), status (tick, weights (N, 4),
+    mode, modality), wrench_estimate (left, right (N, 6)), force_truth (left, right (N, 3)).
+    On-change series: command (modality, weights, q_d, dq_d, palm_position (N, 2, 3),
+    palm_rotation (N, 2, 3, 3), palm_velocity (N, 2, 6)), profiles ('<expert>.<gain>'),
+    whole_body (vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw).
+    task: sampled task status (success, failure, stages.*, metrics.*); events; images.
+    """
+
+    path: Path
+    meta: dict[str, Any]
+    result: dict[str, Any] | None
+    closed_cleanly: bool
+    recovered_chunks: int
+    state: Series
+    motor: Series
+    status: Series
+    wrench_estimate: Series
+    force_truth: Series
+    command: Series
+    profiles: Series
+    whole_body: Series
+    task: Series
+    events: list[OperatorEvent]
+    images: ImageSequence
+
+    # Shorthands the dataset builder uses most.
+    @property
+    def time(self) -> np.ndarray:
+        return self.state.time
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(N, 4) filtered blend weights, `EXPERTS` order."""
+        return self.status.weights
+
+    @property
+    def modality(self) -> np.ndarray:
+        """(N,) the operator's modality id per tick (-1 before the first command)."""
+        return self.status.modality
+
+    @property
+    def success(self) -> bool | None:
+        return None if self.result is None else self.result["success"]
+
+    @property
+    def duration(self) -> float:
+        t = self.state.time
+        return float(t[-1] - t[0]) if len(t) else 0.0
+
+
+def _flatten(msg: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    for k, v in msg.items():
+        if isinstance(v, dict):
+            if k == "weights" and not prefix:
+                yield k, [v.get(e, 0.0) for e in EXPERTS]
+            elif k == "data" and not prefix:  # event payloads stay objects
+                yield k, v
+            else:
+                yield from _flatten(v, f"{prefix}{k}.")
+        else:
+            yield prefix + k, v
+
+
+def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
+    columns: dict[str, list] = {}
+    n = 0
+    for i, raw in enumerate(payloads):
+        try:
+            msg = json.loads(raw)
+            if not isinstance(msg, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            raise RecordingError(f"{path}: message {i} on {topic} is not valid JSON ({exc})") from None
+        for k, v in _flatten(msg):
+            col = columns.get(k)
+            if col is None:
+                col = columns[k] = [None] * n
+            col.append(v)
+        n += 1
+        for col in columns.values():
+            if len(col) < n:
+                col.append(None)
+    fields: dict[str, np.ndarray] = {}
+    for k, col in columns.items():
+        if all(isinstance(v, str) for v in col):
+            arr = np.array(col, dtype=str)
+        elif any(v is None or isinstance(v, (str, dict)) for v in col):
+            arr = np.empty(len(col), dtype=object)
+            for i, v in enumerate(col):
+                arr[i] = v
+        else:
+            try:
+                arr = np.asarray(col)
+            except ValueError as exc:
+                raise RecordingError(f"{path}: field {k!r} on {topic} changes shape between messages ({exc})") from None
+        fields[k] = arr
+    if "time" in fields and fields["time"].dtype != object:
+        fields["time"] = fields["time"].astype(float)
+    return Series(topic, fields)
+
+
+def _typed_meta(meta: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = dict(meta)
+    for k, conv in (("seed", int), ("schema_version", int), ("start_time_ns", int), ("camera_every", int),
+                    ("control_dt", float)):
+        if k in out:
+            try:
+                out[k] = conv(out[k])
+            except ValueError:
+                pass
+    for k in ("experts", "joints"):
+        if k in out:
+            try:
+                out[k] = json.loads(out[k])
+            except ValueError:
+                pass
+    return out
+
+
+def _typed_result(result: dict[str, str] | None) -> dict[str, Any] | None:
+    if result is None:
+        return None
+    out: dict[str, Any] = dict(result)
+    out["success"] = {"true": True, "false": False}.get(result.get("success", ""), None)
+    try:
+        out["stages"] = json.loads(result.get("stages", "{}") or "{}")
+    except ValueError:
+        out["stages"] = {}
+    for k, conv in (("ticks", int), ("duration", float), ("images", int), ("queue_waits", int)):
+        if k in out:
+            try:
+                out[k] = conv(out[k])
+            except ValueError:
+                pass
+    return out
+
+
+def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
+    """Read an episode file. A file not closed cleanly raises `RecordingError` unless
+    `recover=True` (then the complete chunks are returned and `closed_cleanly` is False)."""
+    scan = _scan(path)
+    meta = _validate(scan)
+    result = scan.metadata.get(S.RESULT_METADATA)
+    clean = scan.footer and result is not None
+    p = scan.path
+    if not clean and not recover:
+        raise RecordingError(f"{p}: truncated, the recording was not closed cleanly ({scan.problem or 'no result record'}); "
+                             f"{scan.chunks} complete chunks can be recovered: read it with recover=True, "
+                             f"or see `hmc record check {p}`")
+    by_topic: dict[str, list[Message]] = {}
+    for cid, ch in scan.channels.items():
+        by_topic.setdefault(ch.topic, []).extend(scan.messages.get(cid, []))
+
+    def series(topic: str) -> Series:
+        return _series(p, topic, [m.data for m in by_topic.get(topic, [])])
+
+    events = []
+    for i, m in enumerate(by_topic.get(S.EVENTS, [])):
+        try:
+            e = json.loads(m.data)
+            events.append(OperatorEvent(float(e["time"]), str(e["kind"]), dict(e.get("data") or {})))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise RecordingError(f"{p}: event {i} on {S.EVENTS} cannot be decoded ({exc})") from None
+    start = int(meta.get("start_time_ns", "0") or 0)
+    img_msgs = by_topic.get(S.IMAGE, [])
+    images = ImageSequence(p, np.array([(m.log_time - start) / 1e9 for m in img_msgs]), [m.data for m in img_msgs])
+    return Episode(p, _typed_meta(meta), _typed_result(result), clean, scan.chunks,
+                   series(S.STATE), series(S.MOTOR), series(S.STATUS), series(S.WRENCH), series(S.TRUTH_FORCE),
+                   series(S.COMMAND), series(S.PROFILES), series(S.WHOLE_BODY), series(S.TASK), events, images)

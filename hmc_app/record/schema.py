@@ -1,0 +1,267 @@
+"""The episode file format: channel names, JSON schemas and the schema version.
+
+One MCAP file per episode (profile ``hmc``). Every message is JSON (``message_encoding``
+``json``) described by a JSON Schema (``schema_encoding`` ``jsonschema``), so Foxglove can
+open a file and plot any field (for example ``/control/status.weights.hybrid`` or
+``/truth/palm_force.left[2]``). Images use Foxglove's published ``foxglove.CompressedImage``
+schema (JPEG, base64 in JSON, as Foxglove's JSON encoding of bytes fields expects).
+
+Times: every message carries ``time``, the robot time [s] since the episode began
+(`RobotState.time`, exactly as recorded). The MCAP log time is
+``start_time_ns + round(time * 1e9)`` where ``start_time_ns`` (wall clock at the start of
+the recording, in ``hmc.episode``) makes the file show real dates in Foxglove.
+
+Rates (a ControlSession ticks at 500 Hz):
+
+=============================  ======================  =====================================
+channel                        schema                  rate
+=============================  ======================  =====================================
+/robot/state                   hmc.RobotState          every tick (500 Hz)
+/robot/motor_command           hmc.MotorCommand        every tick
+/control/status                hmc.ControlStatus       every tick (filtered weights, mode,
+                                                       the operator's modality id)
+/control/palm_wrench_estimate  hmc.PalmWrenches        every tick (sensorless estimate)
+/truth/palm_force              hmc.PalmForces          every tick (simulator ground truth)
+/operator/command              hmc.OperatorCommand     when a new command takes effect
+/operator/profiles             hmc.ExpertProfiles      when the profile values change
+/operator/whole_body           hmc.WholeBodyCommand    when the whole-body command changes
+/operator/events               hmc.OperatorEvent       as they happen (`EpisodeRecorder.event`)
+/task/status                   hmc.TaskStatus          when the session samples it
+                                                       (every `status_every` ticks)
+/camera/head/compressed        foxglove.CompressedImage  every image the session renders
+                                                       (500 / `camera_every` Hz), JPEG
+=============================  ======================  =====================================
+
+Metadata records: ``hmc.episode`` (written first, so it survives a crash: schema version,
+software version, task, variation, seed, robot description hash, joints, experts, start
+time, user fields) and ``hmc.result`` (written by `EpisodeRecorder.close`: success, stage
+flags, tick count, duration). A file without ``hmc.result`` and without the MCAP footer was
+not closed cleanly; its complete chunks still read back.
+
+`SCHEMA_VERSION` goes up whenever a message layout changes incompatibly; readers refuse
+versions they do not know.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "EXPERTS",
+    "PROFILE",
+    "CHANNELS",
+    "REQUIRED_CHANNELS",
+    "SCHEMAS",
+    "EPISODE_METADATA",
+    "RESULT_METADATA",
+    "ChannelSpec",
+    "schema_bytes",
+]
+
+#: Version of the message layouts below; stored in ``hmc.episode`` and in each channel's metadata.
+SCHEMA_VERSION = 1
+#: Expert order of weight vectors (same as `hmc_app.control.EXPERTS`; repeated here so the
+#: writer process need not import the controller).
+EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
+#: MCAP header profile of episode files.
+PROFILE = "hmc"
+EPISODE_METADATA = "hmc.episode"
+RESULT_METADATA = "hmc.result"
+
+_NUM = {"type": "number"}
+_TIME = {"type": "number", "description": "robot time since the episode began [s]"}
+
+
+def _vec(n: int, description: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "items": _NUM, "minItems": n, "maxItems": n}
+    if description:
+        out["description"] = description
+    return out
+
+
+def _mat(rows: int, cols: int, description: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "items": _vec(cols), "minItems": rows, "maxItems": rows}
+    if description:
+        out["description"] = description
+    return out
+
+
+def _obj(title: str, description: str, properties: dict[str, Any], required: list[str] | None = None) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": list(properties) if required is None else required,
+    }
+
+
+_J = "per joint, in the channel's `joints` order"
+
+ROBOT_STATE = _obj("hmc.RobotState", "What the robot reported this tick (SDK2 LowState).", {
+    "time": _TIME,
+    "q": {"type": "array", "items": _NUM, "description": f"joint angle [rad], {_J}"},
+    "dq": {"type": "array", "items": _NUM, "description": f"joint velocity [rad/s], {_J}"},
+    "tau": {"type": "array", "items": _NUM, "description": f"applied joint torque after clamping [N m], {_J}"},
+    "imu_quat": _vec(4, "pelvis orientation (w, x, y, z), gravity-aligned frame"),
+    "imu_gyro": _vec(3, "pelvis angular velocity in the pelvis frame [rad/s]"),
+    "motor_temperature": {"type": "array", "items": _NUM, "description": f"winding temperature [deg C], {_J}"},
+})
+
+MOTOR_COMMAND = _obj("hmc.MotorCommand", "What was sent to the motors this tick; the driver evaluates "
+                     "tau = kp (q_d - q) + kd (dq_d - dq) + tau_ff.", {
+    "time": _TIME,
+    "q_d": {"type": "array", "items": _NUM, "description": f"[rad], {_J}"},
+    "dq_d": {"type": "array", "items": _NUM, "description": f"[rad/s], {_J}"},
+    "kp": {"type": "array", "items": _NUM, "description": f"[N m/rad], {_J}"},
+    "kd": {"type": "array", "items": _NUM, "description": f"[N m s/rad], {_J}"},
+    "tau_ff": {"type": "array", "items": _NUM, "description": f"[N m], {_J}"},
+})
+
+_WEIGHTS = {
+    "type": "object",
+    "description": "blend weights g per expert (on the simplex)",
+    "properties": {e: _NUM for e in ("position", "joint_impedance", "cartesian_impedance", "hybrid")},
+    "required": ["position", "joint_impedance", "cartesian_impedance", "hybrid"],
+}
+
+CONTROL_STATUS = _obj("hmc.ControlStatus", "The HMC-Controller this tick.", {
+    "time": _TIME,
+    "tick": {"type": "integer", "description": "control tick index"},
+    "weights": _WEIGHTS | {"description": "the controller's filtered blend weights in use"},
+    "mode": {"type": "string", "description": "'hold', 'active', 'damping: watchdog' or 'damping: e-stop'"},
+    "modality": {"type": "integer", "description": "the expert the operator chose (index into the episode's "
+                 "`experts`), -1 before the first command"},
+})
+
+PALM_WRENCHES = _obj("hmc.PalmWrenches", "Sensorless estimate (momentum observer) of the environment's wrench on "
+                     "each palm: force [N] then moment [N m], pelvis axes.", {
+    "time": _TIME,
+    "left": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
+    "right": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
+})
+
+PALM_FORCES = _obj("hmc.PalmForces", "GROUND TRUTH from the simulator (not available on a real robot): total "
+                   "contact force [N] on each hand, world frame.", {
+    "time": _TIME,
+    "left": _vec(3, "fx, fy, fz [N]"),
+    "right": _vec(3, "fx, fy, fz [N]"),
+})
+
+OPERATOR_COMMAND = _obj("hmc.OperatorCommand", "An operator command as it took effect: targets shared by the "
+                        "experts, commanded blend weights and the chosen modality.", {
+    "time": _TIME,
+    "modality": {"type": "integer", "description": "index into the episode's `experts`"},
+    "modality_name": {"type": "string"},
+    "weights": _WEIGHTS | {"description": "commanded blend weights (before the controller's filter)"},
+    "q_d": {"type": "array", "items": _NUM, "description": "joint targets [rad], upper-body joint order"},
+    "dq_d": {"type": "array", "items": _NUM, "description": "joint velocity targets [rad/s]"},
+    "palm_position": _mat(2, 3, "per hand (left, right) palm position target [m], pelvis frame"),
+    "palm_rotation": {"type": "array", "items": _mat(3, 3), "minItems": 2, "maxItems": 2,
+                      "description": "per hand palm rotation target (3x3, row-major), pelvis frame"},
+    "palm_velocity": _mat(2, 6, "per hand palm velocity target (linear [m/s], angular [rad/s])"),
+})
+
+EXPERT_PROFILES = _obj("hmc.ExpertProfiles", "Every expert's profile (ExpertProfiles.gains()): per expert a map "
+                       "from gain name to a number or nested array (see the control package for units).", {
+    "time": _TIME,
+    **{e: {"type": "object", "additionalProperties": True}
+       for e in ("position", "joint_impedance", "cartesian_impedance", "hybrid")},
+})
+
+WHOLE_BODY_COMMAND = _obj("hmc.WholeBodyCommand", "Lower-body command in force.", {
+    "time": _TIME,
+    "vx": {"type": "number", "description": "[m/s], pelvis heading frame"},
+    "vy": {"type": "number", "description": "[m/s], pelvis heading frame"},
+    "yaw_rate": {"type": "number", "description": "[rad/s]"},
+    "base_height": {"type": "number", "description": "pelvis height above the floor [m]"},
+    "waist_roll": {"type": "number", "description": "[rad]"},
+    "waist_pitch": {"type": "number", "description": "[rad], > 0 leans forward"},
+    "waist_yaw": {"type": "number", "description": "[rad]"},
+})
+
+OPERATOR_EVENT = _obj("hmc.OperatorEvent", "Something the operator did (mode switch, slider change, e-stop, ...).", {
+    "time": _TIME,
+    "kind": {"type": "string", "description": "e.g. 'mode', 'slider', 'estop', 'release', 'note'"},
+    "data": {"type": "object", "additionalProperties": True, "description": "event-specific values"},
+})
+
+TASK_STATUS = _obj("hmc.TaskStatus", "GROUND TRUTH task status from the simulator's success checker.", {
+    "time": _TIME,
+    "success": {"type": "boolean"},
+    "failure": {"type": ["string", "null"]},
+    "timed_out": {"type": "boolean"},
+    "stages": {"type": "object", "additionalProperties": {"type": "boolean"}},
+    "metrics": {"type": "object", "additionalProperties": {"type": "number"}},
+})
+
+#: Foxglove's published foxglove.CompressedImage schema, JSON form (bytes as base64).
+COMPRESSED_IMAGE = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "foxglove.CompressedImage",
+    "description": "A compressed image",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object", "title": "time", "description": "Timestamp of image",
+            "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+        },
+        "frame_id": {"type": "string", "description": "Frame of reference for the image. The origin of the frame is the "
+                     "optical center of the camera. +x points to the right in the image, +y points down, and +z points "
+                     "into the plane of the image."},
+        "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
+        "format": {"type": "string", "description": "Image format (jpeg, png, webp)"},
+        "time": {"type": "number", "description": "hmc addition: robot time since the episode began [s]"},
+    },
+}
+
+
+class ChannelSpec:
+    """A channel: topic, schema name and JSON schema."""
+
+    __slots__ = ("topic", "schema_name", "schema")
+
+    def __init__(self, topic: str, schema: dict[str, Any]) -> None:
+        self.topic = topic
+        self.schema_name = schema["title"]
+        self.schema = schema
+
+
+STATE = "/robot/state"
+MOTOR = "/robot/motor_command"
+STATUS = "/control/status"
+WRENCH = "/control/palm_wrench_estimate"
+TRUTH_FORCE = "/truth/palm_force"
+COMMAND = "/operator/command"
+PROFILES = "/operator/profiles"
+WHOLE_BODY = "/operator/whole_body"
+EVENTS = "/operator/events"
+TASK = "/task/status"
+IMAGE = "/camera/head/compressed"
+
+#: topic -> ChannelSpec, in registration order.
+CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
+    ChannelSpec(STATE, ROBOT_STATE),
+    ChannelSpec(MOTOR, MOTOR_COMMAND),
+    ChannelSpec(STATUS, CONTROL_STATUS),
+    ChannelSpec(WRENCH, PALM_WRENCHES),
+    ChannelSpec(TRUTH_FORCE, PALM_FORCES),
+    ChannelSpec(COMMAND, OPERATOR_COMMAND),
+    ChannelSpec(PROFILES, EXPERT_PROFILES),
+    ChannelSpec(WHOLE_BODY, WHOLE_BODY_COMMAND),
+    ChannelSpec(EVENTS, OPERATOR_EVENT),
+    ChannelSpec(TASK, TASK_STATUS),
+    ChannelSpec(IMAGE, COMPRESSED_IMAGE),
+)}
+
+#: Channels every episode has (one message per control tick).
+REQUIRED_CHANNELS: tuple[str, ...] = (STATE, MOTOR, STATUS, WRENCH, TRUTH_FORCE)
+
+SCHEMAS: dict[str, dict[str, Any]] = {c.schema_name: c.schema for c in CHANNELS.values()}
+
+
+def schema_bytes(spec: ChannelSpec) -> bytes:
+    return json.dumps(spec.schema, separators=(",", ":")).encode()

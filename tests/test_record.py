@@ -1,0 +1,295 @@
+"""Episode recording: what a ControlSession did comes back from the MCAP file, a killed
+recording still reads back, and bad files get one clear error."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from hmc_app.control import EXPERTS
+from hmc_app.record import (
+    EpisodeMeta,
+    EpisodeRecorder,
+    RecordingError,
+    check_recording,
+    read_episode,
+    recording_path,
+)
+from hmc_app.record import schema as S
+from hmc_app.session import ControlSession
+from hmc_app.sim.simulation import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _hmc(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One second of lift_bottle with a streamed command, images, events; the TickRecords seen."""
+    folder = tmp_path_factory.mktemp("rec")
+    session = ControlSession(Simulation("lift_bottle"), camera_every=50)
+    hold = session.hold_command()
+    ticks = []
+    session.listeners.append(ticks.append)
+    rec = EpisodeRecorder("episode_a", folder=folder, meta=EpisodeMeta.from_session(session, operator="test"),
+                          chunk_seconds=0.25).attach(session)
+    for i in range(500):
+        if i % 10 == 0:
+            cmd = dataclasses.replace(hold)  # a new command object each time, as an operator streams them
+            if i == 250:
+                cmd = dataclasses.replace(hold, modality=3, weights=np.array([0.0, 0.5, 0.0, 0.5]))
+            session.command(cmd)
+        session.step()
+        if i == 100:
+            rec.event("mode", expert="hybrid", weights=np.array([0.0, 0.5, 0.0, 0.5]))
+        if i == 300:
+            rec.event("estop")
+    path = rec.close(success=False, stages={"grasped": False})
+    return path, ticks, rec
+
+
+def test_recorded_episode_matches_the_ticks_of_the_same_run(recorded):
+    path, ticks, _ = recorded
+    ep = read_episode(path)
+    assert ep.closed_cleanly and len(ep.state) == len(ticks) == 500
+    stack = lambda f: np.array([f(r) for r in ticks])  # noqa: E731
+    assert np.array_equal(ep.state.time, stack(lambda r: r.state.time))
+    for name in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"):
+        assert np.array_equal(ep.state[name], stack(lambda r: getattr(r.state, name))), name
+    for name in ("q_d", "dq_d", "kp", "kd", "tau_ff"):
+        assert np.array_equal(ep.motor[name], stack(lambda r: getattr(r.motor, name))), name
+    assert np.array_equal(ep.weights, stack(lambda r: r.weights))
+    assert list(ep.status.mode) == [r.mode for r in ticks]
+    assert np.array_equal(ep.modality, stack(lambda r: r.command.modality))
+    assert np.array_equal(ep.status.tick, np.arange(500))
+    est = stack(lambda r: r.palm_wrench_estimate)
+    assert np.array_equal(ep.wrench_estimate.left, est[:, 0]) and np.array_equal(ep.wrench_estimate.right, est[:, 1])
+    truth = stack(lambda r: r.palm_force_truth)
+    assert np.array_equal(ep.force_truth.left, truth[:, 0]) and np.array_equal(ep.force_truth.right, truth[:, 1])
+
+
+def test_commands_profiles_and_whole_body_are_recorded_when_they_change(recorded):
+    path, ticks, _ = recorded
+    ep = read_episode(path)
+    assert len(ep.command) == 50  # a new command every 10 ticks
+    assert list(ep.command.modality[:25]) == [1] * 25 and ep.command.modality[25] == 3
+    assert np.array_equal(ep.command.weights[25], [0.0, 0.5, 0.0, 0.5])
+    first = ticks[0].command
+    assert np.array_equal(ep.command.q_d[0], first.targets.q_d)
+    assert np.array_equal(ep.command.palm_rotation[0], first.targets.palm_rotation)
+    # The profile values never change, so one message; the whole-body command likewise.
+    assert len(ep.profiles) == 1 and len(ep.whole_body) == 1
+    gains = first.profiles.gains()
+    assert np.array_equal(ep.profiles["hybrid.task_frame"][0], gains["hybrid"]["task_frame"])
+    assert np.array_equal(ep.profiles["position.kp"][0], gains["position"]["kp"])
+    assert ep.whole_body.base_height[0] == first.whole_body.base_height
+    held = ep.command.at(ep.time)  # zero-order hold onto the ticks
+    assert np.array_equal(held["modality"], ep.modality)
+    assert len(ep.task) == 50 and "stages.lifted" in ep.task.keys()
+
+
+def test_events_and_metadata_round_trip(recorded):
+    path, _, _ = recorded
+    ep = read_episode(path)
+    assert [e.kind for e in ep.events] == ["mode", "estop"]
+    assert ep.events[0].data == {"expert": "hybrid", "weights": [0.0, 0.5, 0.0, 0.5]}
+    assert ep.events[0].time == pytest.approx(0.2) and ep.events[1].time == pytest.approx(0.6)
+    m = ep.meta
+    assert (m["task"], m["variation"], m["seed"], m["operator"]) == ("lift_bottle", "seen", 0, "test")
+    assert m["schema_version"] == S.SCHEMA_VERSION and m["software_version"] == "0.1.0"
+    assert len(m["robot_sha256"]) == 64 and m["experts"] == list(EXPERTS) and len(m["joints"]) == 17
+    assert ep.success is False and ep.result["stages"] == {"grasped": False} and ep.result["ticks"] == 500
+    assert S.EXPERTS == EXPERTS
+
+
+def test_head_camera_images_decode_back_to_what_was_rendered(recorded):
+    path, ticks, rec = recorded
+    ep = read_episode(path)
+    rendered = [r for r in ticks if r.state.rgb is not None]
+    assert len(ep.images) == len(rendered) == rec.images == 10
+    img = ep.images[3]
+    assert img.shape == rendered[3].state.rgb.shape and img.dtype == np.uint8
+    assert np.abs(img.astype(float) - rendered[3].state.rgb).mean() < 6.0  # JPEG is lossy
+    assert ep.images.times[3] == pytest.approx(rendered[3].state.time, abs=1e-6)
+    assert ep.images.jpeg(0)[:2] == b"\xff\xd8"
+
+
+def test_robot_hash_names_the_robot_not_the_scene():
+    from hmc_app.record import robot_description_hash
+
+    a, b = Simulation("lift_bottle", seed=0), Simulation("lift_bottle", seed=5)
+    assert robot_description_hash(a.model) == robot_description_hash(b.model)
+
+
+def test_record_check_reports_channels_counts_and_a_clean_close(recorded):
+    path, _, _ = recorded
+    result = _hmc("record", "check", str(path))
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert "closed cleanly" in out and "duration 0.998 s" in out
+    for topic in S.CHANNELS:
+        assert topic in out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("/robot/state"))
+    assert "500" in line.split() and "500.0" in line
+
+
+# -- crashes -----------------------------------------------------------------------------------
+_CRASHER = textwrap.dedent("""
+    import sys
+    from hmc_app.record import EpisodeRecorder, EpisodeMeta
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    s = ControlSession(Simulation("lift_bottle"))
+    cmd = s.hold_command()
+    rec = EpisodeRecorder(sys.argv[1], meta=EpisodeMeta.from_session(s), chunk_seconds=0.2).attach(s)
+    s.command(cmd)
+    i = 0
+    while True:
+        s.step()
+        i += 1
+        if i == 1000:
+            print("recording", flush=True)
+""")
+
+
+def _start_crasher(path: Path) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", _CRASHER, str(path)], stdout=subprocess.PIPE, text=True, cwd=ROOT,
+                            start_new_session=True)
+    assert proc.stdout.readline().strip() == "recording"
+    time.sleep(1.0)  # a little more robot time, part of it in a chunk that never finishes
+    return proc
+
+
+@pytest.mark.parametrize("kill_writer_too", [True, False], ids=["recorder-and-writer", "recorder-only"])
+def test_a_recording_killed_with_sigkill_reads_back_its_complete_chunks(tmp_path, kill_writer_too):
+    path = tmp_path / "crash.mcap"
+    proc = _start_crasher(path)
+    if kill_writer_too:
+        os.killpg(proc.pid, signal.SIGKILL)
+    else:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    if not kill_writer_too:  # the writer sees its pipe close and finishes the file
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout:
+            time.sleep(0.2)
+    with pytest.raises(RecordingError, match=r"crash\.mcap: truncated, the recording was not closed cleanly"):
+        read_episode(path)
+    ep = read_episode(path, recover=True)
+    assert not ep.closed_cleanly and ep.result is None
+    assert len(ep.state) >= 1000 and np.array_equal(ep.status.tick, np.arange(len(ep.state)))
+    assert np.all(np.diff(ep.state.time) > 0) and ep.state.q.shape == (len(ep.state), 17)
+    assert ep.meta["task"] == "lift_bottle"
+    result = _hmc("record", "check", str(path))
+    assert result.returncode == 1 and "NOT closed cleanly" in result.stdout and "recovered:" in result.stdout
+
+
+# -- bad files ---------------------------------------------------------------------------------
+def _write_mcap(path: Path, *, episode: dict | None, topics=S.REQUIRED_CHANNELS, version: str = "1") -> Path:
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="hmc")
+        for topic in topics:
+            spec = S.CHANNELS[topic]
+            sid = w.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec))
+            cid = w.register_channel(topic, "json", sid, {"schema_version": version})
+            w.add_message(cid, 0, json.dumps({"time": 0.0}).encode(), 0)
+        if episode is not None:
+            w.add_metadata(S.EPISODE_METADATA, episode)
+        w.add_metadata(S.RESULT_METADATA, {"success": "true", "stages": "{}"})
+        w.finish()
+    return path
+
+
+def _bad_files(tmp_path: Path, recorded_path: Path) -> dict[str, tuple[Path, str]]:
+    text = tmp_path / "notes.mcap"
+    text.write_text("these are not the bytes you are looking for\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    cut = tmp_path / "cut.mcap"
+    data = recorded_path.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    ok_meta = {"schema_version": "1", "task": "x"}
+    return {
+        "not MCAP": (text, "notes.mcap: not an MCAP file"),
+        "empty": (empty, "empty.mcap: empty file"),
+        "missing": (tmp_path / "nowhere.mcap", "nowhere.mcap: no such file"),
+        "truncated": (cut, "cut.mcap: truncated"),
+        "missing channel": (_write_mcap(tmp_path / "partial.mcap", episode=ok_meta, topics=S.REQUIRED_CHANNELS[:2]),
+                            "partial.mcap: missing required channels /control/status"),
+        "unknown version": (_write_mcap(tmp_path / "future.mcap", episode={"schema_version": "99"}),
+                            "future.mcap: unknown schema version '99'"),
+        "foreign": (_write_mcap(tmp_path / "foreign.mcap", episode=None), "foreign.mcap: not an hmc episode recording"),
+    }
+
+
+def test_bad_files_give_one_clear_error_naming_the_file_and_the_problem(tmp_path, recorded):
+    for case, (path, message) in _bad_files(tmp_path, recorded[0]).items():
+        with pytest.raises(RecordingError) as err:
+            read_episode(path)
+        assert message in str(err.value), case
+        assert "\n" not in str(err.value)
+
+
+def test_record_check_prints_bad_files_as_one_line_each_without_tracebacks(tmp_path, recorded):
+    cases = _bad_files(tmp_path, recorded[0])
+    cases.pop("truncated")  # check reports it as recovered instead (below)
+    result = _hmc("record", "check", *[str(p) for p, _ in cases.values()], str(recorded[0]))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == len(cases)
+    for line, (_, message) in zip(lines, cases.values()):
+        assert line.startswith("hmc: error: ") and message in line
+    assert "closed cleanly" in result.stdout  # the good file is still reported
+
+
+def test_check_reports_what_a_cut_file_recovered(tmp_path, recorded):
+    path, msg = _bad_files(tmp_path, recorded[0])["truncated"]
+    report = check_recording(path)
+    assert not report.closed_cleanly and report.chunks >= 1
+    state = next(c for c in report.channels if c.topic == S.STATE)
+    assert 0 < state.messages < 500
+    ep = read_episode(path, recover=True)
+    assert len(ep.state) == state.messages
+
+
+# -- names and lifecycle -----------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["../evil", "a/b", "", ".hidden", "x" * 200, "con..x", "/etc/passwd"])
+def test_recording_names_cannot_leave_the_recordings_folder(tmp_path, name):
+    with pytest.raises(RecordingError, match="invalid recording name"):
+        recording_path(name, tmp_path)
+
+
+def test_a_plain_name_lands_in_the_folder_and_discard_deletes_it(tmp_path):
+    assert recording_path("demo_01", tmp_path) == (tmp_path / "demo_01.mcap").resolve()
+    rec = EpisodeRecorder("demo_01", folder=tmp_path)
+    assert rec.path.exists()
+    with pytest.raises(RecordingError, match="exists"):
+        EpisodeRecorder("demo_01", folder=tmp_path)
+    rec.discard()
+    assert not rec.path.exists()
+
+
+def test_record_bench_measures_the_loop_with_and_without_a_recorder():
+    from hmc_app.record.bench import bench_record, format_record_bench
+
+    r = bench_record("lift_bottle", seconds=0.1, repeats=1, camera_every=0)
+    assert r.ticks_per_s_without > 0 and r.ticks_per_s_with > 0 and r.bytes_per_s > 0
+    assert "overhead:" in format_record_bench(r)
