@@ -1,0 +1,110 @@
+"""Configuration of the HMC-Policy and its baselines (validated dataclasses).
+
+Sizes default to a policy that trains on two CPU cores in tens of minutes on a few hundred
+episodes; `HMCPolicyConfig.gpu()` gives a larger one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+
+from hmc_app.errors import ConfigError
+
+__all__ = ["HMCPolicyConfig", "ROUTER_MODES"]
+
+#: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
+#: the router's top expert only (the "HMC w/o soft routing" ablation).
+ROUTER_MODES = ("soft", "argmax")
+
+
+@dataclass(frozen=True)
+class HMCPolicyConfig:
+    """Model sizes and the action layout it predicts.
+
+    image_size: square head-camera resolution [px]; vis_grid: the visual tokenizer's output
+    grid (N_v = vis_grid^2 tokens); proprio_dim: proprioception vector length; n_prop_tokens:
+    N_p; d_model, n_layers, n_heads, ff_dim, dropout: the Transformer trunk; chunk: actions
+    predicted per step (action chunking); action_dim: the unified action length;
+    expert_masks: per expert, which action entries it predicts (N_experts lists of 0/1 of
+    length action_dim); wbc_dim: whole-body command length; head_hidden: expert/WBC MLP
+    width; router: "soft" or "argmax"; lambda_action, lambda_router: fine-tuning loss weights;
+    experts: expert names (the meta-controller's order); single_head: one head for all
+    fields and no router (the ACT baselines)."""
+
+    image_size: int = 96
+    vis_grid: int = 4
+    proprio_dim: int = 60
+    n_prop_tokens: int = 4
+    d_model: int = 128
+    n_layers: int = 3
+    n_heads: int = 4
+    ff_dim: int = 256
+    dropout: float = 0.1
+    chunk: int = 16
+    action_dim: int = 0
+    expert_masks: tuple[tuple[int, ...], ...] = ()
+    wbc_dim: int = 7
+    head_hidden: int = 256
+    router: str = "soft"
+    lambda_action: float = 1.0
+    lambda_router: float = 0.1
+    experts: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
+    single_head: bool = False
+    action_names: tuple[str, ...] = field(default=(), compare=False)
+
+    def __post_init__(self) -> None:
+        positive = ("image_size", "vis_grid", "proprio_dim", "n_prop_tokens", "d_model", "n_layers", "n_heads",
+                    "ff_dim", "chunk", "action_dim", "wbc_dim", "head_hidden")
+        for name in positive:
+            v = getattr(self, name)
+            if not isinstance(v, int) or v <= 0:
+                raise ConfigError(f"HMCPolicyConfig.{name} must be a positive integer, got {v!r}")
+        if self.d_model % self.n_heads:
+            raise ConfigError("HMCPolicyConfig.d_model must be divisible by n_heads")
+        if not 0 <= self.dropout < 1:
+            raise ConfigError("HMCPolicyConfig.dropout must lie in [0, 1)")
+        if self.router not in ROUTER_MODES:
+            raise ConfigError(f"HMCPolicyConfig.router must be one of {', '.join(ROUTER_MODES)}")
+        if len(self.expert_masks) != len(self.experts):
+            raise ConfigError(f"HMCPolicyConfig.expert_masks needs one mask per expert ({len(self.experts)})")
+        for name, mask in zip(self.experts, self.expert_masks):
+            if len(mask) != self.action_dim or not set(mask) <= {0, 1}:
+                raise ConfigError(f"HMCPolicyConfig.expert_masks[{name}] must be {self.action_dim} zeros and ones")
+        if self.lambda_action < 0 or self.lambda_router < 0:
+            raise ConfigError("HMCPolicyConfig.lambda_action and lambda_router must be >= 0")
+        object.__setattr__(self, "expert_masks", tuple(tuple(int(x) for x in m) for m in self.expert_masks))
+
+    @property
+    def n_experts(self) -> int:
+        return len(self.experts)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "HMCPolicyConfig":
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"policy config is not valid JSON: {exc.msg}") from None
+        known = {f.name for f in fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise ConfigError(f"policy config has unknown fields: {', '.join(sorted(unknown))}")
+        for key in ("expert_masks",):
+            if key in raw:
+                raw[key] = tuple(tuple(m) for m in raw[key])
+        for key in ("experts", "action_names"):
+            if key in raw:
+                raw[key] = tuple(raw[key])
+        return cls(**raw)
+
+    def replace(self, **changes) -> "HMCPolicyConfig":
+        data = asdict(self)
+        data.update(changes)
+        return HMCPolicyConfig(**data)
+
+    def gpu(self) -> "HMCPolicyConfig":
+        """A larger model for a GPU."""
+        return self.replace(d_model=256, n_layers=6, n_heads=8, ff_dim=1024, head_hidden=512)

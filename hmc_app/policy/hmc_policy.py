@@ -1,0 +1,194 @@
+"""HMC-Policy: shared Transformer trunk, modality-specific expert heads, soft router, and a
+whole-body commander head (the paper's "Learning Algorithm" section).
+
+    v_t = f_vis(o_vis) in R^{N_v x d}        (small CNN over the head camera, a grid of tokens)
+    p_t = f_prop(o_prop) in R^{N_p x d}      (MLP over proprioception, split into tokens)
+    z_t = f_trunk([cls, v_t, p_t])[cls]      (Transformer encoder, read at a learned token)
+    a_{t,i} = g_i(z_t),  i in experts         (one MLP per expert, a chunk of K unified actions)
+    g_t = softmax(r(z_t))                     (router; one belief per chunk step)
+    a_hat_t = sum_i g_{t,i} a_{t,i},  a_wbc = h(z_t)
+
+Actions and proprioception are normalised with the dataset's statistics (stored in the
+model as buffers, so a checkpoint carries them); blending normalised actions equals blending
+raw ones because the weights sum to one. Each expert head predicts only its own fields of
+the unified action (`expert_masks`): the others are zero, as in the zero-padded data.
+
+Losses (L1 over the entries the data marks valid, mean over them):
+
+* stage "pretrain": L_pos = |a_pos - a_gt|_1 over the position expert's fields + |a_wbc - a_wbc_gt|_1
+* stage "finetune"/"scratch": lambda_action |a_hat - a_gt|_1 + |a_wbc - a_wbc_gt|_1
+  + lambda_router KL(g_gt || g)
+
+The interface follows lerobot's: `forward(batch) -> (loss, info)`, `select_action(obs)`,
+`reset()`.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from hmc_app.policy.config import HMCPolicyConfig
+
+__all__ = ["HMCPolicy", "STAGES"]
+
+STAGES = ("pretrain", "finetune", "scratch")
+
+
+def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out))
+
+
+class VisualTokenizer(nn.Module):
+    """(B, H, W, 3) uint8 image -> (B, vis_grid^2, d) tokens."""
+
+    def __init__(self, d: int, grid: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(128, d, 3, stride=1, padding=1), nn.GELU(),
+            nn.AdaptiveAvgPool2d(grid),
+        )
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        x = image.permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        return self.net(x).flatten(2).transpose(1, 2)
+
+
+class HMCPolicy(nn.Module):
+    """The HMC-Policy (or, with `single_head`, the ACT-style baselines)."""
+
+    def __init__(self, config: HMCPolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        d = c.d_model
+        self.vis = VisualTokenizer(d, c.vis_grid)
+        self.prop = nn.Sequential(nn.Linear(c.proprio_dim, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, c.n_prop_tokens * d))
+        n_tokens = 1 + c.vis_grid ** 2 + c.n_prop_tokens
+        self.cls = nn.Parameter(torch.zeros(1, 1, d))
+        self.pos_embed = nn.Parameter(torch.randn(1, n_tokens, d) * 0.02)
+        layer = nn.TransformerEncoderLayer(d, c.n_heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True, activation="gelu")
+        self.trunk = nn.TransformerEncoder(layer, c.n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d)
+        n_heads = 1 if c.single_head else c.n_experts
+        self.experts = nn.ModuleList(_mlp(d, c.head_hidden, c.chunk * c.action_dim) for _ in range(n_heads))
+        self.router = _mlp(d, c.head_hidden, c.chunk * c.n_experts)
+        self.wbc = _mlp(d, c.head_hidden, c.chunk * c.wbc_dim)
+        masks = torch.tensor(c.expert_masks, dtype=torch.float32)
+        self.register_buffer("expert_masks", masks if not c.single_head else masks.amax(0, keepdim=True))
+        self.register_buffer("position_mask", masks[0])
+        for name, size in (("proprio", c.proprio_dim), ("action", c.action_dim), ("wbc", c.wbc_dim)):
+            self.register_buffer(f"{name}_mean", torch.zeros(size))
+            self.register_buffer(f"{name}_std", torch.ones(size))
+        self._queue: list[dict[str, torch.Tensor]] = []
+
+    # -- normalisation -----------------------------------------------------------------------
+    def set_normalization(self, stats: dict[str, tuple]) -> None:
+        """stats: {"proprio"|"action"|"wbc": (mean, std)}; std is floored at 1e-3."""
+        for name, (mean, std) in stats.items():
+            getattr(self, f"{name}_mean").copy_(torch.as_tensor(mean, dtype=torch.float32))
+            getattr(self, f"{name}_std").copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-3))
+
+    # -- the network ------------------------------------------------------------------------
+    def encode(self, image: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        b = image.shape[0]
+        prop = (proprio.float() - self.proprio_mean) / self.proprio_std
+        tokens = torch.cat([self.cls.expand(b, -1, -1), self.vis(image), self.prop(prop).view(b, c.n_prop_tokens, c.d_model)], 1)
+        return self.norm(self.trunk(tokens + self.pos_embed)[:, 0])
+
+    def heads(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Normalised per-expert actions (B, E, K, A), router logits (B, K, E), WBC (B, K, W)."""
+        c = self.config
+        b = z.shape[0]
+        actions = torch.stack([head(z).view(b, c.chunk, c.action_dim) for head in self.experts], 1)
+        actions = actions * self.expert_masks[None, :, None, :]
+        logits = self.router(z).view(b, c.chunk, c.n_experts)
+        wbc = self.wbc(z).view(b, c.chunk, c.wbc_dim)
+        return {"expert_actions": actions, "router_logits": logits, "wbc": wbc}
+
+    def blend(self, out: dict[str, torch.Tensor], *, mode: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(blended normalised action (B, K, A), weights (B, K, E)) under soft or argmax routing."""
+        weights = F.softmax(out["router_logits"], -1)
+        if (mode or self.config.router) == "argmax":
+            weights = F.one_hot(weights.argmax(-1), self.config.n_experts).float()
+        acts = out["expert_actions"]
+        if acts.shape[1] == 1:  # single head: the router only names the mode
+            return acts[:, 0], weights
+        return torch.einsum("bke,beka->bka", weights, acts), weights
+
+    # -- training ---------------------------------------------------------------------------
+    def forward(self, batch: dict[str, torch.Tensor], *, stage: str = "finetune") -> tuple[torch.Tensor, dict[str, float]]:
+        """batch: image (B,H,W,3) uint8, proprio (B,P), action (B,K,A), action_mask (B,K,A),
+        wbc (B,K,W), chunk_mask (B,K), router_target (B,K,E). Returns (loss, info)."""
+        if stage not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}")
+        out = self.heads(self.encode(batch["image"], batch["proprio"]))
+        action = (batch["action"].float() - self.action_mean) / self.action_std
+        wbc = (batch["wbc"].float() - self.wbc_mean) / self.wbc_std
+        chunk_mask = batch["chunk_mask"].float()
+        wbc_loss = _masked_l1(out["wbc"], wbc, chunk_mask[..., None].expand_as(wbc))
+        info: dict[str, float] = {"wbc_l1": float(wbc_loss.detach())}
+        if stage == "pretrain":
+            mask = batch["action_mask"].float() * self.position_mask
+            pos_loss = _masked_l1(out["expert_actions"][:, 0], action, mask)
+            loss = pos_loss + wbc_loss
+            info["position_l1"] = float(pos_loss.detach())
+        else:
+            blended, _ = self.blend(out, mode="soft")
+            action_loss = _masked_l1(blended, action, batch["action_mask"].float())
+            target = batch["router_target"].float()
+            log_g = F.log_softmax(out["router_logits"], -1)
+            kl = (target * (torch.log(target.clamp_min(1e-8)) - log_g)).sum(-1)
+            router_loss = (kl * chunk_mask).sum() / chunk_mask.sum().clamp_min(1.0)
+            loss = self.config.lambda_action * action_loss + wbc_loss + self.config.lambda_router * router_loss
+            info.update(action_l1=float(action_loss.detach()), router_kl=float(router_loss.detach()))
+        info["loss"] = float(loss.detach())
+        return loss, info
+
+    # -- acting -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget queued actions (call at the start of an episode)."""
+        self._queue.clear()
+
+    @torch.no_grad()
+    def predict_chunk(self, image: torch.Tensor, proprio: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Raw (de-normalised) chunk for one observation batch: per-expert actions
+        (B, E, K, A), blended action (B, K, A), weights (B, K, E), WBC (B, K, W)."""
+        out = self.heads(self.encode(image, proprio))
+        blended, weights = self.blend(out)
+        scale, shift = self.action_std, self.action_mean
+        masks = self.expert_masks[None, :, None, :]
+        experts = (out["expert_actions"] * scale + shift) * masks
+        return {"expert_actions": experts, "action": blended * scale + shift, "weights": weights,
+                "wbc": out["wbc"] * self.wbc_std + self.wbc_mean}
+
+    @torch.no_grad()
+    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int = 4) -> dict[str, torch.Tensor]:
+        """One step's action for one observation (image (H,W,3) uint8, proprio (P,)):
+        predicts a chunk and plays its first `execute` steps before predicting again."""
+        if not self._queue:
+            chunk = self.predict_chunk(obs["image"][None], obs["proprio"][None])
+            for k in range(min(execute, self.config.chunk)):
+                self._queue.append({"expert_actions": chunk["expert_actions"][0, :, k], "action": chunk["action"][0, k],
+                                    "weights": chunk["weights"][0, k], "wbc": chunk["wbc"][0, k]})
+        return self._queue.pop(0)
+
+    # -- stage bookkeeping --------------------------------------------------------------------
+    def stage_parameters(self, stage: str) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+        """(trainable parameters outside the trunk, trunk and tokenizer parameters) for a
+        stage; in "pretrain" only the trunk, tokenizers, position head and WBC head train."""
+        trunk = [*self.vis.parameters(), *self.prop.parameters(), *self.trunk.parameters(), *self.norm.parameters(),
+                 self.cls, self.pos_embed]
+        if stage == "pretrain":
+            heads = [*self.experts[0].parameters(), *self.wbc.parameters()]
+        else:
+            heads = [*self.experts.parameters(), *self.router.parameters(), *self.wbc.parameters()]
+        return heads, trunk
+
+
+def _masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return ((pred - target).abs() * mask).sum() / mask.sum().clamp_min(1.0)

@@ -1,0 +1,118 @@
+"""HMC-Policy model on tiny configurations (CPU): it can learn, its router is a
+distribution, the losses do what the paper says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hmc_app.errors import ConfigError
+from hmc_app.policy import HMCPolicy, HMCPolicyConfig
+
+# One thread: tiny models gain nothing from more, and OpenMP threads that spin against
+# other work on a two-core machine make each step a hundred times slower.
+torch.set_num_threads(1)
+
+A, K, E, W, P = 10, 4, 4, 7, 12
+MASKS = (
+    (1,) * 4 + (0,) * 6,      # position: joint targets
+    (1,) * 4 + (1, 1) + (0,) * 4,  # joint impedance: joint targets + stiffness
+    (0,) * 6 + (1, 1, 1, 0),  # Cartesian: palm targets + stiffness
+    (0,) * 6 + (1, 1, 1, 1),  # hybrid: palm targets + force
+)
+
+
+def tiny(**kw) -> HMCPolicyConfig:
+    base = dict(image_size=32, vis_grid=2, proprio_dim=P, n_prop_tokens=2, d_model=32, n_layers=1, n_heads=2,
+                ff_dim=64, dropout=0.0, chunk=K, action_dim=A, expert_masks=MASKS, wbc_dim=W, head_hidden=64)
+    base.update(kw)
+    return HMCPolicyConfig(**base)
+
+
+def batch(b: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    modality = torch.randint(0, E, (b,), generator=g)
+    target = torch.nn.functional.one_hot(modality, E).float()[:, None, :].expand(b, K, E).clone()
+    mask = torch.tensor(MASKS, dtype=torch.float32)[modality][:, None, :].expand(b, K, A).clone()
+    return {"image": torch.randint(0, 255, (b, 32, 32, 3), generator=g, dtype=torch.uint8),
+            "proprio": torch.randn(b, P, generator=g), "action": torch.randn(b, K, A, generator=g) * mask,
+            "action_mask": mask, "wbc": torch.randn(b, K, W, generator=g), "chunk_mask": torch.ones(b, K),
+            "router_target": target}
+
+
+def test_the_policy_overfits_a_single_batch():
+    torch.manual_seed(0)
+    model = HMCPolicy(tiny())
+    data = batch()
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(300):
+        loss, info = model(data, stage="finetune")
+        first = first if first is not None else info["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert info["action_l1"] < 0.1 * 1.0 and info["loss"] < 0.2 * first, info
+
+
+def test_router_outputs_lie_on_the_simplex():
+    model = HMCPolicy(tiny()).eval()
+    out = model.predict_chunk(batch()["image"], batch()["proprio"])
+    w = out["weights"]
+    assert torch.all(w >= 0) and torch.allclose(w.sum(-1), torch.ones(w.shape[:-1]), atol=1e-6)
+    hard = HMCPolicy(tiny(router="argmax")).eval()
+    hard.load_state_dict(model.state_dict())
+    wh = hard.predict_chunk(batch()["image"], batch()["proprio"])["weights"]
+    assert set(wh.unique().tolist()) <= {0.0, 1.0} and torch.allclose(wh.sum(-1), torch.ones(wh.shape[:-1]))
+    # argmax routing picks the soft router's top expert
+    assert torch.equal(wh.argmax(-1), w.argmax(-1))
+
+
+def test_kl_term_is_zero_when_the_router_matches_its_target():
+    model = HMCPolicy(tiny(lambda_router=1.0)).eval()
+    data = batch()
+    with torch.no_grad():
+        out = model.heads(model.encode(data["image"], data["proprio"]))
+        data["router_target"] = torch.softmax(out["router_logits"], -1)
+        _, info = model(data, stage="finetune")
+    assert abs(info["router_kl"]) < 1e-6
+    data["router_target"] = torch.nn.functional.one_hot(torch.zeros(8, K, dtype=torch.long), E).float()
+    with torch.no_grad():
+        _, info = model(data, stage="finetune")
+    assert info["router_kl"] > 0.1
+
+
+def test_each_expert_head_predicts_only_its_fields():
+    model = HMCPolicy(tiny()).eval()
+    out = model.predict_chunk(batch()["image"], batch()["proprio"])
+    acts = out["expert_actions"]  # (B, E, K, A)
+    for e, mask in enumerate(MASKS):
+        off = torch.tensor(mask) == 0
+        assert torch.all(acts[:, e, :, off] == 0)
+
+
+def test_select_action_plays_a_chunk_then_replans():
+    model = HMCPolicy(tiny()).eval()
+    obs = {"image": batch()["image"][0], "proprio": batch()["proprio"][0]}
+    chunk = model.predict_chunk(obs["image"][None], obs["proprio"][None])
+    model.reset()
+    steps = [model.select_action(obs, execute=3) for _ in range(3)]
+    for k, step in enumerate(steps):
+        torch.testing.assert_close(step["action"], chunk["action"][0, k])
+    assert not model._queue
+    model.reset()
+
+
+@pytest.mark.parametrize("field,value", [("d_model", 31), ("router", "fuzzy"), ("expert_masks", MASKS[:2]), ("chunk", 0)])
+def test_bad_config_names_the_field(field, value):
+    with pytest.raises(ConfigError, match=field if field != "d_model" else "divisible"):
+        tiny(**{field: value})
+
+
+def test_config_round_trips_through_json():
+    c = tiny()
+    assert HMCPolicyConfig.from_json(c.to_json()) == c
+    with pytest.raises(ConfigError, match="unknown fields"):
+        HMCPolicyConfig.from_json('{"bogus": 1}')
+    np.testing.assert_equal(len(c.expert_masks), 4)
