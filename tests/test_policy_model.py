@@ -116,3 +116,37 @@ def test_config_round_trips_through_json():
     with pytest.raises(ConfigError, match="unknown fields"):
         HMCPolicyConfig.from_json('{"bogus": 1}')
     np.testing.assert_equal(len(c.expert_masks), 4)
+
+
+def test_save_and_load_round_trip_gives_identical_actions(tmp_path):
+    from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
+
+    torch.manual_seed(1)
+    model = HMCPolicy(tiny()).eval()
+    model.set_normalization({"action": (torch.randn(A), torch.rand(A) + 0.5)})
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    loss, _ = model(batch(), stage="finetune")
+    loss.backward()
+    opt.step()
+    save_checkpoint(tmp_path / "ckpt", model, meta={"step": 1}, optimizer=opt)
+    loaded = load_policy(tmp_path / "ckpt")
+    data = batch(seed=3)
+    a = model.predict_chunk(data["image"], data["proprio"])
+    b = loaded.predict_chunk(data["image"], data["proprio"])
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    opt2 = torch.optim.AdamW(loaded.parameters(), lr=1e-3)
+    assert load_train_state(tmp_path / "ckpt", opt2)
+    assert opt2.state_dict()["state"][0]["exp_avg"].equal(opt.state_dict()["state"][0]["exp_avg"])
+    assert not (tmp_path / "ckpt.tmp").exists()
+
+
+def test_loading_a_broken_checkpoint_gives_a_clear_error(tmp_path):
+    from hmc_app.policy.checkpoint import CheckpointError, load_policy, save_checkpoint
+
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_policy(tmp_path / "absent")
+    save_checkpoint(tmp_path / "c", HMCPolicy(tiny()))
+    (tmp_path / "c" / "model.safetensors").write_bytes(b"not safetensors")
+    with pytest.raises(CheckpointError, match="weights do not fit"):
+        load_policy(tmp_path / "c")
