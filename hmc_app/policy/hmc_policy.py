@@ -123,14 +123,16 @@ class HMCPolicy(nn.Module):
     # -- training ---------------------------------------------------------------------------
     def forward(self, batch: dict[str, torch.Tensor], *, stage: str = "finetune") -> tuple[torch.Tensor, dict[str, float]]:
         """batch: image (B,H,W,3) uint8, proprio (B,P), action (B,K,A), action_mask (B,K,A),
-        wbc (B,K,W), chunk_mask (B,K), router_target (B,K,E). Returns (loss, info)."""
+        wbc (B,K,W), chunk_mask (B,K) (chunk steps whose router target is valid), optional
+        wbc_mask (B,K) (chunk steps that exist), router_target (B,K,E). Returns (loss, info)."""
         if stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}")
         out = self.heads(self.encode(batch["image"], batch["proprio"]))
         action = (batch["action"].float() - self.action_mean) / self.action_std
         wbc = (batch["wbc"].float() - self.wbc_mean) / self.wbc_std
         chunk_mask = batch["chunk_mask"].float()
-        wbc_loss = _masked_l1(out["wbc"], wbc, chunk_mask[..., None].expand_as(wbc))
+        wbc_mask = batch.get("wbc_mask", batch["chunk_mask"]).float()
+        wbc_loss = _masked_l1(out["wbc"], wbc, wbc_mask[..., None].expand_as(wbc))
         info: dict[str, float] = {"wbc_l1": float(wbc_loss.detach())}
         if stage == "pretrain":
             mask = batch["action_mask"].float() * self.position_mask

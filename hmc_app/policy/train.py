@@ -1,0 +1,240 @@
+"""Two-stage training of the HMC-Policy (and its baselines) on `hmc data build` datasets.
+
+Stages (the paper's "Learning Algorithm"):
+
+* ``pretrain``: only the tokenizers, trunk, position head and WBC head train (everything
+  else is frozen: requires_grad False), on position-only data; L1 on the position head's
+  fields and on the WBC command.
+* ``finetune``: everything trains from a pretrained checkpoint, the trunk and tokenizers
+  at `trunk_lr_scale` (default 0.1) times the learning rate; L1 on the blended action plus
+  lambda * KL(router target || router).
+* ``scratch``: the fine-tuning objective from random weights (the "from scratch" ablation).
+
+Runs under ``torchrun --nproc_per_node N`` with DistributedDataParallel (gloo on CPU, nccl
+on GPU) with no code change: each rank draws its own batches, gradients are averaged, and
+rank 0 logs and saves. Logs are JSON lines (`log.jsonl`: step, losses, validation loss,
+samples per second) a user can plot; checkpoints (`last/`, `best/`) are safetensors + JSON
+(`hmc_app.policy.checkpoint`), and ``resume=True`` continues from `last/`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from hmc_app.errors import ConfigError
+from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
+from hmc_app.policy.config import HMCPolicyConfig
+from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
+
+__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """dataset: dataset directory; out: run directory; stage: pretrain|finetune|scratch;
+    init: checkpoint to start from (finetune); steps, batch_size; lr [1/step units of
+    AdamW]; trunk_lr_scale: trunk learning-rate factor in finetune; weight_decay;
+    val_fraction: share of episodes held out; val_every, save_every: steps; seed;
+    threads: torch threads per process (0: cores / processes); resume: continue from
+    out/last; quiet: no progress bar."""
+
+    dataset: str
+    out: str
+    stage: str = "finetune"
+    init: str | None = None
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 3e-4
+    trunk_lr_scale: float = 0.1
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.1
+    val_every: int = 200
+    save_every: int = 500
+    seed: int = 0
+    threads: int = 0
+    resume: bool = False
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise ConfigError(f"stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
+        for name in ("steps", "batch_size", "val_every", "save_every"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be at least 1")
+        if not (self.lr > 0 and self.trunk_lr_scale > 0):
+            raise ConfigError("lr and trunk_lr_scale must be positive")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError("val_fraction must lie in [0, 1)")
+
+
+# -- data --------------------------------------------------------------------------------------
+def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfig:
+    """A policy configuration whose action layout, chunk and sizes match dataset `ds`."""
+    base = base or HMCPolicyConfig(action_dim=1, expert_masks=((1,),) * 4)
+    layout = ds.layout
+    masks = tuple(tuple(int(x) for x in layout.head_mask(e)) for e in base.experts)
+    image = ds.arrays["image"].shape[1]
+    return base.replace(action_dim=layout.size, expert_masks=masks, proprio_dim=int(ds.arrays["proprio"].shape[1]),
+                        chunk=int(ds.chunk), image_size=int(image), wbc_dim=int(ds.arrays["whole_body"].shape[1]),
+                        action_names=tuple(layout.names))
+
+
+def dataset_normalization(ds) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(mean, std) for proprio, action and whole-body from the dataset's statistics."""
+    out = {}
+    for name in ("proprio", "action"):
+        v = ds.stats_vector(name)
+        out[name] = (v["mean"], np.where(v["count"] > 0, v["std"], 1.0))
+    wb = ds.layout["whole_body"].slice
+    out["wbc"] = (out["action"][0][wb], out["action"][1][wb])
+    return out
+
+
+def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray) -> dict[str, torch.Tensor]:
+    """Stack samples into the policy's batch. `exclude`: action entries no expert head
+    predicts (the router's weights and the whole-body command, which have heads of their own)."""
+    samples = [ds[int(i)] for i in indices]
+    stack = lambda key: np.stack([s[key] for s in samples])  # noqa: E731
+    action_mask = stack("action_chunk_mask") & ~exclude
+    router_valid = stack("router_valid")
+    chunk_valid = stack("action_chunk_valid")
+    return {
+        "image": torch.from_numpy(stack("image")),
+        "proprio": torch.from_numpy(stack("proprio")),
+        "action": torch.from_numpy(stack("action_chunk")),
+        "action_mask": torch.from_numpy(action_mask),
+        "wbc": torch.from_numpy(stack("whole_body_chunk")),
+        "chunk_mask": torch.from_numpy(chunk_valid & router_valid[:, None]),
+        "wbc_mask": torch.from_numpy(chunk_valid),
+        "router_target": torch.from_numpy(stack("router_target_chunk")),
+    }
+
+
+def _split(ds, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    episodes = np.arange(len(ds.episodes))
+    rng.shuffle(episodes)
+    n_val = int(round(fraction * len(episodes))) if len(episodes) > 1 else 0
+    val_eps = set(episodes[:n_val].tolist())
+    index = np.asarray(ds.arrays["episode_index"])
+    val = np.flatnonzero(np.isin(index, list(val_eps)))
+    train = np.flatnonzero(~np.isin(index, list(val_eps)))
+    return train, val
+
+
+# -- the loop ----------------------------------------------------------------------------------
+def _distributed() -> tuple[int, int]:
+    if "RANK" in os.environ and "WORLD_SIZE" in os.environ and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _freeze_for(model: HMCPolicy, stage: str) -> list[dict]:
+    heads, trunk = model.stage_parameters(stage)
+    trainable = {id(p) for p in heads + trunk}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in trainable)
+    return [{"params": heads, "name": "heads"}, {"params": trunk, "name": "trunk"}]
+
+
+def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=print) -> Path:
+    """Run training; returns the run directory (with `last/`, `best/`, `log.jsonl`)."""
+    from hmc_app.data.dataset import load_dataset
+
+    rank, world = _distributed()
+    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // world))
+    torch.manual_seed(cfg.seed + rank)
+    ds = load_dataset(cfg.dataset)
+    if len(ds) == 0:
+        raise ConfigError(f"{cfg.dataset}: the dataset holds no samples")
+    out = Path(cfg.out)
+    start_step = 0
+    if cfg.resume and (out / "last").is_dir():
+        model = load_policy(out / "last").train()
+        start_step = int(json.loads((out / "last" / "meta.json").read_text()).get("step", 0))
+    elif cfg.init is not None:
+        model = load_policy(cfg.init).train()
+    else:
+        model = HMCPolicy(policy_config_for(ds, model_config))
+        model.set_normalization({k: (torch.as_tensor(m), torch.as_tensor(s)) for k, (m, s) in dataset_normalization(ds).items()})
+    if model.config.action_dim != ds.layout.size:
+        raise ConfigError(f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}")
+    groups = _freeze_for(model, cfg.stage)
+    trunk_scale = cfg.trunk_lr_scale if cfg.stage == "finetune" else 1.0
+    groups[0]["lr"], groups[1]["lr"] = cfg.lr, cfg.lr * trunk_scale
+    opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.resume and (out / "last").is_dir():
+        load_train_state(out / "last", opt)
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    exclude = ds.layout.group_mask("router") | ds.layout.group_mask("whole_body")
+    train_idx, val_idx = _split(ds, cfg.val_fraction, cfg.seed)
+    if len(train_idx) == 0:
+        raise ConfigError("no training samples left after the validation split")
+    rng = np.random.default_rng(cfg.seed * 1000 + rank)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    log_file = open(out / "log.jsonl", "a") if rank == 0 else None
+    bar = None
+    if rank == 0 and not cfg.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=start_step, desc=f"train {cfg.stage}", unit="step")
+    best = float("inf")
+    t0, seen = time.perf_counter(), 0
+    meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
+    for step in range(start_step + 1, cfg.steps + 1):
+        batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude)
+        loss, info = net(batch, stage=cfg.stage)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        seen += cfg.batch_size * world
+        if rank != 0:
+            continue
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{info['loss']:.3f}")
+        record = {"step": step, **info, "samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            record["val_loss"] = _validate(model, ds, val_idx, cfg, exclude)
+            if record["val_loss"] < best:
+                best = record["val_loss"]
+                save_checkpoint(out / "best", model, meta={**meta_base, "step": step, "val_loss": best})
+        log_file.write(json.dumps(record) + "\n")
+        log_file.flush()
+        if step % cfg.save_every == 0 or step == cfg.steps:
+            save_checkpoint(out / "last", model, meta={**meta_base, "step": step}, optimizer=opt)
+    if bar is not None:
+        bar.close()
+    if log_file is not None:
+        log_file.close()
+        if not (out / "best").exists():
+            save_checkpoint(out / "best", model, meta={**meta_base, "step": cfg.steps})
+    if dist.is_initialized():
+        dist.barrier()
+    return out
+
+
+@torch.no_grad()
+def _validate(model: HMCPolicy, ds, val_idx: np.ndarray, cfg: TrainConfig, exclude: np.ndarray) -> float:
+    if len(val_idx) == 0:
+        return float("nan")
+    model.eval()
+    losses = []
+    for start in range(0, min(len(val_idx), 8 * cfg.batch_size), cfg.batch_size):
+        batch = make_batch(ds, val_idx[start:start + cfg.batch_size], exclude=exclude)
+        losses.append(model(batch, stage=cfg.stage)[1]["loss"])
+    model.train()
+    return float(np.mean(losses))

@@ -1,0 +1,85 @@
+"""Training on a real (tiny) dataset built from recorded sessions: stages, freezing,
+resuming, and two-process DistributedDataParallel."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from hmc_app.data.dataset import build_dataset, load_dataset
+from hmc_app.policy.checkpoint import load_policy
+from hmc_app.policy.cli import model_config
+from hmc_app.policy.train import TrainConfig, train
+from tests.test_dataset import _position, _record, _switching
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("train_recordings")
+    files = [_record(folder, "switching", "lift_bottle", _switching), _record(folder, "position", "wipe_table", _position)]
+    out = tmp_path_factory.mktemp("train_data") / "ds"
+    build_dataset(files, out, rate=25, image_size=32, chunk=4)
+    return out
+
+
+def _cfg(dataset, out, **kw) -> TrainConfig:
+    base = dict(dataset=str(dataset), out=str(out), steps=30, batch_size=8, lr=1e-3, val_every=10, save_every=10,
+                threads=1, quiet=True, val_fraction=0.0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_pretraining_changes_only_the_trunk_position_and_wbc_heads(dataset, tmp_path):
+    run = train(_cfg(dataset, tmp_path / "pre", stage="pretrain", steps=5), model_config("tiny"))
+    trained = load_policy(run / "last")
+    torch.manual_seed(0)
+    # The same initialisation as the run's (it seeds torch with the run's seed first).
+    from hmc_app.policy.hmc_policy import HMCPolicy
+    from hmc_app.policy.train import policy_config_for
+
+    torch.manual_seed(0)
+    fresh = HMCPolicy(policy_config_for(load_dataset(dataset), model_config("tiny")))
+    changed = {n for n, p in trained.named_parameters() if not torch.equal(p, dict(fresh.named_parameters())[n])}
+    assert any(n.startswith("trunk.") for n in changed) and any(n.startswith("experts.0.") for n in changed)
+    assert any(n.startswith("wbc.") for n in changed)
+    frozen = [n for n in dict(fresh.named_parameters()) if n.startswith(("experts.1.", "experts.2.", "experts.3.", "router."))]
+    assert frozen and not (set(frozen) & changed)
+
+
+def test_finetuning_from_pretraining_lowers_the_loss_and_resumes(dataset, tmp_path):
+    pre = train(_cfg(dataset, tmp_path / "pre", stage="pretrain", steps=10), model_config("tiny"))
+    run = train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=60), model_config("tiny"))
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert np.mean([r["loss"] for r in log[-10:]]) < np.mean([r["loss"] for r in log[:10]])
+    assert {"action_l1", "router_kl", "wbc_l1", "samples_per_s"} <= set(log[0])
+    train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=70, resume=True), model_config("tiny"))
+    log2 = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log2[-10:]] == list(range(61, 71))
+    assert json.loads((run / "last" / "meta.json").read_text())["step"] == 70
+
+
+def test_two_process_ddp_training_runs_on_cpu(dataset, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "0" if False else "29517",
+           "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out", str(tmp_path / "ddp"), "--stage", "scratch",
+           "--size", "tiny", "--steps", "6", "--batch-size", "4", "--val-every", "3", "--save-every", "3",
+           "--threads", "1", "--quiet"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    meta = json.loads((tmp_path / "ddp" / "last" / "meta.json").read_text())
+    assert meta["world_size"] == 2 and meta["step"] == 6
+    load_policy(tmp_path / "ddp" / "last")
+
+
+def test_the_cli_refuses_finetuning_without_a_pretrained_checkpoint(dataset, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
+                             str(tmp_path / "x"), "--stage", "finetune"], capture_output=True, text=True)
+    assert result.returncode == 2 and "needs --init" in result.stderr and "Traceback" not in result.stderr
