@@ -83,3 +83,18 @@ def test_the_cli_refuses_finetuning_without_a_pretrained_checkpoint(dataset, tmp
     result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
                              str(tmp_path / "x"), "--stage", "finetune"], capture_output=True, text=True)
     assert result.returncode == 2 and "needs --init" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(dataset, tmp_path):
+    from hmc_app.policy.evaluate import Variant, evaluate, write_tables
+    from hmc_app.policy.rollout import run_rollout
+
+    run = train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=5), model_config("tiny"))
+    policy = load_policy(run / "best")
+    r = run_rollout(policy, "lift_bottle", seed=3, max_seconds=0.6)
+    assert r.duration >= 0.59 and r.inference_ms > 0 and "contact_both" in r.stages
+    results = evaluate([Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
+                       ["open_drawer"], ["seen"], trials=1, max_seconds=0.3, progress=False)
+    paths = write_tables(results, tmp_path / "tables")
+    text = paths["table_seen_unseen"].read_text()
+    assert "| tiny |" in text and "| tiny_argmax |" in text and (tmp_path / "tables" / "trials.csv").is_file()

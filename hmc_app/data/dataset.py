@@ -115,6 +115,7 @@ __all__ = [
     "is_dataset",
     "collect_recordings",
     "router_target",
+    "resize_image",
 ]
 
 DATASET_FORMAT = "hmc-dataset"
@@ -249,7 +250,9 @@ class _Settings:
     router_tau: float
 
 
-def _resize(img: np.ndarray, size: int) -> np.ndarray:
+def resize_image(img: np.ndarray, size: int) -> np.ndarray:
+    """An (H, W, 3) uint8 image resized to (size, size, 3), bilinear (the policy's input;
+    rollouts use the same function so training and acting see the same pixels)."""
     from PIL import Image
 
     if img.shape[0] == size and img.shape[1] == size:
@@ -337,7 +340,7 @@ def _episode_samples(ep, s: _Settings) -> dict[str, np.ndarray] | None:
         j = int(img_idx[k])
         if j not in cache:
             cache.clear()  # indices only go up
-            cache[j] = _resize(ep.images[j], s.image_size)
+            cache[j] = resize_image(ep.images[j], s.image_size)
         images[k] = cache[j]
 
     return {

@@ -35,6 +35,32 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--quiet", action="store_true", help="no progress bar")
     tp.set_defaults(func=_train)
 
+    rp = subparsers.add_parser("rollout", help="run a trained policy on a task scene",
+                               description="Run a policy checkpoint through the HMC-Controller on a task scene until "
+                                           "success, failure or the time limit; prints the result and can record it.")
+    rp.add_argument("--checkpoint", required=True, help="checkpoint directory (RUN/best)")
+    rp.add_argument("--task", default="lift_bottle", help="task scene")
+    rp.add_argument("--variation", default="seen", help="seen or unseen")
+    rp.add_argument("--seed", type=int, default=0, help="scene seed")
+    rp.add_argument("--router", default=None, choices=("soft", "argmax"), help="override the routing mode")
+    rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
+    rp.set_defaults(func=_rollout)
+
+    ep = subparsers.add_parser("eval", help="evaluate policies over seeded trials and write the tables",
+                               description="Seeded trials of each variant on each task and variation, in parallel "
+                                           "worker processes; writes Table II (success per task) and Table I "
+                                           "(seen/unseen, drawer insertion and pulling) as Markdown and CSV.")
+    ep.add_argument("--variants", required=True, nargs="+", metavar="NAME=CKPT[:argmax]",
+                    help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing")
+    ep.add_argument("--tasks", default="wipe_table,lift_bottle,open_drawer", help="comma-separated tasks")
+    ep.add_argument("--variation", default="seen,unseen", help="comma-separated variation sets")
+    ep.add_argument("--trials", type=int, default=15, help="trials per variant, task and variation (default 15)")
+    ep.add_argument("--seed0", type=int, default=1000, help="first trial seed")
+    ep.add_argument("--workers", type=int, default=1, help="worker processes")
+    ep.add_argument("--out", default="eval_results", help="folder for the tables")
+    ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
+    ep.set_defaults(func=_eval)
+
 
 def model_config(size: str):
     from hmc_app.policy.config import HMCPolicyConfig
@@ -58,4 +84,43 @@ def _train(args: argparse.Namespace) -> int:
         raise ConfigError("--stage finetune needs --init PRETRAINED_CHECKPOINT (or use --stage scratch)")
     out = train(cfg, model_config(args.size))
     print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
+    return 0
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from hmc_app.policy.checkpoint import load_policy
+    from hmc_app.policy.rollout import run_rollout
+    from hmc_app.sim.tasks import make_task
+
+    make_task(args.task, variation=args.variation, seed=args.seed)  # names checked before loading torch models
+    policy = load_policy(args.checkpoint, router=args.router)
+    r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record)
+    stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
+    print(f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
+          f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from hmc_app.errors import ConfigError
+    from hmc_app.policy.evaluate import evaluate, parse_variant, write_tables
+    from hmc_app.sim.tasks import TASKS, VARIATIONS
+
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    variations = [v.strip() for v in args.variation.split(",") if v.strip()]
+    for t in tasks:
+        if t not in TASKS:
+            raise ConfigError(f"unknown task {t!r}; valid: {', '.join(TASKS)}")
+    for v in variations:
+        if v not in VARIATIONS:
+            raise ConfigError(f"unknown variation {v!r}; valid: {', '.join(VARIATIONS)}")
+    if args.trials < 1:
+        raise ConfigError("--trials must be at least 1")
+    variants = [parse_variant(v) for v in args.variants]
+    results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
+                       max_seconds=args.max_seconds)
+    paths = write_tables(results, args.out)
+    for p in paths.values():
+        print(p.read_text())
+    print(f"tables and trials in {args.out}/")
     return 0

@@ -1,0 +1,58 @@
+"""`hmc demos`: scripted demonstrations in bulk (plug-in of `hmc_app.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from hmc_app.errors import ConfigError
+
+__all__ = ["register", "cmd_demos"]
+
+
+def register(subparsers, bench_subparsers) -> None:
+    from hmc_app.data.scripted_expert import KINDS
+    from hmc_app.sim.tasks import TASKS, VARIATIONS
+
+    p = subparsers.add_parser(
+        "demos", help="scripted demonstrations in bulk (position-only or multi-expert)",
+        description="Run scripted-expert episodes of a task in parallel processes through the same control "
+                    "session as teleoperation, record each to --out as MCAP (when the recorder is installed), "
+                    "and print success rates and per-stage rates. Episode i uses seed --seed + i.")
+    p.add_argument("--task", required=True, help=f"task: {', '.join(TASKS)}")
+    p.add_argument("--experts", required=True, help=f"expert kind: {' or '.join(KINDS)} (position: the position "
+                   "expert throughout; multi: experts switched by phase)")
+    p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default seen)")
+    p.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the recordings")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+    p.add_argument("--camera-every", type=int, default=50, metavar="TICKS",
+                   help="control ticks between recorded head-camera images (default 50: 10 Hz; 0: none)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_demos)
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from hmc_app.data.demos import _check, format_rates, recorder_available, run_demos
+
+    _check(args.task, args.experts, args.variation)
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.camera_every < 0:
+        raise ConfigError(f"--camera-every must be >= 0, got {args.camera_every}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be non-negative, got {args.seed}")
+    if not recorder_available():
+        print("hmc demos: the MCAP recorder (hmc_app.record) is not installed; running without recording",
+              file=sys.stderr)
+    t0 = time.perf_counter()
+    results = run_demos(args.task, args.experts, args.variation, args.episodes, out=args.out,
+                        workers=args.workers, seed=args.seed, progress=not args.no_progress,
+                        camera_every=args.camera_every)
+    print(format_rates(results))
+    print(f"  wall time {time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+    return 0

@@ -1,0 +1,248 @@
+"""Scripted demonstrations in bulk: episodes in parallel worker processes, success rates.
+
+`run_episode` runs one scripted episode through a `ControlSession` (the same loop as
+teleoperation) and returns an `EpisodeResult`; when an output directory is given and the
+recorder (`hmc_app.record.EpisodeRecorder`) is installed, the episode is written there as
+MCAP through it. `run_demos` runs many episodes, episode i with seed `seed + i`, in
+`workers` processes with a tqdm progress bar, and `format_rates` prints the success rate
+and, per stage flag, the fraction of episodes that reached it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmc_app.control import EXPERTS
+from hmc_app.data.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
+from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
+from hmc_app.sim.tasks import TASKS, VARIATIONS
+
+__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos", "format_rates",
+           "recorder_available"]
+
+#: Task name -> "module:Class" of its scripted expert.
+EXPERT_CLASSES: dict[str, str] = {
+    "wipe_table": "hmc_app.data.wipe_table_expert:WipeTableExpert",
+    "lift_bottle": "hmc_app.data.lift_bottle_expert:LiftBottleExpert",
+    "open_drawer": "hmc_app.data.open_drawer_expert:OpenDrawerExpert",
+}
+#: Seconds the script keeps holding after its last segment before the episode is cut.
+_TAIL = 4.0
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One episode: task, kind, variation, seed; success; failure reason (None, a task
+    failure, "timeout", "script finished", "stopped: ..." (stop_on) or "unstable: ..."); stages reached; duration
+    [s of simulated time]; wall [s]; path of the recording (None when not recorded);
+    metrics: the task's final metrics; modality_ticks: control ticks per modality id."""
+
+    task: str
+    kind: str
+    variation: str
+    seed: int
+    success: bool
+    failure: str | None
+    stages: dict[str, bool]
+    duration: float
+    wall: float
+    path: str | None = None
+    metrics: dict[str, float] = field(default_factory=dict)
+    modality_ticks: tuple[int, ...] = (0, 0, 0, 0)
+
+
+def _check(task: str, kind: str, variation: str) -> None:
+    if task not in TASKS:
+        raise UnknownNameError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
+    if kind not in KINDS:
+        raise UnknownNameError(f"unknown expert kind {kind!r}; valid: {', '.join(KINDS)}")
+    if variation not in VARIATIONS:
+        raise UnknownNameError(f"unknown variation {variation!r}; valid: {', '.join(VARIATIONS)}")
+
+
+def make_expert(task: str, kind: str, *, seed: int = 0, noise_scale: float = 1.0) -> ScriptedExpert:
+    """The scripted expert of `task` of `kind` for episode `seed`."""
+    if task not in EXPERT_CLASSES:
+        raise UnknownNameError(f"unknown task {task!r}; valid: {', '.join(EXPERT_CLASSES)}")
+    module, cls = EXPERT_CLASSES[task].split(":")
+    return getattr(importlib.import_module(module), cls)(kind, seed=seed, noise_scale=noise_scale)
+
+
+def recorder_available() -> bool:
+    """Whether the MCAP recorder (`hmc_app.record.EpisodeRecorder`) is installed."""
+    try:
+        return hasattr(importlib.import_module("hmc_app.record"), "EpisodeRecorder")
+    except ModuleNotFoundError:
+        return False
+
+
+def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *, out: str | Path | None = None,
+                max_time: float | None = None, stop_on: str | None = None, noise_scale: float = 1.0,
+                listener: Callable | None = None, camera_every: int = 0) -> EpisodeResult:
+    """Run one scripted episode. out: directory for the MCAP recording (skipped when the
+    recorder is not installed); max_time: cut the episode after this much simulated time
+    [s] (default: the task's time limit); stop_on: end as soon as this stage flag is set
+    (tests); listener: an extra `TickRecord` listener; camera_every: control ticks between
+    head-camera images in the recording (0: none; 50: 10 Hz)."""
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    _check(task, kind, variation)
+    wall0 = time.perf_counter()
+    sim = Simulation(task, variation=variation, seed=seed)
+    session = ControlSession(sim, camera_every=camera_every)
+    expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale)
+    modality_ticks = np.zeros(4, dtype=int)
+    session.listeners.append(lambda rec: modality_ticks.__setitem__(
+        rec.command.modality if rec.command is not None else 0,
+        modality_ticks[rec.command.modality if rec.command is not None else 0] + 1))
+    if listener is not None:
+        session.listeners.append(listener)
+    recorder = None
+    path = None
+    if out is not None and recorder_available():
+        from hmc_app.data.scripted_expert import PERCEPTION_NOISE
+        from hmc_app.record import EpisodeMeta, EpisodeRecorder
+
+        Path(out).mkdir(parents=True, exist_ok=True)
+        path = str(Path(out) / f"{task}_{kind}_{variation}_{seed:05d}.mcap")
+        meta = EpisodeMeta.from_session(session, source="scripted", operator=f"{type(expert).__name__}:{kind}",
+                                        extra={"expert_kind": kind,
+                                               "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale)})
+        recorder = EpisodeRecorder(path, meta=meta, overwrite=True)
+        session.listeners.append(recorder.on_tick)
+    expert.reset(session)
+    limit = sim.task.time_limit if max_time is None else min(max_time, sim.task.time_limit)
+    status = sim.task_status()
+    failure: str | None = None
+    finished_at: float | None = None
+    stopped = False
+    last_modality = -1
+    tick = 0
+    try:
+        while True:
+            if tick % COMMAND_EVERY == 0:
+                cmd = expert.act(session, status.stages)
+                if recorder is not None and cmd.modality != last_modality:
+                    recorder.event("mode", expert=EXPERTS[cmd.modality], phase=expert.phase)
+                last_modality = cmd.modality
+                session.command(cmd)
+                if expert.finished and finished_at is None:
+                    finished_at = sim.time
+            rec = session.step()
+            tick += 1
+            if rec.task is not None:
+                status = rec.task
+                if status.success or status.failure is not None:
+                    break
+                if stop_on is not None and status.stages.get(stop_on):
+                    stopped = True
+                    break
+            if sim.time >= limit:
+                break
+            if finished_at is not None and sim.time - finished_at > _TAIL:
+                break
+    except SimulationInstabilityError as exc:
+        failure = f"unstable: {exc}"
+    if failure is None:
+        status = sim.task_status()
+        if status.failure is not None:
+            failure = status.failure
+        elif stopped and not status.success:
+            failure = f"stopped: stage {stop_on} reached"
+        elif not status.success:
+            failure = "timeout" if sim.time >= limit - 1e-9 else "script finished"
+    success = failure is None and status.success
+    if recorder is not None:
+        path = str(recorder.close(success=success, stages=dict(status.stages)))
+    return EpisodeResult(task, kind, variation, int(seed), bool(success), failure, dict(status.stages),
+                         float(sim.time), time.perf_counter() - wall0, path,
+                         {k: float(v) for k, v in status.metrics.items()}, tuple(int(x) for x in modality_ticks))
+
+
+def _worker(args: tuple) -> EpisodeResult:
+    task, kind, variation, seed, out, camera_every = args
+    try:
+        return run_episode(task, kind, variation, seed, out=out, camera_every=camera_every)
+    except HmcError as exc:  # a failed episode is a result, not a crash of the whole batch
+        return EpisodeResult(task, kind, variation, int(seed), False, f"error: {exc}", {}, 0.0, 0.0)
+
+
+def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str | Path | None = None,
+              workers: int = 1, seed: int = 0, progress: bool = True, camera_every: int = 0) -> list[EpisodeResult]:
+    """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) in `workers` processes,
+    with a progress bar on stderr. Results in seed order."""
+    _check(task, kind, variation)
+    if episodes < 1:
+        raise ConfigError("--episodes must be at least 1")
+    if workers < 1:
+        raise ConfigError("--workers must be at least 1")
+    from tqdm import tqdm
+
+    if camera_every < 0:
+        raise ConfigError("--camera-every must be >= 0")
+    jobs = [(task, kind, variation, seed + i, None if out is None else str(out), int(camera_every))
+            for i in range(episodes)]
+    bar = tqdm(total=episodes, desc=f"{task} {kind} {variation}", unit="ep", disable=not progress, file=sys.stderr)
+    results: list[EpisodeResult] = []
+    try:
+        if workers == 1:
+            for job in jobs:
+                results.append(_worker(job))
+                bar.update(1)
+                bar.set_postfix(success=f"{sum(r.success for r in results)}/{len(results)}")
+        else:
+            env_threads = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+            for k in env_threads:  # one core per worker: BLAS threads would oversubscribe
+                os.environ[k] = "1"
+            try:
+                with ProcessPoolExecutor(max_workers=min(workers, episodes)) as pool:
+                    futures = [pool.submit(_worker, job) for job in jobs]
+                    for fut in as_completed(futures):
+                        results.append(fut.result())
+                        bar.update(1)
+                        bar.set_postfix(success=f"{sum(r.success for r in results)}/{len(results)}")
+            finally:
+                for k, v in env_threads.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+    finally:
+        bar.close()
+    return sorted(results, key=lambda r: r.seed)
+
+
+def format_rates(results: list[EpisodeResult]) -> str:
+    """Success rate, per-stage rates and failure reasons of a batch, as text."""
+    if not results:
+        return "no episodes"
+    r0 = results[0]
+    n = len(results)
+    ok = sum(r.success for r in results)
+    lines = [f"{r0.task} {r0.kind} {r0.variation}: success {ok}/{n} = {100.0 * ok / n:.0f} %"]
+    stages: dict[str, int] = {}
+    for r in results:
+        for k, v in r.stages.items():
+            stages[k] = stages.get(k, 0) + int(bool(v))
+    if stages:
+        lines.append("  stages: " + ", ".join(f"{k} {100.0 * v / n:.0f} %" for k, v in stages.items()))
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.success:
+            key = (r.failure or "?").split(":")[0]
+            reasons[key] = reasons.get(key, 0) + 1
+    if reasons:
+        lines.append("  failures: " + ", ".join(f"{k} x{v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])))
+    wall = sum(r.wall for r in results)
+    lines.append(f"  {wall:.0f} s of worker time, {sum(r.duration for r in results):.0f} s simulated")
+    return "\n".join(lines)

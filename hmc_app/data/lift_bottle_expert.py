@@ -1,0 +1,87 @@
+"""Scripted expert for Lift Bottle: squeeze the bottle between the hand capsules and lift it.
+
+Perception (privileged, noisy): the bottle's centre (x, y, z, each axis with
+`PERCEPTION_NOISE`) and its radius (with `RADIUS_NOISE` = 3 mm: a bottle's width is easy to
+see). The hands keep the pre-grasp orientation (capsules parallel to the bottle's sides).
+
+Script (same waypoints for both kinds; the capsule centres are placed, the palm targets
+follow from the robot's own kinematics):
+
+1. ``reach``: capsule centres beside the bottle at its mid-height, `GAP` = 3 cm outside
+   its sides (multi: Cartesian impedance).
+2. ``squeeze``: both hands move in. multi: Cartesian impedance with `SQUEEZE_STIFFNESS` =
+   300 N/m across the bottle and targets `SQUEEZE_DEPTH_MULTI` = 5 cm inside its surface,
+   so each palm pushes about K d = 15 N (30 N of squeeze: twice the 20 N the heaviest,
+   slipperiest unseen bottle needs, half the 60 N that crushes it), whatever the bottle's
+   exact width; position: the stiff position expert toward `SQUEEZE_DEPTH_POSITION` inside
+   the surface (the squeeze is then the arm's stiffness times an error nobody controls).
+3. ``lift``: up `LIFT` = 16 cm; 4. ``hold``: keep it there past the 3 s success hold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
+from hmc_app.control.cartesian_impedance import default_cartesian_damping
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.session import ControlSession
+
+__all__ = ["LiftBottleExpert", "GAP", "SQUEEZE_STIFFNESS", "SQUEEZE_DEPTH_MULTI", "SQUEEZE_DEPTH_POSITION", "LIFT",
+           "RADIUS_NOISE"]
+
+GAP = 0.03  # [m]
+SQUEEZE_STIFFNESS = 300.0  # [N/m], across the bottle (pelvis y)
+CARRY_STIFFNESS = 600.0  # [N/m], along x and z
+SQUEEZE_DEPTH_MULTI = 0.05  # [m]
+SQUEEZE_DEPTH_POSITION = 0.02  # [m]
+LIFT = 0.16  # [m]
+RADIUS_NOISE = 0.003  # [m]
+#: While lifting the operator corrects the hands' height only (they watch the bottle rise).
+_HEIGHT = (False, False, True)
+
+
+def _capsule_offsets(session: ControlSession) -> np.ndarray:
+    """(2, 3) pelvis-frame vectors from each palm site to its hand capsule's centre."""
+    m, d = session.sim.model, session.sim.data
+    rot = d.xmat[m.body("pelvis").id].reshape(3, 3)
+    out = np.zeros((2, 3))
+    for h, side in enumerate(("left", "right")):
+        g = m.geom(f"{side}_hand_collision").id
+        out[h] = rot.T @ (d.geom_xpos[g] - d.site(f"{side}_palm").xpos)
+    return out
+
+
+class LiftBottleExpert(ScriptedExpert):
+    task_name = "lift_bottle"
+
+    def perceive(self, session: ControlSession) -> dict:
+        d = session.sim.data
+        b = session.sim.model.body("bottle").id
+        centre = self.world_to_pelvis(session, d.xpos[b] + self.noise(3))
+        radius = session.sim.task.params.radius + float(np.clip(self.rng.normal(0, RADIUS_NOISE), -0.006, 0.006)
+                                                        * self.noise_scale)
+        return {"bottle_center": centre, "radius": float(radius)}
+
+    def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
+        c, r = self.estimate["bottle_center"], self.estimate["radius"]
+        offsets = _capsule_offsets(session)
+        capsule_radius = session.sim.model.geom_size[session.sim.model.geom("right_hand_collision").id][0]
+        rot = start.palm_rotation.copy()
+
+        def palms(lateral: float, dz: float = 0.0) -> np.ndarray:
+            """Palm targets putting the capsule centres `lateral` [m] from the bottle axis."""
+            centres = np.array([c + [0.0, lateral, dz], c + [0.0, -lateral, dz]])
+            return centres - offsets
+
+        k = np.array([CARRY_STIFFNESS, SQUEEZE_STIFFNESS, CARRY_STIFFNESS, 10.0, 10.0, 10.0])
+        squeeze = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile(
+            stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1))))
+        depth = SQUEEZE_DEPTH_MULTI if self.kind == "multi" else SQUEEZE_DEPTH_POSITION
+        touch = r + capsule_radius
+        return [
+            Segment("reach", 1.5, palms(touch + GAP), rot, "cartesian_impedance", squeeze),
+            Segment("squeeze", 1.5, palms(touch - depth), rot, "cartesian_impedance", squeeze, correct=False),
+            Segment("lift", 2.0, palms(touch - depth, LIFT), rot, "cartesian_impedance", squeeze, correct=_HEIGHT),
+            Segment("hold", 5.0, palms(touch - depth, LIFT), rot, "cartesian_impedance", squeeze, correct=_HEIGHT),
+        ]

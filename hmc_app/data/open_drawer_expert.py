@@ -1,0 +1,114 @@
+"""Scripted expert for Open Drawer: drop the right hand into the handle slot, pull it open.
+
+Perception (privileged, noisy): the cabinet's pose offsets (front x, y and the handle
+height with `PERCEPTION_NOISE` per axis; yaw with `YAW_NOISE`). Waypoints are placed in the
+*estimated* cabinet frame (+x into the cabinet, the slot between the drawer front and the
+bar's inner face at x in [-SLOT_DEPTH, 0]) and mapped to the pelvis frame.
+
+Script:
+
+1. ``turn``: the hand pitches fingers-down and moves over the slot, `CLEARANCE` above the
+   bar (multi: Cartesian impedance).
+2. ``insert``: straight down until the palm is at the bar's height. multi: compliant
+   Cartesian impedance (`INSERT_STIFFNESS` = 150 N/m, soft rotation), so a hand that lands
+   on the bar's or the standoffs' edge slides off them into the 9 x 11 cm slot instead of
+   ramming them; position: the stiff position expert.
+3. ``hook``: toward the robot until the hand rests on the bar's inner face.
+4. ``pull``: along the drawer's axis, `PULL` = 0.30 m at `PULL_SPEED`. multi: Cartesian
+   impedance stiff along the pull (`PULL_STIFFNESS` = 1500 N/m: the 27 N that break the
+   latch cost 2 cm of lag, and the preload it releases accelerates the drawer to well
+   under 1 m/s) and soft across it (200-400 N/m, 5 N m/rad), ramped from the insertion
+   profile by the controller's parameter filter; position: the stiff position expert,
+   rigid in every direction, so a pull a few degrees off the drawer's axis (yaw noise, hand
+   tilt) wedges the hand against a standoff.
+5. ``release``: hold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.session import ControlSession
+from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
+
+__all__ = ["OpenDrawerExpert", "CLEARANCE", "INSERT_STIFFNESS", "PULL", "PULL_SPEED", "PULL_STIFFNESS"]
+
+CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before the descent
+INSERT_STIFFNESS = 150.0  # [N/m]
+PULL = 0.30  # [m]
+PULL_SPEED = 0.1  # [m/s]
+PULL_STIFFNESS = 1500.0  # [N/m], along the pull
+_PULL_ROT = 5.0  # [N m/rad]
+_HAND = 1  # right
+_REACH_BELOW_PALM = 0.07 + 0.035  # [m], hand capsule's far end (plus radius) beyond the palm site
+_INSERT_PALM_Z = HANDLE_HEIGHT + 0.005  # [m], palm height in the slot (world)
+
+
+def _fingers_down(rot: np.ndarray) -> np.ndarray:
+    """The palm rotation turned (by the smallest rotation) so its x axis points down."""
+    x = rot[:, 0]
+    down = np.array([0.0, 0.0, -1.0])
+    axis = np.cross(x, down)
+    s = np.linalg.norm(axis)
+    angle = np.arctan2(s, float(x @ down))
+    if s < 1e-9:
+        return rot.copy()
+    return pin.exp3(axis / s * angle) @ rot
+
+
+class OpenDrawerExpert(ScriptedExpert):
+    task_name = "open_drawer"
+
+    def perceive(self, session: ControlSession) -> dict:
+        p = session.sim.task.params
+        n = self.noise(3)
+        yaw = p.yaw + self.yaw_noise()
+        front = np.array([NOMINAL_FRONT_X + p.dx + n[0], NOMINAL_Y + p.dy + n[1], 0.0])
+        return {"front_world": front, "yaw": float(yaw), "handle_z": HANDLE_HEIGHT + float(n[2])}
+
+    def _world(self, point_cabinet) -> np.ndarray:
+        e = self.estimate
+        c, s = np.cos(e["yaw"]), np.sin(e["yaw"])
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return e["front_world"] + rz @ np.asarray(point_cabinet, dtype=float)
+
+    def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
+        e = self.estimate
+        rot = start.palm_rotation.copy()
+        rot[_HAND] = _fingers_down(rot[_HAND])
+        left = start.palm_position[0].copy()
+        dz = e["handle_z"] - HANDLE_HEIGHT
+        slot_x = -SLOT_DEPTH / 2
+        hook_x = -SLOT_DEPTH + 0.035 + 0.004  # hand capsule against the bar's inner face
+
+        def palm(x_c: float, z_world: float) -> np.ndarray:
+            out = np.array([left, np.zeros(3)])
+            out[_HAND] = self.world_to_pelvis(session, self._world([x_c, 0.0, z_world + dz]))
+            return out
+
+        above_z = HANDLE_HEIGHT + HANDLE_BAR_HEIGHT / 2 + CLEARANCE + _REACH_BELOW_PALM
+        k = np.array([INSERT_STIFFNESS] * 3 + [3.0] * 3)
+        soft = CartesianImpedanceProfile(stiffness=np.tile(k, (2, 1)),
+                                         damping=np.tile(2.0 * np.sqrt(k * np.array([1, 1, 1, .01, .01, .01])), (2, 1)))
+        reach = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0))
+        insert = ExpertProfiles(cartesian_impedance=soft)
+        # Stiff along the pull (pelvis x, the drawer's axis within the 12 deg of cabinet yaw),
+        # soft across it and in rotation, so a pull a few degrees off the drawer's axis does
+        # not wedge the hand against the standoffs.
+        kp = np.array([PULL_STIFFNESS, 200.0, 400.0, _PULL_ROT, _PULL_ROT, _PULL_ROT])
+        stiff = CartesianImpedanceProfile(stiffness=np.tile(kp, (2, 1)),
+                                          damping=np.tile(2.0 * np.sqrt(kp * np.array([2, 1, 1, .01, .01, .01])), (2, 1)))
+        pulling = ExpertProfiles(cartesian_impedance=stiff)
+        pull_time = PULL / PULL_SPEED
+        return [
+            Segment("turn", 2.5, palm(slot_x, above_z), rot, "cartesian_impedance", reach),
+            Segment("insert", 2.0, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
+            Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
+            Segment("pull", pull_time, palm(hook_x - PULL, _INSERT_PALM_Z), rot, "cartesian_impedance", pulling,
+                    correct=False),
+            Segment("release", 1.0, palm(hook_x - PULL, _INSERT_PALM_Z), rot, "cartesian_impedance", pulling,
+                    correct=False),
+        ]

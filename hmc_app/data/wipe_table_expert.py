@@ -1,0 +1,114 @@
+"""Scripted expert for Wipe Table: press the right palm on the table and raster over the marks.
+
+Perception (privileged, noisy): the table-top height and the marker region's centre, each
+axis with `PERCEPTION_NOISE` (scripted_expert). The hand keeps its initial orientation
+(flat, pointing +x); the script knows from the robot's own kinematics where the hand
+capsule touches relative to the palm site.
+
+Script (both kinds share the waypoints):
+
+1. ``approach``: palm over the first raster line, `HOVER` = 3 cm above the estimated touch
+   height (multi: Cartesian impedance, modality 2).
+2. ``press``: down onto the table. multi: hybrid force-position, `PRESS_FORCE` = 15 N along
+   -z (pelvis frame), x-y held by stiffness, blended in over 0.4 s; position: the position
+   expert toward `PRESS_DEPTH` = 1 cm below the estimated touch height (a position
+   interface can only press by aiming into the surface).
+3. ``wipe_<k>``: `RASTER_LINES` lines along y, `RASTER_SPACING` apart in x, covering the
+   region's `+/-RASTER_HALF_Y` at `WIPE_SPEED`, alternating direction, in contact.
+4. ``lift``: back to the hover height.
+
+The noise is what separates the kinds: the force set-point does not care where the table
+is, the position target does (a 1.5 cm height error is either no contact or a hard press).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hmc_app.control import (
+    CartesianImpedanceProfile,
+    ControlTargets,
+    ExpertProfiles,
+    HybridForcePositionProfile,
+)
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.session import ControlSession
+from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS
+
+__all__ = ["WipeTableExpert", "PRESS_FORCE", "PRESS_DEPTH", "HOVER", "RASTER_LINES", "RASTER_SPACING",
+           "RASTER_HALF_Y", "WIPE_SPEED"]
+
+PRESS_FORCE = 15.0  # [N]
+PRESS_DEPTH = 0.01  # [m]
+HOVER = 0.03  # [m]
+RASTER_LINES = 5
+RASTER_SPACING = 0.03  # [m]
+RASTER_HALF_Y = MARKER_COLS * CELL_SIZE / 2 + 0.02  # [m]
+WIPE_SPEED = 0.08  # [m/s]
+_HAND = 1  # right
+
+
+def _hand_contact_offset(session: ControlSession) -> np.ndarray:
+    """Pelvis-frame vector from the right palm site to the contact point of the right
+    hand capsule on a table under it (one radius below its lower end, moved halfway to its middle in x-y), at the current posture: where the
+    hand meets a table under it."""
+    m, d = session.sim.model, session.sim.data
+    g = m.geom("right_hand_collision").id
+    centre = d.geom_xpos[g]
+    axis = d.geom_xmat[g].reshape(3, 3)[:, 2]
+    radius, half = m.geom_size[g][:2]
+    ends = [centre + half * axis, centre - half * axis]
+    lowest = min(ends, key=lambda e: e[2]) - np.array([0.0, 0.0, radius])
+    # Pressed, the hand tilts and the contact moves from the lower end toward the middle:
+    # aim between them in x-y.
+    lowest[:2] = 0.5 * (lowest[:2] + centre[:2])
+    rot = d.xmat[m.body("pelvis").id].reshape(3, 3)
+    return rot.T @ (lowest - d.site("right_palm").xpos)
+
+
+class WipeTableExpert(ScriptedExpert):
+    task_name = "wipe_table"
+
+    def perceive(self, session: ControlSession) -> dict:
+        p = session.sim.task.params
+        n = self.noise(3)
+        top_world = p.table_height + n[2]
+        centre_world = np.array([p.region_center[0] + n[0], p.region_center[1] + n[1], top_world])
+        centre = self.world_to_pelvis(session, centre_world)
+        return {"region_center": centre, "table_top": float(centre[2])}
+
+    def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
+        est = self.estimate
+        offset = _hand_contact_offset(session)
+        rot = start.palm_rotation.copy()
+        left = start.palm_position[0].copy()
+        centre = est["region_center"]
+
+        def palm_at(x: float, y: float, z_above_touch: float) -> np.ndarray:
+            pos = np.array([left, np.zeros(3)])
+            pos[_HAND] = np.array([x, y, centre[2] + z_above_touch]) - offset
+            return pos
+
+        cart = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0))
+        k_xy = np.array([800.0, 800.0, 800.0, 10.0, 10.0, 10.0])
+        hybrid = HybridForcePositionProfile.pressing(
+            "right", [0.0, 0.0, -1.0], PRESS_FORCE,
+            stiffness=np.tile(k_xy, (2, 1)),
+            damping=np.tile(2.0 * np.sqrt(k_xy * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)))
+        press = ExpertProfiles(cartesian_impedance=cart.cartesian_impedance, hybrid=hybrid)
+        z_contact = -PRESS_DEPTH if self.kind == "position" else 0.0
+        xs = centre[0] + (np.arange(RASTER_LINES) - (RASTER_LINES - 1) / 2) * RASTER_SPACING
+        y0, y1 = centre[1] - RASTER_HALF_Y, centre[1] + RASTER_HALF_Y
+        segs = [Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot, "cartesian_impedance", cart),
+                Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot, "hybrid", press, correct=False)]
+        line_time = (y1 - y0) / WIPE_SPEED
+        for k, x in enumerate(xs):
+            ya, yb = (y0, y1) if k % 2 == 0 else (y1, y0)
+            if k > 0:
+                segs.append(Segment(f"shift_{k}", 0.6, palm_at(x, ya, z_contact), rot, "hybrid", press,
+                                    blend=0.0, correct=False))
+            segs.append(Segment(f"wipe_{k}", line_time, palm_at(x, yb, z_contact), rot, "hybrid", press,
+                                blend=0.0, correct=False))
+        segs.append(Segment("lift", 1.5, palm_at(xs[-1], segs[-1].palm_position[_HAND][1] + offset[1], HOVER),
+                            rot, "cartesian_impedance", press))
+        return segs

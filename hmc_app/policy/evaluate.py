@@ -1,0 +1,129 @@
+"""N-trial evaluation of policies over seeded task scenes, in parallel worker processes,
+with tables shaped like the paper's Table II (success per task) and Table I (seen/unseen,
+with the drawer's hand-insertion and pulling stages).
+
+Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all variants
+face the same scenes. A variant is a named checkpoint, optionally with its router mode
+overridden (`NAME=PATH` or `NAME=PATH:argmax`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from hmc_app.errors import ConfigError
+
+__all__ = ["Variant", "parse_variant", "evaluate", "table_success", "table_seen_unseen", "write_tables"]
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    checkpoint: str
+    router: str | None = None
+
+
+def parse_variant(text: str) -> Variant:
+    """`NAME=PATH[:soft|:argmax]` or a bare PATH (named after its folder)."""
+    name, _, rest = text.partition("=") if "=" in text else (Path(text).name, "", text)
+    path, _, router = rest.partition(":")
+    if router not in ("", "soft", "argmax"):
+        raise ConfigError(f"variant {text!r}: router must be soft or argmax")
+    if not Path(path).is_dir():
+        raise ConfigError(f"variant {text!r}: no checkpoint directory {path}")
+    return Variant(name or Path(path).name, path, router or None)
+
+
+def _trial(args: tuple) -> dict:
+    variant, task, variation, seed, max_seconds = args
+    import torch
+
+    torch.set_num_threads(1)
+    from hmc_app.policy.checkpoint import load_policy
+    from hmc_app.policy.rollout import run_rollout
+
+    policy = load_policy(variant.checkpoint, router=variant.router)
+    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds)
+    return {"variant": variant.name, **asdict(r)}
+
+
+def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
+             workers: int = 1, max_seconds: float | None = None, progress: bool = True) -> list[dict]:
+    jobs = [(v, t, var, seed0 + k, max_seconds) for v in variants for t in tasks for var in variations for k in range(trials)]
+    results: list[dict] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc="eval", unit="trial")
+    if workers <= 1:
+        for job in jobs:
+            results.append(_trial(job))
+            bar.update(1) if bar else None
+    else:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for res in pool.map(_trial, jobs):
+                results.append(res)
+                bar.update(1) if bar else None
+    if bar:
+        bar.close()
+    return results
+
+
+def _rate(rows: list[dict], key=lambda r: r["success"]) -> str:
+    return f"{100 * sum(bool(key(r)) for r in rows) / len(rows):.0f}" if rows else "-"
+
+
+def table_success(results: list[dict]) -> list[list[str]]:
+    """Table II: success [%] per variant and task, over all variations evaluated."""
+    tasks = sorted({r["task"] for r in results})
+    rows = [["Method", *[t for t in tasks]]]
+    for v in dict.fromkeys(r["variant"] for r in results):
+        rows.append([v, *[_rate([r for r in results if r["variant"] == v and r["task"] == t]) for t in tasks]])
+    return rows
+
+
+def table_seen_unseen(results: list[dict]) -> list[list[str]]:
+    """Table I: lift_bottle seen/unseen success and open_drawer seen/unseen hand-insert and pull [%]."""
+    rows = [["Method", "Lift Bottle Seen", "Lift Bottle Unseen", "Drawer Seen Insert", "Drawer Seen Pull",
+             "Drawer Unseen Insert", "Drawer Unseen Pull"]]
+    for v in dict.fromkeys(r["variant"] for r in results):
+        sel = lambda t, var: [r for r in results if r["variant"] == v and r["task"] == t and r["variation"] == var]  # noqa: E731
+        rows.append([v, _rate(sel("lift_bottle", "seen")), _rate(sel("lift_bottle", "unseen")),
+                     _rate(sel("open_drawer", "seen"), lambda r: r["stages"].get("hand_inserted")),
+                     _rate(sel("open_drawer", "seen"), lambda r: r["stages"].get("pulled")),
+                     _rate(sel("open_drawer", "unseen"), lambda r: r["stages"].get("hand_inserted")),
+                     _rate(sel("open_drawer", "unseen"), lambda r: r["stages"].get("pulled"))])
+    return rows
+
+
+def _markdown(rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    out += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(out)
+
+
+def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
+    """Markdown and CSV of both tables plus every trial (trials.csv) into `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, rows in (("table_success", table_success(results)), ("table_seen_unseen", table_seen_unseen(results))):
+        (out / f"{name}.md").write_text(_markdown(rows) + "\n")
+        buf = io.StringIO()
+        csv.writer(buf).writerows(rows)
+        (out / f"{name}.csv").write_text(buf.getvalue())
+        paths[name] = out / f"{name}.md"
+    with open(out / "trials.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["variant", "task", "variation", "seed", "success", "failure", "stages",
+                                          "duration", "inference_ms"])
+        w.writeheader()
+        for r in results:
+            w.writerow(r)
+    return paths

@@ -1,0 +1,166 @@
+"""Policy rollouts: a trained policy drives the robot through the HMC-Controller.
+
+`PolicyOperator` is an operator like the teleop page or a scripted expert: every
+`1 / rate` seconds (the dataset's policy rate) it builds the observation exactly as the
+dataset builder did (head image resized to the policy's resolution; proprioception q, dq,
+IMU, estimated palm wrenches), asks the policy for an action and sends the decoded
+`OperatorCommand` to the `ControlSession`.
+
+Decoding the unified action (`decode_action`): the shared fields (palm pose targets, the 17
+joint targets) come from the router-blended action; each expert's profile from its own
+head; the weights from the router (soft, or argmax for the "w/o soft routing" ablation);
+the whole-body command from the WBC head. Predicted values are brought into the ranges the
+controller accepts (non-negative gains, 0/1 selections, orthonormal frames, the stand-in's
+height and waist limits) before they are validated, so a policy's slightly-off output never
+becomes a rejected command.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hmc_app.control import (
+    EXPERTS,
+    CartesianImpedanceProfile,
+    ControlTargets,
+    ExpertProfiles,
+    HybridForcePositionProfile,
+    JointImpedanceProfile,
+    PositionProfile,
+)
+from hmc_app.data.action_layout import ACTION_LAYOUT, rotation_from_6d
+from hmc_app.data.dataset import resize_image
+from hmc_app.policy.hmc_policy import HMCPolicy
+from hmc_app.session import ControlSession, OperatorCommand, TickRecord
+from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
+
+__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "run_rollout"]
+
+
+def _field(vector: np.ndarray, name: str) -> np.ndarray:
+    f = ACTION_LAYOUT[name]
+    return np.asarray(vector[f.slice], dtype=float).reshape(f.shape)
+
+
+def decode_action(blended: np.ndarray, per_expert: np.ndarray, weights: np.ndarray, wbc: np.ndarray) -> OperatorCommand:
+    """An OperatorCommand from one step of policy output: blended (A,), per_expert (E, A),
+    weights (E,), wbc (7,), all de-normalised."""
+    e = {name: per_expert[i] for i, name in enumerate(EXPERTS)}
+    targets = ControlTargets(
+        _field(blended, "q_d"),
+        palm_position=_field(blended, "palm_position"),
+        palm_rotation=rotation_from_6d(_field(blended, "palm_rotation_6d")),
+    )
+    nn = lambda x: np.maximum(x, 0.0)  # noqa: E731
+    profiles = ExpertProfiles(
+        position=PositionProfile(nn(_field(e["position"], "position.kp")), nn(_field(e["position"], "position.kd"))),
+        joint_impedance=JointImpedanceProfile(nn(_field(e["joint_impedance"], "joint_impedance.stiffness")),
+                                              nn(_field(e["joint_impedance"], "joint_impedance.damping"))),
+        cartesian_impedance=CartesianImpedanceProfile(
+            stiffness=nn(_field(e["cartesian_impedance"], "cartesian_impedance.stiffness")),
+            damping=nn(_field(e["cartesian_impedance"], "cartesian_impedance.damping"))),
+        hybrid=HybridForcePositionProfile(
+            task_frame=rotation_from_6d(_field(e["hybrid"], "hybrid.task_frame_6d")),
+            force_selection=np.round(np.clip(_field(e["hybrid"], "hybrid.force_selection"), 0, 1)),
+            force=_field(e["hybrid"], "hybrid.force"),
+            stiffness=nn(_field(e["hybrid"], "hybrid.stiffness")),
+            damping=nn(_field(e["hybrid"], "hybrid.damping"))),
+    )
+    w = np.clip(np.asarray(weights, dtype=float), 0.0, None)
+    w = w / w.sum() if w.sum() > 0 else np.array([1.0, 0, 0, 0])
+    vx, vy, yaw_rate, height, roll, pitch, yaw = (float(x) for x in wbc)
+    whole_body = WholeBodyCommand(vx=float(np.clip(vx, -0.5, 0.5)), vy=float(np.clip(vy, -0.5, 0.5)),
+                                  yaw_rate=float(np.clip(yaw_rate, -1.0, 1.0)),
+                                  base_height=float(np.clip(height, *BASE_HEIGHT_RANGE)),
+                                  waist_roll=float(np.clip(roll, -0.52, 0.52)), waist_pitch=float(np.clip(pitch, -0.52, 0.52)),
+                                  waist_yaw=float(np.clip(yaw, -2.6, 2.6)))
+    return OperatorCommand(targets, profiles, w, whole_body, int(np.argmax(w)))
+
+
+class PolicyOperator:
+    """Drives a `ControlSession` with a policy at `rate` Hz (the session must render the
+    head camera every `ticks_per_action` ticks)."""
+
+    def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0, execute: int = 4) -> None:
+        self.policy = policy.eval()
+        self.session = session
+        self.ticks_per_action = max(1, int(round(1.0 / (rate * session.sim.control_dt))))
+        self.execute = execute
+        self.image_size = policy.config.image_size
+        self._image = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
+        self.last_weights = np.array([1.0, 0, 0, 0])
+        self.last_stiffness = 0.0
+        self.inference_seconds: list[float] = []
+        policy.reset()
+
+    def observe(self, rec: TickRecord | None) -> dict[str, torch.Tensor]:
+        state = rec.state if rec is not None else self.session.robot.read()
+        if state.rgb is not None:
+            self._image = resize_image(state.rgb, self.image_size)
+        wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))
+        proprio = np.concatenate([state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]).astype(np.float32)
+        return {"image": torch.from_numpy(self._image.copy()), "proprio": torch.from_numpy(proprio)}
+
+    def act(self, rec: TickRecord | None) -> OperatorCommand:
+        t0 = time.perf_counter()
+        out = self.policy.select_action(self.observe(rec), execute=self.execute)
+        self.inference_seconds.append(time.perf_counter() - t0)
+        cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
+        self.last_weights = cmd.weights
+        self.last_stiffness = float(cmd.profiles.cartesian_impedance.stiffness[1, :3].mean())
+        return cmd
+
+    def step(self) -> TickRecord:
+        """One control tick; a new policy action every `ticks_per_action` ticks."""
+        rec = self.session.last
+        if rec is None or rec.tick % self.ticks_per_action == self.ticks_per_action - 1:
+            self.session.command(self.act(rec))
+        return self.session.step()
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """success, failure reason, stage flags, simulated duration [s], mean policy latency [ms]."""
+
+    task: str
+    variation: str
+    seed: int
+    success: bool
+    failure: str | None
+    stages: dict
+    duration: float
+    inference_ms: float
+
+
+def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
+                max_seconds: float | None = None, record_to: str | None = None) -> RolloutResult:
+    """One episode of `policy` on a task scene until success, failure or the time limit."""
+    from hmc_app.sim.simulation import Simulation
+
+    sim = Simulation(task, variation=variation, seed=seed)
+    session = ControlSession(sim, camera_every=max(1, int(round(1.0 / (rate * sim.control_dt)))))
+    operator = PolicyOperator(policy, session, rate=rate)
+    recorder = None
+    if record_to is not None:
+        from hmc_app.record import EpisodeMeta, EpisodeRecorder
+
+        recorder = EpisodeRecorder(record_to, meta=EpisodeMeta.from_session(session, source="policy")).attach(session)
+    limit = min(sim.task.time_limit, max_seconds or sim.task.time_limit)
+    status = sim.task_status()
+    try:
+        while sim.time < limit:
+            rec = operator.step()
+            if rec.task is not None and rec.task.done:
+                status = rec.task
+                break
+        else:
+            status = sim.task_status()
+    finally:
+        if recorder is not None:
+            recorder.close(success=status.success, stages=status.stages)
+    ms = 1e3 * float(np.mean(operator.inference_seconds)) if operator.inference_seconds else 0.0
+    return RolloutResult(task, variation, seed, bool(status.success), status.failure, dict(status.stages), sim.time, ms)

@@ -1,0 +1,101 @@
+"""Scripted demonstrators: both kinds drive the real session; short episodes only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmc_app.cli import main
+from hmc_app.control import EXPERTS
+from hmc_app.data import make_expert, run_episode
+from hmc_app.errors import ConfigError
+from hmc_app.session import ControlSession
+from hmc_app.sim.simulation import Simulation
+
+
+@pytest.mark.parametrize("task, stage, modalities", [
+    ("wipe_table", "first_erased", {"cartesian_impedance", "hybrid"}),
+    ("lift_bottle", "lifted", {"cartesian_impedance"}),
+    ("open_drawer", "pulled", {"cartesian_impedance"}),
+])
+def test_a_multi_expert_episode_reaches_the_task_stage_on_a_seen_seed(task, stage, modalities):
+    result = run_episode(task, "multi", "seen", 0, stop_on=stage)
+    assert result.stages[stage], result
+    assert result.failure == f"stopped: stage {stage} reached", result
+    used = {EXPERTS[i] for i, n in enumerate(result.modality_ticks) if n > 0}
+    assert used == modalities
+
+
+def test_the_position_only_kind_runs_the_position_expert_throughout():
+    records = []
+    run_episode("lift_bottle", "position", "seen", 0, max_time=2.0, listener=records.append)
+    commanded = [r for r in records if r.command is not None]
+    assert len(commanded) > 900
+    assert all(r.command.modality == 0 for r in commanded)
+    assert all(np.array_equal(r.command.weights, [1.0, 0.0, 0.0, 0.0]) for r in commanded)
+    settled = [r.weights for r in commanded[400:]]  # after the controller's 50 ms weight filter
+    np.testing.assert_allclose(settled, np.tile([1.0, 0.0, 0.0, 0.0], (len(settled), 1)), atol=1e-6)
+
+
+def test_multi_expert_weights_move_smoothly_between_experts():
+    records = []
+    run_episode("wipe_table", "multi", "seen", 0, stop_on="wiping_force", listener=records.append)
+    w = np.array([r.command.weights for r in records if r.command is not None])
+    steps = np.abs(np.diff(w, axis=0)).max(axis=1)
+    assert steps.max() < 0.1  # a 0.4 s ramp at 50 Hz: 0.05 per command, never a jump
+    assert (w[:, 2] > 0.99).any() and (w[:, 3] > 0.99).any()  # Cartesian approach, hybrid press
+    assert ((w[:, 2] > 0.2) & (w[:, 3] > 0.2)).any()  # a blend in between
+
+
+def _estimate(task: str, kind: str, seed: int) -> dict:
+    session = ControlSession(Simulation(task, seed=seed))
+    expert = make_expert(task, kind, seed=seed)
+    expert.reset(session)
+    return expert.estimate
+
+
+def test_the_perception_noise_is_deterministic_from_the_seed():
+    a = _estimate("lift_bottle", "multi", 3)
+    b = _estimate("lift_bottle", "position", 3)  # same noise for both kinds: paired episodes
+    c = _estimate("lift_bottle", "multi", 4)
+    np.testing.assert_array_equal(a["bottle_center"], b["bottle_center"])
+    assert a["radius"] == b["radius"]
+    assert not np.array_equal(a["bottle_center"], c["bottle_center"])
+    session = ControlSession(Simulation("lift_bottle", seed=3))
+    truth = session.sim.data.xpos[session.sim.model.body("bottle").id]
+    pelvis = session.sim.data.xpos[session.sim.model.body("pelvis").id]
+    error = a["bottle_center"] - (truth - pelvis)
+    assert 0 < np.abs(error).max() <= 0.03  # a few centimetres, clipped at 3 cm
+
+
+def test_an_unknown_kind_is_a_config_error():
+    with pytest.raises(ConfigError):
+        make_expert("wipe_table", "stiff")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--task", "nope", "--experts", "multi", "--episodes", "1"], "unknown task"),
+    (["--task", "wipe_table", "--experts", "stiff", "--episodes", "1"], "unknown expert kind"),
+    (["--task", "wipe_table", "--experts", "multi", "--variation", "odd", "--episodes", "1"], "unknown variation"),
+    (["--task", "wipe_table", "--experts", "multi", "--episodes", "0"], "--episodes"),
+    (["--task", "wipe_table", "--experts", "multi", "--episodes", "2", "--workers", "0"], "--workers"),
+])
+def test_hmc_demos_rejects_bad_arguments_with_one_line(argv, message, capsys, tmp_path):
+    assert main(["demos", *argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("hmc: error:") and message in err[-1]
+    assert not any("Traceback" in line for line in err)
+
+
+def test_hmc_demos_runs_episodes_in_parallel_and_prints_rates(capsys, tmp_path):
+    code = main(["demos", "--task", "lift_bottle", "--experts", "multi", "--episodes", "2", "--workers", "2",
+                 "--out", str(tmp_path), "--no-progress", "--camera-every", "0"])
+    out = capsys.readouterr().out
+    assert code == 0
+    from hmc_app.data.demos import recorder_available
+
+    if recorder_available():
+        assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [
+            "lift_bottle_multi_seen_00000.mcap", "lift_bottle_multi_seen_00001.mcap"]
+    assert "lift_bottle multi seen: success" in out and "/2 =" in out
+    assert "stages:" in out
