@@ -59,3 +59,9 @@ def test_bench_control_prints_the_ratio_per_task():
     result = _hmc("bench", "control", "--ticks", "20", "--tasks", "lift_bottle")
     assert result.returncode == 0, result.stderr
     assert "| lift_bottle |" in result.stdout and "ratio" in result.stdout
+
+
+def test_bench_policy_prints_latency_and_throughput():
+    result = _hmc("bench", "policy", "--size", "tiny", "--threads", "1")
+    assert result.returncode == 0, result.stderr
+    assert "inference p95 (ms)" in result.stdout and "| tiny |" in result.stdout

@@ -16,7 +16,7 @@ from hmc_app.sim.simulation import Simulation
 @pytest.mark.parametrize("task, stage, modalities", [
     ("wipe_table", "first_erased", {"cartesian_impedance", "hybrid"}),
     ("lift_bottle", "lifted", {"cartesian_impedance"}),
-    ("open_drawer", "pulled", {"cartesian_impedance"}),
+    ("open_drawer", "pulled", {"joint_impedance", "cartesian_impedance"}),
 ])
 def test_a_multi_expert_episode_reaches_the_task_stage_on_a_seen_seed(task, stage, modalities):
     result = run_episode(task, "multi", "seen", 0, stop_on=stage)

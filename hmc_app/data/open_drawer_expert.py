@@ -26,10 +26,13 @@ Script:
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 
-from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
+from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles, JointImpedanceProfile
+from hmc_app.control.position_controller import STIFF_KD, STIFF_KP
 from hmc_app.data.scripted_expert import ScriptedExpert, Segment
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
@@ -39,8 +42,20 @@ __all__ = ["OpenDrawerExpert", "CLEARANCE", "INSERT_STIFFNESS", "PULL", "PULL_SP
 CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before the descent
 INSERT_STIFFNESS = 150.0  # [N/m]
 PULL = 0.30  # [m]
+#: Part of the pull made by the base stepping back (whole-body command vx < 0): the
+#: crouched robot's thighs stand about 20 cm from the drawer front, so a drawer pulled
+#: 20 cm by the arm alone runs into them.
+BASE_RETREAT = 0.22  # [m]
 PULL_SPEED = 0.1  # [m/s]
 PULL_STIFFNESS = 1500.0  # [N/m], along the pull
+#: Free-space reach over the slot: joint impedance on the IK's joint targets (gravity-compensated,
+#: compliant if it brushes the cabinet; the Cartesian expert near the singular band falls short).
+REACH_EXPERT = "joint_impedance"
+#: Insertion search: the target circles the slot centre (radius [m], points per circle)
+#: while it descends, as a teleoperator wiggles a hand into a tight slot. With compliance
+#: the hand slides off an edge into the slot; a stiff hand rams the edges instead.
+SEARCH_RADIUS = 0.012
+SEARCH_POINTS = 8
 _PULL_ROT = 5.0  # [N m/rad]
 _HAND = 1  # right
 _REACH_BELOW_PALM = 0.07 + 0.035  # [m], hand capsule's far end (plus radius) beyond the palm site
@@ -84,16 +99,17 @@ class OpenDrawerExpert(ScriptedExpert):
         slot_x = -SLOT_DEPTH / 2
         hook_x = -SLOT_DEPTH + 0.035 + 0.004  # hand capsule against the bar's inner face
 
-        def palm(x_c: float, z_world: float) -> np.ndarray:
+        def palm(x_c: float, z_world: float, dy: float = 0.0) -> np.ndarray:
             out = np.array([left, np.zeros(3)])
-            out[_HAND] = self.world_to_pelvis(session, self._world([x_c, 0.0, z_world + dz]))
+            out[_HAND] = self.world_to_pelvis(session, self._world([x_c, dy, z_world + dz]))
             return out
 
         above_z = HANDLE_HEIGHT + HANDLE_BAR_HEIGHT / 2 + CLEARANCE + _REACH_BELOW_PALM
         k = np.array([INSERT_STIFFNESS] * 3 + [3.0] * 3)
         soft = CartesianImpedanceProfile(stiffness=np.tile(k, (2, 1)),
                                          damping=np.tile(2.0 * np.sqrt(k * np.array([1, 1, 1, .01, .01, .01])), (2, 1)))
-        reach = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0))
+        reach = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0),
+                               joint_impedance=JointImpedanceProfile(stiffness=0.5 * STIFF_KP, damping=0.7 * STIFF_KD))
         insert = ExpertProfiles(cartesian_impedance=soft)
         # Stiff along the pull (pelvis x, the drawer's axis within the 12 deg of cabinet yaw),
         # soft across it and in rotation, so a pull a few degrees off the drawer's axis does
@@ -103,12 +119,20 @@ class OpenDrawerExpert(ScriptedExpert):
                                           damping=np.tile(2.0 * np.sqrt(kp * np.array([2, 1, 1, .01, .01, .01])), (2, 1)))
         pulling = ExpertProfiles(cartesian_impedance=stiff)
         pull_time = PULL / PULL_SPEED
+        # Pelvis-frame palm targets move with the base: stepping back pulls the drawer too.
+        crouch = session.sim.task.initial_whole_body()
+        retreat = dataclasses.replace(crouch, vx=-BASE_RETREAT / pull_time)
         return [
-            Segment("turn", 2.5, palm(slot_x, above_z), rot, "cartesian_impedance", reach),
-            Segment("insert", 2.0, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
+            Segment("turn", 2.5, palm(slot_x, above_z), rot, REACH_EXPERT, reach),
+            *[Segment(f"insert_{k}", 2.0 / SEARCH_POINTS,
+                      palm(slot_x + SEARCH_RADIUS * np.cos(a), _INSERT_PALM_Z + (above_z - _INSERT_PALM_Z) * (1 - (k + 1) / SEARCH_POINTS),
+                           dy=SEARCH_RADIUS * np.sin(a)),
+                      rot, "cartesian_impedance", insert, correct=False)
+              for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))],
+            Segment("insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
             Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
-            Segment("pull", pull_time, palm(hook_x - PULL, _INSERT_PALM_Z), rot, "cartesian_impedance", pulling,
-                    correct=False),
-            Segment("release", 1.0, palm(hook_x - PULL, _INSERT_PALM_Z), rot, "cartesian_impedance", pulling,
-                    correct=False),
+            Segment("pull", pull_time, palm(hook_x - (PULL - BASE_RETREAT), _INSERT_PALM_Z), rot, "cartesian_impedance",
+                    pulling, correct=False, whole_body=retreat),
+            Segment("release", 1.0, palm(hook_x - (PULL - BASE_RETREAT), _INSERT_PALM_Z), rot, "cartesian_impedance",
+                    pulling, correct=False, whole_body=crouch),
         ]

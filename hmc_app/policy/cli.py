@@ -61,6 +61,13 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     ep.set_defaults(func=_eval)
 
+    bp = bench_subparsers.add_parser("policy", help="policy inference latency and training throughput (CPU)",
+                                     description="Inference latency p50/p95 for one observation and training samples "
+                                                 "per second, with the dataset's action and proprioception sizes.")
+    bp.add_argument("--size", default="cpu", choices=SIZES, help="policy size (default cpu)")
+    bp.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    bp.set_defaults(func=_bench)
+
 
 def model_config(size: str):
     from hmc_app.policy.config import HMCPolicyConfig
@@ -123,4 +130,11 @@ def _eval(args: argparse.Namespace) -> int:
     for p in paths.values():
         print(p.read_text())
     print(f"tables and trials in {args.out}/")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from hmc_app.policy.bench import bench_policy, format_policy_bench
+
+    print(format_policy_bench(bench_policy(size=args.size, threads=args.threads)))
     return 0

@@ -1,0 +1,75 @@
+"""`hmc bench policy`: inference latency (p50/p95, one observation) and training samples
+per second, on the CPU, for the policy sizes, with the dataset's real layout sizes."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from hmc_app.data.action_layout import ACTION_LAYOUT
+from hmc_app.data.dataset import PROPRIO_LAYOUT
+from hmc_app.policy.hmc_policy import HMCPolicy
+
+__all__ = ["bench_policy", "format_policy_bench"]
+
+
+def _config(size: str, image_size: int, chunk: int):
+    from hmc_app.policy.cli import model_config
+
+    masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in ("position", "joint_impedance",
+                                                                              "cartesian_impedance", "hybrid"))
+    proprio = sum(s for _, s, _, _ in PROPRIO_LAYOUT)
+    return model_config(size).replace(action_dim=ACTION_LAYOUT.size, expert_masks=masks, proprio_dim=proprio,
+                                      chunk=chunk, image_size=image_size)
+
+
+def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, calls: int = 200, batch_size: int = 32,
+                 train_steps: int = 20, threads: int = 0) -> dict:
+    if threads:
+        torch.set_num_threads(threads)
+    cfg = _config(size, image_size, chunk)
+    model = HMCPolicy(cfg).eval()
+    obs_img = torch.randint(0, 255, (1, image_size, image_size, 3), dtype=torch.uint8)
+    obs_prop = torch.randn(1, cfg.proprio_dim)
+    for _ in range(10):
+        model.predict_chunk(obs_img, obs_prop)
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        model.predict_chunk(obs_img, obs_prop)
+        times.append(time.perf_counter() - t0)
+    ms = np.array(times) * 1e3
+    model.train()
+    b = batch_size
+    batch = {"image": torch.randint(0, 255, (b, image_size, image_size, 3), dtype=torch.uint8),
+             "proprio": torch.randn(b, cfg.proprio_dim), "action": torch.randn(b, chunk, cfg.action_dim),
+             "action_mask": torch.ones(b, chunk, cfg.action_dim, dtype=torch.bool), "wbc": torch.randn(b, chunk, cfg.wbc_dim),
+             "chunk_mask": torch.ones(b, chunk, dtype=torch.bool),
+             "router_target": torch.softmax(torch.randn(b, chunk, cfg.n_experts), -1)}
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    for _ in range(2):
+        loss, _ = model(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    t0 = time.perf_counter()
+    for _ in range(train_steps):
+        loss, _ = model(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    sps = b * train_steps / (time.perf_counter() - t0)
+    params = sum(p.numel() for p in model.parameters())
+    return {"size": size, "params": params, "p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)),
+            "train_samples_per_s": float(sps), "threads": torch.get_num_threads()}
+
+
+def format_policy_bench(r: dict) -> str:
+    return "\n".join([
+        "| policy size | parameters | inference p50 (ms) | inference p95 (ms) | training samples/s | threads |",
+        "|---|---|---|---|---|---|",
+        f"| {r['size']} | {r['params'] / 1e6:.2f} M | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
+        f"{r['train_samples_per_s']:.0f} | {r['threads']} |",
+    ])
