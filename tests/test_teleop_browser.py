@@ -69,12 +69,15 @@ def test_page_renders_the_robot_in_the_3d_canvas(app, page):
     assert _wait_for(lambda: app.client_count >= 1, 30), "the page never connected"
     page.get_by_role("button", name="Cartesian impedance").wait_for(timeout=30_000)
     time.sleep(2.0)  # let the scene stream in and the renderer draw a few frames
-    canvas = page.locator("canvas").first
-    shot = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), dtype=float)
+    # A clip of a page screenshot rather than the element's own screenshot: the latter waits
+    # for the constantly redrawn canvas to be "stable", which a busy machine may not grant.
+    box = page.locator("canvas").first.bounding_box(timeout=60_000)
+    png = page.screenshot(clip=box, timeout=60_000)
+    shot = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
     assert shot.std() > 10.0, "the 3D canvas is blank"
     assert len(np.unique(shot.reshape(-1, 3) // 16, axis=0)) > 20, "the 3D canvas shows too few colours"
     ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "teleop_page.png"))
+    page.screenshot(path=str(ARTIFACTS / "teleop_page.png"), timeout=60_000)
 
 
 def test_connected_page_drives_the_robot(app, page):
@@ -105,4 +108,4 @@ def test_stiffness_slider_changes_the_controller_stiffness(app, page):
         page.keyboard.press("ArrowRight")
     assert _wait_for(lambda: stiffness() > before + 50.0), (before, stiffness())
     assert app.engine.operator.cartesian_stiffness[0] > before
-    page.screenshot(path=str(ARTIFACTS / "teleop_gains.png"))
+    page.screenshot(path=str(ARTIFACTS / "teleop_gains.png"), timeout=60_000)
