@@ -110,3 +110,29 @@ def test_rebuild_switches_the_task_and_keeps_operator_settings():
     assert engine.operator.cartesian_stiffness[0] == 500.0
     assert engine.operator.mode == "hybrid"
     engine.advance(0.1)
+
+
+def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
+    """A checkpoint (random weights are enough here) takes over the session's commands at
+    its own rate with the head camera rendered for it; stopping returns to the gizmos."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    engine.advance(0.1)
+    assert "policy" in engine.start_policy(str(ckpt))
+    engine.advance(0.5)
+    rec = engine.session.last
+    assert rec.command is engine.last_command and rec.mode == "active"
+    assert engine.session.camera_every == engine.policy.ticks_per_action
+    assert engine.policy._image.std() > 0  # the policy saw the head camera
+    np.testing.assert_allclose(rec.command.weights.sum(), 1.0)
+    engine.stop_policy()
+    assert engine.policy is None and engine.session.camera_every == 0
+    engine.advance(0.1)
+    assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality

@@ -97,6 +97,12 @@ class PolicyOperator:
         self.inference_seconds: list[float] = []
         policy.reset()
 
+    def watch(self, rec: TickRecord) -> None:
+        """A session listener: keep the latest head-camera frame (for operators that act
+        from another thread and may not see the tick that carried the image)."""
+        if rec.state.rgb is not None:
+            self._image = resize_image(rec.state.rgb, self.image_size)
+
     def observe(self, rec: TickRecord | None) -> dict[str, torch.Tensor]:
         state = rec.state if rec is not None else self.session.robot.read()
         if state.rgb is not None:

@@ -111,14 +111,38 @@ class Dashboard:
         with tabs.add_tab("Record"):
             self._build_recording(gui, app.recording)
         with tabs.add_tab("Policy"):
-            models = sorted(p.name for p in Path("models").glob("*") if p.is_file()) if Path("models").is_dir() else []
-            self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none)",), disabled=True)
-            self.policy_run = gui.add_button("Run policy", disabled=True)
-            gui.add_markdown("Policy mode is not available yet: it is wired when the HMC-Policy issue lands.")
+            models = _checkpoints()
+            self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none in models/)",), disabled=not models)
+            self.policy_run = gui.add_button("Run policy", disabled=not models)
+            self.policy_stop = gui.add_button("Stop policy (back to the gizmos)", disabled=True)
+            self.policy_status = gui.add_markdown("A policy drives the robot; the plots show its router weights "
+                                                  "and predicted stiffness." if models else
+                                                  "No checkpoint in models/: train one with `hmc train`.")
+            self.policy_run.on_click(lambda _: self._run_policy())
+            self.policy_stop.on_click(lambda _: self._stop_policy())
         with gui.add_folder("Plots (last 10 s)"):
             from hmc_app.teleop.plots import Plots
 
             self.plots = Plots(server)
+
+    # -- policy ------------------------------------------------------------------------------
+    def _run_policy(self) -> None:
+        name = self.policy.value
+        try:
+            text = self.app.engine.start_policy(str(Path("models") / name))
+        except Exception as exc:  # a broken checkpoint: say so on the page, keep teleoperating
+            self.policy_status.content = f"Could not load {name}: {exc}"
+            return
+        self.policy_status.content = f"Policy running: {text}"
+        self.policy_stop.disabled = False
+        self.policy_run.disabled = True
+
+    def _stop_policy(self) -> None:
+        self.app.engine.stop_policy()
+        self.app.snap_gizmos()
+        self.policy_status.content = "Policy stopped: the gizmos drive the robot again."
+        self.policy_stop.disabled = True
+        self.policy_run.disabled = False
 
     # -- recording ---------------------------------------------------------------------------
     def _build_recording(self, gui, rc: RecordingControl) -> None:
@@ -213,3 +237,11 @@ class Dashboard:
 def saturation_text(saturated: np.ndarray) -> str:
     names = [UPPER_BODY_JOINTS[i].replace("_joint", "") for i in np.flatnonzero(saturated)]
     return ", ".join(names)
+
+
+def _checkpoints() -> list[str]:
+    """Checkpoint directories under models/ (each holds a config.json)."""
+    root = Path("models")
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / "config.json").is_file())

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -72,6 +73,7 @@ class TeleopEngine:
         self.last_command: OperatorCommand | None = None
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
+        self.policy = None  # a PolicyOperator while policy mode is on
         self._build(task, variation, seed)
 
     # -- scene -----------------------------------------------------------------------------
@@ -108,6 +110,7 @@ class TeleopEngine:
 
     def rebuild(self, task: str | None = None, variation: str | None = None, seed: int | None = None) -> None:
         """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
+        self.policy = None  # policy mode ends with its scene
         with self.lock:
             was_running = self.runner.running
             self.runner.stop()
@@ -146,8 +149,49 @@ class TeleopEngine:
         r_wp, x_wp = snap.pelvis_rot, snap.pelvis_pos
         return (pos_w - x_wp) @ r_wp, np.einsum("ji,hjk->hik", r_wp, rot_w)
 
+    # -- policy mode ------------------------------------------------------------------------
+    def start_policy(self, checkpoint: str) -> str:
+        """Let the policy at `checkpoint` drive the robot (the gizmos stop commanding); the
+        head camera is rendered at the policy's rate. Returns a one-line description."""
+        from hmc_app.policy.checkpoint import load_policy, read_meta
+        from hmc_app.policy.rollout import PolicyOperator
+
+        policy = load_policy(checkpoint)
+        with self.lock:
+            self.stop_policy(snap=False)
+            op = PolicyOperator(policy, self.session)
+            self.session.camera_every = op.ticks_per_action
+            self.session.listeners.append(op.watch)
+            self.policy = op
+        meta = read_meta(checkpoint)
+        return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}"
+
+    def stop_policy(self, *, snap: bool = True) -> None:
+        """Back to the gizmos, from where the robot is now."""
+        with self.lock:
+            op = getattr(self, "policy", None)
+            if op is None:
+                return
+            self.policy = None
+            self.session.camera_every = 0
+            if op.watch in self.session.listeners:
+                self.session.listeners.remove(op.watch)
+            if snap:
+                self.snap_to_hands()
+
     def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand:
-        """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session."""
+        """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session
+        (in policy mode: the policy's command, at its own rate)."""
+        op_policy = getattr(self, "policy", None)
+        if op_policy is not None:
+            with self.lock:
+                self._policy_ticks = getattr(self, "_policy_ticks", 0) + 1
+                every = max(1, int(round(OPERATOR_RATE / (1.0 / (op_policy.ticks_per_action * self.sim.control_dt)))))
+                if self.last_command is None or self._policy_ticks % every == 0:
+                    self.last_command = op_policy.act(self.session.last)
+                self.session.command(self.last_command)
+                self.command_rate.tick()
+                return self.last_command
         with self.lock:
             snap = self.runner.snapshot()
             op = self.operator
