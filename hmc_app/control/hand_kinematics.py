@@ -64,6 +64,37 @@ def log3(r):
 
 
 @njit(cache=True)
+def _spd_solve(a, b):
+    """X with A X = B for a small symmetric positive-definite A (Cholesky; no LAPACK call,
+    whose overhead dominates at 6 x 6)."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                low[i, i] = np.sqrt(max(acc, 1e-300))
+            else:
+                low[i, j] = acc / low[j, j]
+    m = b.shape[1]
+    y = np.empty((n, m))
+    for c in range(m):
+        for i in range(n):
+            acc = b[i, c]
+            for k in range(i):
+                acc -= low[i, k] * y[k, c]
+            y[i, c] = acc / low[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = y[i, c]
+            for k in range(i + 1, n):
+                acc -= low[k, i] * y[k, c]
+            y[i, c] = acc / low[i, i]
+    return y
+
+
+@njit(cache=True)
 def hand_terms(jac, dq, position, rotation, p_d, r_d, arm_start, lam_est, lam_ns, twist, jt_pinv, nullspace, error):
     """Fill twist (2, 6), jt_pinv (2, 6, 7), nullspace (2, 7, 7) and error (2, 6)."""
     for h in range(2):
@@ -71,8 +102,8 @@ def hand_terms(jac, dq, position, rotation, p_d, r_d, arm_start, lam_est, lam_ns
         j = jac[h]
         twist[h] = j @ dq[c0:c0 + 7]
         jjt = j @ j.T
-        jt_pinv[h] = np.linalg.solve(jjt + lam_est, j)
-        nullspace[h] = np.eye(7) - j.T @ np.linalg.solve(jjt + lam_ns, j)
+        jt_pinv[h] = _spd_solve(jjt + lam_est, j)
+        nullspace[h] = np.eye(7) - j.T @ _spd_solve(jjt + lam_ns, j)
         error[h, :3] = p_d[h] - position[h]
         error[h, 3:] = log3(r_d[h] @ rotation[h].T)
 
