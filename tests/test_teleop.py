@@ -136,3 +136,21 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
     assert engine.policy is None and engine.session.camera_every == 0
     engine.advance(0.1)
     assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
+
+
+def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_path):
+    from hmc_app.record import read_episode
+    from hmc_app.teleop.recording import RECORD_CAMERA_EVERY, RecordingControl
+
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    rc = RecordingControl(engine, folder=tmp_path)
+    assert rc.path_for("/etc/passwd").parent == tmp_path.resolve()  # names cannot leave the folder
+    path = rc.start("../demo one")
+    assert path.parent == tmp_path.resolve() and engine.session.camera_every == RECORD_CAMERA_EVERY
+    engine.advance(0.5)
+    rc.mark(True)
+    saved = rc.stop()
+    assert engine.session.camera_every == 0
+    ep = read_episode(saved)
+    assert ep.meta["source"] == "teleop" and ep.meta["robot_sha256"] and ep.result["success"] is True
+    assert len(ep.images) == pytest.approx(0.5 / (RECORD_CAMERA_EVERY * engine.sim.control_dt), abs=1)

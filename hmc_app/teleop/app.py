@@ -141,31 +141,13 @@ class TeleopApp:
     def url(self) -> str:
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
-    def _operator_loop(self) -> None:
-        period = 1.0 / OPERATOR_RATE
-        next_t = time.perf_counter()
-        while not self._stop.is_set():
-            if (self._clients > 0 or self.drive_without_client) and self.engine.runner.error is None:
-                try:
-                    self.engine.operator_tick(period)
-                except Exception as exc:  # a bad input must not kill the loop; shown in the status
-                    self.engine.last_error = f"operator tick: {exc}"
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = time.perf_counter()
-
-    def _render_loop(self) -> None:
-        period = 1.0 / RENDER_RATE
+    def _paced(self, rate: float, body) -> None:
+        """Call `body(frame)` at `rate` Hz until stopped (late frames do not pile up)."""
+        period = 1.0 / rate
         next_t = time.perf_counter()
         frame = 0
         while not self._stop.is_set():
-            try:
-                self.render_once(status=frame % 10 == 0, plots=frame % 2 == 0)
-            except Exception as exc:  # keep rendering; say what went wrong
-                self.engine.last_error = f"render: {exc}"
+            body(frame)
             frame += 1
             next_t += period
             delay = next_t - time.perf_counter()
@@ -173,6 +155,25 @@ class TeleopApp:
                 time.sleep(delay)
             else:
                 next_t = time.perf_counter()
+
+    def _operator_loop(self) -> None:
+        def tick(_frame: int) -> None:
+            if (self._clients > 0 or self.drive_without_client) and self.engine.runner.error is None:
+                try:
+                    self.engine.operator_tick(1.0 / OPERATOR_RATE)
+                except Exception as exc:  # a bad input must not kill the loop; shown in the status
+                    self.engine.last_error = f"operator tick: {exc}"
+
+        self._paced(OPERATOR_RATE, tick)
+
+    def _render_loop(self) -> None:
+        def frame(n: int) -> None:
+            try:
+                self.render_once(status=n % 10 == 0, plots=n % 2 == 0)
+            except Exception as exc:  # keep rendering; say what went wrong
+                self.engine.last_error = f"render: {exc}"
+
+        self._paced(RENDER_RATE, frame)
 
     def render_once(self, *, status: bool = True, plots: bool = True) -> None:
         e = self.engine

@@ -17,6 +17,10 @@ __all__ = ["RecordingControl", "sanitize_episode_name", "recorder_available"]
 _SAFE = re.compile(r"[^A-Za-z0-9_-]+")
 
 
+#: Control ticks between head-camera images while recording (25 Hz, the policy rate).
+RECORD_CAMERA_EVERY = 20
+
+
 def sanitize_episode_name(name: str) -> str:
     """A file stem made of letters, digits, '_' and '-' only (never empty, at most 64 chars)."""
     stem = _SAFE.sub("_", str(name)).strip("_-")[:64]
@@ -35,6 +39,7 @@ class RecordingControl:
     """Wraps one `EpisodeRecorder` at a time for the engine's session."""
 
     def __init__(self, engine, folder: str | Path = "recordings") -> None:
+        self._camera_before = 0
         self.engine = engine
         self.folder = Path(folder).resolve()
         self.available = recorder_available()
@@ -58,16 +63,19 @@ class RecordingControl:
             raise RuntimeError("recording is unavailable: hmc_app.record is not installed yet")
         if self.recorder is not None:
             self.stop()
-        from hmc_app.record import EpisodeRecorder
+        from hmc_app.record import EpisodeMeta, EpisodeRecorder
 
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.path_for(name)
-        e = self.engine
-        meta = {"task": e.task_name, "variation": e.variation, "seed": e.seed, "source": "teleop"}
-        self.recorder = EpisodeRecorder(path, meta=meta)
+        session = self.engine.session
+        # Head-camera images go into the recording at the policy rate (policy mode may
+        # already render them); the metadata carries the scene and robot hashes.
+        self._camera_before = session.camera_every
+        if session.camera_every == 0:
+            session.camera_every = RECORD_CAMERA_EVERY
+        self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop")).attach(session)
         self.path = path
         self.outcome = None
-        e.session.listeners.append(self.recorder.on_tick)
         return path
 
     def mark(self, success: bool) -> None:
@@ -76,9 +84,12 @@ class RecordingControl:
             self.recorder.event("operator_outcome", success=bool(success))
 
     def _detach(self):
+        """Stop taking ticks (close/discard detach the recorder from the session) and put
+        the camera rate back if recording set it."""
         rec, self.recorder = self.recorder, None
-        if rec is not None and rec.on_tick in self.engine.session.listeners:
-            self.engine.session.listeners.remove(rec.on_tick)
+        session = self.engine.session
+        if rec is not None and session.camera_every == RECORD_CAMERA_EVERY and self._camera_before == 0:
+            session.camera_every = 0
         return rec
 
     def stop(self) -> Path | None:
