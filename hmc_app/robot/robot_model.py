@@ -155,10 +155,6 @@ class RobotModel:
             self._coriolis = pin.computeCoriolisMatrix(self.model, self.data, self._q, self._dq).copy()
         return self._coriolis
 
-    def nonlinear_effects(self) -> np.ndarray:
-        """C(q, dq) dq + tau_g(q) in [N m]."""
-        return pin.nonLinearEffects(self.model, self.data, self._q, self._dq).copy()
-
     # -- frames -----------------------------------------------------------------------
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
         """(position [m], rotation matrix) of a frame (e.g. a palm site) in the pelvis frame."""
@@ -175,7 +171,3 @@ class RobotModel:
         at the frame's origin."""
         return pin.getFrameJacobian(self.model, self.data, self._frame_ids[frame],
                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
-
-    def frame_velocity(self, frame: str) -> np.ndarray:
-        """6-D velocity (linear [m/s], angular [rad/s]) of a frame in pelvis axes."""
-        return self.frame_jacobian(frame) @ self._dq

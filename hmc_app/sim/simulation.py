@@ -72,7 +72,6 @@ class _Index:
     act_legs: slice | np.ndarray
     qpos_upper: slice | np.ndarray
     dof_upper: slice | np.ndarray
-    qpos_all: slice | np.ndarray
 
 
 class Simulation:
@@ -96,7 +95,6 @@ class Simulation:
             act_legs=_as_slice([act[j] for j in LEG_JOINTS]),
             qpos_upper=_as_slice([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS]),
             dof_upper=_as_slice([m.joint(j).dofadr[0] for j in UPPER_BODY_JOINTS]),
-            qpos_all=_as_slice([m.joint(j).qposadr[0] for j in ALL_JOINTS]),
         )
         self._act_all = np.array([act[j] for j in ALL_JOINTS])
         self._act_in_order = m.nu == len(ALL_JOINTS) and bool((self._act_all == np.arange(m.nu)).all())

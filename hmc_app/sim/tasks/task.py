@@ -41,6 +41,10 @@ class JointValues(Mapping):
     def array(self) -> np.ndarray:
         return self._values
 
+    def indices(self, joints) -> np.ndarray:
+        """Positions of `joints` in `array()` (for vectorised reads every tick)."""
+        return np.array([self._index[j] for j in joints])
+
 
 @dataclass
 class TaskContext:
@@ -49,7 +53,7 @@ class TaskContext:
     with the over-temperature limit [deg C]."""
 
     time: float
-    motor_temperature: Mapping[str, float]
+    motor_temperature: JointValues
     overheat_limit: float
 
 

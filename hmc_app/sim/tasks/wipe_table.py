@@ -361,15 +361,11 @@ class WipeTable(Task):
             self._failure = FAILURE_OVERHEAT
 
     def _arm_temperature(self, ctx: TaskContext) -> float:
-        """Hottest arm motor [deg C]; reads the simulator's array view when it offers one."""
+        """Hottest arm motor [deg C]."""
         temps = ctx.motor_temperature
-        array = getattr(temps, "array", None)
-        if array is not None:
-            if self._arm_index is None:
-                names = list(temps)
-                self._arm_index = np.array([names.index(j) for j in self._arm_joints if j in temps])
-            return float(array()[self._arm_index].max())
-        return max(temps.get(j, -np.inf) for j in self._arm_joints)
+        if self._arm_index is None:
+            self._arm_index = temps.indices(self._arm_joints)
+        return float(temps.array()[self._arm_index].max())
 
     @property
     def erased_fraction(self) -> float:
