@@ -19,6 +19,11 @@ from hmc_app.robot.g1_description import equip_g1_spec
 __all__ = ["load_robot_spec"]
 
 
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def load_robot_spec(path: str | Path) -> mujoco.MjSpec:
     """Parse and check a G1 MJCF; raise `RobotDescriptionError` naming what is wrong."""
     p = Path(path)
@@ -27,8 +32,7 @@ def load_robot_spec(path: str | Path) -> mujoco.MjSpec:
     try:
         spec = mujoco.MjSpec.from_file(str(p))
     except Exception as exc:  # MuJoCo's parser raises plain ValueError with its message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise RobotDescriptionError(f"--robot-xml {p}: not a valid MJCF file ({first})") from None
+        raise RobotDescriptionError(f"--robot-xml {p}: not a valid MJCF file ({_first_line(exc)})") from None
     have = {j.name for j in spec.joints}
     missing = [j for j in ALL_JOINTS if j not in have]
     if missing:
@@ -47,6 +51,5 @@ def load_robot_spec(path: str | Path) -> mujoco.MjSpec:
     try:
         spec.compile()
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise RobotDescriptionError(f"--robot-xml {p}: does not compile ({first})") from None
+        raise RobotDescriptionError(f"--robot-xml {p}: does not compile ({_first_line(exc)})") from None
     return spec
