@@ -98,3 +98,34 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     paths = write_tables(results, tmp_path / "tables")
     text = paths["table_seen_unseen"].read_text()
     assert "| tiny |" in text and "| tiny_argmax |" in text and (tmp_path / "tables" / "trials.csv").is_file()
+
+
+def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(dataset, tmp_path):
+    """ACT vanilla (one head, position-only pretraining: routed to the position expert) and
+    ACT meta (one head for every field, hard mode switch) train on the real dataset, keep
+    their routing in the checkpoint, and drive a real session with it."""
+    from hmc_app.policy.rollout import PolicyOperator
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    act = model_config("tiny").replace(single_head=True)
+    vanilla = load_policy(train(_cfg(dataset, tmp_path / "act_vanilla", stage="pretrain", steps=5), act) / "last")
+    meta = load_policy(train(_cfg(dataset, tmp_path / "act_meta", stage="scratch", steps=5, router="argmax"), act) / "last")
+    assert vanilla.config.single_head and vanilla.config.router == "position" and len(vanilla.experts) == 1
+    assert meta.config.router == "argmax"
+    ds = load_dataset(dataset)
+    sample = ds[0]
+    image, proprio = torch.tensor(sample["image"][None]), torch.tensor(sample["proprio"][None])
+    for policy in (vanilla, meta):
+        out = policy.predict_chunk(image, proprio)
+        w = out["weights"][0].numpy()
+        assert np.allclose(w.sum(-1), 1.0) and set(np.unique(w)) <= {0.0, 1.0}
+        # the single head's action stands for every expert's profile
+        assert out["expert_actions"].shape[1] == 4 and torch.equal(out["expert_actions"][:, 0], out["expert_actions"][:, 3])
+    assert np.allclose(vanilla.predict_chunk(image, proprio)["weights"][0].numpy(), [1, 0, 0, 0])
+    session = ControlSession(Simulation("lift_bottle", seed=1), camera_every=20)
+    op = PolicyOperator(vanilla, session)
+    for _ in range(60):
+        rec = op.step()
+    assert np.allclose(op.last_weights, [1, 0, 0, 0]) and np.allclose(rec.command.weights, [1, 0, 0, 0])
+    assert np.isfinite(rec.motor.tau_ff).all()

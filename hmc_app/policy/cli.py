@@ -6,6 +6,8 @@ import argparse
 
 __all__ = ["register"]
 
+from hmc_app.policy.config import ROUTER_MODES
+
 SIZES = ("tiny", "cpu", "gpu")
 
 
@@ -23,6 +25,12 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--stage", default="finetune", choices=("pretrain", "finetune", "scratch"), help="training stage")
     tp.add_argument("--init", default=None, help="checkpoint to start from (the pretrained one, for finetune)")
     tp.add_argument("--size", default="cpu", choices=SIZES, help="model size (default cpu; gpu is larger)")
+    tp.add_argument("--model", default="hmc", choices=("hmc", "act"),
+                    help="hmc: one head per expert and a soft router; act: one head for every field of the unified "
+                         "action, the router only names the mode (the ACT baselines)")
+    tp.add_argument("--router", default=None, choices=ROUTER_MODES,
+                    help="inference routing stored in the checkpoint (default: position after pretrain, soft "
+                         "otherwise; argmax for ACT meta's hard switch)")
     tp.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
     tp.add_argument("--batch-size", type=int, default=32, help="samples per step and process (default 32)")
     tp.add_argument("--lr", type=float, default=3e-4, help="learning rate (default 3e-4)")
@@ -42,7 +50,8 @@ def register(subparsers, bench_subparsers) -> None:
     rp.add_argument("--task", default="lift_bottle", help="task scene")
     rp.add_argument("--variation", default="seen", help="seen or unseen")
     rp.add_argument("--seed", type=int, default=0, help="scene seed")
-    rp.add_argument("--router", default=None, choices=("soft", "argmax"), help="override the routing mode")
+    rp.add_argument("--router", default=None, choices=ROUTER_MODES,
+                    help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
     rp.set_defaults(func=_rollout)
 
@@ -50,8 +59,9 @@ def register(subparsers, bench_subparsers) -> None:
                                description="Seeded trials of each variant on each task and variation, in parallel "
                                            "worker processes; writes Table II (success per task) and Table I "
                                            "(seen/unseen, drawer insertion and pulling) as Markdown and CSV.")
-    ep.add_argument("--variants", required=True, nargs="+", metavar="NAME=CKPT[:argmax]",
-                    help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing")
+    ep.add_argument("--variants", required=True, nargs="+", metavar="NAME=CKPT[:ROUTER]",
+                    help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':position' "
+                         "with the position expert only, ':soft' with soft routing (default: the checkpoint's own)")
     ep.add_argument("--tasks", default="wipe_table,lift_bottle,open_drawer", help="comma-separated tasks")
     ep.add_argument("--variation", default="seen,unseen", help="comma-separated variation sets")
     ep.add_argument("--trials", type=int, default=15, help="trials per variant, task and variation (default 15)")
@@ -84,12 +94,12 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(dataset=args.dataset, out=args.out, stage=args.stage, init=args.init, steps=args.steps,
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
-                      resume=args.resume, quiet=args.quiet)
+                      resume=args.resume, quiet=args.quiet, router=args.router)
     if args.stage == "finetune" and args.init is None and not args.resume:
         from hmc_app.errors import ConfigError
 
         raise ConfigError("--stage finetune needs --init PRETRAINED_CHECKPOINT (or use --stage scratch)")
-    out = train(cfg, model_config(args.size))
+    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act"))
     print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
     return 0
 

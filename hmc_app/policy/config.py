@@ -14,8 +14,11 @@ from hmc_app.errors import ConfigError
 __all__ = ["HMCPolicyConfig", "ROUTER_MODES"]
 
 #: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
-#: the router's top expert only (the "HMC w/o soft routing" ablation).
-ROUTER_MODES = ("soft", "argmax")
+#: the router's top expert only (the "HMC w/o soft routing" ablation and ACT meta's hard
+#: mode switch); "position" always routes to the position expert (policies trained on
+#: position-only data, whose router never trained: stage-1 checkpoints, ACT vanilla, the
+#: stiff policy).
+ROUTER_MODES = ("soft", "argmax", "position")
 
 
 @dataclass(frozen=True)
@@ -28,9 +31,9 @@ class HMCPolicyConfig:
     predicted per step (action chunking); action_dim: the unified action length;
     expert_masks: per expert, which action entries it predicts (N_experts lists of 0/1 of
     length action_dim); wbc_dim: whole-body command length; head_hidden: expert/WBC MLP
-    width; router: "soft" or "argmax"; lambda_action, lambda_router: fine-tuning loss weights;
-    experts: expert names (the meta-controller's order); single_head: one head for all
-    fields and no router (the ACT baselines)."""
+    width; router: the inference routing, one of `ROUTER_MODES`; lambda_action, lambda_router: fine-tuning loss weights;
+    experts: expert names (the meta-controller's order); single_head: one head predicts
+    every field of the unified action, the router only names the mode (the ACT baselines)."""
 
     image_size: int = 96
     vis_grid: int = 4

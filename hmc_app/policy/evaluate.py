@@ -4,7 +4,7 @@ with the drawer's hand-insertion and pulling stages).
 
 Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all variants
 face the same scenes. A variant is a named checkpoint, optionally with its router mode
-overridden (`NAME=PATH` or `NAME=PATH:argmax`).
+overridden (`NAME=PATH`, `NAME=PATH:argmax`, `NAME=PATH:position`).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def parse_variant(text: str) -> Variant:
     """`NAME=PATH[:soft|:argmax]` or a bare PATH (named after its folder)."""
     name, _, rest = text.partition("=") if "=" in text else (Path(text).name, "", text)
     path, _, router = rest.partition(":")
-    if router not in ("", "soft", "argmax"):
-        raise ConfigError(f"variant {text!r}: router must be soft or argmax")
+    if router not in ("", "soft", "argmax", "position"):
+        raise ConfigError(f"variant {text!r}: router must be soft, argmax or position")
     if not Path(path).is_dir():
         raise ConfigError(f"variant {text!r}: no checkpoint directory {path}")
     return Variant(name or Path(path).name, path, router or None)

@@ -113,8 +113,12 @@ class HMCPolicy(nn.Module):
     def blend(self, out: dict[str, torch.Tensor], *, mode: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(blended normalised action (B, K, A), weights (B, K, E)) under soft or argmax routing."""
         weights = F.softmax(out["router_logits"], -1)
-        if (mode or self.config.router) == "argmax":
+        mode = mode or self.config.router
+        if mode == "argmax":
             weights = F.one_hot(weights.argmax(-1), self.config.n_experts).float()
+        elif mode == "position":
+            weights = torch.zeros_like(weights)
+            weights[..., 0] = 1.0
         acts = out["expert_actions"]
         if acts.shape[1] == 1:  # single head: the router only names the mode
             return acts[:, 0], weights
@@ -159,12 +163,15 @@ class HMCPolicy(nn.Module):
     @torch.no_grad()
     def predict_chunk(self, image: torch.Tensor, proprio: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw (de-normalised) chunk for one observation batch: per-expert actions
-        (B, E, K, A), blended action (B, K, A), weights (B, K, E), WBC (B, K, W)."""
+        (B, E, K, A), blended action (B, K, A), weights (B, K, E), WBC (B, K, W). A single
+        head's action stands for every expert (its profile fields are read per expert)."""
         out = self.heads(self.encode(image, proprio))
         blended, weights = self.blend(out)
         scale, shift = self.action_std, self.action_mean
         masks = self.expert_masks[None, :, None, :]
         experts = (out["expert_actions"] * scale + shift) * masks
+        if experts.shape[1] == 1:
+            experts = experts.expand(-1, self.config.n_experts, -1, -1)
         return {"expert_actions": experts, "action": blended * scale + shift, "weights": weights,
                 "wbc": out["wbc"] * self.wbc_std + self.wbc_mean}
 

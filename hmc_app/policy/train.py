@@ -31,7 +31,7 @@ import torch.distributed as dist
 
 from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
-from hmc_app.policy.config import HMCPolicyConfig
+from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
 __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization"]
@@ -44,7 +44,9 @@ class TrainConfig:
     AdamW]; trunk_lr_scale: trunk learning-rate factor in finetune; weight_decay;
     val_fraction: share of episodes held out; val_every, save_every: steps; seed;
     threads: torch threads per process (0: cores / processes); resume: continue from
-    out/last; quiet: no progress bar."""
+    out/last; quiet: no progress bar; router: the inference routing the checkpoint carries
+    (`ROUTER_MODES`; default "position" after pretraining, whose router never trained,
+    else "soft")."""
 
     dataset: str
     out: str
@@ -62,8 +64,11 @@ class TrainConfig:
     threads: int = 0
     resume: bool = False
     quiet: bool = False
+    router: str | None = None
 
     def __post_init__(self) -> None:
+        if self.router is not None and self.router not in ROUTER_MODES:
+            raise ConfigError(f"router must be one of {', '.join(ROUTER_MODES)}, got {self.router!r}")
         if self.stage not in STAGES:
             raise ConfigError(f"stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         for name in ("steps", "batch_size", "val_every", "save_every"):
@@ -167,6 +172,8 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     else:
         model = HMCPolicy(policy_config_for(ds, model_config))
         model.set_normalization({k: (torch.as_tensor(m), torch.as_tensor(s)) for k, (m, s) in dataset_normalization(ds).items()})
+    if not (cfg.resume and (out / "last").is_dir()):
+        model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}")
     groups = _freeze_for(model, cfg.stage)
