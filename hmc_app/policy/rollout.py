@@ -143,13 +143,18 @@ class RolloutResult:
 
 
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
-                max_seconds: float | None = None, record_to: str | None = None) -> RolloutResult:
-    """One episode of `policy` on a task scene until success, failure or the time limit."""
+                execute: int = 4, max_seconds: float | None = None, record_to: str | None = None) -> RolloutResult:
+    """One episode of `policy` on a task scene until success, failure or the time limit;
+    `execute`: chunk steps played before the policy predicts again."""
     from hmc_app.sim.simulation import Simulation
 
     sim = Simulation(task, variation=variation, seed=seed)
-    session = ControlSession(sim, camera_every=max(1, int(round(1.0 / (rate * sim.control_dt)))))
-    operator = PolicyOperator(policy, session, rate=rate)
+    # The policy looks at the camera only when it predicts a new chunk (every `execute`
+    # actions), so the head camera renders at that rate: the image the policy sees is as old
+    # as in the training data (the latest frame before the sample), at a quarter of the cost.
+    ticks_per_action = max(1, int(round(1.0 / (rate * sim.control_dt))))
+    session = ControlSession(sim, camera_every=ticks_per_action * execute)
+    operator = PolicyOperator(policy, session, rate=rate, execute=execute)
     recorder = None
     if record_to is not None:
         from hmc_app.record import EpisodeMeta, EpisodeRecorder
