@@ -91,7 +91,10 @@ def test_commands_profiles_and_whole_body_are_recorded_when_they_change(recorded
     assert np.array_equal(ep.command.weights[25], [0.0, 0.5, 0.0, 0.5])
     first = ticks[0].command
     assert np.array_equal(ep.command.q_d[0], first.targets.q_d)
-    assert np.array_equal(ep.command.palm_rotation[0], first.targets.palm_rotation)
+    # Palm targets travel as foxglove.PosesInFrame (a quaternion per hand) since schema version 2.
+    assert np.array_equal(ep.command.palm_position[0], first.targets.palm_position)
+    np.testing.assert_allclose(ep.command.palm_rotation[0], first.targets.palm_rotation, atol=1e-12)
+    assert ep.command.palm_rotation.shape == (50, 2, 3, 3) and ep.command.palm_position.shape == (50, 2, 3)
     # The profile values never change, so one message; the whole-body command likewise.
     assert len(ep.profiles) == 1 and len(ep.whole_body) == 1
     gains = first.profiles.gains()
@@ -293,3 +296,207 @@ def test_record_bench_measures_the_loop_with_and_without_a_recorder():
     r = bench_record("lift_bottle", seconds=0.1, repeats=1, camera_every=0)
     assert r.ticks_per_s_without > 0 and r.ticks_per_s_with > 0 and r.bytes_per_s > 0
     assert "overhead:" in format_record_bench(r)
+
+
+# -- Foxglove schemas --------------------------------------------------------------------------
+# Foxglove's published JSON schemas (foxglove-sdk schemas/jsonschema/*.json), the parts the
+# recorder uses; the optional message_id / lineage properties of the newest release are left out.
+def _fox_time() -> dict:
+    return {"type": "object", "title": "time",
+            "properties": {"sec": {"type": "integer", "minimum": 0},
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+
+_FOX_VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": ["x", "y", "z"]}
+_FOX_QUATERNION = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"},
+                   "required": ["x", "y", "z", "w"]}
+PUBLISHED = {
+    "foxglove.PosesInFrame": {
+        "type": "object",
+        "properties": {"timestamp": _fox_time(), "frame_id": {"type": "string"},
+                       "poses": {"type": "array", "items": {
+                           "type": "object", "properties": {"position": _FOX_VECTOR3, "orientation": _FOX_QUATERNION},
+                           "required": ["position", "orientation"]}}},
+        "required": ["timestamp", "frame_id", "poses"],
+    },
+    "foxglove.FrameTransforms": {
+        "type": "object",
+        "properties": {"transforms": {"type": "array", "items": {
+            "type": "object",
+            "properties": {"timestamp": _fox_time(), "parent_frame_id": {"type": "string"},
+                           "child_frame_id": {"type": "string"}, "translation": _FOX_VECTOR3,
+                           "rotation": _FOX_QUATERNION},
+            "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]}}},
+        "required": ["transforms"],
+    },
+    "foxglove.CompressedImage": {
+        "type": "object",
+        "properties": {"timestamp": _fox_time(), "frame_id": {"type": "string"}, "data": {"type": "string"},
+                       "format": {"type": "string"}},
+    },
+}
+
+
+def _structural_errors(value, schema: dict, where: str = "$") -> list[str]:
+    """A small JSON Schema check (type, properties, required, items, min/maxItems,
+    minimum/maximum, additionalProperties): the keywords these schemas use. It runs even
+    where the `jsonschema` package is missing."""
+    kinds = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+    types = schema.get("type")
+    if types is not None:
+        ok = False
+        for t in ([types] if isinstance(types, str) else types):
+            if t in ("number", "integer"):
+                ok |= isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                    t == "number" or float(value).is_integer())
+            else:
+                ok |= isinstance(value, kinds[t])
+        if not ok:
+            return [f"{where}: {value!r} is not of type {types}"]
+    errors = []
+    if isinstance(value, dict):
+        for key in schema.get("required", []):
+            if key not in value:
+                errors.append(f"{where}: missing {key!r}")
+        props = schema.get("properties", {})
+        for key, v in value.items():
+            if key in props:
+                errors += _structural_errors(v, props[key], f"{where}.{key}")
+            elif isinstance(schema.get("additionalProperties"), dict):
+                errors += _structural_errors(v, schema["additionalProperties"], f"{where}.{key}")
+            elif schema.get("additionalProperties") is False:
+                errors.append(f"{where}: unexpected {key!r}")
+    if isinstance(value, list):
+        if len(value) < schema.get("minItems", 0) or len(value) > schema.get("maxItems", len(value)):
+            errors.append(f"{where}: {len(value)} items")
+        if "items" in schema:
+            for i, v in enumerate(value):
+                errors += _structural_errors(v, schema["items"], f"{where}[{i}]")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if value < schema.get("minimum", value) or value > schema.get("maximum", value):
+            errors.append(f"{where}: {value} out of range")
+    return errors
+
+
+def _raw_messages(path: Path) -> dict[str, tuple[str, dict, list[dict]]]:
+    """topic -> (schema name, the schema stored in the file, decoded messages)."""
+    from mcap.reader import make_reader
+
+    out: dict[str, tuple[str, dict, list[dict]]] = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            entry = out.setdefault(channel.topic, (schema.name, json.loads(schema.data), []))
+            entry[2].append(json.loads(message.data))
+    return out
+
+
+def test_recorded_messages_validate_against_the_published_foxglove_schemas(recorded):
+    path, _, _ = recorded
+    raw = _raw_messages(path)
+    for topic, name in ((S.PALM_TARGETS, "foxglove.PosesInFrame"), (S.TF, "foxglove.FrameTransforms"),
+                        (S.IMAGE, "foxglove.CompressedImage")):
+        schema_name, stored, messages = raw[topic]
+        assert schema_name == name and stored["title"] == name and messages, topic
+        for msg in messages:
+            assert _structural_errors(msg, PUBLISHED[name]) == [], topic
+            assert _structural_errors(msg, stored) == [], topic
+    # Every other channel's messages fit the schema stored beside them as well.
+    for topic, (_, stored, messages) in raw.items():
+        for msg in messages[:60]:
+            assert _structural_errors(msg, stored) == [], topic
+    jsonschema = pytest.importorskip("jsonschema")
+    for topic, (schema_name, stored, messages) in raw.items():
+        checks = [jsonschema.Draft202012Validator(stored)]
+        if schema_name in PUBLISHED:
+            checks.append(jsonschema.Draft202012Validator(PUBLISHED[schema_name]))
+        for msg in messages[:60]:
+            for v in checks:
+                v.validate(msg)
+
+
+def test_palm_targets_are_the_commanded_poses_and_tf_the_imu_orientation(recorded):
+    path, ticks, _ = recorded
+    raw = _raw_messages(path)
+    _, _, poses = raw[S.PALM_TARGETS]
+    commands = [r.command for i, r in enumerate(ticks) if i % 10 == 0]
+    assert len(poses) == len(commands) == 50
+    start_ns = read_episode(path).meta["start_time_ns"]
+    for msg, cmd in zip(poses, commands):
+        assert msg["frame_id"] == "pelvis" and len(msg["poses"]) == 2
+        for h, pose in enumerate(msg["poses"]):
+            p, q = pose["position"], pose["orientation"]
+            assert [p["x"], p["y"], p["z"]] == list(cmd.targets.palm_position[h])
+            quat = np.array([q["x"], q["y"], q["z"], q["w"]])
+            assert abs(np.linalg.norm(quat) - 1) < 1e-12 and quat[3] >= 0
+            np.testing.assert_allclose(S.quaternion_to_rotation(quat), cmd.targets.palm_rotation[h], atol=1e-12)
+        ns = msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"]
+        assert ns == start_ns + round(msg["time"] * 1e9)  # the MCAP log time, as for images
+    _, _, tfs = raw[S.TF]
+    assert len(tfs) == 50  # every 10th of 500 ticks
+    by_tick = {int(r.tick): r for r in ticks}
+    for k, msg in enumerate(tfs):
+        (tf,) = msg["transforms"]
+        assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "pelvis")
+        w, x, y, z = by_tick[10 * k].state.imu_quat
+        assert [tf["rotation"][c] for c in "xyzw"] == [x, y, z, w] and msg["time"] == by_tick[10 * k].state.time
+
+
+def test_quaternion_conversion_round_trips_every_branch():
+    rng = np.random.default_rng(0)
+    mats = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    for _ in range(200):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        mats.append(q * np.sign(np.linalg.det(q)))
+    for r in mats:
+        quat = np.array(S.rotation_to_quaternion(r))
+        assert quat[3] >= 0 and abs(np.linalg.norm(quat) - 1) < 1e-12
+        np.testing.assert_allclose(S.quaternion_to_rotation(quat), r, atol=1e-12)
+
+
+def _write_v1_episode(path: Path, palm_position, palm_rotation) -> Path:
+    """A minimal version-1 file: palm targets as plain arrays inside hmc.OperatorCommand."""
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="hmc")
+        for topic in S.REQUIRED_CHANNELS + (S.COMMAND,):
+            spec = S.CHANNELS[topic]
+            sid = w.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec))
+            cid = w.register_channel(topic, "json", sid, {"schema_version": "1"})
+            msg = {"time": 0.0}
+            if topic == S.COMMAND:
+                msg.update(modality=0, modality_name="position", weights=dict(zip(EXPERTS, [1.0, 0, 0, 0])),
+                           q_d=[0.0] * 17, dq_d=[0.0] * 17, palm_position=palm_position, palm_rotation=palm_rotation,
+                           palm_velocity=[[0.0] * 6] * 2)
+            w.add_message(cid, 0, json.dumps(msg).encode(), 0)
+        w.add_metadata(S.EPISODE_METADATA, {"schema_version": "1", "task": "x"})
+        w.add_metadata(S.RESULT_METADATA, {"success": "true", "stages": "{}"})
+        w.finish()
+    return path
+
+
+def test_version_1_recordings_still_read_with_their_palm_targets(tmp_path):
+    rot = [np.eye(3).tolist(), [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]
+    ep = read_episode(_write_v1_episode(tmp_path / "old.mcap", [[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]], rot))
+    assert ep.meta["schema_version"] == 1
+    assert np.array_equal(ep.command.palm_position[0], [[0.3, 0.2, 0.1], [0.3, -0.2, 0.1]])
+    assert np.array_equal(ep.command.palm_rotation[0], rot)
+
+
+def test_a_version_2_file_whose_commands_lack_palm_targets_is_one_clear_error(tmp_path, recorded):
+    src = _raw_messages(recorded[0])
+    path = tmp_path / "nopose.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="hmc")
+        for topic in S.REQUIRED_CHANNELS + (S.COMMAND,):
+            spec = S.CHANNELS[topic]
+            cid = w.register_channel(topic, "json", w.register_schema(spec.schema_name, "jsonschema",
+                                                                      S.schema_bytes(spec)), {"schema_version": "2"})
+            w.add_message(cid, 0, json.dumps(src[topic][2][0]).encode(), 0)
+        w.add_metadata(S.EPISODE_METADATA, {"schema_version": "2", "task": "x"})
+        w.add_metadata(S.RESULT_METADATA, {"success": "true", "stages": "{}"})
+        w.finish()
+    with pytest.raises(RecordingError, match=r"nopose\.mcap: 0 messages on /operator/palm_targets for 1 on "
+                                             r"/operator/command") as err:
+        read_episode(path)
+    assert "\n" not in str(err.value)

@@ -73,8 +73,8 @@ A directory with one ``<array>.npy`` per array above (plain NumPy format, opened
 position_only, recover), ``arrays`` (dtype, shape, description), ``experts``,
 ``action_layout`` (name, group, shape, offset, size, unit, source per field),
 ``proprio_layout``, ``episodes`` (file, task, variation, seed, success, stages,
-closed_cleanly, position_only, start/end sample offsets, ...), ``skipped`` (episodes
-without a command) and ``stats``. Stats are per array and per field (``mean``, ``std``
+closed_cleanly, position_only, recording_schema_version, start/end sample offsets, ...),
+``skipped`` (episodes without a command) and ``stats``. Stats are per array and per field (``mean``, ``std``
 (population), ``min``, ``max``, ``count``, lists of the field's flat size), over valid
 entries only: action entries where the mask is 1, router targets where ``router_valid``,
 images (per channel, in [0, 1]) where ``image_valid``. A field entry with count 0 has mean
@@ -281,6 +281,8 @@ def _episode_samples(ep, s: _Settings) -> dict[str, np.ndarray] | None:
     weights = np.asarray(cmd["weights"], dtype=float)
 
     L = ACTION_LAYOUT
+    # The palm pose targets: /operator/palm_targets (foxglove.PosesInFrame) in recordings of
+    # schema version 2, /operator/command in version 1; read_episode gives both alike.
     values = {
         "palm_position": cmd["palm_position"],
         "palm_rotation_6d": rotation_to_6d(cmd["palm_rotation"]),
@@ -546,6 +548,7 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
             "task": meta.get("task"), "variation": meta.get("variation"), "seed": meta.get("seed"),
             "source": meta.get("source"), "operator": meta.get("operator"),
             "robot_sha256": meta.get("robot_sha256"), "software_version": meta.get("software_version"),
+            "recording_schema_version": meta.get("schema_version"),
             "success": ep.success, "stages": result.get("stages", {}),
             "closed_cleanly": ep.closed_cleanly, "position_only": s.position_only,
             "start": total, "end": total + n, "length": n,

@@ -10,6 +10,10 @@ Messages from `EpisodeRecorder` arrive on stdin as length-prefixed pickles, in o
   ("image", t, rgb), ("event", t, bytes)
 * ("close", result) or ("discard",)
 
+Besides the messages named there it writes ``/operator/palm_targets`` (foxglove.PosesInFrame)
+with every command and ``/tf`` (foxglove.FrameTransforms, the IMU orientation) every
+`schema.TF_EVERY`-th tick; both are derived here, so the control loop pays nothing for them.
+
 If the recording process dies without closing, this process sees its stdin close,
 writes what it received and the MCAP summary, but no ``hmc.result``: the file reads back
 with ``recover=True`` and reports "not closed cleanly".
@@ -33,6 +37,17 @@ from hmc_app.record import schema as S
 
 EXPERTS = S.EXPERTS
 _DUMPS = json.JSONEncoder(separators=(",", ":")).encode
+_ZERO3 = {"x": 0.0, "y": 0.0, "z": 0.0}
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _pose(position, rotation) -> dict:
+    x, y, z, w = S.rotation_to_quaternion(rotation)
+    px, py, pz = (float(v) for v in position)
+    return {"position": {"x": px, "y": py, "z": pz}, "orientation": {"x": x, "y": y, "z": z, "w": w}}
 
 
 def _same_gains(a: dict, b: dict | None) -> bool:
@@ -67,6 +82,9 @@ class _EpisodeWriter:
                 md["joints"] = json.dumps(joints)
             if spec.topic == S.IMAGE:
                 md["frame_id"] = "head_camera"
+            if spec.topic == S.PALM_TARGETS:
+                md["frame_id"] = S.PELVIS_FRAME
+                md["hands"] = json.dumps(list(S.HANDS))
             self.ids[spec.topic] = self.writer.register_channel(spec.topic, "json", sid, md)
         self.writer.add_metadata(S.EPISODE_METADATA, episode)
         self.writer.flush()
@@ -106,6 +124,12 @@ class _EpisodeWriter:
             w(S.WRENCH, t, _DUMPS({"time": t, "left": we[:6], "right": we[6:]}).encode())
             ft = cols["force_truth"][i]
             w(S.TRUTH_FORCE, t, _DUMPS({"time": t, "left": ft[:3], "right": ft[3:]}).encode())
+            if int(cols["tick"][i][0]) % S.TF_EVERY == 0:
+                qw, qx, qy, qz = cols["imu_quat"][i]
+                w(S.TF, t, _DUMPS({"transforms": [{
+                    "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "parent_frame_id": S.WORLD_FRAME,
+                    "child_frame_id": S.PELVIS_FRAME, "translation": _ZERO3,
+                    "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}], "time": t}).encode())
             if t - self.last_flush >= self.chunk_seconds:
                 self.flush()
                 self.last_flush = t
@@ -119,7 +143,12 @@ class _EpisodeWriter:
         self.write(S.COMMAND, t, _DUMPS({
             "time": t, "modality": m, "modality_name": EXPERTS[m] if 0 <= m < len(EXPERTS) else "",
             "weights": dict(zip(EXPERTS, g)), **{k: np.asarray(c[k], dtype=float).tolist() for k in
-                                                 ("q_d", "dq_d", "palm_position", "palm_rotation", "palm_velocity")}}).encode())
+                                                 ("q_d", "dq_d", "palm_velocity")}}).encode())
+        pos = np.asarray(c["palm_position"], dtype=float).reshape(2, 3)
+        rot = np.asarray(c["palm_rotation"], dtype=float).reshape(2, 3, 3)
+        self.write(S.PALM_TARGETS, t, _DUMPS({
+            "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "frame_id": S.PELVIS_FRAME,
+            "poses": [_pose(pos[h], rot[h]) for h in range(2)], "time": t}).encode())
 
     def profiles(self, t: float, gains: dict) -> None:
         gains = {e: {k: np.asarray(v, dtype=float) for k, v in d.items()} for e, d in gains.items()}
@@ -144,7 +173,7 @@ class _EpisodeWriter:
         buf = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="JPEG", quality=self.jpeg_quality)
         ns = self.start_ns + int(round(t * 1e9))
-        self.write(S.IMAGE, t, _DUMPS({"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+        self.write(S.IMAGE, t, _DUMPS({"timestamp": _stamp(ns),
                                        "frame_id": "head_camera", "data": base64.b64encode(buf.getvalue()).decode("ascii"),
                                        "format": "jpeg", "time": t}).encode())
         self.images += 1

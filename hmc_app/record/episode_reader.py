@@ -1,7 +1,9 @@
 """Reading and checking episode files.
 
 `read_episode(path)` returns an `Episode` with one `Series` of numpy arrays per channel
-(values exactly as recorded) and the metadata. A file that was not closed cleanly (the
+(values exactly as recorded; the palm rotation targets, stored as quaternions on
+``/operator/palm_targets``, come back as rotation matrices) and the metadata. Files of
+every version in `schema.READABLE_VERSIONS` read into the same `Episode`. A file that was not closed cleanly (the
 recording process died) raises `RecordingError` unless `recover=True`, which returns what
 its complete chunks hold. `check_recording(path)` is the cheap look `hmc record check`
 prints: channels, message counts, duration, clean close, what was recovered.
@@ -36,6 +38,8 @@ __all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "ChannelInfo",
            "read_episode", "check_recording", "format_check"]
 
 _MAGIC = b"\x89MCAP0\r\n"
+_READABLE = tuple(str(v) for v in S.READABLE_VERSIONS)
+_READABLE_TEXT = " and ".join(_READABLE)
 _READ_ERRORS = (McapError, struct.error, ValueError, OverflowError, EOFError, MemoryError, zlib.error, UnicodeDecodeError)
 
 
@@ -128,13 +132,13 @@ def _validate(scan: _Scan) -> dict[str, str]:
     if meta is None:
         raise RecordingError(f"{p}: not an hmc episode recording (no {S.EPISODE_METADATA!r} metadata record)")
     version = meta.get("schema_version", "")
-    if version != str(S.SCHEMA_VERSION):
-        raise RecordingError(f"{p}: unknown schema version {version!r} (this hmc_app reads version {S.SCHEMA_VERSION})")
+    if version not in _READABLE:
+        raise RecordingError(f"{p}: unknown schema version {version!r} (this hmc_app reads versions {_READABLE_TEXT})")
     for ch in scan.channels.values():
         v = ch.metadata.get("schema_version")
-        if ch.topic in S.CHANNELS and v is not None and v != str(S.SCHEMA_VERSION):
-            raise RecordingError(f"{p}: channel {ch.topic} has unknown schema version {v!r} "
-                                 f"(this hmc_app reads version {S.SCHEMA_VERSION})")
+        if ch.topic in S.CHANNELS and v is not None and v != version:
+            raise RecordingError(f"{p}: channel {ch.topic} has schema version {v!r}, the episode {version!r} "
+                                 f"(this hmc_app reads versions {_READABLE_TEXT})")
     if scan.chunks == 0 and not scan.channels:
         why = f": {scan.problem}" if scan.problem else ""
         raise RecordingError(f"{p}: no complete chunk could be recovered, the recording holds no data{why}")
@@ -325,7 +329,8 @@ class Episode:
     motor_temperature), motor (q_d, dq_d, kp, kd, tau_ff), status (tick, weights (N, 4),
     mode, modality), wrench_estimate (left, right (N, 6)), force_truth (left, right (N, 3)).
     On-change series: command (modality, weights, q_d, dq_d, palm_position (N, 2, 3),
-    palm_rotation (N, 2, 3, 3), palm_velocity (N, 2, 6)), profiles ('<expert>.<gain>'),
+    palm_rotation (N, 2, 3, 3), palm_velocity (N, 2, 6); the palm pose from
+    ``/operator/palm_targets`` in version 2 files), profiles ('<expert>.<gain>'),
     whole_body (vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw).
     task: sampled task status (success, failure, stages.*, metrics.*); events; images.
     """
@@ -488,6 +493,52 @@ def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
     start = int(meta.get("start_time_ns", "0") or 0)
     img_msgs = by_topic.get(S.IMAGE, [])
     images = ImageSequence(p, np.array([(m.log_time - start) / 1e9 for m in img_msgs]), [m.data for m in img_msgs])
+    command = series(S.COMMAND)
+    if meta.get("schema_version") != "1":  # version 2 on: the palm targets are foxglove.PosesInFrame
+        command = _with_palm_targets(p, command, [m.data for m in by_topic.get(S.PALM_TARGETS, [])], clean)
     return Episode(p, _typed_meta(meta), _typed_result(result), clean, scan.chunks,
                    series(S.STATE), series(S.MOTOR), series(S.STATUS), series(S.WRENCH), series(S.TRUTH_FORCE),
-                   series(S.COMMAND), series(S.PROFILES), series(S.WHOLE_BODY), series(S.TASK), events, images)
+                   command, series(S.PROFILES), series(S.WHOLE_BODY), series(S.TASK), events, images)
+
+
+def _palm_targets(path: Path, payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """times (N,), positions (N, 2, 3), quaternions (N, 2, 4) (x, y, z, w) of the
+    ``/operator/palm_targets`` messages."""
+    n = len(payloads)
+    times, pos, quat = np.empty(n), np.empty((n, 2, 3)), np.empty((n, 2, 4))
+    for i, raw in enumerate(payloads):
+        try:
+            msg = json.loads(raw)
+            poses = msg["poses"]
+            if len(poses) != 2:
+                raise ValueError(f"{len(poses)} poses, expected 2 (left, right)")
+            times[i] = float(msg["time"])
+            for h, pose in enumerate(poses):
+                pp, qq = pose["position"], pose["orientation"]
+                pos[i, h] = (pp["x"], pp["y"], pp["z"])
+                quat[i, h] = (qq["x"], qq["y"], qq["z"], qq["w"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise RecordingError(f"{path}: message {i} on {S.PALM_TARGETS} cannot be decoded ({exc})") from None
+    if n and not np.all(np.linalg.norm(quat, axis=-1) > 0.5):
+        raise RecordingError(f"{path}: {S.PALM_TARGETS} holds an orientation that is not a unit quaternion")
+    return times, pos, quat
+
+
+def _with_palm_targets(path: Path, command: Series, payloads: list[bytes], clean: bool) -> Series:
+    """The command series with ``palm_position`` (N, 2, 3) and ``palm_rotation`` (N, 2, 3, 3)
+    from the palm-target poses written beside each command. A recovered file may end
+    between a command and its poses: the unmatched tail command is dropped."""
+    times, pos, quat = _palm_targets(path, payloads)
+    n = len(command)
+    if len(times) != n:
+        if clean or len(times) > n or len(times) < n - 1:
+            raise RecordingError(f"{path}: {len(times)} messages on {S.PALM_TARGETS} for {n} on {S.COMMAND} "
+                                 "(every command has its palm targets)")
+        command = Series(command.topic, {k: v[:len(times)] for k, v in command.fields.items()})
+        n = len(times)
+    if n and not np.array_equal(times, np.asarray(command.time, dtype=float)):
+        raise RecordingError(f"{path}: the messages on {S.PALM_TARGETS} are not at the times of those on {S.COMMAND}")
+    fields = dict(command.fields)
+    fields["palm_position"] = pos
+    fields["palm_rotation"] = S.quaternion_to_rotation(quat) if n else np.zeros((0, 2, 3, 3))
+    return Series(command.topic, fields)

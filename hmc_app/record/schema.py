@@ -3,8 +3,11 @@
 One MCAP file per episode (profile ``hmc``). Every message is JSON (``message_encoding``
 ``json``) described by a JSON Schema (``schema_encoding`` ``jsonschema``), so Foxglove can
 open a file and plot any field (for example ``/control/status.weights.hybrid`` or
-``/truth/palm_force.left[2]``). Images use Foxglove's published ``foxglove.CompressedImage``
-schema (JPEG, base64 in JSON, as Foxglove's JSON encoding of bytes fields expects).
+``/truth/palm_force.left[2]``). Images, poses and transforms use Foxglove's published schemas
+(``foxglove.CompressedImage``: JPEG, base64 in JSON, as Foxglove's JSON encoding of bytes
+fields expects; ``foxglove.PosesInFrame``; ``foxglove.FrameTransforms``), so Foxglove's
+Image and 3D panels show them; each such message carries one extra field, ``time`` (the
+published schemas allow additional properties).
 
 Times: every message carries ``time``, the robot time [s] since the episode began
 (`RobotState.time`, exactly as recorded). The MCAP log time is
@@ -23,6 +26,9 @@ channel                        schema                  rate
 /control/palm_wrench_estimate  hmc.PalmWrenches        every tick (sensorless estimate)
 /truth/palm_force              hmc.PalmForces          every tick (simulator ground truth)
 /operator/command              hmc.OperatorCommand     when a new command takes effect
+/operator/palm_targets         foxglove.PosesInFrame   with every command: the palm pose
+                                                       targets (left, right) in frame
+                                                       ``pelvis``
 /operator/profiles             hmc.ExpertProfiles      when the profile values change
 /operator/whole_body           hmc.WholeBodyCommand    when the whole-body command changes
 /operator/events               hmc.OperatorEvent       as they happen (`EpisodeRecorder.event`)
@@ -30,7 +36,17 @@ channel                        schema                  rate
                                                        (every `status_every` ticks)
 /camera/head/compressed        foxglove.CompressedImage  every image the session renders
                                                        (500 / `camera_every` Hz), JPEG
+/tf                            foxglove.FrameTransforms  every `TF_EVERY`-th tick (50 Hz):
+                                                       ``world`` -> ``pelvis``, the IMU
+                                                       orientation (rotation only: the
+                                                       robot does not measure its position)
 =============================  ======================  =====================================
+
+Poses. A rotation is stored as a unit quaternion (x, y, z, w; w >= 0), as Foxglove's
+``foxglove.Quaternion``; `read_episode` turns the palm targets back into
+``command.palm_position`` (N, 2, 3) and ``command.palm_rotation`` (N, 2, 3, 3) (the rotation
+matrix of the stored quaternion: equal to the commanded rotation to about 1e-15). ``/tf``
+repeats ``/robot/state.imu_quat`` for Foxglove's 3D panel; readers use the state message.
 
 Metadata records: ``hmc.episode`` (written first, so it survives a crash: schema version,
 software version, task, variation, seed, robot description hash, joints, experts, start
@@ -39,16 +55,22 @@ flags, tick count, duration). A file without ``hmc.result`` and without the MCAP
 not closed cleanly; its complete chunks still read back.
 
 `SCHEMA_VERSION` goes up whenever a message layout changes incompatibly; readers refuse
-versions they do not know.
+versions they do not know (`READABLE_VERSIONS`). Version 1 stored the palm targets as
+plain arrays inside ``hmc.OperatorCommand`` (``palm_position``, ``palm_rotation`` (2, 3, 3))
+and had neither ``/operator/palm_targets`` nor ``/tf``; version 2 moved them to
+``foxglove.PosesInFrame``. `read_episode` reads both into the same `Episode`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 __all__ = [
     "SCHEMA_VERSION",
+    "READABLE_VERSIONS",
+    "TF_EVERY",
     "EXPERTS",
     "PROFILE",
     "CHANNELS",
@@ -58,10 +80,21 @@ __all__ = [
     "RESULT_METADATA",
     "ChannelSpec",
     "schema_bytes",
+    "rotation_to_quaternion",
+    "quaternion_to_rotation",
 ]
 
 #: Version of the message layouts below; stored in ``hmc.episode`` and in each channel's metadata.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Versions `read_episode` and `check_recording` read (1: palm targets inside hmc.OperatorCommand).
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+#: Ticks between ``/tf`` messages (the IMU orientation for Foxglove's 3D panel): 50 Hz.
+TF_EVERY = 10
+#: Frame ids of the pose channels.
+PELVIS_FRAME = "pelvis"
+WORLD_FRAME = "world"
+#: Hand order of per-hand arrays and of the poses in ``/operator/palm_targets``.
+HANDS: tuple[str, ...] = ("left", "right")
 #: Expert order of weight vectors (same as `hmc_app.control.EXPERTS`; repeated here so the
 #: writer process need not import the controller).
 EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
@@ -152,16 +185,14 @@ PALM_FORCES = _obj("hmc.PalmForces", "GROUND TRUTH from the simulator (not avail
 })
 
 OPERATOR_COMMAND = _obj("hmc.OperatorCommand", "An operator command as it took effect: targets shared by the "
-                        "experts, commanded blend weights and the chosen modality.", {
+                        "experts, commanded blend weights and the chosen modality. The palm pose targets are on "
+                        "/operator/palm_targets (foxglove.PosesInFrame), written at the same time.", {
     "time": _TIME,
     "modality": {"type": "integer", "description": "index into the episode's `experts`"},
     "modality_name": {"type": "string"},
     "weights": _WEIGHTS | {"description": "commanded blend weights (before the controller's filter)"},
     "q_d": {"type": "array", "items": _NUM, "description": "joint targets [rad], upper-body joint order"},
     "dq_d": {"type": "array", "items": _NUM, "description": "joint velocity targets [rad/s]"},
-    "palm_position": _mat(2, 3, "per hand (left, right) palm position target [m], pelvis frame"),
-    "palm_rotation": {"type": "array", "items": _mat(3, 3), "minItems": 2, "maxItems": 2,
-                      "description": "per hand palm rotation target (3x3, row-major), pelvis frame"},
     "palm_velocity": _mat(2, 6, "per hand palm velocity target (linear [m/s], angular [rad/s])"),
 })
 
@@ -219,6 +250,107 @@ COMPRESSED_IMAGE = {
 }
 
 
+_FOX_TIME = {"type": "object", "title": "time",
+             "properties": {"sec": {"type": "integer", "minimum": 0},
+                            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+
+def _fox_vector3(description: str) -> dict[str, Any]:
+    return {"title": "foxglove.Vector3", "description": description, "type": "object",
+            "properties": {"x": {"type": "number", "description": "x coordinate length"},
+                           "y": {"type": "number", "description": "y coordinate length"},
+                           "z": {"type": "number", "description": "z coordinate length"}},
+            "required": ["x", "y", "z"]}
+
+
+def _fox_quaternion(description: str) -> dict[str, Any]:
+    return {"title": "foxglove.Quaternion", "description": description, "type": "object",
+            "properties": {k: {"type": "number", "description": f"{k} value"} for k in ("x", "y", "z", "w")},
+            "required": ["x", "y", "z", "w"]}
+
+
+_HMC_TIME = {"type": "number", "description": "hmc addition: robot time since the episode began [s]"}
+
+#: Foxglove's published foxglove.PosesInFrame schema (JSON form) plus the hmc ``time`` field.
+POSES_IN_FRAME = {
+    "title": "foxglove.PosesInFrame",
+    "description": "An array of timestamped poses for an object or reference frame in 3D space (hmc: the palm "
+                   "pose targets, left then right, in the pelvis frame)",
+    "type": "object",
+    "properties": {
+        "timestamp": _FOX_TIME | {"description": "Timestamp of pose"},
+        "frame_id": {"type": "string", "description": "Frame of reference for pose position and orientation"},
+        "poses": {"type": "array", "description": "Poses in 3D space", "items": {
+            "title": "foxglove.Pose", "description": "A position and orientation for an object or reference frame in 3D space",
+            "type": "object",
+            "properties": {"position": _fox_vector3("Point denoting position in 3D space"),
+                           "orientation": _fox_quaternion("Quaternion denoting orientation in 3D space")},
+            "required": ["position", "orientation"]}},
+        "time": _HMC_TIME,
+    },
+    "required": ["timestamp", "frame_id", "poses"],
+}
+
+#: Foxglove's published foxglove.FrameTransforms schema (JSON form) plus the hmc ``time`` field.
+FRAME_TRANSFORMS = {
+    "title": "foxglove.FrameTransforms",
+    "description": "An array of FrameTransform messages (hmc: world -> pelvis, the IMU orientation)",
+    "type": "object",
+    "properties": {
+        "transforms": {"type": "array", "description": "Array of transforms", "items": {
+            "title": "foxglove.FrameTransform", "description": "A transform between two reference frames in 3D space",
+            "type": "object",
+            "properties": {
+                "timestamp": _FOX_TIME | {"description": "Timestamp of transform"},
+                "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
+                "child_frame_id": {"type": "string", "description": "Name of the child frame"},
+                "translation": _fox_vector3("Translation component of the transform"),
+                "rotation": _fox_quaternion("Rotation component of the transform"),
+            },
+            "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]}},
+        "time": _HMC_TIME,
+    },
+    "required": ["transforms"],
+}
+
+
+def rotation_to_quaternion(r) -> tuple[float, float, float, float]:
+    """A 3x3 rotation matrix (nested sequences or an array) -> unit quaternion (x, y, z, w)
+    with w >= 0 (Shepperd's method: the largest of the four squares is taken first)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = ((float(v) for v in row) for row in r)
+    tr = r00 + r11 + r22
+    if tr >= max(r00, r11, r22):
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 >= r11 and r00 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
+        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
+        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        n = -n
+    return x / n, y / n, z / n, w / n
+
+
+def quaternion_to_rotation(q):
+    """Quaternions (..., 4) as (x, y, z, w) -> rotation matrices (..., 3, 3) (normalized first)."""
+    import numpy as np
+
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
 class ChannelSpec:
     """A channel: topic, schema name and JSON schema."""
 
@@ -236,11 +368,13 @@ STATUS = "/control/status"
 WRENCH = "/control/palm_wrench_estimate"
 TRUTH_FORCE = "/truth/palm_force"
 COMMAND = "/operator/command"
+PALM_TARGETS = "/operator/palm_targets"
 PROFILES = "/operator/profiles"
 WHOLE_BODY = "/operator/whole_body"
 EVENTS = "/operator/events"
 TASK = "/task/status"
 IMAGE = "/camera/head/compressed"
+TF = "/tf"
 
 #: topic -> ChannelSpec, in registration order.
 CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
@@ -250,11 +384,13 @@ CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
     ChannelSpec(WRENCH, PALM_WRENCHES),
     ChannelSpec(TRUTH_FORCE, PALM_FORCES),
     ChannelSpec(COMMAND, OPERATOR_COMMAND),
+    ChannelSpec(PALM_TARGETS, POSES_IN_FRAME),
     ChannelSpec(PROFILES, EXPERT_PROFILES),
     ChannelSpec(WHOLE_BODY, WHOLE_BODY_COMMAND),
     ChannelSpec(EVENTS, OPERATOR_EVENT),
     ChannelSpec(TASK, TASK_STATUS),
     ChannelSpec(IMAGE, COMPRESSED_IMAGE),
+    ChannelSpec(TF, FRAME_TRANSFORMS),
 )}
 
 #: Channels every episode has (one message per control tick).
