@@ -1,4 +1,5 @@
-"""`hmc data build`: episode recordings to a training dataset (plug-in of `hmc_app.cli`).
+"""`hmc data build`: episode recordings to a training dataset; `hmc data export-lerobot`: a
+dataset (or recordings) as a LeRobot v3.0 dataset (plug-in of `hmc_app.cli`).
 
 Heavy modules (MuJoCo, the recorder's reader) load inside the handler, so `hmc --help`
 stays fast."""
@@ -6,10 +7,11 @@ stays fast."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
-__all__ = ["register", "cmd_data_build"]
+__all__ = ["register", "cmd_data_build", "cmd_data_export_lerobot"]
 
 
 def register(subparsers, bench_subparsers) -> None:
@@ -29,21 +31,47 @@ def register(subparsers, bench_subparsers) -> None:
     b.add_argument("recordings", nargs="*", metavar="RECORDING",
                    help="episode files (.mcap) or folders of them (their *.mcap files, not recursive)")
     b.add_argument("--out", required=True, metavar="DIR", help="dataset directory to create")
-    b.add_argument("--rate", type=float, default=25.0, metavar="HZ", help="policy rate [Hz] (default 25)")
-    b.add_argument("--image-size", type=int, default=96, metavar="PX",
-                   help="side of the square policy image [px] (default 96)")
-    b.add_argument("--chunk", type=int, default=16, metavar="K",
-                   help="action-chunk length the loader gives by default (default 16)")
-    b.add_argument("--router-tau", type=float, default=0.2, metavar="S",
-                   help="time constant of the router target's low-pass filter [s] (default 0.2; 0: raw one-hot)")
-    b.add_argument("--position-only", action="store_true",
-                   help="mark every episode as position-only pretraining data: non-position experts' fields and "
-                        "the blend weights are zeroed and masked out, the router target is not a training target")
-    b.add_argument("--recover", action="store_true",
-                   help="use the complete chunks of recordings that were not closed cleanly (default: refuse them)")
+    _build_options(b, defaults=True)
     b.add_argument("--overwrite", action="store_true", help="replace DIR if it already holds a dataset")
     b.add_argument("--quiet", action="store_true", help="no per-episode lines")
     b.set_defaults(func=cmd_data_build)
+
+    x = sub.add_parser(
+        "export-lerobot", help="write a LeRobot v3.0 dataset (parquet, PNG images, meta/info.json) from a dataset",
+        description="Write a LeRobot v3.0 dataset from INPUT: a dataset built by `hmc data build` (DIR with "
+                    "meta.json), or recordings (.mcap files or folders), which are first built with the build "
+                    "options below. One LeRobot frame per dataset sample, same values: observation.state "
+                    "(proprioception), observation.images.head (PNG inside the parquet, an `image` feature), action "
+                    "(the 186-entry unified action, names from the action layout), and hmc.* features: the action "
+                    "mask, the action split per expert group, modality, router target, whole-body command, robot "
+                    "time. Writes OUT atomically (a failed export leaves nothing). See "
+                    "hmc_app/data/export_lerobot.py for the layout.")
+    x.add_argument("inputs", nargs="*", metavar="INPUT", help="a dataset directory, or recordings (.mcap files or folders)")
+    x.add_argument("--out", required=True, metavar="DIR", help="LeRobot dataset directory to create")
+    _build_options(x, defaults=False)
+    x.add_argument("--overwrite", action="store_true", help="replace OUT if it already holds a LeRobot dataset")
+    x.add_argument("--quiet", action="store_true", help="no per-episode lines")
+    x.set_defaults(func=cmd_data_export_lerobot)
+
+
+def _build_options(p: argparse.ArgumentParser, *, defaults: bool) -> None:
+    """The options of a dataset build; with defaults=False they default to None (unset)."""
+    def d(value):
+        return value if defaults else None
+
+    note = "" if defaults else " (recordings only)"
+    p.add_argument("--rate", type=float, default=d(25.0), metavar="HZ", help=f"policy rate [Hz] (default 25){note}")
+    p.add_argument("--image-size", type=int, default=d(96), metavar="PX",
+                   help=f"side of the square policy image [px] (default 96){note}")
+    p.add_argument("--chunk", type=int, default=d(16), metavar="K",
+                   help=f"action-chunk length the loader gives by default (default 16){note}")
+    p.add_argument("--router-tau", type=float, default=d(0.2), metavar="S",
+                   help=f"time constant of the router target's low-pass filter [s] (default 0.2; 0: raw one-hot){note}")
+    p.add_argument("--position-only", action="store_true", default=d(False),
+                   help="mark every episode as position-only pretraining data: non-position experts' fields and "
+                        f"the blend weights are zeroed and masked out, the router target is not a training target{note}")
+    p.add_argument("--recover", action="store_true", default=d(False),
+                   help=f"use the complete chunks of recordings that were not closed cleanly (default: refuse them){note}")
 
 
 def cmd_data_build(args: argparse.Namespace) -> int:
@@ -60,4 +88,24 @@ def cmd_data_build(args: argparse.Namespace) -> int:
     kind = " (position-only)" if args.position_only else ""
     print(f"wrote {out}{kind}: {len(ds)} samples at {ds.meta['rate_hz']:g} Hz from {len(ds.episodes)} episodes"
           f"{f', {skipped} skipped' if skipped else ''}, {size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_data_export_lerobot(args: argparse.Namespace) -> int:
+    from hmc_app.data.dataset import DatasetError
+    from hmc_app.data.export_lerobot import export_lerobot
+
+    t0 = time.perf_counter()
+    if not args.inputs:
+        raise DatasetError("no input given: name a dataset directory (from `hmc data build`) or recordings")
+    names = {"rate": "rate", "image_size": "image_size", "chunk": "chunk", "router_tau": "router_tau",
+             "position_only": "position_only", "recover": "recover"}
+    options = {k: getattr(args, a) for a, k in names.items() if getattr(args, a) not in (None, False)}
+    log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    out = export_lerobot(args.inputs, args.out, overwrite=args.overwrite, build_options=options, log=log)
+    info = json.loads((out / "meta" / "info.json").read_text())
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    print(f"wrote {out}: LeRobot {info['codebase_version']}, {info['total_frames']} frames at {info['fps']} fps in "
+          f"{info['total_episodes']} episodes ({info['total_tasks']} task(s)), {size / 1e6:.1f} MB, "
+          f"{time.perf_counter() - t0:.1f} s")
     return 0
