@@ -26,7 +26,10 @@ from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.tasks.task import TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand
 
-__all__ = ["OperatorCommand", "TickRecord", "ControlSession"]
+__all__ = ["OperatorCommand", "TickRecord", "ControlSession", "SESSION_CAMERA_OWNER"]
+
+#: The owner of the camera request made by `ControlSession(camera_every=...)`.
+SESSION_CAMERA_OWNER = "session"
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,14 @@ class TickRecord:
 class ControlSession:
     """Runs `sim` under the HMC-Controller. `command()` may be called from another thread
     (the web server); `step()` runs on the loop's thread. `status_every`: ticks between task
-    status samples; `camera_every`: ticks between head-camera images (0: none)."""
+    status samples; `camera_every`: ticks between head-camera images (0: none), the
+    session's own camera request.
+
+    Head-camera rate: several owners may want images at once (a recording, a policy, the
+    session's creator). Each states its own rate with `request_camera(owner, every)` and
+    withdraws it with `release_camera(owner)`; the camera renders at the fastest request
+    (the smallest `every`), so every owner gets an image at least as often as it asked, and
+    one owner's release never stops another's images. Thread-safe."""
 
     def __init__(self, sim: Simulation, *, config: MetaControllerConfig = MetaControllerConfig(),
                  status_every: int = 10, camera_every: int = 0) -> None:
@@ -80,10 +90,11 @@ class ControlSession:
         self.model = RobotModel(sim.model)
         self.controller = MetaController(self.model, config, control_dt=sim.control_dt)
         self.status_every = max(1, int(status_every))
-        #: Render the head camera into `TickRecord.state.rgb` every this many ticks (0: never).
-        self.camera_every = max(0, int(camera_every))
         self.listeners: list[Callable[[TickRecord], None]] = []
         self._lock = threading.Lock()
+        self._camera_requests: dict[str, int] = {}
+        self._camera_every = 0
+        self.request_camera(SESSION_CAMERA_OWNER, max(0, int(camera_every)))
         self._pending: OperatorCommand | None = None
         self._command: OperatorCommand | None = None
         self._tick = 0
@@ -110,6 +121,42 @@ class ControlSession:
         wb = self._command.whole_body if self._command else self.sim.whole_body.command
         return OperatorCommand(targets, ExpertProfiles(), np.array([0.0, 1.0, 0.0, 0.0]), wb, 1)
 
+    # -- head camera ----------------------------------------------------------------------
+    def request_camera(self, owner: str, every: int) -> None:
+        """`owner` wants a head-camera image every `every` ticks (0 withdraws its request);
+        a second request from the same owner replaces its first."""
+        every = int(every)
+        if every < 0:
+            raise ConfigError(f"camera request every {every} ticks: must be >= 0")
+        with self._lock:
+            if every:
+                self._camera_requests[str(owner)] = every
+            else:
+                self._camera_requests.pop(str(owner), None)
+            self._camera_every = min(self._camera_requests.values(), default=0)
+
+    def release_camera(self, owner: str) -> None:
+        """Withdraw `owner`'s camera request (nothing happens if it has none)."""
+        self.request_camera(owner, 0)
+
+    @property
+    def camera_requests(self) -> dict[str, int]:
+        """The requests in force: owner -> ticks between images."""
+        with self._lock:
+            return dict(self._camera_requests)
+
+    @property
+    def camera_every(self) -> int:
+        """Ticks between head-camera images in `TickRecord.state.rgb` (0: none): the fastest
+        request in force."""
+        return self._camera_every
+
+    @camera_every.setter
+    def camera_every(self, every: int) -> None:
+        """Assigning sets the session's own request (what the constructor argument sets);
+        the other owners' requests stay in force."""
+        self.request_camera(SESSION_CAMERA_OWNER, max(0, int(every)))
+
     # -- loop side ----------------------------------------------------------------------
     def reset(self) -> None:
         self.sim.reset()
@@ -124,7 +171,8 @@ class ControlSession:
         """One control tick."""
         with self._lock:
             pending, self._pending = self._pending, None
-        state = self.robot.read(camera=bool(self.camera_every) and self._tick % self.camera_every == 0)
+        every = self._camera_every
+        state = self.robot.read(camera=bool(every) and self._tick % every == 0)
         if pending is not None:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)
             if self._command is None or pending.whole_body != self._command.whole_body:

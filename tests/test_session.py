@@ -1,11 +1,13 @@
 """ControlSession: operator commands reach the robot; the true palm force is the
-simulator's contact force."""
+simulator's contact force; head-camera requests per owner."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from hmc_app.control import ControlTargets, ExpertProfiles, HybridForcePositionProfile
+from hmc_app.errors import ConfigError
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from tests.test_control import ArmScene, TABLE_POSE, _table_rig
@@ -53,3 +55,28 @@ def test_true_palm_force_is_the_table_reaction_while_pressing():
     truth = session.last.palm_force_truth
     assert truth[1, 2] > 13.0 and np.linalg.norm(truth[0]) < 0.5  # the table pushes the right hand up
     np.testing.assert_allclose(session.last.palm_wrench_estimate[1, 2], truth[1, 2], rtol=0.1)
+
+
+def test_camera_requests_per_owner_render_at_the_fastest_and_release_only_their_own(empty_sim):
+    session = ControlSession(empty_sim, camera_every=50)
+    assert session.camera_every == 50 and session.camera_requests == {"session": 50}
+    session.request_camera("recording", 20)
+    session.request_camera("policy", 25)
+    assert session.camera_every == 20  # the fastest request
+    session.release_camera("recording")
+    assert session.camera_every == 25  # the policy's request stays in force
+    session.request_camera("policy", 0)  # 0 withdraws, like release
+    session.release_camera("nobody")  # releasing without a request is harmless
+    assert session.camera_every == 50
+    session.camera_every = 0  # assigning sets the session's own request only
+    assert session.camera_every == 0 and session.camera_requests == {}
+    session.request_camera("recording", 10)
+    seen = []
+    session.listeners.append(lambda rec: seen.append(rec.state.rgb is not None))
+    session.run(0.1)
+    assert sum(seen) == 5 and seen[0] and seen[10]
+    session.release_camera("recording")
+    session.run(0.02)
+    assert sum(seen) == 5  # no images once nobody asks
+    with pytest.raises(ConfigError):
+        session.request_camera("x", -1)

@@ -154,3 +154,189 @@ def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_pa
     ep = read_episode(saved)
     assert ep.meta["source"] == "teleop" and ep.meta["robot_sha256"] and ep.result["success"] is True
     assert len(ep.images) == pytest.approx(0.5 / (RECORD_CAMERA_EVERY * engine.sim.control_dt), abs=1)
+
+
+def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_frames(tmp_path):
+    """Camera-rate requests per owner: policy mode and the recording each ask for head-camera
+    images; stopping the policy withdraws only its own request."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+    from hmc_app.record import read_episode
+    from hmc_app.teleop.recording import RECORD_CAMERA_EVERY, RecordingControl
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    rc = RecordingControl(engine, folder=tmp_path)
+    rc.start("with_policy")
+    engine.start_policy(str(ckpt))
+    both = min(RECORD_CAMERA_EVERY, engine.policy.ticks_per_action)
+    assert engine.session.camera_every == both  # the fastest request
+    engine.advance(0.4)
+    engine.stop_policy()
+    assert engine.session.camera_every == RECORD_CAMERA_EVERY  # the recording still wants images
+    engine.advance(0.6)
+    saved = rc.stop()
+    assert engine.session.camera_every == 0 and engine.session.camera_requests == {}
+    ep = read_episode(saved)
+    expected = 0.4 / (both * engine.sim.control_dt) + 0.6 / (RECORD_CAMERA_EVERY * engine.sim.control_dt)
+    assert len(ep.images) == pytest.approx(expected, abs=2)
+    gaps = np.diff(ep.images.times)  # frames all through, after the policy stopped too
+    assert ep.images.times[-1] > 0.9 and gaps.max() <= RECORD_CAMERA_EVERY * engine.sim.control_dt + 0.01
+
+
+# -- stalled pages (heartbeat) -------------------------------------------------------------------
+
+def test_control_link_drives_only_while_the_controlling_tab_answers():
+    from hmc_app.teleop.heartbeat import ControlLink
+
+    link = ControlLink(stale_after=1.0, clock=lambda: 0.0)
+    assert not link.driving(0.0) and link.status(0.0).text() == "no tab connected"
+    link.connect(1, now=0.0)
+    assert link.controller == 1 and not link.driving(0.5)  # loaded, but not answered yet
+    link.answered(1, rtt=0.03, now=0.6)
+    assert link.driving(0.6) and link.driving(1.6)
+    assert not link.driving(1.61)  # silent for more than 1 s: stalled
+    st = link.status(2.0)
+    assert st.controller == 1 and st.silent_for == pytest.approx(1.4) and "has not answered" in st.warning(1.0)
+    link.answered(1, rtt=0.03, now=2.1)
+    assert link.driving(2.1)  # answers again: drives again
+
+    # a second tab: it does not take control by connecting while the first one answers ...
+    link.connect(2, now=2.2)
+    link.answered(2, now=2.2)
+    assert link.controller == 1
+    # ... but by an input; then the first tab's silence no longer matters, the second's does
+    link.input(2)
+    link.input(None)  # a value the server set itself: nobody's input
+    assert link.controller == 2 and link.driving(3.0)
+    assert not link.driving(3.3)
+    # the stalled controller's tab closes: nobody is in control until a tab sends an input
+    link.answered(1, now=3.3)
+    link.disconnect(2)
+    assert link.controller is None and not link.driving(3.3)
+    assert "no tab in control" in link.status(3.3).warning(1.0)
+    link.input(1)
+    assert link.controller == 1 and link.driving(3.4)
+    # a tab that connects while the controlling one is silent takes control
+    link.connect(3, now=5.0)
+    assert link.controller == 3 and not link.driving(5.0)  # until its first answer
+    link.answered(3, now=5.5)
+    assert link.driving(5.5)
+
+
+def test_a_stalled_page_stops_the_commands_the_watchdog_damps_and_its_answer_resumes_without_a_jump():
+    """The page's operator loop in lockstep with the simulation (simulated time as the
+    heartbeat clock): the controlling tab answers at 5 Hz, goes silent, answers again."""
+    from hmc_app.teleop.heartbeat import HEARTBEAT_PERIOD, ControlLink
+
+    engine = _engine("cartesian_impedance")
+    link = ControlLink(stale_after=1.0, clock=lambda: engine.sim.time)
+    link.connect(7)
+    silent = [None, None]  # [from, until) simulated time without answers
+    last = [-1.0]
+
+    def drive(t: float) -> bool:
+        quiet = silent[0] is not None and silent[0] <= t < silent[1]
+        if not quiet and t - last[0] >= HEARTBEAT_PERIOD - 1e-9:
+            link.answered(7, rtt=0.02)
+            last[0] = t
+        return link.driving()
+
+    log = []  # (time, mode, tau_ff) every control tick
+    engine.session.listeners.append(lambda rec: log.append((rec.state.time, rec.mode, rec.motor.tau_ff.copy())))
+    engine.advance(0.5, drive)
+    assert engine.session.controller.status.mode == "active" and not engine.paused
+    target = engine.snapshot().palm_pos[0] + np.array([0.05, 0.0, 0.0])
+    engine.set_hand_target(0, target)  # the hand is on its way (pushing) when the page stalls
+    engine.advance(0.3, drive)
+    t_stall = engine.sim.time
+    silent[:] = [t_stall, t_stall + 3.0]
+    engine.advance(3.0, drive)
+    modes = [(t, m) for t, m, _ in log if t >= t_stall]
+    damped = next(t for t, m in modes if m == "damping: watchdog")
+    # the last answer came at most one period before the stall; 1 s later commands stop,
+    # 0.5 s after the last command the watchdog damps
+    assert 1.0 + 0.5 - HEARTBEAT_PERIOD - 0.05 <= damped - t_stall <= 1.0 + 0.5 + 0.05
+    assert all(m == "damping: watchdog" for t, m in modes if t > damped)
+    assert engine.paused and "has not answered" in link.status().warning(1.0)
+    # the page answers again: the next operator tick snaps to the hands and drives
+    palm_back = engine.snapshot().palm_pos.copy()
+    n = len(log)
+    engine.advance(0.06, drive)
+    assert not engine.paused and engine.session.controller.status.mode == "active"
+    p_local, _ = engine.pelvis_frame_targets()
+    np.testing.assert_allclose(engine.last_command.targets.palm_position, p_local, atol=1e-3)
+    np.testing.assert_allclose(engine.operator.hand_targets()[0], palm_back, atol=0.01)  # the targets are where the hands were
+    engine.advance(1.0, drive)
+    assert engine.session.controller.status.mode == "active"
+    taus = np.array([tau for _, _, tau in log])
+    assert np.abs(np.diff(taus, axis=0)).max() <= RATE_LIMIT_PER_TICK + 1e-9  # no torque jump, at any point
+    assert np.linalg.norm(engine.snapshot().palm_pos - palm_back, axis=1).max() < 0.03  # no jump back to the old target
+    assert n < len(log)
+
+
+def _app():
+    import socket
+
+    from hmc_app.teleop.app import TeleopApp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return TeleopApp("lift_bottle", port=port)
+
+
+class _TabEvent:
+    """What viser passes to a callback for a tab's input (client_id set)."""
+
+    def __init__(self, target, client_id: int) -> None:
+        self.target, self.client_id, self.client = target, client_id, None
+
+
+def test_dashboard_sliders_follow_the_blend_and_the_waist_without_feeding_back():
+    import viser.transforms as vtf
+
+    from hmc_app.teleop.gizmos import rotation_from_waist_rpy
+
+    app = _app()
+    try:
+        d, op = app.dashboard, app.engine.operator
+        op.set_transition_time(1.0)
+        op.set_mode("position")  # what a mode button does
+        seen = []
+        for _ in range(50):
+            op.advance(0.02)
+            d.follow()
+            seen.append([s.value for s in d.weight_sliders])
+        seen = np.array(seen)
+        assert 0.2 < seen[20, 0] < 0.8  # mid-transition: the sliders move with the weights
+        np.testing.assert_allclose(seen[-1], [1.0, 0.0, 0.0, 0.0])
+        np.testing.assert_allclose(seen, np.round(np.array(seen), 2))
+        assert not op.direct and op.mode == "position"  # following did not become direct-weights input
+
+        # the head gizmo turns the waist: the waist sliders follow, the command stays exact
+        app.engine.advance(0.05)
+        snap = app.engine.snapshot()
+        app.gizmos.head.wxyz = vtf.SO3.from_matrix(snap.pelvis_rot @ rotation_from_waist_rpy((0.1, -0.2, 0.6))).wxyz
+        app.gizmos._on_head(client_id=None)  # what the head gizmo's on_update does
+        np.testing.assert_allclose(op.waist_rpy, (0.1, -0.2, 0.6), atol=1e-6)
+        np.testing.assert_allclose([s.value for s in d.waist], (0.1, -0.2, 0.6))
+        version = op.version
+        d.follow()
+        assert op.version == version  # nothing fed back into the operator state
+
+        # a tab moves one waist slider: only that angle changes, and that tab takes control
+        app.link.connect(5)
+        d.waist[2]._impl.value = 0.3
+        for cb in d.waist[2]._impl.update_cb:
+            cb(_TabEvent(d.waist[2], 5))
+        np.testing.assert_allclose(op.waist_rpy, (0.1, -0.2, 0.3), atol=1e-6)
+        assert app.link.controller == 5
+        d.follow()  # right after, the slider the tab moved is left alone
+        assert d.waist[2].value == 0.3
+    finally:
+        app.server.stop()

@@ -3,6 +3,12 @@
 Skips, saying why, when /usr/bin/chromium or the playwright package is missing (install:
 `apt-get install chromium` and `pip install playwright`; no browser download is needed).
 The screenshot lands in test-artifacts/teleop_page.png.
+
+The heartbeat's stall threshold is 3 s here rather than the page's 1 s: this software-
+rendered (SwiftShader) headless page draws one or two frames a second on a loaded 2-core
+machine, and the page answers a heartbeat only at its next frame (round trips of 0.1-2 s
+measured), so 1 s would count the healthy page as stalled now and then. The 1 s default
+is tested headless (tests/test_teleop.py).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+STALE_AFTER = 3.0  # [s] see the module docstring
+RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (the controller's 1000 N m/s)
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
@@ -46,7 +54,7 @@ def _wait_for(predicate, timeout: float = 15.0) -> bool:
 def app():
     from hmc_app.teleop.app import TeleopApp
 
-    app = TeleopApp("wipe_table", port=_free_port())
+    app = TeleopApp("wipe_table", port=_free_port(), stale_after=STALE_AFTER)
     app.start()
     yield app
     app.stop()
@@ -93,6 +101,27 @@ def test_mode_button_changes_the_blend_weights(app, page):
     assert _wait_for(lambda: app.engine.session.controller.weights[2] > 0.9), app.engine.session.controller.weights
 
 
+def _slider_value(page, label: str) -> float | None:
+    """The value the page shows on the slider labelled `label` (its thumb's aria-valuenow)."""
+    return page.evaluate("""(label) => {
+        const l = [...document.querySelectorAll('label')].find(e => e.textContent.trim() === label);
+        const root = l && document.getElementById(l.htmlFor);
+        const thumb = root && root.querySelector('[role=slider]');
+        return thumb ? Number(thumb.getAttribute('aria-valuenow')) : null;
+    }""", label)
+
+
+def test_weight_sliders_follow_the_mode_buttons_without_becoming_input(app, page):
+    """The mode button moves the blend weights; the page's per-expert weight sliders show
+    them (the Mode tab is still the open one)."""
+    page.get_by_role("button", name="Position", exact=True).click()
+    assert _wait_for(lambda: app.engine.operator.mode == "position")
+    assert _wait_for(lambda: _slider_value(page, "g Position") == 1.0, 20), _slider_value(page, "g Position")
+    assert _wait_for(lambda: _slider_value(page, "g Cartesian impedance") == 0.0, 5)
+    assert not app.engine.operator.direct  # following the blend did not turn into direct weights
+    np.testing.assert_allclose(app.engine.operator.weights, [1, 0, 0, 0])
+
+
 def test_stiffness_slider_changes_the_controller_stiffness(app, page):
     def stiffness() -> float:
         rec = app.engine.session.last
@@ -109,3 +138,39 @@ def test_stiffness_slider_changes_the_controller_stiffness(app, page):
     assert _wait_for(lambda: stiffness() > before + 50.0), (before, stiffness())
     assert app.engine.operator.cartesian_stiffness[0] > before
     page.screenshot(path=str(ARTIFACTS / "teleop_gains.png"), timeout=60_000)
+
+
+def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app, page):
+    """The page's JavaScript is frozen (CDP Debugger.pause; its connection stays open):
+    the heartbeat goes unanswered, commands stop, the watchdog damps the arms; unfrozen,
+    the page answers and the robot is driven again from where it is."""
+    e = app.engine
+    assert _wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 20)
+    log = []  # (mode, tau_ff) every control tick, from the simulation thread
+    listener = lambda rec: log.append((rec.mode, rec.motor.tau_ff.copy()))  # noqa: E731
+    e.session.listeners.append(listener)
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Debugger.enable")
+    try:
+        t0 = time.monotonic()
+        cdp.send("Debugger.pause")
+        assert _wait_for(lambda: not app.link.driving(), STALE_AFTER + 3.0), app.link.status()
+        t_stop = time.monotonic() - t0
+        assert _wait_for(lambda: e.session.controller.status.mode == "damping: watchdog", 3.0)
+        t_damped = time.monotonic() - t0
+        assert len(app.server.get_clients()) == 1  # still connected: only the heartbeat could tell
+        assert "has not answered" in app.status_text(e.session.last)[1]
+    finally:
+        cdp.send("Debugger.resume")
+    assert _wait_for(lambda: app.link.driving(), 30), app.link.status()
+    assert _wait_for(lambda: e.session.controller.status.mode == "active", 5)
+    palm = e.snapshot().palm_pos.copy()
+    time.sleep(1.0)
+    e.session.listeners.remove(listener)
+    cdp.detach()
+    modes = [m for m, _ in log]
+    taus = np.array([tau for _, tau in log])
+    assert "damping: watchdog" in modes and modes[-1] == "active"
+    assert np.abs(np.diff(taus, axis=0)).max() <= RATE_LIMIT_PER_TICK + 1e-9  # no torque jump
+    assert np.linalg.norm(e.snapshot().palm_pos - palm, axis=1).max() < 0.03  # no jump to an old target
+    print(f"frozen page: commands stopped after {t_stop:.1f} s, damping after {t_damped:.1f} s")

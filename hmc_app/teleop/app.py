@@ -4,20 +4,25 @@ Threads, and who writes what:
 
 * `hmc-sim` (`SimRunner`): the 500 Hz `ControlSession.step` loop, paced to real time; the
   only writer of MjData. It publishes a pose snapshot after every tick.
-* `hmc-operator` (50 Hz): IK and one `OperatorCommand` per tick (`TeleopEngine.operator_tick`),
-  only while at least one browser tab is connected. When the last tab closes (or its
-  connection dies), commands stop, and the controller's watchdog takes the arms to damping
-  after 0.5 s. When a tab connects again, the gizmos are first snapped to the current palm
-  poses and the IK to the measured posture, so control resumes without a jump.
+* `hmc-operator` (50 Hz): IK and one `OperatorCommand` per tick (`TeleopEngine.page_tick`),
+  only while the controlling tab is connected and answers its heartbeat
+  (`hmc_app.teleop.heartbeat`). When it closes, or stops answering for `stale_after` (1 s:
+  network stall, frozen page), commands stop, and the controller's watchdog takes the arms
+  to damping 0.5 s later. When a tab drives again (it answers again, another tab takes
+  control, a tab connects), the gizmos are first snapped to the current palm poses and
+  the IK to the measured posture, so control resumes without a jump.
+* `hmc-heartbeat-<id>` (one per tab, 5 Hz): the heartbeat round trips.
 * `hmc-render` (40 Hz): poses the 3D scene from snapshots, force arrows, markers, plots
-  (20 Hz) and the status panel (4 Hz).
+  (20 Hz), the sliders that follow the operator state (10 Hz) and the status panel (4 Hz).
 * viser's worker threads run the widget callbacks; they only call thread-safe setters.
 
 Several tabs: every tab sees the same robot, the same gizmos and the same dashboard (viser's
 shared scene and GUI). Any tab can drag a gizmo or change a setting; the last change wins,
 and every other tab sees it at once. There is no control lock: who drives is agreed between
 the operators (typically one teleoperator on the gizmos, one second operator on the
-dashboard). Anyone who can reach the port can drive the robot, hence the 127.0.0.1 default.
+dashboard). The tab whose input came last is the controlling one, whose heartbeat keeps
+the robot driven (see `hmc_app.teleop.heartbeat`); the status panel names it. Anyone who
+can reach the port can drive the robot, hence the 127.0.0.1 default.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
 from hmc_app.teleop.gizmos import Gizmos
+from hmc_app.teleop.heartbeat import STALE_AFTER, ControlLink, run_heartbeat
 from hmc_app.teleop.recording import RecordingControl
 from hmc_app.teleop.runner import RateMeter
 from hmc_app.teleop.scene_view import SceneView
@@ -43,11 +49,14 @@ RENDER_RATE = 40.0
 
 class TeleopApp:
     """The page. host, port: where to serve; the scene arguments as `TeleopEngine` takes them.
-    `drive_without_client`: send operator commands even with no tab open (benchmarks)."""
+    `drive_without_client`: send operator commands even with no tab open (benchmarks);
+    `stale_after`: seconds without a heartbeat answer after which the controlling tab
+    counts as stalled and commands stop."""
 
     def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
                  robot_xml: str | None = None, host: str = "127.0.0.1", port: int = 8080,
-                 recordings: str = "recordings", drive_without_client: bool = False) -> None:
+                 recordings: str = "recordings", drive_without_client: bool = False,
+                 stale_after: float = STALE_AFTER) -> None:
         self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
         self.recording = RecordingControl(self.engine, recordings)
         self.drive_without_client = drive_without_client
@@ -59,12 +68,15 @@ class TeleopApp:
         self._last_task = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._clients = 0
-        self._client_lock = threading.Lock()
+        self.link = ControlLink(stale_after=stale_after)
         self._build_scene()
         self.gizmos = Gizmos(self.server, self.engine)
         self.dashboard = Dashboard(self.server, self)
         self.gizmos.on_waist.append(self.dashboard.sync_waist)
+        self.gizmos.on_input.append(self.note_input)
+        # Every snap of the targets to the hands (button, release, resume, scene reset)
+        # moves the gizmos and the waist sliders with it.
+        self.engine.on_snap += [self.gizmos.snap, self.dashboard.sync_waist]
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -91,11 +103,8 @@ class TeleopApp:
         self.snap_gizmos()
 
     def snap_gizmos(self) -> None:
+        """Targets, gizmos and waist sliders to where the robot is (`engine.on_snap`)."""
         self.engine.snap_to_hands()
-        if self.gizmos is not None:
-            self.gizmos.snap()
-        if getattr(self, "dashboard", None) is not None:
-            self.dashboard.sync_waist()
 
     def set_show_truth(self, show: bool) -> None:
         self.scene_view.show_truth = bool(show)
@@ -105,20 +114,23 @@ class TeleopApp:
     def client_count(self) -> int:
         return len(self.server.get_clients())
 
+    def note_input(self, client_id: int | None) -> None:
+        """An operator input from tab `client_id` (gizmo or dashboard): it takes control."""
+        self.link.input(client_id)
+
     def _on_connect(self, client) -> None:
         # Start each tab with a view of the robot and its workspace from the front-left,
         # rather than viser's default far-away camera.
         client.camera.position = (1.6, 1.1, 1.35)
         client.camera.look_at = (0.3, 0.0, 0.7)
-        with self._client_lock:
-            self._clients += 1
-            first = self._clients == 1
-        if first:  # nobody was driving: resume from the current state
-            self.snap_gizmos()
+        self.link.connect(client.client_id)
+        cid = client.client_id
+        t = threading.Thread(target=run_heartbeat, name=f"hmc-heartbeat-{cid}", daemon=True,
+                             args=(client, self.link, self._stop, lambda: cid in self.server.get_clients()))
+        t.start()
 
     def _on_disconnect(self, client) -> None:
-        with self._client_lock:
-            self._clients = max(0, self._clients - 1)
+        self.link.disconnect(client.client_id)
 
     # -- threads -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -158,9 +170,9 @@ class TeleopApp:
 
     def _operator_loop(self) -> None:
         def tick(_frame: int) -> None:
-            if (self._clients > 0 or self.drive_without_client) and self.engine.runner.error is None:
+            if self.engine.runner.error is None:
                 try:
-                    self.engine.operator_tick(1.0 / OPERATOR_RATE)
+                    self.engine.page_tick(self.drive_without_client or self.link.driving(), 1.0 / OPERATOR_RATE)
                 except Exception as exc:  # a bad input must not kill the loop; shown in the status
                     self.engine.last_error = f"operator tick: {exc}"
 
@@ -170,6 +182,8 @@ class TeleopApp:
         def frame(n: int) -> None:
             try:
                 self.render_once(status=n % 10 == 0, plots=n % 2 == 0)
+                if n % 4 == 0:
+                    self.dashboard.follow()
             except Exception as exc:  # keep rendering; say what went wrong
                 self.engine.last_error = f"render: {exc}"
 
@@ -199,8 +213,9 @@ class TeleopApp:
         e = self.engine
         ctrl = e.session.controller.status
         task = self._last_task
+        link = self.link.status()
         lines = [f"**{e.task_name}** ({e.variation}, seed {e.seed}) | t = {e.sim.time:.1f} s | "
-                 f"controller: **{ctrl.mode}** | tabs: {self._clients}"]
+                 f"controller: **{ctrl.mode}** | tabs: {link.tabs}, {link.text()}"]
         if task is not None:
             stages = " ".join(f"[{'x' if v else ' '}] {k}" for k, v in task.stages.items())
             outcome = "**SUCCESS**" if task.success else (f"failure: {task.failure}" if task.failure else
@@ -218,6 +233,9 @@ class TeleopApp:
                                                         for i in hot))
         if ctrl.saturated.any():
             warn.append(f"⚠️ torque saturation: {saturation_text(ctrl.saturated)}")
+        stalled = None if self.drive_without_client else link.warning(self.link.stale_after)
+        if stalled:
+            warn.append(stalled)
         if ctrl.mode.startswith("damping"):
             warn.append("⚠️ arms in damping mode" + (" (press Release)" if "e-stop" in ctrl.mode else
                                                     " (no commands: reconnect or wait)"))

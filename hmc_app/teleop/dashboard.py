@@ -4,11 +4,21 @@ scene selection, recording and policy, plus the status panel.
 All widgets live in viser's shared GUI, so every tab shows the same values and any tab may
 change them (the last change wins). Callbacks run on viser's worker threads and only call
 the thread-safe `OperatorState` setters, `MetaController.estop/release` (flags read by
-the loop) or `TeleopEngine.rebuild`.
+the loop) or `TeleopEngine.rebuild`. Every input from a tab also makes that tab the
+controlling one (`TeleopApp.note_input`, see `hmc_app.teleop.heartbeat`).
+
+The per-expert weight sliders and the waist sliders follow the operator state (`follow`,
+10 Hz from the render loop; the waist at once when the head gizmo moves): they show the
+blend weights while a mode transition moves them (in direct mode they are the operator's
+input and are left alone) and the waist the head gizmo set. Values the server sets this
+way run the widgets' callbacks too (viser calls them on assignment) but with no client;
+the callbacks ignore such events, so following never feeds back as operator input. A
+slider a tab moved in the last `FOLLOW_HOLD` seconds is not overwritten.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +30,10 @@ from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 from hmc_app.teleop.operator_state import FORCE_AXES
 from hmc_app.teleop.recording import RecordingControl
 
-__all__ = ["Dashboard", "MODE_LABELS", "TASKS"]
+__all__ = ["Dashboard", "MODE_LABELS", "TASKS", "FOLLOW_HOLD"]
+
+#: Seconds after a tab moved a slider during which `Dashboard.follow` leaves it alone.
+FOLLOW_HOLD = 0.5
 
 MODE_LABELS = {"position": "Position", "joint_impedance": "Joint impedance",
                "cartesian_impedance": "Cartesian impedance", "hybrid": "Hybrid force-position"}
@@ -34,6 +47,7 @@ class Dashboard:
     def __init__(self, server: viser.ViserServer, app) -> None:
         self.server = server
         self.app = app
+        self._touched: dict[int, float] = {}  # id(widget) -> when a tab last moved it
         engine = app.engine
         op = engine.operator
         gui = server.gui
@@ -43,24 +57,24 @@ class Dashboard:
             self.estop = gui.add_button("E-STOP (damping)", color="red")
             self.release = gui.add_button("Release e-stop", color="green")
             self.snap = gui.add_button("Snap gizmos to hands")
-        self.estop.on_click(lambda _: app.engine.session.controller.estop())
-        self.release.on_click(lambda _: self._release())
-        self.snap.on_click(lambda _: app.snap_gizmos())
+        self._on_click(self.estop, lambda: app.engine.session.controller.estop())
+        self._on_click(self.release, self._release)
+        self._on_click(self.snap, app.snap_gizmos)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Mode"):
             self.mode_buttons = {}
             for name in EXPERTS:
                 b = gui.add_button(MODE_LABELS[name])
-                b.on_click(lambda _, name=name: self._set_mode(name))
+                self._on_click(b, lambda name=name: self._set_mode(name))
                 self.mode_buttons[name] = b
             self.transition = gui.add_slider("Transition [s]", 0.0, 5.0, 0.1, op.transition_time)
-            self.transition.on_update(lambda _: app.engine.operator.set_transition_time(self.transition.value))
+            self._on_update(self.transition, lambda: app.engine.operator.set_transition_time(self.transition.value))
             self.direct = gui.add_checkbox("Direct weights", False)
             self.weight_sliders = [gui.add_slider(f"g {MODE_LABELS[n]}", 0.0, 1.0, 0.01, float(op.weights[i]))
                                    for i, n in enumerate(EXPERTS)]
             for s in self.weight_sliders:
-                s.on_update(lambda _: self._direct_weights())
-            self.direct.on_update(lambda _: self._direct_weights())
+                self._on_update(s, self._direct_weights)
+            self._on_update(self.direct, self._direct_weights)
             self.mode_text = gui.add_markdown("")
         with tabs.add_tab("Gains"):
             self.gain_sliders = {}
@@ -70,10 +84,10 @@ class Dashboard:
                     kd = gui.add_slider(f"{side} Cartesian damping [N s/m]", 0.0, 150.0, 1.0, float(op.cartesian_damping[h]))
                     js = gui.add_slider(f"{side} joint stiffness [x default]", 0.0, 4.0, 0.05, float(op.joint_stiffness_scale[h]))
                     jd = gui.add_slider(f"{side} joint damping [x default]", 0.0, 4.0, 0.05, float(op.joint_damping_scale[h]))
-                    ks.on_update(lambda _, h=h, s=ks: app.engine.operator.set_cartesian_gains(h, stiffness=s.value))
-                    kd.on_update(lambda _, h=h, s=kd: app.engine.operator.set_cartesian_gains(h, damping=s.value))
-                    js.on_update(lambda _, h=h, s=js: app.engine.operator.set_joint_gains(h, stiffness_scale=s.value))
-                    jd.on_update(lambda _, h=h, s=jd: app.engine.operator.set_joint_gains(h, damping_scale=s.value))
+                    self._on_update(ks, lambda h=h, s=ks: app.engine.operator.set_cartesian_gains(h, stiffness=s.value))
+                    self._on_update(kd, lambda h=h, s=kd: app.engine.operator.set_cartesian_gains(h, damping=s.value))
+                    self._on_update(js, lambda h=h, s=js: app.engine.operator.set_joint_gains(h, stiffness_scale=s.value))
+                    self._on_update(jd, lambda h=h, s=jd: app.engine.operator.set_joint_gains(h, damping_scale=s.value))
                     self.gain_sliders[side] = (ks, kd, js, jd)
         with tabs.add_tab("Force"):
             gui.add_markdown("Hybrid force-position: force set-point along a pelvis-frame axis, per hand "
@@ -82,8 +96,8 @@ class Dashboard:
             for h, side in enumerate(_HANDS):
                 f = gui.add_slider(f"{side} force [N]", 0.0, 40.0, 0.5, float(op.force[h]))
                 a = gui.add_dropdown(f"{side} force axis", tuple(FORCE_AXES), initial_value=op.force_axis[h])
-                f.on_update(lambda _, h=h, s=f: app.engine.operator.set_force(h, force=s.value))
-                a.on_update(lambda _, h=h, s=a: app.engine.operator.set_force(h, axis=s.value))
+                self._on_update(f, lambda h=h, s=f: app.engine.operator.set_force(h, force=s.value))
+                self._on_update(a, lambda h=h, s=a: app.engine.operator.set_force(h, axis=s.value))
                 self.force_widgets[side] = (f, a)
         with tabs.add_tab("Body"):
             lo, hi = BASE_HEIGHT_RANGE
@@ -95,19 +109,19 @@ class Dashboard:
             self.waist = [gui.add_slider(f"Waist {n} [rad]", -lim, lim, 0.01, float(op.waist_rpy[i]))
                           for i, (n, lim) in enumerate((("roll", 0.52), ("pitch", 0.52), ("yaw", 2.6)))]
             for s in (self.height, self.vx, self.vy, self.wz):
-                s.on_update(lambda _: self._whole_body())
-            for s in self.waist:
-                s.on_update(lambda _: self._waist())
-            self.stop_base.on_click(lambda _: self._stop_base())
+                self._on_update(s, self._whole_body)
+            for i, s in enumerate(self.waist):
+                self._on_update(s, lambda i=i: self._waist(i))
+            self._on_click(self.stop_base, self._stop_base)
             gui.add_markdown("The head gizmo steers the waist too.")
         with tabs.add_tab("Scene"):
             self.task = gui.add_dropdown("Task", TASKS, initial_value=engine.task_name if engine.task_name in TASKS else TASKS[0])
             self.variation = gui.add_dropdown("Variation", ("seen", "unseen"), initial_value=engine.variation)
             self.seed = gui.add_number("Seed", engine.seed, min=0, max=10**6, step=1)
             self.reset = gui.add_button("Reset scene")
-            self.reset.on_click(lambda _: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value)))
+            self._on_click(self.reset, lambda: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value)))
             self.show_truth = gui.add_checkbox("Show true contact force (simulator)", False)
-            self.show_truth.on_update(lambda _: app.set_show_truth(self.show_truth.value))
+            self._on_update(self.show_truth, lambda: app.set_show_truth(self.show_truth.value))
         with tabs.add_tab("Record"):
             self._build_recording(gui, app.recording)
         with tabs.add_tab("Policy"):
@@ -118,12 +132,48 @@ class Dashboard:
             self.policy_status = gui.add_markdown("A policy drives the robot; the plots show its router weights "
                                                   "and predicted stiffness." if models else
                                                   "No checkpoint in models/: train one with `hmc train`.")
-            self.policy_run.on_click(lambda _: self._run_policy())
-            self.policy_stop.on_click(lambda _: self._stop_policy())
+            self._on_click(self.policy_run, self._run_policy)
+            self._on_click(self.policy_stop, self._stop_policy)
         with gui.add_folder("Plots (last 10 s)"):
             from hmc_app.teleop.plots import Plots
 
             self.plots = Plots(server)
+
+    # -- wiring ------------------------------------------------------------------------------
+    def _from_tab(self, event) -> bool:
+        """True for an event a tab sent (and that tab takes control); False for one the
+        server caused by assigning a value itself (viser runs on_update callbacks then too,
+        with no client)."""
+        client_id = getattr(event, "client_id", None)
+        if client_id is None:
+            return False
+        self._touched[id(getattr(event, "target", None))] = time.monotonic()
+        self.app.note_input(client_id)
+        return True
+
+    def _on_update(self, handle, action) -> None:
+        """`action()` when a tab changes `handle` (never for values the server sets)."""
+        handle.on_update(lambda event: action() if self._from_tab(event) else None)
+
+    def _on_click(self, handle, action) -> None:
+        handle.on_click(lambda event: action() if self._from_tab(event) else None)
+
+    # -- following the operator state ----------------------------------------------------------
+    def _show(self, slider, value: float) -> None:
+        if time.monotonic() - self._touched.get(id(slider), -np.inf) < FOLLOW_HOLD:
+            return  # a tab is moving it: do not fight the operator's hand
+        v = round(float(value), 2)
+        if slider.value != v:
+            slider.value = v  # runs the slider's callback with no client: ignored
+
+    def follow(self) -> None:
+        """Weight sliders to the blend weights (unless in direct mode, where they are the
+        input) and waist sliders to the waist command."""
+        op = self.app.engine.operator
+        if not op.direct:
+            for s, w in zip(self.weight_sliders, op.weights):
+                self._show(s, w)
+        self.sync_waist()
 
     # -- policy ------------------------------------------------------------------------------
     def _run_policy(self) -> None:
@@ -158,11 +208,11 @@ class Dashboard:
                                          if disabled else "Not recording. Files go to recordings/.")
         if disabled:
             return
-        self.rec_start.on_click(lambda _: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`"))
-        self.rec_stop.on_click(lambda _: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording."))
-        self.rec_discard.on_click(lambda _: self._rec(lambda: (rc.discard(), "Discarded.")[1]))
-        self.rec_success.on_click(lambda _: self._rec(lambda: (rc.mark(True), "Marked: success.")[1]))
-        self.rec_failure.on_click(lambda _: self._rec(lambda: (rc.mark(False), "Marked: failure.")[1]))
+        self._on_click(self.rec_start, lambda: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`"))
+        self._on_click(self.rec_stop, lambda: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording."))
+        self._on_click(self.rec_discard, lambda: self._rec(lambda: (rc.discard(), "Discarded.")[1]))
+        self._on_click(self.rec_success, lambda: self._rec(lambda: (rc.mark(True), "Marked: success.")[1]))
+        self._on_click(self.rec_failure, lambda: self._rec(lambda: (rc.mark(False), "Marked: failure.")[1]))
         self.rec_download.on_click(lambda event: self._download(event, rc))
 
     def _rec(self, action) -> None:
@@ -200,21 +250,20 @@ class Dashboard:
             s.value = 0.0
         self._whole_body()
 
-    def _waist(self) -> None:
-        if getattr(self, "_syncing_waist", False):
-            return
-        self.app.engine.operator.set_whole_body(waist_rpy=[s.value for s in self.waist])
+    def _waist(self, axis: int) -> None:
+        """A tab moved waist slider `axis` (roll, pitch, yaw): that angle changes, the other
+        two stay as commanded."""
+        op = self.app.engine.operator
+        rpy = np.array(op.waist_rpy, dtype=float)
+        rpy[axis] = self.waist[axis].value
+        op.set_whole_body(waist_rpy=rpy)
         if self.app.gizmos is not None:
             self.app.gizmos.place_head()
 
     def sync_waist(self) -> None:
-        """Waist sliders to the operator state (after the head gizmo moved)."""
-        self._syncing_waist = True
-        try:
-            for s, v in zip(self.waist, self.app.engine.operator.waist_rpy):
-                s.value = float(v)
-        finally:
-            self._syncing_waist = False
+        """Waist sliders to the operator state (after the head gizmo moved, or a snap)."""
+        for s, v in zip(self.waist, self.app.engine.operator.waist_rpy):
+            self._show(s, v)
 
     def _release(self) -> None:
         self.app.snap_gizmos()  # resume from where the arms drifted in damping: no jump

@@ -16,6 +16,10 @@ it directly. Per operator tick (50 Hz, `operator_tick`):
 3. the blend moves on (`OperatorState.advance`), and one `OperatorCommand` goes to
    `ControlSession.command` (thread-safe; the 500 Hz loop picks it up at its next tick).
 
+The page calls `page_tick(drive)` instead: an operator tick only while a tab drives (see
+`hmc_app.teleop.heartbeat`), and a snap of the targets to the hands before the first tick
+after a pause, so control resumes from the current state without a jump.
+
 The 500 Hz loop runs in `SimRunner`'s thread; nothing here writes MjData. The IK also keeps
 the hands out of the static furniture: every static box of the scene becomes an IK obstacle,
 placed in the pelvis frame each tick.
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import mujoco
@@ -43,6 +48,8 @@ __all__ = ["TeleopEngine", "OPERATOR_RATE"]
 
 #: Operator command and IK rate [Hz].
 OPERATOR_RATE = 50.0
+#: The owner name of policy mode's head-camera request (`ControlSession.request_camera`).
+POLICY_CAMERA_OWNER = "policy"
 
 
 def _static_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
@@ -74,6 +81,7 @@ class TeleopEngine:
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
         self.policy = None  # a PolicyOperator while policy mode is on
+        self._paused = True  # no page tick has sent a command since the last pause
         self._build(task, variation, seed)
 
     # -- scene -----------------------------------------------------------------------------
@@ -160,7 +168,7 @@ class TeleopEngine:
         with self.lock:
             self.stop_policy(snap=False)
             op = PolicyOperator(policy, self.session)
-            self.session.camera_every = op.ticks_per_action
+            self.session.request_camera(POLICY_CAMERA_OWNER, op.ticks_per_action)
             self.session.listeners.append(op.watch)
             self.policy = op
         meta = read_meta(checkpoint)
@@ -173,7 +181,7 @@ class TeleopEngine:
             if op is None:
                 return
             self.policy = None
-            self.session.camera_every = 0
+            self.session.release_camera(POLICY_CAMERA_OWNER)  # a recording keeps its images
             if op.watch in self.session.listeners:
                 self.session.listeners.remove(op.watch)
             if snap:
@@ -218,13 +226,36 @@ class TeleopEngine:
             self.command_rate.tick()
             return cmd
 
+    def page_tick(self, drive: bool, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
+        """The page's operator tick: an `operator_tick` while `drive` (a tab in control and
+        answering, `ControlLink`), nothing otherwise (the controller's watchdog then damps
+        the arms). The first tick after a pause snaps the targets to the hands first
+        (`snap_to_hands`), so control resumes from the current state without a jump."""
+        if not drive:
+            self._paused = True
+            return None
+        if self._paused:
+            self.snap_to_hands()
+            self._paused = False
+        return self.operator_tick(dt)
+
+    @property
+    def paused(self) -> bool:
+        """True while the page sends no commands (no tab in control and answering)."""
+        return self._paused
+
     # -- headless lockstep ---------------------------------------------------------------------
-    def advance(self, seconds: float) -> None:
+    def advance(self, seconds: float, drive: Callable[[float], bool] | None = None) -> None:
         """Run `seconds` of simulated time on this thread with an operator tick every 20 ms
-        (deterministic; for tests and scripts, not while the background loop runs)."""
+        (deterministic; for tests and scripts, not while the background loop runs).
+        `drive`: None, an `operator_tick` every 20 ms; else a function of the simulated time
+        [s] deciding each tick, as the page's loop does (`page_tick`)."""
         every = int(round(1.0 / (OPERATOR_RATE * self.sim.control_dt)))
         self.runner.hook_every = every
-        hook = lambda tick: self.operator_tick()  # noqa: E731
+        if drive is None:
+            hook = lambda tick: self.operator_tick()  # noqa: E731
+        else:
+            hook = lambda tick: self.page_tick(drive(self.sim.time))  # noqa: E731
         self.runner.hooks.append(hook)
         try:
             self.runner.advance(seconds)

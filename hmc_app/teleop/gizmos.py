@@ -65,21 +65,29 @@ class Gizmos:
                                                         disable_sliders=True, depth_test=False, opacity=0.8)
         self.updates = 0  # gizmo events received (for the benchmark and tests)
         for h, handle in enumerate(self.hands):
-            handle.on_update(lambda event, h=h: self._on_hand(h))
-        self.head.on_update(lambda event: self._on_head())
+            handle.on_update(lambda event, h=h: self._on_hand(h, getattr(event, "client_id", None)))
+        self.head.on_update(lambda event: self._on_head(getattr(event, "client_id", None)))
         self.on_waist: list = []  # callbacks when the head gizmo changed the waist command
+        self.on_input: list = []  # callbacks(client_id) on every gizmo event from a tab
         self.snap()
 
-    def _on_hand(self, h: int) -> None:
+    def _input(self, client_id: int | None) -> None:
+        if client_id is not None:
+            for cb in self.on_input:
+                cb(client_id)
+
+    def _on_hand(self, h: int, client_id: int | None = None) -> None:
         if self._syncing:
             return
+        self._input(client_id)
         handle = self.hands[h]
         self.updates += 1
         self.engine.set_hand_target(h, np.asarray(handle.position), vtf.SO3(np.asarray(handle.wxyz)).as_matrix())
 
-    def _on_head(self) -> None:
+    def _on_head(self, client_id: int | None = None) -> None:
         if self._syncing:
             return
+        self._input(client_id)
         snap = self.engine.snapshot()
         r_rel = snap.pelvis_rot.T @ vtf.SO3(np.asarray(self.head.wxyz)).as_matrix()
         self.engine.operator.set_whole_body(waist_rpy=waist_rpy_from_rotation(r_rel))

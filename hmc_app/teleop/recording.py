@@ -12,13 +12,15 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["RecordingControl", "sanitize_episode_name", "recorder_available"]
+__all__ = ["RecordingControl", "sanitize_episode_name", "recorder_available", "RECORD_CAMERA_EVERY", "CAMERA_OWNER"]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_-]+")
 
 
 #: Control ticks between head-camera images while recording (25 Hz, the policy rate).
 RECORD_CAMERA_EVERY = 20
+#: The owner name of the recording's head-camera request (`ControlSession.request_camera`).
+CAMERA_OWNER = "recording"
 
 
 def sanitize_episode_name(name: str) -> str:
@@ -39,7 +41,6 @@ class RecordingControl:
     """Wraps one `EpisodeRecorder` at a time for the engine's session."""
 
     def __init__(self, engine, folder: str | Path = "recordings") -> None:
-        self._camera_before = 0
         self.engine = engine
         self.folder = Path(folder).resolve()
         self.available = recorder_available()
@@ -68,11 +69,9 @@ class RecordingControl:
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.path_for(name)
         session = self.engine.session
-        # Head-camera images go into the recording at the policy rate (policy mode may
-        # already render them); the metadata carries the scene and robot hashes.
-        self._camera_before = session.camera_every
-        if session.camera_every == 0:
-            session.camera_every = RECORD_CAMERA_EVERY
+        # Head-camera images go into the recording at the policy rate, whoever else wants
+        # images too (policy mode); the metadata carries the scene and robot hashes.
+        session.request_camera(CAMERA_OWNER, RECORD_CAMERA_EVERY)
         self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop")).attach(session)
         self.path = path
         self.outcome = None
@@ -84,12 +83,11 @@ class RecordingControl:
             self.recorder.event("operator_outcome", success=bool(success))
 
     def _detach(self):
-        """Stop taking ticks (close/discard detach the recorder from the session) and put
-        the camera rate back if recording set it."""
+        """Stop taking ticks (close/discard detach the recorder from the session) and
+        withdraw the recording's camera request (other owners' requests stay)."""
         rec, self.recorder = self.recorder, None
-        session = self.engine.session
-        if rec is not None and session.camera_every == RECORD_CAMERA_EVERY and self._camera_before == 0:
-            session.camera_every = 0
+        if rec is not None:
+            self.engine.session.release_camera(CAMERA_OWNER)
         return rec
 
     def stop(self) -> Path | None:
