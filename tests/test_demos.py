@@ -37,6 +37,42 @@ def test_the_position_only_kind_runs_the_position_expert_throughout():
     np.testing.assert_allclose(settled, np.tile([1.0, 0.0, 0.0, 0.0], (len(settled), 1)), atol=1e-6)
 
 
+def test_a_compliant_episode_runs_only_the_cartesian_impedance_expert_to_the_end_of_its_script(tmp_path):
+    from hmc_app.data.demos import recorder_available
+    from hmc_app.data.scripted_expert import COMPLIANT_ROT_STIFFNESS, COMPLIANT_STIFFNESS
+
+    records = []
+    result = run_episode("lift_bottle", "compliant", "seen", 0, out=tmp_path, listener=records.append)
+    # The whole script played: every segment entered in order, ended by the task's success
+    # (during the final hold) or by the script's end, not by an error or a cut.
+    expert = make_expert("lift_bottle", "compliant", seed=0)
+    expert.reset(ControlSession(Simulation("lift_bottle", seed=0)))
+    assert result.phases == tuple(seg.name for seg in expert.segments) == ("reach", "squeeze", "lift", "hold")
+    assert result.success or result.failure == "script finished", result
+    cart = EXPERTS.index("cartesian_impedance")
+    assert result.modality_ticks[cart] == sum(result.modality_ticks) > 0
+    # What the controller ran, tick by tick: the Cartesian-impedance expert alone once the
+    # controller's 50 ms weight filter has let go of the hold command's expert.
+    commanded = [r for r in records if r.command is not None]
+    assert all(r.command.modality == cart for r in commanded)
+    settled = [r.weights for r in commanded[400:]]
+    np.testing.assert_allclose(settled, np.tile(np.eye(4)[cart], (len(settled), 1)), atol=1e-6)
+    if not recorder_available():
+        return
+    from hmc_app.record import read_episode
+
+    ep = read_episode(result.path)
+    assert ep.meta["expert_kind"] == "compliant"
+    np.testing.assert_array_equal(ep.command.modality, cart)
+    np.testing.assert_array_equal(ep.command.weights, np.tile(np.eye(4)[cart], (len(ep.command), 1)))
+    assert set(ep.status.modality[ep.status.modality >= 0]) == {cart}
+    np.testing.assert_allclose(ep.status.weights[-1], np.eye(4)[cart], atol=1e-6)
+    # One fixed stiffness for the whole episode: translational K on every axis, both hands.
+    k = ep.profiles["cartesian_impedance.stiffness"].reshape(len(ep.profiles), 2, 6)
+    np.testing.assert_array_equal(k[..., :3], COMPLIANT_STIFFNESS)
+    np.testing.assert_array_equal(k[..., 3:], COMPLIANT_ROT_STIFFNESS)
+
+
 def test_multi_expert_weights_move_smoothly_between_experts():
     records = []
     run_episode("wipe_table", "multi", "seen", 0, stop_on="wiping_force", listener=records.append)

@@ -12,17 +12,18 @@ __all__ = ["register", "cmd_demos"]
 
 
 def register(subparsers, bench_subparsers) -> None:
-    from hmc_app.data.scripted_expert import KINDS
+    from hmc_app.data.scripted_expert import COMPLIANT_STIFFNESS, KINDS
     from hmc_app.sim.tasks import TASKS, VARIATIONS
 
     p = subparsers.add_parser(
-        "demos", help="scripted demonstrations in bulk (position-only or multi-expert)",
+        "demos", help="scripted demonstrations in bulk (position-only, multi-expert or compliant-only)",
         description="Run scripted-expert episodes of a task in parallel processes through the same control "
                     "session as teleoperation, record each to --out as MCAP (when the recorder is installed), "
                     "and print success rates and per-stage rates. Episode i uses seed --seed + i.")
     p.add_argument("--task", required=True, help=f"task: {', '.join(TASKS)}")
-    p.add_argument("--experts", required=True, help=f"expert kind: {' or '.join(KINDS)} (position: the position "
-                   "expert throughout; multi: experts switched by phase)")
+    p.add_argument("--experts", required=True, help=f"expert kind: {', '.join(KINDS)} (position: the position "
+                   "expert throughout; multi: experts switched by phase; compliant: the Cartesian-impedance expert "
+                   f"throughout at one fixed {COMPLIANT_STIFFNESS:.0f} N/m stiffness, contact made by commanding the palm into the surface)")
     p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default seen)")
     p.add_argument("--episodes", type=int, required=True, help="number of episodes")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the recordings")

@@ -44,7 +44,9 @@ class EpisodeResult:
     """One episode: task, kind, variation, seed; success; failure reason (None, a task
     failure, "timeout", "script finished", "stopped: ..." (stop_on) or "unstable: ..."); stages reached; duration
     [s of simulated time]; wall [s]; path of the recording (None when not recorded);
-    metrics: the task's final metrics; modality_ticks: control ticks per modality id."""
+    metrics: the task's final metrics; modality_ticks: control ticks per modality id;
+    phases: the script's segments the episode entered, in order; script_finished: whether
+    the script played its last segment to the end."""
 
     task: str
     kind: str
@@ -58,6 +60,8 @@ class EpisodeResult:
     path: str | None = None
     metrics: dict[str, float] = field(default_factory=dict)
     modality_ticks: tuple[int, ...] = (0, 0, 0, 0)
+    phases: tuple[str, ...] = ()
+    script_finished: bool = False
 
 
 def _check(task: str, kind: str, variation: str) -> None:
@@ -166,7 +170,8 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
         path = str(recorder.close(success=success, stages=dict(status.stages)))
     return EpisodeResult(task, kind, variation, int(seed), bool(success), failure, dict(status.stages),
                          float(sim.time), time.perf_counter() - wall0, path,
-                         {k: float(v) for k, v in status.metrics.items()}, tuple(int(x) for x in modality_ticks))
+                         {k: float(v) for k, v in status.metrics.items()}, tuple(int(x) for x in modality_ticks),
+                         tuple(expert.phases), bool(expert.finished))
 
 
 def _worker(args: tuple) -> EpisodeResult:

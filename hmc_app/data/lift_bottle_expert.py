@@ -4,7 +4,7 @@ Perception (privileged, noisy): the bottle's centre (x, y, z, each axis with
 `PERCEPTION_NOISE`) and its radius (with `RADIUS_NOISE` = 3 mm: a bottle's width is easy to
 see). The hands keep the pre-grasp orientation (capsules parallel to the bottle's sides).
 
-Script (same waypoints for both kinds; the capsule centres are placed, the palm targets
+Script (same waypoints for all kinds; the capsule centres are placed, the palm targets
 follow from the robot's own kinematics):
 
 1. ``reach``: capsule centres beside the bottle at its mid-height, `GAP` = 3 cm outside
@@ -14,8 +14,11 @@ follow from the robot's own kinematics):
    so each palm pushes about K d = 15 N (30 N of squeeze: twice the 20 N the heaviest,
    slipperiest unseen bottle needs, half the 60 N that crushes it), whatever the bottle's
    exact width; position: the stiff position expert toward `SQUEEZE_DEPTH_POSITION` inside
-   the surface (the squeeze is then the arm's stiffness times an error nobody controls).
-3. ``lift``: up `LIFT` = 16 cm; 4. ``hold``: keep it there past the 3 s success hold.
+   the surface (the squeeze is then the arm's stiffness times an error nobody controls);
+   compliant: the one soft Cartesian impedance (`COMPLIANT_STIFFNESS` = 400 N/m on every
+   axis) toward `SQUEEZE_DEPTH_COMPLIANT` = `SQUEEZE_FORCE` / K = 3.75 cm inside the
+   surface, so each palm pushes the same K d = `SQUEEZE_FORCE` = 15 N as the multi kind.
+3. ``lift``: up `LIFT` = 16 cm (multi: `CARRY_STIFFNESS` = 600 N/m along x and z); 4. ``hold``: keep it there past the 3 s success hold.
 """
 
 from __future__ import annotations
@@ -24,17 +27,20 @@ import numpy as np
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
 from hmc_app.control.cartesian_impedance import default_cartesian_damping
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 
-__all__ = ["LiftBottleExpert", "GAP", "SQUEEZE_STIFFNESS", "SQUEEZE_DEPTH_MULTI", "SQUEEZE_DEPTH_POSITION", "LIFT",
-           "RADIUS_NOISE"]
+__all__ = ["LiftBottleExpert", "GAP", "SQUEEZE_STIFFNESS", "SQUEEZE_DEPTH_MULTI", "SQUEEZE_DEPTH_POSITION",
+           "SQUEEZE_FORCE", "SQUEEZE_DEPTH_COMPLIANT", "LIFT", "RADIUS_NOISE"]
 
 GAP = 0.03  # [m]
 SQUEEZE_STIFFNESS = 300.0  # [N/m], across the bottle (pelvis y)
 CARRY_STIFFNESS = 600.0  # [N/m], along x and z
 SQUEEZE_DEPTH_MULTI = 0.05  # [m]
 SQUEEZE_DEPTH_POSITION = 0.02  # [m]
+#: Intended squeeze per palm [N] (the multi kind's K d), and the compliant kind's depth [m] for it.
+SQUEEZE_FORCE = SQUEEZE_STIFFNESS * SQUEEZE_DEPTH_MULTI
+SQUEEZE_DEPTH_COMPLIANT = compliant_depth(SQUEEZE_FORCE)
 LIFT = 0.16  # [m]
 RADIUS_NOISE = 0.003  # [m]
 #: While lifting the operator corrects the hands' height only (they watch the bottle rise).
@@ -77,7 +83,8 @@ class LiftBottleExpert(ScriptedExpert):
         k = np.array([CARRY_STIFFNESS, SQUEEZE_STIFFNESS, CARRY_STIFFNESS, 10.0, 10.0, 10.0])
         squeeze = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile(
             stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1))))
-        depth = SQUEEZE_DEPTH_MULTI if self.kind == "multi" else SQUEEZE_DEPTH_POSITION
+        depth = {"multi": SQUEEZE_DEPTH_MULTI, "position": SQUEEZE_DEPTH_POSITION,
+                 "compliant": SQUEEZE_DEPTH_COMPLIANT}[self.kind]
         touch = r + capsule_radius
         return [
             Segment("reach", 1.5, palms(touch + GAP), rot, "cartesian_impedance", squeeze),

@@ -20,8 +20,15 @@ Script:
    under 1 m/s) and soft across it (200-400 N/m, 5 N m/rad), ramped from the insertion
    profile by the controller's parameter filter; position: the stiff position expert,
    rigid in every direction, so a pull a few degrees off the drawer's axis (yaw noise, hand
-   tilt) wedges the hand against a standoff.
+   tilt) wedges the hand against a standoff; compliant: the one soft Cartesian impedance
+   (`COMPLIANT_STIFFNESS` = 400 N/m on every axis) with the pull's end target led
+   `COMPLIANT_PULL_LEAD` = `COMPLIANT_PULL_FORCE` / K = 7.5 cm further, so the spring can
+   reach K d = 30 N, past the 27 N that break the latch (a soft operator must aim well
+   beyond where the drawer should go; once the latch lets go, the hand catches up and the
+   drawer runs toward its open stop).
 5. ``release``: hold.
+
+The compliant kind runs every phase, the reach included, on that one Cartesian impedance.
 """
 
 from __future__ import annotations
@@ -33,11 +40,12 @@ import pinocchio as pin
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles, JointImpedanceProfile
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
 
-__all__ = ["OpenDrawerExpert", "CLEARANCE", "INSERT_STIFFNESS", "PULL", "PULL_SPEED", "PULL_STIFFNESS"]
+__all__ = ["OpenDrawerExpert", "CLEARANCE", "INSERT_STIFFNESS", "PULL", "PULL_SPEED", "PULL_STIFFNESS",
+           "COMPLIANT_PULL_FORCE", "COMPLIANT_PULL_LEAD"]
 
 CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before the descent
 INSERT_STIFFNESS = 150.0  # [N/m]
@@ -48,6 +56,10 @@ PULL = 0.30  # [m]
 BASE_RETREAT = 0.22  # [m]
 PULL_SPEED = 0.1  # [m/s]
 PULL_STIFFNESS = 1500.0  # [N/m], along the pull
+#: Compliant kind: the pull force aimed for [N] (latch 25 N + friction 2 N + margin) and the
+#: lead [m] of the pull's end target that gives it on the one soft stiffness (F = K d).
+COMPLIANT_PULL_FORCE = 30.0
+COMPLIANT_PULL_LEAD = compliant_depth(COMPLIANT_PULL_FORCE)
 #: Free-space reach over the slot: joint impedance on the IK's joint targets (gravity-compensated,
 #: compliant if it brushes the cabinet; the Cartesian expert near the singular band falls short).
 REACH_EXPERT = "joint_impedance"
@@ -122,6 +134,7 @@ class OpenDrawerExpert(ScriptedExpert):
         # Pelvis-frame palm targets move with the base: stepping back pulls the drawer too.
         crouch = session.sim.task.initial_whole_body()
         retreat = dataclasses.replace(crouch, vx=-BASE_RETREAT / pull_time)
+        pull_end = hook_x - (PULL - BASE_RETREAT) - (COMPLIANT_PULL_LEAD if self.kind == "compliant" else 0.0)
         return [
             Segment("turn", 2.5, palm(slot_x, above_z), rot, REACH_EXPERT, reach),
             *[Segment(f"insert_{k}", 2.0 / SEARCH_POINTS,
@@ -131,8 +144,8 @@ class OpenDrawerExpert(ScriptedExpert):
               for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))],
             Segment("insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
             Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
-            Segment("pull", pull_time, palm(hook_x - (PULL - BASE_RETREAT), _INSERT_PALM_Z), rot, "cartesian_impedance",
+            Segment("pull", pull_time, palm(pull_end, _INSERT_PALM_Z), rot, "cartesian_impedance",
                     pulling, correct=False, whole_body=retreat),
-            Segment("release", 1.0, palm(hook_x - (PULL - BASE_RETREAT), _INSERT_PALM_Z), rot, "cartesian_impedance",
+            Segment("release", 1.0, palm(pull_end, _INSERT_PALM_Z), rot, "cartesian_impedance",
                     pulling, correct=False, whole_body=crouch),
         ]

@@ -13,7 +13,7 @@ standard deviation `PERCEPTION_NOISE` = 1.5 cm per axis, clipped to +/-3 cm (yaw
 same episode seed gives the same noise for both kinds of expert (a paired comparison), and
 the noise stream is independent of the task's own randomizer.
 
-Two kinds (`KINDS`):
+Three kinds (`KINDS`):
 
 * ``position``: the position expert throughout (weights [1, 0, 0, 0], modality 0, stiff
   default `PositionProfile`), joint targets from IK toward the noisy waypoints. Contact is
@@ -23,6 +23,18 @@ Two kinds (`KINDS`):
   the weights ramp linearly over `Segment.blend` seconds (default 0.4 s) from the previous
   expert to the next, and the modality id names the expert in charge from the start of the
   ramp.
+* ``compliant``: the Cartesian-impedance expert throughout (weights [0, 0, 1, 0], modality
+  2) with one fixed profile for the whole episode, `COMPLIANT_PROFILE`:
+  `COMPLIANT_STIFFNESS` = 400 N/m on every translational axis, `COMPLIANT_ROT_STIFFNESS` =
+  10 N m/rad, damping near-critical (D = 2 sqrt(K m), m = 1 kg / 0.01 kg m^2). This is the
+  data of the paper's "compliant policy" baseline ("impedance data only"): a teleoperator
+  who has a single soft setting, the one the multi scripts use for free-space approaches,
+  soft enough that a 3 cm perception error costs 12 N rather than a crash, stiff enough to
+  track the waypoints in free space. Contact is made the only way such an operator can: by
+  commanding the palm a depth d into the surface so that the spring gives the intended
+  force, F = K d (`compliant_depth(F)` = F / `COMPLIANT_STIFFNESS`); each task's script says
+  which force (wipe: the hybrid set-point; bottle: the squeeze per palm; drawer: the pull
+  that breaks the latch). Every segment's own expert and profiles are ignored.
 
 A script is a list of `Segment`s: each moves the palm targets from where the previous one
 ended to its own end pose with a minimum-jerk profile over its duration. In free-space
@@ -44,7 +56,7 @@ from typing import ClassVar
 import numpy as np
 import pinocchio as pin
 
-from hmc_app.control import EXPERTS, ControlTargets, ExpertProfiles, PositionProfile
+from hmc_app.control import EXPERTS, CartesianImpedanceProfile, ControlTargets, ExpertProfiles, PositionProfile
 from hmc_app.errors import ConfigError
 from hmc_app.robot.ik import ArmWaistIK
 from hmc_app.session import ControlSession, OperatorCommand
@@ -60,11 +72,15 @@ __all__ = [
     "NOISE_STREAM",
     "COMMAND_EVERY",
     "CORRECTION_TIMECONST",
+    "COMPLIANT_STIFFNESS",
+    "COMPLIANT_ROT_STIFFNESS",
+    "COMPLIANT_PROFILE",
+    "compliant_depth",
     "min_jerk",
     "pelvis_pose",
 ]
 
-KINDS: tuple[str, ...] = ("position", "multi")
+KINDS: tuple[str, ...] = ("position", "multi", "compliant")
 #: Perception noise: standard deviation [m] per axis, and its clip [m].
 PERCEPTION_NOISE = 0.015
 PERCEPTION_NOISE_CLIP = 0.03
@@ -77,6 +93,21 @@ COMMAND_EVERY = 10
 #: Time constant [s] of the operator's visual correction in free space, and its bound [m].
 CORRECTION_TIMECONST = 0.4
 CORRECTION_LIMIT = 0.04
+#: The compliant kind's one Cartesian stiffness: translational [N/m] (all axes, both hands)
+#: and rotational [N m/rad].
+COMPLIANT_STIFFNESS = 400.0
+COMPLIANT_ROT_STIFFNESS = 10.0
+#: The compliant kind's profiles, the same for every segment of every episode.
+COMPLIANT_PROFILE = ExpertProfiles(
+    cartesian_impedance=CartesianImpedanceProfile.uniform(COMPLIANT_STIFFNESS, COMPLIANT_ROT_STIFFNESS))
+
+
+def compliant_depth(force: float) -> float:
+    """Depth d [m] the compliant kind commands the palm into a surface to push `force` [N]
+    on it at steady state: the spring law F = K d with K = `COMPLIANT_STIFFNESS`."""
+    if not np.isfinite(force) or force < 0:
+        raise ConfigError(f"compliant_depth: force must be a non-negative number of newtons, got {force!r}")
+    return float(force) / COMPLIANT_STIFFNESS
 
 
 def min_jerk(s: float) -> float:
@@ -136,7 +167,7 @@ class ScriptedExpert(ABC):
     """Base of the per-task scripts. Subclasses set `task_name` and implement `perceive`
     (the noisy privileged estimate) and `script` (the segments for this kind).
 
-    kind: ``"position"`` or ``"multi"``; seed: the episode seed (noise stream);
+    kind: ``"position"``, ``"multi"`` or ``"compliant"``; seed: the episode seed (noise stream);
     noise_scale: multiplies the perception noise (0: exact state, for debugging).
     """
 
@@ -154,6 +185,8 @@ class ScriptedExpert(ABC):
         self.ik = ArmWaistIK()
         self.segments: list[Segment] = []
         self.phase: str | None = None
+        #: Names of the segments entered so far, in order (every one, even one ended early).
+        self.phases: list[str] = []
         self.finished = False
         self.estimate: dict[str, np.ndarray | float] = {}
 
@@ -191,10 +224,11 @@ class ScriptedExpert(ABC):
         self._seg_start = self._t0
         self._from_pos = hold.targets.palm_position.copy()
         self._from_rot = hold.targets.palm_rotation.copy()
-        self._weights_from = hold.weights.copy() if self.kind == "multi" else _one_hot("position")
+        self._weights_from = hold.weights.copy() if self.kind == "multi" else _one_hot(self._single_expert())
         self._weights_to = self._weights_from.copy()
         self._correction = np.zeros((2, 3))
         self.finished = False
+        self.phases = []
         self._advance(session.sim.time)
 
     def _advance(self, now: float) -> None:
@@ -210,22 +244,30 @@ class ScriptedExpert(ABC):
         seg = self.segments[self._k]
         self._seg_start = now
         self.phase = seg.name
+        self.phases.append(seg.name)
         self._weights_to = _one_hot(self._expert(seg))
         if seg.whole_body is not None:
             self._wb = seg.whole_body
 
+    def _single_expert(self) -> str | None:
+        """The one expert of a single-expert kind (None for ``multi``)."""
+        return {"position": "position", "compliant": "cartesian_impedance"}.get(self.kind)
+
     def _expert(self, seg: Segment) -> str:
-        return "position" if self.kind == "position" else seg.expert
+        return self._single_expert() or seg.expert
 
     def _profiles(self, seg: Segment) -> ExpertProfiles:
         if self.kind == "position":
             return dataclasses.replace(seg.profiles, position=PositionProfile())
+        if self.kind == "compliant":
+            return COMPLIANT_PROFILE
         return seg.profiles
 
     def _weights_now(self, now: float) -> np.ndarray:
         seg = self.segments[self._k]
-        if self.kind == "position":
-            return _one_hot("position")
+        single = self._single_expert()
+        if single is not None:
+            return _one_hot(single)
         s = 1.0 if seg.blend <= 0 else min(max((now - self._seg_start) / seg.blend, 0.0), 1.0)
         w = (1.0 - s) * self._weights_from + s * self._weights_to
         return w / w.sum()

@@ -5,20 +5,25 @@ axis with `PERCEPTION_NOISE` (scripted_expert). The hand keeps its initial orien
 (flat, pointing +x); the script knows from the robot's own kinematics where the hand
 capsule touches relative to the palm site.
 
-Script (both kinds share the waypoints):
+Script (all kinds share the waypoints):
 
 1. ``approach``: palm over the first raster line, `HOVER` = 3 cm above the estimated touch
    height (multi: Cartesian impedance, modality 2).
 2. ``press``: down onto the table. multi: hybrid force-position, `PRESS_FORCE` = 15 N along
    -z (pelvis frame), x-y held by stiffness, blended in over 0.4 s; position: the position
    expert toward `PRESS_DEPTH` = 1 cm below the estimated touch height (a position
-   interface can only press by aiming into the surface).
+   interface can only press by aiming into the surface); compliant: the one soft Cartesian
+   impedance (`COMPLIANT_STIFFNESS` = 400 N/m) toward `COMPLIANT_PRESS_DEPTH` =
+   `PRESS_FORCE` / K = 3.75 cm below the estimated touch height, so the spring presses
+   about the hybrid set-point, K d = 15 N, when the estimate is right (a 1.5 cm height
+   error makes it 9 or 21 N instead of no contact or a hard press).
 3. ``wipe_<k>``: `RASTER_LINES` lines along y, `RASTER_SPACING` apart in x, covering the
    region's `+/-RASTER_HALF_Y` at `WIPE_SPEED`, alternating direction, in contact.
 4. ``lift``: back to the hover height.
 
 The noise is what separates the kinds: the force set-point does not care where the table
-is, the position target does (a 1.5 cm height error is either no contact or a hard press).
+is, the position target does (a 1.5 cm height error is either no contact or a hard press),
+and the soft spring sits in between (the error changes the force by K times the error).
 """
 
 from __future__ import annotations
@@ -31,15 +36,17 @@ from hmc_app.control import (
     ExpertProfiles,
     HybridForcePositionProfile,
 )
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment
+from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS
 
-__all__ = ["WipeTableExpert", "PRESS_FORCE", "PRESS_DEPTH", "HOVER", "RASTER_LINES", "RASTER_SPACING",
+__all__ = ["WipeTableExpert", "PRESS_FORCE", "PRESS_DEPTH", "COMPLIANT_PRESS_DEPTH", "HOVER", "RASTER_LINES", "RASTER_SPACING",
            "RASTER_HALF_Y", "WIPE_SPEED"]
 
 PRESS_FORCE = 15.0  # [N]
 PRESS_DEPTH = 0.01  # [m]
+#: Compliant kind: palm target depth below the estimated touch height [m], K d = PRESS_FORCE.
+COMPLIANT_PRESS_DEPTH = compliant_depth(PRESS_FORCE)
 HOVER = 0.03  # [m]
 RASTER_LINES = 7
 RASTER_SPACING = 0.025  # [m]: 15 cm of lines over the 12 cm region, for the noise and the contact point wandering along the tilted hand
@@ -96,7 +103,7 @@ class WipeTableExpert(ScriptedExpert):
             stiffness=np.tile(k_xy, (2, 1)),
             damping=np.tile(2.0 * np.sqrt(k_xy * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)))
         press = ExpertProfiles(cartesian_impedance=cart.cartesian_impedance, hybrid=hybrid)
-        z_contact = -PRESS_DEPTH if self.kind == "position" else 0.0
+        z_contact = {"position": -PRESS_DEPTH, "compliant": -COMPLIANT_PRESS_DEPTH}.get(self.kind, 0.0)
         xs = centre[0] + (np.arange(RASTER_LINES) - (RASTER_LINES - 1) / 2) * RASTER_SPACING
         y0, y1 = centre[1] - RASTER_HALF_Y, centre[1] + RASTER_HALF_Y
         segs = [Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot, "cartesian_impedance", cart),
