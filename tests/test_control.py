@@ -403,3 +403,92 @@ def test_the_controller_package_does_not_import_the_simulator():
             "bad = [m for m in sys.modules if m.startswith('hmc_app.sim')]; print(bad); assert not bad")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+# -- the compiled tick against the pinocchio model -------------------------------------------
+
+def test_compiled_rigid_body_terms_match_the_pinocchio_model():
+    """The tick's own pass over the kinematic tree gives what pinocchio gives: palm poses and
+    Jacobians, gravity torque (IMU-rotated gravity), M dq and C^T dq."""
+    from hmc_app.control.hand_kinematics import ARM_INDEX
+    from hmc_app.control.rigid_body import (RigidBodyTerms, frame_pose_jacobian, frame_support, gravity_in_pelvis,
+                                            rigid_body_terms)
+
+    model = RobotModel(build_g1_spec().compile())
+    tree = model.kinematic_tree(("left_palm", "right_palm"))
+    w = RigidBodyTerms(tree)
+    support = frame_support(tree, ARM_INDEX)
+    assert support.all()  # every arm joint moves its palm
+    rng = np.random.default_rng(7)
+    for k in range(6):
+        q, dq = rng.uniform(-1.5, 1.5, N), rng.uniform(-3, 3, N)
+        quat = np.array([1.0, 0, 0, 0]) if k == 0 else rng.normal(size=4) * (1.0 if k < 5 else 1.3)  # last: not unit
+        model.update(q, dq, quat)
+        gravity_in_pelvis(quat, w.gravity_vector)
+        rigid_body_terms(tree.parent, tree.joint_rotation, tree.joint_translation, tree.axis, tree.mass, tree.lever,
+                         tree.inertia, tree.armature, q, dq, w.gravity_vector, w.rotation, w.origin, w.world_axis,
+                         w.velocity, w.momentum, w.mass_moment, w.subtree_mass, w.gravity, w.momentum_gen,
+                         w.coriolis_t_dq)
+        np.testing.assert_allclose(w.gravity, model.gravity_torques(), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(w.momentum_gen, model.mass_matrix() @ dq, rtol=0, atol=1e-10)
+        ctdq = model.coriolis_matrix().T @ dq
+        assert np.abs(ctdq).max() > 0.1
+        np.testing.assert_allclose(w.coriolis_t_dq, ctdq, rtol=0, atol=1e-10)
+        for h, palm in enumerate(("left_palm", "right_palm")):
+            p, r, jac = np.zeros(3), np.zeros((3, 3)), np.zeros((6, 7))
+            frame_pose_jacobian(tree.frame_joint[h], tree.frame_rotation[h], tree.frame_translation[h], ARM_INDEX[h],
+                                support[h], w.rotation, w.origin, w.world_axis, p, r, jac)
+            p_ref, r_ref = model.frame_pose(palm)
+            np.testing.assert_allclose(p, p_ref, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(jac, model.frame_jacobian(palm)[:, ARM_INDEX[h]], rtol=0, atol=1e-12)
+
+
+def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
+    """Closed loop with a push on the right palm: every tick, the controller's palm terms,
+    observer residual, palm wrenches and the joint-space and Cartesian expert torques equal
+    those of `HandKinematics.update` / `MomentumObserver.update` on a pinocchio `RobotModel`."""
+    from hmc_app.control.cartesian_impedance import cartesian_impedance_torque
+    from hmc_app.control.force_estimator import MomentumObserver, palm_wrenches
+    from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
+    from hmc_app.control.joint_impedance import joint_impedance_torque
+    from hmc_app.control.position_controller import position_torque
+
+    rig = Rig(ArmScene(REACH))
+    ref_model = RobotModel(rig.sim.model)
+    ref_hands, ref_obs = HandKinematics(), MomentumObserver(N)
+    mc = rig.mc
+    # Restart the controller so the reference observer starts on the same tick.
+    mc.reset()
+    weights = np.array([0.2, 0.3, 0.3, 0.2])
+    push = rig.push_palm(np.array([5.0, -8.0, 12.0]))
+    for k in range(300):
+        state = rig.robot.read()
+        if k > 0:
+            mc.set_command(mc._targets, ExpertProfiles(), weights)
+        if k == 100:
+            push(rig.sim)
+        cmd = mc.step(state)
+        rig.robot.write(cmd)
+        rig.robot.step()
+        t = mc._targets
+        ref_model.update(state.q, state.dq, state.imu_quat)
+        ref_hands.update(ref_model, state.dq, t.palm_position, t.palm_rotation)
+        ref_obs.update(ref_model, state.dq, state.tau, mc.dt)
+        for name in ("position", "rotation", "jacobian", "twist", "jt_pinv", "nullspace", "error"):
+            np.testing.assert_allclose(getattr(mc.hands, name), getattr(ref_hands, name), rtol=0, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(mc.observer.residual, ref_obs.residual, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(mc.palm_wrench, palm_wrenches(ref_obs.residual, ref_hands), rtol=0, atol=1e-7)
+        g = mc._gains.views
+        tau_g = ref_model.gravity_torques()
+        ref = np.zeros((3, N))
+        position_torque(ref[0], state.q, state.dq, t.q_d, t.dq_d, g["position"]["kp"], g["position"]["kd"])
+        joint_impedance_torque(ref[1], state.q, state.dq, t.q_d, t.dq_d, tau_g, g["joint_impedance"]["stiffness"],
+                               g["joint_impedance"]["damping"])
+        ca = g["cartesian_impedance"]
+        cartesian_impedance_torque(ref[2], state.q, state.dq, t.q_d, t.palm_velocity, tau_g, ref_hands.jacobian,
+                                   ref_hands.twist, ref_hands.nullspace, ref_hands.error, ARM_START, ca["stiffness"],
+                                   ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
+                                   ca["waist_stiffness"], ca["waist_damping"], np.zeros((2, 7)))
+        np.testing.assert_allclose(mc.expert_torques[:3], ref, rtol=0, atol=1e-8)
+    assert np.linalg.norm(mc.palm_wrench[1, :3]) > 5.0  # the push was seen

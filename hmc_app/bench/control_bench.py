@@ -1,9 +1,11 @@
 """`hmc bench control`: the cost of one full HMC-Controller tick beside `mj_step`.
 
-One tick is everything the meta-controller does at 500 Hz: robot-model update (pinocchio),
-palm kinematics, the momentum observer and palm wrench, all four experts, blend, filters
-and safety. It is timed on a fixed state from the scene (the controller's cost does not
-depend on the physics), next to `mj_step` of the same scene.
+One tick is everything the meta-controller does at 500 Hz: the robot-side model's terms
+(kinematics, palm Jacobians, gravity, momentum and C^T dq), palm kinematics, the momentum
+observer and palm wrench, all four experts (weights 1/4 each), blend,
+filters and safety, and building the `MotorCommand` and status. It is timed on a fixed
+state from the scene (the controller's cost does not depend on the physics), next to
+`mj_step` of the same scene, both in this process and as the best of seven blocks.
 """
 
 from __future__ import annotations

@@ -22,8 +22,8 @@ from numba import njit
 
 from hmc_app.control.validation import non_negative
 
-__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "default_cartesian_damping", "JOINT_DAMPING"]
-
+__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "arm_torque_into", "default_cartesian_damping",
+           "JOINT_DAMPING"]
 
 
 def default_cartesian_damping(stiffness: np.ndarray) -> np.ndarray:
@@ -71,17 +71,35 @@ class CartesianImpedanceProfile:
 
 
 @njit(cache=True)
-def cartesian_impedance_torque(q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start,
+def arm_torque_into(out, c0, q, dq, q_d, jacobian, wrench, nullspace, nullspace_stiffness, nullspace_damping,
+                    joint_damping, posture):
+    """out[c0:c0 + 7] += J^T wrench + N (Kn (q_d - q) - Dn dq) - Dj dq for one arm
+    (posture: (7,) scratch)."""
+    for k in range(7):
+        posture[k] = nullspace_stiffness[k] * (q_d[c0 + k] - q[c0 + k]) - nullspace_damping[k] * dq[c0 + k]
+    for k in range(7):
+        out[c0 + k] -= joint_damping[k] * dq[c0 + k]
+    for r in range(6):
+        for k in range(7):
+            out[c0 + k] += jacobian[r, k] * wrench[r]
+    for c in range(7):
+        for k in range(7):
+            out[c0 + k] += nullspace[k, c] * posture[c]
+
+
+@njit(cache=True)
+def cartesian_impedance_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start,
                                stiffness, damping, nullspace_stiffness, nullspace_damping, joint_damping,
-                               waist_stiffness, waist_damping):
-    """Torque [N m] for the 17 upper-body joints, from this tick's palm terms
-    (`HandKinematics`: Jacobian, twist, null-space projector, pose error)."""
-    tau = tau_gravity.copy()
-    tau[:3] += waist_stiffness * (q_d[:3] - q[:3]) - waist_damping * dq[:3]
+                               waist_stiffness, waist_damping, work):
+    """out = the torque [N m] for the 17 upper-body joints, from this tick's palm terms
+    (`HandKinematics`: Jacobian, twist, null-space projector, pose error). work: (2, 7) scratch."""
+    for i in range(q.shape[0]):
+        out[i] = tau_gravity[i]
+    for i in range(3):
+        out[i] += waist_stiffness[i] * (q_d[i] - q[i]) - waist_damping[i] * dq[i]
+    wrench = work[0, :6]
     for h in range(2):
-        c0 = arm_start[h]
-        wrench = stiffness[h] * error[h] + damping[h] * (palm_velocity[h] - twist[h])
-        dqa = dq[c0:c0 + 7]
-        posture = nullspace_stiffness * (q_d[c0:c0 + 7] - q[c0:c0 + 7]) - nullspace_damping * dqa
-        tau[c0:c0 + 7] += jacobian[h].T @ wrench + nullspace[h] @ posture - joint_damping * dqa
-    return tau
+        for r in range(6):
+            wrench[r] = stiffness[h, r] * error[h, r] + damping[h, r] * (palm_velocity[h, r] - twist[h, r])
+        arm_torque_into(out, arm_start[h], q, dq, q_d, jacobian[h], wrench, nullspace[h], nullspace_stiffness,
+                        nullspace_damping, joint_damping, work[1])

@@ -10,8 +10,11 @@ With the generalized momentum p = M dq, dp/dt = tau + C^T dq - g + tau_ext, so t
 obeys dr/dt = K_o (tau_ext - r): a first-order low-pass of tau_ext with cutoff
 K_o / (2 pi). Default K_o = 40 1/s (about 6 Hz, time constant 25 ms): fast enough for a
 teleoperator's force cue, slow enough to reject the 500 Hz torque ripple. tau is the torque
-the motors actually applied (RobotState.tau), M, C, g come from the robot-side model.
-Everything is computed from RobotState only.
+the motors actually applied (RobotState.tau); p = M dq, C^T dq and g come from the
+robot-side model (in the meta-controller's tick from its compiled rigid-body pass,
+`hmc_app.control.rigid_body`, which yields M dq and C^T dq without forming M or C;
+`MomentumObserver.update` takes them from a pinocchio `RobotModel`). Everything is
+computed from RobotState only.
 
 Wrench at each palm: the arm's share of r maps to the palm through the damped
 pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm's joints):
@@ -32,15 +35,16 @@ from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
 
-__all__ = ["MomentumObserver", "palm_wrenches"]
-
+__all__ = ["MomentumObserver", "palm_wrenches", "palm_wrenches_into", "observer_step"]
 
 
 class MomentumObserver:
     """External joint torque estimate r [N m] for the 17 upper-body joints.
 
     gain: K_o [1/s]. Call `update` once per control tick with the model already updated to
-    the tick's state.
+    the tick's state. (The meta-controller advances the same state arrays with
+    `observer_step` from its compiled tick, with M dq and C^T dq from
+    `hmc_app.control.rigid_body`.)
     """
 
     def __init__(self, n: int, *, gain: float = 40.0) -> None:
@@ -49,40 +53,54 @@ class MomentumObserver:
         self.gain = float(gain)
         self.residual = np.zeros(n)
         self._integral = np.zeros(n)
-        self._p0: np.ndarray | None = None
+        self._p0 = np.zeros(n)
+        #: [0]: whether p(0) has been taken (the first `update` after `reset` takes it).
+        self._primed = np.zeros(1, dtype=np.bool_)
 
     def reset(self) -> None:
         self.residual[:] = 0.0
         self._integral[:] = 0.0
-        self._p0 = None
+        self._p0[:] = 0.0
+        self._primed[0] = False
 
     def update(self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
         """Advance by dt [s] with measured joint velocities dq and applied torques tau."""
-        if self._p0 is None:
-            self._p0 = model.mass_matrix() @ dq
-        _observer_step(model.mass_matrix(), model.coriolis_matrix(), model.gravity_torques(),
-                       np.ascontiguousarray(dq, dtype=float), np.ascontiguousarray(tau, dtype=float),
-                       self._p0, self._integral, self.residual, self.gain, dt)
+        dq = np.ascontiguousarray(dq, dtype=float)
+        p = model.mass_matrix() @ dq
+        beta = model.gravity_torques() - model.coriolis_matrix().T @ dq
+        observer_step(p, beta, np.ascontiguousarray(tau, dtype=float), self._p0, self._primed, self._integral,
+                      self.residual, self.gain, dt)
         return self.residual
 
 
 @njit(cache=True)
-def _observer_step(mass, coriolis, gravity, dq, tau, p0, integral, residual, gain, dt):
-    """r = K_o (M dq - p0 - integral(tau + C^T dq - g + r) dt), in place."""
-    p = mass @ dq
-    beta = gravity - coriolis.T @ dq
-    integral += (tau - beta + residual) * dt
-    residual[:] = gain * (p - p0 - integral)
+def observer_step(p, beta, tau, p0, primed, integral, residual, gain, dt):
+    """r = K_o (p - p0 - integral(tau - beta + r) dt), in place, with p = M dq and
+    beta = g - C^T dq; the first step after a reset takes p0 = p."""
+    if not primed[0]:
+        for i in range(p.shape[0]):
+            p0[i] = p[i]
+        primed[0] = True
+    for i in range(p.shape[0]):
+        integral[i] += (tau[i] - beta[i] + residual[i]) * dt
+    for i in range(p.shape[0]):
+        residual[i] = gain * (p[i] - p0[i] - integral[i])
 
 
 def palm_wrenches(residual: np.ndarray, hands: HandKinematics) -> np.ndarray:
     """(2, 6) external wrench on each palm (force [N], moment [N m], pelvis axes)."""
-    return _palm_wrenches(residual, hands.jt_pinv, ARM_START)
+    out = np.empty((2, 6))
+    palm_wrenches_into(residual, hands.jt_pinv, ARM_START, out)
+    return out
 
 
 @njit(cache=True)
-def _palm_wrenches(residual, jt_pinv, arm_start):
-    out = np.empty((2, 6))
+def palm_wrenches_into(residual, jt_pinv, arm_start, out):
+    """out (2, 6) = the palm wrench of each hand, jt_pinv[h] r_arm."""
     for h in range(2):
-        out[h] = jt_pinv[h] @ residual[arm_start[h]:arm_start[h] + 7]
-    return out
+        c0 = arm_start[h]
+        for r in range(6):
+            acc = 0.0
+            for c in range(7):
+                acc += jt_pinv[h, r, c] * residual[c0 + c]
+            out[h, r] = acc

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from hmc_app.control.cartesian_impedance import JOINT_DAMPING, default_cartesian_damping
+from hmc_app.control.cartesian_impedance import JOINT_DAMPING, arm_torque_into, default_cartesian_damping
 from hmc_app.control.validation import as_vector, non_negative
 from hmc_app.errors import ConfigError
 
@@ -118,34 +118,54 @@ class HybridForceState:
 
 
 @njit(cache=True)
-def hybrid_torque(q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start, palm_force,
+def hybrid_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start, palm_force,
                   task_frame, force_selection, force, stiffness, damping, scalars, waist_stiffness, waist_damping,
-                  nullspace_stiffness, nullspace_damping, joint_damping, integral, dt, active):
-    """Torque [N m] for the 17 upper-body joints. palm_force (2, 3): estimated force each
-    palm exerts on the environment, pelvis frame [N]. scalars: (force_gain, force_integral_gain,
-    force_damping, integral_limit). integral (2, 3) is updated in place while `active`."""
+                  nullspace_stiffness, nullspace_damping, joint_damping, integral, dt, active, work):
+    """out = the torque [N m] for the 17 upper-body joints. palm_force (2, 3): estimated
+    force each palm exerts on the environment, pelvis frame [N]. scalars: (force_gain,
+    force_integral_gain, force_damping, integral_limit). integral (2, 3) is updated in place
+    while `active`. work: (7, 7) scratch."""
     kf, ki, df, limit = scalars[0], scalars[1], scalars[2], scalars[3]
     bound = limit / max(ki, 1e-9)
-    tau = tau_gravity.copy()
-    tau[:3] += waist_stiffness * (q_d[:3] - q[:3]) - waist_damping * dq[:3]
-    eye3 = np.eye(3)
+    for i in range(q.shape[0]):
+        out[i] = tau_gravity[i]
+    for i in range(3):
+        out[i] += waist_stiffness[i] * (q_d[i] - q[i]) - waist_damping[i] * dq[i]
+    s_f = work[0:3, :3]
+    wrench = work[3, :6]
+    f_d = work[4, :3]
+    force_error = work[4, 3:6]
+    f_cmd = work[5, :3]
+    position_part = work[5, 3:6]
     for h in range(2):
-        c0 = arm_start[h]
         frame = task_frame[h]
-        s_f = (frame * force_selection[h]) @ frame.T  # R diag(s) R^T
-        s_p = eye3 - s_f
-        f_d = frame @ force[h]
-        force_error = s_f @ (f_d - palm_force[h])
+        for a in range(3):  # S_f = R diag(s) R^T, f_d = R force
+            acc = 0.0
+            for b in range(3):
+                s_f[a, b] = frame[a, 0] * force_selection[h, 0] * frame[b, 0] \
+                    + frame[a, 1] * force_selection[h, 1] * frame[b, 1] + frame[a, 2] * force_selection[h, 2] * frame[b, 2]
+                acc += frame[a, b] * force[h, b]
+            f_d[a] = acc
+        for a in range(3):
+            acc = 0.0
+            for b in range(3):
+                acc += s_f[a, b] * (f_d[b] - palm_force[h, b])
+            force_error[a] = acc
         if active:
             for k in range(3):
                 integral[h, k] = min(max(integral[h, k] + force_error[k] * dt, -bound), bound)
-        dv = palm_velocity[h] - twist[h]
-        f_cmd = f_d + kf * force_error + ki * (s_f @ integral[h])
-        position_part = stiffness[h, :3] * error[h, :3] + damping[h, :3] * dv[:3]
-        wrench = np.empty(6)
-        wrench[:3] = s_p @ position_part + s_f @ (f_cmd - df * twist[h, :3])
-        wrench[3:] = stiffness[h, 3:] * error[h, 3:] + damping[h, 3:] * dv[3:]
-        dqa = dq[c0:c0 + 7]
-        posture = nullspace_stiffness * (q_d[c0:c0 + 7] - q[c0:c0 + 7]) - nullspace_damping * dqa
-        tau[c0:c0 + 7] += jacobian[h].T @ wrench + nullspace[h] @ posture - joint_damping * dqa
-    return tau
+        for a in range(3):
+            acc = 0.0
+            for b in range(3):
+                acc += s_f[a, b] * integral[h, b]
+            f_cmd[a] = f_d[a] + kf * force_error[a] + ki * acc
+            position_part[a] = stiffness[h, a] * error[h, a] + damping[h, a] * (palm_velocity[h, a] - twist[h, a])
+        for a in range(3):  # S_p = I - S_f
+            acc = position_part[a]
+            for b in range(3):
+                acc += s_f[a, b] * (f_cmd[b] - df * twist[h, b] - position_part[b])
+            wrench[a] = acc
+        for a in range(3, 6):
+            wrench[a] = stiffness[h, a] * error[h, a] + damping[h, a] * (palm_velocity[h, a] - twist[h, a])
+        arm_torque_into(out, arm_start[h], q, dq, q_d, jacobian[h], wrench, nullspace[h], nullspace_stiffness,
+                        nullspace_damping, joint_damping, work[6])

@@ -44,6 +44,7 @@ class JointImpedanceProfile:
 
 
 @njit(cache=True)
-def joint_impedance_torque(q, dq, q_d, dq_d, tau_gravity, stiffness, damping):
-    """Impedance torque [N m] for the 17 upper-body joints."""
-    return stiffness * (q_d - q) + damping * (dq_d - dq) + tau_gravity
+def joint_impedance_torque(out, q, dq, q_d, dq_d, tau_gravity, stiffness, damping):
+    """out = the impedance torque [N m] for the 17 upper-body joints."""
+    for i in range(q.shape[0]):
+        out[i] = stiffness[i] * (q_d[i] - q[i]) + damping[i] * (dq_d[i] - dq[i]) + tau_gravity[i]

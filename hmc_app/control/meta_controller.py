@@ -2,7 +2,9 @@
 
 Every tick, from `RobotState` and the robot-side model only:
 
-1. robot model, palm kinematics and the momentum observer are updated;
+1. the robot-side model's terms for this state (palm poses and Jacobians, gravity torque,
+   generalized momentum M dq and C^T dq; `hmc_app.control.rigid_body`), the palm terms
+   (`hand_kinematics`), the momentum observer and the palm wrenches;
 2. each expert computes its torque for the same tick: tau_i (position, joint impedance,
    Cartesian impedance, hybrid force-position);
 3. blend: tau = sum_i g_i tau_i with g on the simplex (or, in hard-switch mode, the one-hot
@@ -17,8 +19,12 @@ Every tick, from `RobotState` and the robot-side model only:
 A reading with a non-finite joint state or IMU repeats the last sent torque for that tick
 (nothing can be computed from it) and is reported as non-finite in the status.
 
-The array work of steps 2-5 is one numba-compiled call (`_blend_tick`); the first call in
-a fresh checkout compiles it (some seconds, then cached on disk).
+The whole tick, steps 1-5, is one numba-compiled call (`_tick`) on arrays bound once at
+construction (`_TickState`), so the Python side of a tick is a few attribute reads, that
+call, and building the command and the status. Step 1 evaluates the model's
+`RobotModel.kinematic_tree()` in that call rather than through pinocchio's Python
+bindings; `model` itself is not updated by the tick. The first call in a fresh checkout
+compiles the kernels (some seconds, then cached on disk).
 
 Profile values (stiffness, damping, force, selection) and the weights g pass through a
 first-order filter with time constant `parameter_time_constant` (default 50 ms), so a slider
@@ -45,14 +51,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
-from hmc_app.control.force_estimator import MomentumObserver, palm_wrenches
-from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
+from hmc_app.control.force_estimator import MomentumObserver, observer_step, palm_wrenches_into
+from hmc_app.control.hand_kinematics import (ARM_INDEX, ARM_START, HAND_WORK, LAMBDA2_ESTIMATOR, LAMBDA2_NULLSPACE,
+                                             HandKinematics, hand_terms_one)
 from hmc_app.control.hybrid_force_position import HybridForcePositionProfile, HybridForceState, hybrid_torque
 from hmc_app.control.joint_impedance import JointImpedanceProfile, joint_impedance_torque
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP, PositionProfile, position_torque
+from hmc_app.control.rigid_body import RigidBodyTerms, frame_pose_jacobian, frame_support, gravity_in_pelvis, rigid_body_terms
 from hmc_app.control.targets import ControlTargets
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
@@ -66,6 +75,7 @@ __all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController"
 EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
 _N = len(UPPER_BODY_JOINTS)
 _SIMPLEX_TOL = 1e-3
+_PALMS = ("left_palm", "right_palm")
 
 
 def check_weights(weights) -> np.ndarray:
@@ -158,15 +168,254 @@ class _FlatGains:
             self.target[sl] = np.ravel(nested[e][n])
 
 
+# -- the compiled tick -------------------------------------------------------------------------
+#
+# Every array the tick reads or writes is bound once into one numba structref, so a tick is a
+# single compiled call with six arguments: numba's dispatch cost grows with the number of
+# arrays it unboxes (some 0.2 us each), and a tick has about fifty of them. The fields hold
+# references to the controller's own numpy arrays (and the current targets' arrays), so
+# in-place changes on either side are seen by the other.
+
+@structref.register
+class _TickStateType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(t)) for name, t in fields)
+
+
+class _TickState(structref.StructRefProxy):
+    """The arrays of one `MetaController`, as the compiled tick sees them."""
+
+
+_TICK_FIELDS = (
+    # the kinematic tree (`KinematicTree`) and the palms' columns
+    "parent", "joint_rotation", "joint_translation", "axis", "mass", "lever", "inertia", "armature",
+    "frame_joint", "frame_rotation", "frame_translation", "arm_index", "support",
+    # rigid-body work and outputs (`RigidBodyTerms`)
+    "rb_rotation", "rb_origin", "rb_axis", "rb_velocity", "rb_momentum", "rb_mass_moment", "rb_subtree_mass",
+    "gravity", "momentum_gen", "coriolis_t_dq", "gravity_vector",
+    # palm terms (`HandKinematics`) and the damping of the two pseudo-inverses
+    "position", "rotation", "jacobian", "twist", "jt_pinv", "nullspace", "error", "lam_est", "lam_ns",
+    # momentum observer and palm wrenches
+    "residual", "obs_integral", "p0", "primed", "palm_wrench", "palm_force", "beta",
+    # targets (the current `ControlTargets`' arrays)
+    "q_d", "dq_d", "palm_position", "palm_rotation", "palm_velocity",
+    # filtered profile values (flat) and their targets, and per-expert views of the values
+    "gains", "gains_target", "pos_gains", "ji_gains", "ca_gains", "hy_gains",
+    # weights, experts, blend, filter, safety
+    "weights", "weights_target", "weights_used", "expert_torques", "filtered_tau", "last_tau", "limits",
+    "hy_integral", "arm_start", "params",
+    # outputs: torque to send, (saturated, rate_limited) per joint; scratch
+    "tau_out", "flags", "work", "hand_work",
+)
+structref.define_proxy(_TickState, _TickStateType, _TICK_FIELDS)
+
+
+@njit(cache=True)
+def _make_tick_state(parent, joint_rotation, joint_translation, axis, mass, lever, inertia, armature,
+                     frame_joint, frame_rotation, frame_translation, arm_index, support,
+                     rb_rotation, rb_origin, rb_axis, rb_velocity, rb_momentum, rb_mass_moment, rb_subtree_mass,
+                     gravity, momentum_gen, coriolis_t_dq, gravity_vector,
+                     position, rotation, jacobian, twist, jt_pinv, nullspace, error, lam_est, lam_ns,
+                     residual, obs_integral, p0, primed, palm_wrench, palm_force, beta,
+                     q_d, dq_d, palm_position, palm_rotation, palm_velocity,
+                     gains, gains_target, pos_gains, ji_gains, ca_gains, hy_gains,
+                     weights, weights_target, weights_used, expert_torques, filtered_tau, last_tau, limits,
+                     hy_integral, arm_start, params,
+                     tau_out, flags, work, hand_work):
+    return _TickState(parent, joint_rotation, joint_translation, axis, mass, lever, inertia, armature,
+                      frame_joint, frame_rotation, frame_translation, arm_index, support,
+                      rb_rotation, rb_origin, rb_axis, rb_velocity, rb_momentum, rb_mass_moment, rb_subtree_mass,
+                      gravity, momentum_gen, coriolis_t_dq, gravity_vector,
+                      position, rotation, jacobian, twist, jt_pinv, nullspace, error, lam_est, lam_ns,
+                      residual, obs_integral, p0, primed, palm_wrench, palm_force, beta,
+                      q_d, dq_d, palm_position, palm_rotation, palm_velocity,
+                      gains, gains_target, pos_gains, ji_gains, ca_gains, hy_gains,
+                      weights, weights_target, weights_used, expert_torques, filtered_tau, last_tau, limits,
+                      hy_integral, arm_start, params,
+                      tau_out, flags, work, hand_work)
+
+
+@njit(cache=True)
+def _set_targets(ws, q_d, dq_d, palm_position, palm_rotation, palm_velocity):
+    ws.q_d = q_d
+    ws.dq_d = dq_d
+    ws.palm_position = palm_position
+    ws.palm_rotation = palm_rotation
+    ws.palm_velocity = palm_velocity
+
+
+# params entries
+_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP, _P_HARD_SWITCH = range(6)
+# tick actions
+_BLEND, _RESUME, _DAMP = 0, 1, 2
+# tick result bits
+_BAD, _STATE_BAD = 1, 2
+
+
+@njit(cache=True)
+def _finite(x):
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _all_finite(q, dq, quat):
+    return _finite(q) and _finite(dq) and _finite(quat)
+
+
+@njit(cache=True)
+def _kinematics(ws, q, dq, quat):
+    """Step 1 of the tick: rigid-body terms, palm poses, Jacobians and palm terms."""
+    gravity_in_pelvis(quat, ws.gravity_vector)
+    rigid_body_terms(ws.parent, ws.joint_rotation, ws.joint_translation, ws.axis, ws.mass, ws.lever, ws.inertia,
+                     ws.armature, q, dq, ws.gravity_vector, ws.rb_rotation, ws.rb_origin, ws.rb_axis, ws.rb_velocity,
+                     ws.rb_momentum, ws.rb_mass_moment, ws.rb_subtree_mass, ws.gravity, ws.momentum_gen,
+                     ws.coriolis_t_dq)
+    for h in range(2):
+        frame_pose_jacobian(ws.frame_joint[h], ws.frame_rotation[h], ws.frame_translation[h], ws.arm_index[h],
+                            ws.support[h], ws.rb_rotation, ws.rb_origin, ws.rb_axis, ws.position[h], ws.rotation[h],
+                            ws.jacobian[h])
+        c0 = ws.arm_start[h]
+        hand_terms_one(ws.jacobian[h], dq[c0:c0 + 7], ws.position[h], ws.rotation[h], ws.palm_position[h],
+                       ws.palm_rotation[h], ws.lam_est, ws.lam_ns, ws.twist[h], ws.jt_pinv[h], ws.nullspace[h],
+                       ws.error[h], ws.hand_work)
+
+
+@njit(cache=True)
+def _tick(ws, q, dq, tau_measured, quat, action):
+    """The whole tick (steps 1-5) in one compiled call. action: _BLEND, _RESUME (blend,
+    the filter restarting from the last sent torque) or _DAMP (the damping fallback's
+    gravity torque). Writes ws.tau_out and ws.flags; returns _BAD when a non-finite torque
+    was caught, plus _STATE_BAD when the reading itself is not finite (then the last torque
+    is repeated and nothing else changes)."""
+    params = ws.params
+    max_step = params[_P_MAX_STEP]
+    if not _all_finite(q, dq, quat):
+        _safety(ws.last_tau, ws.last_tau, ws.limits, max_step, ws.tau_out, ws.flags[0], ws.flags[1])
+        return _BAD | _STATE_BAD
+    n = q.shape[0]
+    dt = params[_P_DT]
+    # 1. robot model, palm terms, momentum observer, palm wrenches
+    _kinematics(ws, q, dq, quat)
+    for i in range(n):
+        ws.beta[i] = ws.gravity[i] - ws.coriolis_t_dq[i]
+    observer_step(ws.momentum_gen, ws.beta, tau_measured, ws.p0, ws.primed, ws.obs_integral, ws.residual,
+                  params[_P_OBSERVER_GAIN], dt)
+    palm_wrenches_into(ws.residual, ws.jt_pinv, ws.arm_start, ws.palm_wrench)
+    if action == _DAMP:
+        bad = _safety(ws.gravity, ws.last_tau, ws.limits, max_step, ws.tau_out, ws.flags[0], ws.flags[1])
+        ws.filtered_tau[:] = ws.tau_out
+        ws.hy_integral[:] = 0.0
+        return _BAD if bad else 0
+    if action == _RESUME:
+        ws.filtered_tau[:] = ws.last_tau  # resume from what is being applied
+    # profile values and weights: first-order filter towards their targets
+    alpha = params[_P_ALPHA_PARAM]
+    gains, target = ws.gains, ws.gains_target
+    for i in range(gains.shape[0]):
+        gains[i] += alpha * (target[i] - gains[i])
+    w, wt = ws.weights_used, ws.weights_target
+    for e in range(4):
+        ws.weights[e] += alpha * (wt[e] - ws.weights[e])
+    if params[_P_HARD_SWITCH] != 0.0:
+        best = 0
+        for e in range(1, 4):
+            if wt[e] > wt[best]:
+                best = e
+        for e in range(4):
+            w[e] = 1.0 if e == best else 0.0
+    else:
+        w[:] = ws.weights
+    # 2. experts
+    for h in range(2):
+        for k in range(3):
+            ws.palm_force[h, k] = -ws.palm_wrench[h, k]
+    et = ws.expert_torques
+    kp, kd = ws.pos_gains
+    position_torque(et[0], q, dq, ws.q_d, ws.dq_d, kp, kd)
+    ji_k, ji_d = ws.ji_gains
+    joint_impedance_torque(et[1], q, dq, ws.q_d, ws.dq_d, ws.gravity, ji_k, ji_d)
+    ca_k, ca_d, ca_nk, ca_nd, ca_jd, ca_wk, ca_wd = ws.ca_gains
+    cartesian_impedance_torque(et[2], q, dq, ws.q_d, ws.palm_velocity, ws.gravity, ws.jacobian, ws.twist,
+                               ws.nullspace, ws.error, ws.arm_start, ca_k, ca_d, ca_nk, ca_nd, ca_jd, ca_wk, ca_wd,
+                               ws.work)
+    hy_frame, hy_sel, hy_force, hy_k, hy_d, hy_scalars, hy_wk, hy_wd, hy_nk, hy_nd, hy_jd = ws.hy_gains
+    hybrid_torque(et[3], q, dq, ws.q_d, ws.palm_velocity, ws.gravity, ws.jacobian, ws.twist, ws.nullspace, ws.error,
+                  ws.arm_start, ws.palm_force, hy_frame, hy_sel, hy_force, hy_k, hy_d, hy_scalars, hy_wk, hy_wd,
+                  hy_nk, hy_nd, hy_jd, ws.hy_integral, dt, w[3] > 1e-3, ws.work)
+    # 3. blend, 4. low-pass
+    last_tau, filtered = ws.last_tau, ws.filtered_tau
+    alpha_tau = params[_P_ALPHA_TAU]
+    bad = False
+    for i in range(n):
+        b = 0.0
+        for e in range(4):
+            if w[e] != 0.0:  # an unused expert's non-finite torque must not poison the blend
+                b += w[e] * et[e, i]
+        if not np.isfinite(b):
+            b = last_tau[i]
+            bad = True
+        filtered[i] += alpha_tau * (b - filtered[i])
+    for i in range(n):
+        if not np.isfinite(filtered[i]):
+            filtered[i] = last_tau[i]
+            bad = True
+    # 5. safety
+    if _safety(filtered, last_tau, ws.limits, max_step, ws.tau_out, ws.flags[0], ws.flags[1]):
+        bad = True
+    return _BAD if bad else 0
+
+
+@njit(cache=True)
+def _safety(tau_in, last_tau, limits, max_step, tau, saturated, rate_limited):
+    """`apply_safety` into given arrays (tau_in may be last_tau); returns bad."""
+    bad = False
+    for i in range(tau_in.shape[0]):
+        x = tau_in[i]
+        if not np.isfinite(x):
+            x = last_tau[i]
+            bad = True
+        saturated[i] = False
+        rate_limited[i] = False
+        if abs(x) > limits[i]:
+            saturated[i] = True
+            x = limits[i] if x > 0 else -limits[i]
+        d = x - last_tau[i]
+        if abs(d) > max_step:
+            rate_limited[i] = True
+            d = max_step if d > 0 else -max_step
+        tau[i] = last_tau[i] + d
+        last_tau[i] = tau[i]
+    return bad
+
+
+@njit(cache=True)
+def apply_safety(tau_in, last_tau, limits, max_step):
+    """Safety, in order: non-finite guard (keep the last sent torque), per-motor clamp to
+    +/- limits [N m], rate limit of +/- max_step [N m] per tick relative to the last sent
+    torque. Updates last_tau in place; returns (torque, saturated, rate_limited, bad)."""
+    n = tau_in.shape[0]
+    tau = np.empty(n)
+    saturated = np.zeros(n, dtype=np.bool_)
+    rate_limited = np.zeros(n, dtype=np.bool_)
+    bad = _safety(tau_in, last_tau, limits, max_step, tau, saturated, rate_limited)
+    return tau, saturated, rate_limited, bad
+
+
 class MetaController:
     """Blends the four experts into one safe `MotorCommand` per tick.
 
-    model: the robot-side model (built from the same description as the robot);
+    model: the robot-side model (built from the same description as the robot); the tick
+    evaluates its `kinematic_tree()` in compiled code and leaves `model` itself untouched.
     config: `MetaControllerConfig`.
     """
 
     def __init__(self, model: RobotModel, config: MetaControllerConfig = MetaControllerConfig(), *,
                  control_dt: float = 0.002) -> None:
+        if tuple(model.joints) != UPPER_BODY_JOINTS:
+            raise ConfigError("MetaController needs a RobotModel of the upper-body joints in UPPER_BODY_JOINTS order")
         self.model = model
         self.config = config
         self.dt = float(control_dt)
@@ -179,19 +428,49 @@ class MetaController:
         tc = config.parameter_time_constant
         self._alpha_param = 1.0 if tc == 0 else 1.0 - np.exp(-self.dt / tc)
         self._gains = _FlatGains(ExpertProfiles().gains())
-        # The filtered gains as the kernel takes them: views into one buffer, bound once.
-        v = self._gains.views
-        pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
-        self._kernel_gains = (
-            pos["kp"], pos["kd"], ji["stiffness"], ji["damping"],
-            ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
-            ca["waist_stiffness"], ca["waist_damping"],
-            hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
-            hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
-            hy["joint_damping"])
         self.palm_wrench = np.zeros((2, 6))
         self.expert_torques = np.zeros((len(EXPERTS), _N))
+        self._weights_target = np.zeros(len(EXPERTS))
+        self._weights = np.zeros(len(EXPERTS))
+        self._last_tau = np.zeros(_N)
+        self._filtered_tau = np.zeros(_N)
+        self._tau_out = np.zeros(_N)
+        self._flags = np.zeros((2, _N), dtype=np.bool_)
+        self._weights_used = np.zeros(len(EXPERTS))
+        self._ws = self._bind()
         self.reset()
+
+    def _bind(self) -> _TickState:
+        tree = self.model.kinematic_tree(_PALMS)
+        rb = RigidBodyTerms(tree)
+        h, obs = self.hands, self.observer
+        v = self._gains.views
+        pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
+        placeholder = ControlTargets(np.zeros(_N))
+        params = np.zeros(6)
+        params[[_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP]] = (
+            self.dt, obs.gain, self._alpha_tau, self._alpha_param, self._max_step)
+        params[_P_HARD_SWITCH] = 1.0 if self.config.hard_switch else 0.0
+        return _make_tick_state(
+            tree.parent, tree.joint_rotation, tree.joint_translation, tree.axis, tree.mass, tree.lever, tree.inertia,
+            tree.armature, tree.frame_joint, tree.frame_rotation, tree.frame_translation, ARM_INDEX,
+            frame_support(tree, ARM_INDEX),
+            rb.rotation, rb.origin, rb.world_axis, rb.velocity, rb.momentum, rb.mass_moment, rb.subtree_mass,
+            rb.gravity, rb.momentum_gen, rb.coriolis_t_dq, rb.gravity_vector,
+            h.position, h.rotation, h.jacobian, h.twist, h.jt_pinv, h.nullspace, h.error,
+            LAMBDA2_ESTIMATOR.copy(), LAMBDA2_NULLSPACE.copy(),
+            obs.residual, obs._integral, obs._p0, obs._primed, self.palm_wrench, np.zeros((2, 3)), np.zeros(_N),
+            placeholder.q_d, placeholder.dq_d, placeholder.palm_position, placeholder.palm_rotation,
+            placeholder.palm_velocity,
+            self._gains.values, self._gains.target, (pos["kp"], pos["kd"]), (ji["stiffness"], ji["damping"]),
+            (ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
+             ca["waist_stiffness"], ca["waist_damping"]),
+            (hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
+             hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
+             hy["joint_damping"]),
+            self._weights, self._weights_target, self._weights_used, self.expert_torques, self._filtered_tau,
+            self._last_tau, self._limits, self.hybrid_state.integral, ARM_START, params,
+            self._tau_out, self._flags, np.zeros((7, 7)), np.zeros(HAND_WORK))
 
     # -- commands ------------------------------------------------------------------------
     def reset(self) -> None:
@@ -200,14 +479,14 @@ class MetaController:
         self._targets: ControlTargets | None = None
         # Until the first command: hold the current posture with a stiff, gravity-compensated
         # joint impedance (the position expert alone would sag under gravity first).
-        self._weights_target = np.array([0.0, 1.0, 0.0, 0.0])
-        self._weights = self._weights_target.copy()
+        self._weights_target[:] = [0.0, 1.0, 0.0, 0.0]
+        self._weights[:] = self._weights_target
         self._gains.set_target(_HOLD_PROFILES.gains())
         self._gains.values[:] = self._gains.target
         self._last_command_time: float | None = None
         self._estop = False
-        self._last_tau = np.zeros(_N)
-        self._filtered_tau = np.zeros(_N)
+        self._last_tau[:] = 0.0
+        self._filtered_tau[:] = 0.0
         self._time = 0.0
         self._mode = "hold"
         self.observer.reset()
@@ -216,15 +495,22 @@ class MetaController:
 
     def set_command(self, targets: ControlTargets, profiles: ExpertProfiles, weights) -> None:
         """New targets, profiles and weights (validated; the last valid set stays on error).
-        Feeds the watchdog."""
+        Feeds the watchdog. The targets' arrays are used by reference until the next command."""
         if not isinstance(targets, ControlTargets) or not isinstance(profiles, ExpertProfiles):
             raise ConfigError("set_command takes ControlTargets and ExpertProfiles")
         g = check_weights(weights)
-        self._targets = targets
         self._gains.set_target(profiles.gains())
-        self._weights_target = g
+        self._weights_target[:] = g
+        self._use_targets(targets)
         self._last_command_time = self._time
         self._has_command = True
+
+    def _use_targets(self, targets: ControlTargets) -> None:
+        self._targets = targets
+        c = np.ascontiguousarray  # the arrays themselves (ControlTargets makes them contiguous floats)
+        _set_targets(self._ws, c(targets.q_d, dtype=float), c(targets.dq_d, dtype=float),
+                     c(targets.palm_position, dtype=float), c(targets.palm_rotation, dtype=float),
+                     c(targets.palm_velocity, dtype=float))
 
     def estop(self) -> None:
         """Damping mode until `release()`."""
@@ -248,133 +534,43 @@ class MetaController:
 
     # -- the tick --------------------------------------------------------------------------
     def _bumpless_start(self, state: RobotState) -> None:
-        self.hands.update(self.model, state.dq)
-        self._targets = ControlTargets(state.q.copy(), np.zeros(_N), self.hands.position.copy(),
-                                       self.hands.rotation.copy())
+        _kinematics(self._ws, state.q, state.dq, state.imu_quat)
+        self._use_targets(ControlTargets(state.q.copy(), np.zeros(_N), self.hands.position.copy(),
+                                         self.hands.rotation.copy()))
         tau0 = np.where(np.isfinite(state.tau), state.tau, 0.0)
-        self._last_tau = tau0.copy()
-        self._filtered_tau = tau0.copy()
+        self._last_tau[:] = tau0
+        self._filtered_tau[:] = tau0
         self._last_command_time = state.time
         self._started = True
 
     def step(self, state: RobotState) -> MotorCommand:
         """One control tick: the command to send for this state."""
-        q, dq = state.q, state.dq
         self._time = state.time
-        if not _all_finite(q, dq, state.imu_quat):
-            # A corrupt reading: nothing can be computed from it. Repeat the last torque
-            # (through the safety stage) and say so; the next good reading resumes.
-            tau, sat, rate, _ = apply_safety(self._last_tau, self._last_tau, self._limits, self._max_step)
-            self._publish(sat, rate, True)
-            return MotorCommand.torque(tau)
-        self.model.update(q, dq, state.imu_quat)
-        if not self._started:
+        action = _BLEND
+        if not self._started and _all_finite(state.q, state.dq, state.imu_quat):
             self._bumpless_start(state)
-        self.hands.update(self.model, dq, self._targets.palm_position, self._targets.palm_rotation)
-        residual = self.observer.update(self.model, dq, state.tau, self.dt)
-        self.palm_wrench = palm_wrenches(residual, self.hands)
-        tau_g = self.model.gravity_torques()
-
-        stale = self._time - self._last_command_time > self.config.watchdog_timeout
-        if self._estop or stale:
+        damping = False
+        if self._started:
+            damping = self._estop or self._time - self._last_command_time > self.config.watchdog_timeout
+            if damping:
+                action = _DAMP
+            elif self._mode.startswith("damping"):
+                action = _RESUME
+        code = _tick(self._ws, state.q, state.dq, state.tau, state.imu_quat, action)
+        if code & _STATE_BAD:
+            # A corrupt reading: nothing can be computed from it. The tick repeated the last
+            # torque (through the safety stage); say so. The next good reading resumes.
+            self._publish(True)
+            return MotorCommand.torque(self._tau_out)
+        if damping:
             self._mode = "damping: e-stop" if self._estop else "damping: watchdog"
-            tau_ff, sat, rate, bad = apply_safety(tau_g, self._last_tau, self._limits, self._max_step)
-            self._filtered_tau = tau_ff.copy()
-            self.hybrid_state.reset()
-            self._publish(sat, rate, bad)
-            return MotorCommand(q.copy(), np.zeros(_N), np.zeros(_N), np.full(_N, self.config.damping_kd), tau_ff)
-        if self._mode.startswith("damping"):
-            self._filtered_tau = self._last_tau.copy()  # resume from what is being applied
+            self._publish(bool(code & _BAD))
+            return MotorCommand(state.q.copy(), np.zeros(_N), np.zeros(_N), np.full(_N, self.config.damping_kd),
+                                self._tau_out.copy())
         self._mode = "active" if self._has_command else "hold"
+        self._publish(bool(code & _BAD))
+        return MotorCommand.torque(self._tau_out)
 
-        gf = self._gains
-        gf.values += self._alpha_param * (gf.target - gf.values)
-        self._weights += self._alpha_param * (self._weights_target - self._weights)
-        w = self._effective_weights()
-        t, h = self._targets, self.hands
-        tau, saturated, rate_limited, bad = _blend_tick(
-            q, dq, t.q_d, t.dq_d, t.palm_velocity, tau_g, h.jacobian, h.twist, h.nullspace, h.error, ARM_START,
-            -self.palm_wrench[:, :3], *self._kernel_gains, self.hybrid_state.integral, self.dt, w[3] > 1e-3,
-            w, self.expert_torques, self._filtered_tau, self._last_tau, self._alpha_tau, self._limits, self._max_step)
-        self._publish(saturated, rate_limited, bad)
-        return MotorCommand.torque(tau)
-
-    def _publish(self, saturated, rate_limited, non_finite: bool) -> None:
-        self.status = ControllerStatus(self._mode, self._effective_weights().copy(), saturated, rate_limited, non_finite)
-
-
-@njit(cache=True)
-def _blend_tick(q, dq, q_d, dq_d, palm_velocity, tau_g, jacobian, twist, nullspace, error, arm_start, palm_force,
-                kp, kd, ji_stiffness, ji_damping,
-                ca_stiffness, ca_damping, ca_ns_stiffness, ca_ns_damping, ca_joint_damping, ca_waist_stiffness,
-                ca_waist_damping,
-                hy_frame, hy_selection, hy_force, hy_stiffness, hy_damping, hy_scalars, hy_waist_stiffness,
-                hy_waist_damping, hy_ns_stiffness, hy_ns_damping, hy_joint_damping, hy_integral, dt, hy_active,
-                weights, expert_torques, filtered_tau, last_tau, alpha_tau, limits, max_step):
-    """Steps 2-5 of the tick (experts, blend, low-pass, safety) in one compiled call.
-    Updates expert_torques, filtered_tau, last_tau and hy_integral in place; returns the
-    torque to send, the saturated and rate-limited masks and whether a non-finite value
-    was caught."""
-    expert_torques[0] = position_torque(q, dq, q_d, dq_d, kp, kd)
-    expert_torques[1] = joint_impedance_torque(q, dq, q_d, dq_d, tau_g, ji_stiffness, ji_damping)
-    expert_torques[2] = cartesian_impedance_torque(q, dq, q_d, palm_velocity, tau_g, jacobian, twist, nullspace, error,
-                                                   arm_start, ca_stiffness, ca_damping, ca_ns_stiffness, ca_ns_damping,
-                                                   ca_joint_damping, ca_waist_stiffness, ca_waist_damping)
-    expert_torques[3] = hybrid_torque(q, dq, q_d, palm_velocity, tau_g, jacobian, twist, nullspace, error, arm_start,
-                                      palm_force, hy_frame, hy_selection, hy_force, hy_stiffness, hy_damping, hy_scalars,
-                                      hy_waist_stiffness, hy_waist_damping, hy_ns_stiffness, hy_ns_damping,
-                                      hy_joint_damping, hy_integral, dt, hy_active)
-    n = q.shape[0]
-    bad = False
-    for i in range(n):
-        b = 0.0
-        for e in range(4):
-            if weights[e] != 0.0:  # an unused expert's non-finite torque must not poison the blend
-                b += weights[e] * expert_torques[e, i]
-        if not np.isfinite(b):
-            b = last_tau[i]
-            bad = True
-        filtered_tau[i] += alpha_tau * (b - filtered_tau[i])
-    for i in range(n):
-        if not np.isfinite(filtered_tau[i]):
-            filtered_tau[i] = last_tau[i]
-            bad = True
-    tau, saturated, rate_limited, bad_out = apply_safety(filtered_tau, last_tau, limits, max_step)
-    bad = bad or bad_out
-    return tau, saturated, rate_limited, bad
-
-
-@njit(cache=True)
-def apply_safety(tau_in, last_tau, limits, max_step):
-    """Safety, in order: non-finite guard (keep the last sent torque), per-motor clamp to
-    +/- limits [N m], rate limit of +/- max_step [N m] per tick relative to the last sent
-    torque. Updates last_tau in place; returns (torque, saturated, rate_limited, bad)."""
-    n = tau_in.shape[0]
-    tau = np.empty(n)
-    saturated = np.zeros(n, dtype=np.bool_)
-    rate_limited = np.zeros(n, dtype=np.bool_)
-    bad = False
-    for i in range(n):
-        x = tau_in[i]
-        if not np.isfinite(x):
-            x = last_tau[i]
-            bad = True
-        if abs(x) > limits[i]:
-            saturated[i] = True
-            x = limits[i] if x > 0 else -limits[i]
-        d = x - last_tau[i]
-        if abs(d) > max_step:
-            rate_limited[i] = True
-            d = max_step if d > 0 else -max_step
-        tau[i] = last_tau[i] + d
-        last_tau[i] = tau[i]
-    return tau, saturated, rate_limited, bad
-
-
-@njit(cache=True)
-def _all_finite(q, dq, quat):
-    for x in (q, dq, quat):
-        for i in range(x.shape[0]):
-            if not np.isfinite(x[i]):
-                return False
-    return True
+    def _publish(self, non_finite: bool) -> None:
+        flags = self._flags.copy()
+        self.status = ControllerStatus(self._mode, self._effective_weights().copy(), flags[0], flags[1], non_finite)

@@ -46,6 +46,7 @@ class PositionProfile:
 
 
 @njit(cache=True)
-def position_torque(q, dq, q_d, dq_d, kp, kd):
-    """PD torque [N m] for the 17 upper-body joints."""
-    return kp * (q_d - q) + kd * (dq_d - dq)
+def position_torque(out, q, dq, q_d, dq_d, kp, kd):
+    """out = the PD torque [N m] for the 17 upper-body joints."""
+    for i in range(q.shape[0]):
+        out[i] = kp[i] * (q_d[i] - q[i]) + kd[i] * (dq_d[i] - dq[i])

@@ -9,9 +9,16 @@ held by the whole-body controller, so they are left out.
 
 Built from the compiled `MjModel` (bodies, joint axes, inertias, armature, sites), it works
 for the project's own G1 and for a user's `--robot-xml` alike.
+
+`RobotModel.kinematic_tree()` hands the same model out as plain arrays (`KinematicTree`:
+parents, joint placements and axes, body inertias, armature, frame placements), for code
+that evaluates it in its own compiled loop (the meta-controller's tick,
+`hmc_app.control.rigid_body`) instead of through pinocchio's Python bindings.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -20,7 +27,7 @@ import pinocchio as pin
 from hmc_app.errors import RobotDescriptionError
 from hmc_app.robot.g1_constants import PALM_SITES, UPPER_BODY_JOINTS
 
-__all__ = ["RobotModel", "GRAVITY"]
+__all__ = ["RobotModel", "KinematicTree", "GRAVITY"]
 
 GRAVITY = 9.81
 
@@ -35,12 +42,41 @@ def _body_se3(model: mujoco.MjModel, body: int) -> pin.SE3:
     return pin.SE3(_quat_wxyz_to_rot(model.body_quat[body]), model.body_pos[body].copy())
 
 
+@dataclass(frozen=True)
+class KinematicTree:
+    """The upper body as arrays, joints in `RobotModel.joints` order (index i is velocity i).
+
+    parent (n,): index of the parent joint, -1 for a joint on the pelvis (parent[i] < i).
+    joint_rotation (n, 3, 3), joint_translation (n, 3): placement of joint i in its parent
+    joint's frame (the pelvis frame for parent -1) at q_i = 0; the joint then rotates by
+    q_i about axis (n, 3) (unit, in its own frame).
+    mass (n,) [kg], lever (n, 3) [m] (centre of mass), inertia (n, 3, 3) [kg m^2] (about the
+    centre of mass): all bodies moved by joint i and no other joint, in joint i's frame.
+    armature (n,) [kg m^2]: rotor inertia added to the diagonal of M.
+    frame_joint (k,), frame_rotation (k, 3, 3), frame_translation (k, 3): the requested
+    frames, each on a joint, and their placement in its frame.
+    """
+
+    parent: np.ndarray
+    joint_rotation: np.ndarray
+    joint_translation: np.ndarray
+    axis: np.ndarray
+    mass: np.ndarray
+    lever: np.ndarray
+    inertia: np.ndarray
+    armature: np.ndarray
+    frame_joint: np.ndarray
+    frame_rotation: np.ndarray
+    frame_translation: np.ndarray
+
+
 class RobotModel:
     """Kinematics and dynamics of the G1's upper body in the pelvis frame.
 
     Joint vectors `q`, `dq` are in `joints` order (default `UPPER_BODY_JOINTS`), in [rad]
-    and [rad/s]. Call `update(q, dq, imu_quat)` once per control tick; the accessors then
-    return cached results for that state.
+    and [rad/s]. Call `update(q, dq, imu_quat)` for a state; the accessors then return
+    cached results for it. (The meta-controller's tick does not go through `update`: it
+    evaluates `kinematic_tree()` in its own compiled pass, checked against these accessors.)
     """
 
     def __init__(self, mj_model: mujoco.MjModel, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS,
@@ -115,6 +151,34 @@ class RobotModel:
         model.armature = np.array(armature)
         return model
 
+    def kinematic_tree(self, frames: tuple[str, ...] = PALM_SITES) -> KinematicTree:
+        """The model as `KinematicTree` arrays (copies), with `frames` as its frames."""
+        m = self.model
+        n = m.njoints - 1
+        parent = np.empty(n, dtype=np.int64)
+        rot, trans, axis = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
+        mass, lever, inertia = np.empty(n), np.empty((n, 3)), np.empty((n, 3, 3))
+        for i in range(1, m.njoints):
+            joint = m.joints[i]
+            if joint.shortname() != "JointModelRevoluteUnaligned" or joint.idx_v != i - 1:
+                raise RobotDescriptionError(f"joint {m.names[i]!r}: only hinges in tree order are supported")
+            parent[i - 1] = m.parents[i] - 1
+            rot[i - 1] = m.jointPlacements[i].rotation
+            trans[i - 1] = m.jointPlacements[i].translation
+            axis[i - 1] = joint.extract().axis
+            mass[i - 1] = m.inertias[i].mass
+            lever[i - 1] = m.inertias[i].lever
+            inertia[i - 1] = m.inertias[i].inertia
+        ids = [m.getFrameId(name) for name in frames]
+        if any(fid >= m.nframes for fid in ids):
+            raise RobotDescriptionError(f"the robot-side model lacks one of the frames {frames}")
+        frame_joint = np.array([m.frames[f].parentJoint - 1 for f in ids], dtype=np.int64)
+        if (frame_joint < 0).any():
+            raise RobotDescriptionError(f"frames {frames} must lie on a moving body")
+        return KinematicTree(parent, rot, trans, axis, mass, lever, inertia, np.array(m.armature, dtype=float),
+                             frame_joint, np.array([m.frames[f].placement.rotation for f in ids]),
+                             np.array([m.frames[f].placement.translation for f in ids]))
+
     # -- state ------------------------------------------------------------------------
     def update(self, q: np.ndarray, dq: np.ndarray, imu_quat: np.ndarray | None = None) -> None:
         """Set the state: joint angles [rad], velocities [rad/s], and the pelvis orientation
@@ -123,8 +187,8 @@ class RobotModel:
         self._dq = np.asarray(dq, dtype=float)
         r = np.eye(3) if imu_quat is None else _quat_wxyz_to_rot(imu_quat)
         self.model.gravity.linear = r.T @ np.array([0.0, 0.0, -GRAVITY])
-        # Only what the controllers use: kinematics and joint Jacobians, the mass matrix and
-        # gravity now; Coriolis on demand (computeAllTerms would add centroidal terms too).
+        # Kinematics and joint Jacobians, the mass matrix and gravity now; Coriolis on demand
+        # (computeAllTerms would add centroidal terms too).
         pin.computeJointJacobians(self.model, self.data, self._q)
         pin.crba(self.model, self.data, self._q)
         pin.updateFramePlacements(self.model, self.data)
