@@ -188,10 +188,51 @@ def test_hand_inserted_when_palm_is_posed_in_slot():
     assert sim.task_status().stages["hand_inserted"]
 
 
-def test_hand_beside_the_slot_is_not_inserted():
+def _in_slot_volume(sim: Simulation, point) -> bool:
+    """Whether `point` [m] (world) is inside the `drawer_handle_slot` box site."""
+    m, d = sim.model, sim.data
+    sid = m.site("drawer_handle_slot").id
+    local = d.site_xmat[sid].reshape(3, 3).T @ (np.asarray(point) - d.site_xpos[sid])
+    return bool(np.all(np.abs(local) <= m.site_size[sid]))
+
+
+def _capsule_ends(sim: Simulation) -> tuple[np.ndarray, np.ndarray, float]:
+    """The right hand capsule's axis end points [m] (lower one first) and its radius [m]."""
+    m, d = sim.model, sim.data
+    g = m.geom("right_hand_collision").id
+    axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g][1]
+    ends = sorted([d.geom_xpos[g] + axis, d.geom_xpos[g] - axis], key=lambda e: e[2])
+    return ends[0], ends[1], float(m.geom_size[g][0])
+
+
+def test_hand_capsule_in_slot_counts_as_inserted_while_the_palm_site_is_above_the_slot():
     sim = _sim(seed=4)
-    # Palm 5 cm above the slot volume's top: over the slot but not in it.
-    assert _pose_palm(sim, _slot_centre(sim) + [0, 0, 0.10]) < 5e-3
+    # Fingers down, palm 2 cm above the slot volume's top: the capsule's far end is half-way
+    # down the bar, between the bar and the drawer front.
+    assert _pose_palm(sim, _slot_centre(sim) + [0, 0, 0.07]) < 2e-3
+    palm = sim.data.site_xpos[sim.model.site("right_palm").id]
+    tip, _, radius = _capsule_ends(sim)
+    bar = sim.model.geom("drawer_handle_bar").id
+    bar_top = sim.data.geom_xpos[bar][2] + sim.model.geom_size[bar][2]
+    assert not _in_slot_volume(sim, palm)
+    assert _in_slot_volume(sim, tip) and tip[2] - radius < bar_top - 0.03
+    # A pose the slot admits: at most touching the bar's inner face (under 2 mm), as a hooked hand does.
+    assert all(c[2] > -2e-3 for c in _robot_task_contacts(sim))
+    assert sim.task_status().stages["hand_inserted"]
+
+
+def test_hand_above_the_slot_is_not_inserted():
+    sim = _sim(seed=4)
+    # Fingers down over the slot, the capsule's lowest point 2 cm above the bar's top.
+    assert _pose_palm(sim, _slot_centre(sim) + [0, 0, 0.15]) < 5e-3
+    tip, top, radius = _capsule_ends(sim)
+    bar = sim.model.geom("drawer_handle_bar").id
+    bar_top = sim.data.geom_xpos[bar][2] + sim.model.geom_size[bar][2]
+    assert tip[2] - radius > bar_top + 0.015
+    assert not _in_slot_volume(sim, tip) and not _in_slot_volume(sim, top)
+    assert not sim.task_status().stages["hand_inserted"]
+    # Beside the slot at the bar's height (over the right standoff and beyond): not in it either.
+    assert _pose_palm(sim, _slot_centre(sim) + [0, -0.12, 0.07]) < 5e-3
     assert not sim.task_status().stages["hand_inserted"]
 
 

@@ -49,9 +49,15 @@ Offsets of the cabinet from its nominal pose, x toward +x (away from the robot):
 Success, stages and failures (from ground truth)
 -----------------------------------------------
 * success: drawer opening (slide joint position) >= `SUCCESS_OPENING` = 0.20.
-* stage `hand_inserted`: the `right_palm` site is inside the slot volume (in the drawer's
-  frame: between the drawer front and the bar's inner face, between the standoffs, and
-  from the bar's bottom to `SLOT_ENTRY_MARGIN` = 0.03 above its top); True once reached.
+* stage `hand_inserted`: some point of the right hand collision capsule's axis segment
+  (`right_hand_collision`: centre c, unit axis a, half-length h; the points c + t a for
+  |t| <= h) lies inside the slot volume (in the drawer's frame: between the drawer front
+  and the bar's inner face, between the standoffs, and from the bar's bottom to
+  `SLOT_ENTRY_MARGIN` = 0.03 above its top); True once reached. The capsule, not the
+  `right_palm` site, is what enters the slot: fingers down, its far end reaches 7 cm
+  (plus its 3.5 cm radius) below the palm site, so a hand hooked in the slot can have its
+  palm site above the volume. An axis point at the volume's top puts the capsule's surface
+  0.5 cm below the bar's top, i.e. between bar and drawer front.
 * stage `pulled`: opening > `PULLED_OPENING` = 0.02, twice the latch range, so the latch
   is broken for certain; True once reached.
 * failure `excessive_contact_force`: the sum of the normal forces of all contacts between
@@ -149,8 +155,8 @@ _STANDOFF_WIDTH = 0.015
 #: capsule gets ~1 cm per side, so a position controller a few cm off jams on the edges.
 SLOT_DEPTH = 0.09
 SLOT_WIDTH = 0.11
-#: The slot volume for `hand_inserted` reaches this far above the bar's top: with the palm
-#: site there the hand capsule (which extends 0.105 m beyond the palm) already covers the bar.
+#: The slot volume for `hand_inserted` reaches this far above the bar's top: with the hand
+#: capsule's axis there, its surface (radius 0.035 m) is already below the bar's top.
 SLOT_ENTRY_MARGIN = 0.03
 
 # -- latch [N], [m] ----------------------------------------------------------------------
@@ -163,7 +169,7 @@ PULLED_OPENING = 0.02
 CONTACT_FORCE_LIMIT = 150.0
 DRAWER_SPEED_LIMIT = 1.0
 
-_HAND_SITE = "right_palm"
+_HAND_GEOM = "right_hand_collision"
 _WOOD = [0.62, 0.45, 0.3, 1.0]
 _DRAWER_WOOD = [0.72, 0.55, 0.38, 1.0]
 _METAL = [0.35, 0.35, 0.38, 1.0]
@@ -293,7 +299,8 @@ class OpenDrawer(Task):
         self._drawer = model.body("drawer").id
         self._slot = model.site("drawer_handle_slot").id
         self._slot_half = model.site_size[self._slot].copy()
-        self._palm = model.site(_HAND_SITE).id
+        self._hand = model.geom(_HAND_GEOM).id
+        self._hand_half_length = float(model.geom_size[self._hand][1])
         task_bodies = {model.body("cabinet").id, self._drawer}
         robot_root = model.body_rootid[model.body("pelvis").id]
         self._task_geom = np.isin(model.geom_bodyid, list(task_bodies))
@@ -314,7 +321,7 @@ class OpenDrawer(Task):
         data.qfrc_applied[self._dof] = -latch_force(float(data.qpos[self._qadr]))
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
-        self._hand_inserted = self._hand_inserted or self._palm_in_slot(data)
+        self._hand_inserted = self._hand_inserted or self._hand_in_slot(data)
         self._pulled = self._pulled or self._opening(data) > PULLED_OPENING
         self._max_contact_force = max(self._max_contact_force, self._contact_force(model, data))
         self._max_speed = max(self._max_speed, abs(float(data.qvel[self._dof])))
@@ -323,11 +330,26 @@ class OpenDrawer(Task):
     def _opening(self, data: mujoco.MjData) -> float:
         return float(data.qpos[self._qadr])
 
-    def _palm_in_slot(self, data: mujoco.MjData) -> bool:
-        """Palm site inside the slot box site (both in world coordinates from kinematics)."""
-        rel = data.site_xpos[self._palm] - data.site_xpos[self._slot]
-        local = data.site_xmat[self._slot].reshape(3, 3).T @ rel
-        return bool(np.all(np.abs(local) <= self._slot_half))
+    def _hand_in_slot(self, data: mujoco.MjData) -> bool:
+        """Whether the hand capsule's axis segment meets the slot box site (world poses from
+        kinematics). In the box's frame the segment is p(t) = c + t a, |t| <= h; it meets
+        the box |x_i| <= s_i where the slabs' t intervals [(-s_i - c_i) / a_i,
+        (s_i - c_i) / a_i] (all t when a_i = 0 and |c_i| <= s_i) intersect within [-h, h]."""
+        rot = data.site_xmat[self._slot].reshape(3, 3)
+        c = rot.T @ (data.geom_xpos[self._hand] - data.site_xpos[self._slot])
+        a = rot.T @ data.geom_xmat[self._hand].reshape(3, 3)[:, 2]
+        lo, hi = -self._hand_half_length, self._hand_half_length
+        for i in range(3):
+            half = self._slot_half[i]
+            if abs(a[i]) < 1e-12:
+                if abs(c[i]) > half:
+                    return False
+                continue
+            t0, t1 = (-half - c[i]) / a[i], (half - c[i]) / a[i]
+            lo, hi = max(lo, min(t0, t1)), min(hi, max(t0, t1))
+            if lo > hi:
+                return False
+        return True
 
     def _contact_force(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
         """Sum of normal forces [N] of robot-cabinet/drawer contacts in `data.contact`."""
@@ -343,7 +365,7 @@ class OpenDrawer(Task):
         max_contact = max(self._max_contact_force, contact)
         max_speed = max(self._max_speed, abs(float(data.qvel[self._dof])))
         stages = {
-            "hand_inserted": self._hand_inserted or self._palm_in_slot(data),
+            "hand_inserted": self._hand_inserted or self._hand_in_slot(data),
             "pulled": self._pulled or opening > PULLED_OPENING,
         }
         failure = None
