@@ -113,8 +113,10 @@ def _slider_value(page, label: str) -> float | None:
 
 def test_weight_sliders_follow_the_mode_buttons_without_becoming_input(app, page):
     """The mode button moves the blend weights; the page's per-expert weight sliders show
-    them (the Mode tab is still the open one)."""
-    page.get_by_role("button", name="Position", exact=True).click()
+    them (the Mode tab is still the open one). The click is dispatched as a DOM event: a
+    pointer click waits on the page's input pipeline, which a software-rendered page on a
+    loaded machine may not serve within Playwright's 30 s."""
+    page.get_by_role("button", name="Position", exact=True).dispatch_event("click")
     assert _wait_for(lambda: app.engine.operator.mode == "position")
     assert _wait_for(lambda: _slider_value(page, "g Position") == 1.0, 20), _slider_value(page, "g Position")
     assert _wait_for(lambda: _slider_value(page, "g Cartesian impedance") == 0.0, 5)
@@ -145,15 +147,23 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
     the heartbeat goes unanswered, commands stop, the watchdog damps the arms; unfrozen,
     the page answers and the robot is driven again from where it is."""
     e = app.engine
-    assert _wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 20)
+    assert _wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 30)
     log = []  # (mode, tau_ff) every control tick, from the simulation thread
     listener = lambda rec: log.append((rec.mode, rec.motor.tau_ff.copy()))  # noqa: E731
     e.session.listeners.append(listener)
     cdp = page.context.new_cdp_session(page)
+    paused = []
+    cdp.on("Debugger.paused", lambda event: paused.append(time.monotonic()))
+    cdp.on("Debugger.resumed", lambda event: paused.clear())
     cdp.send("Debugger.enable")
     try:
         t0 = time.monotonic()
         cdp.send("Debugger.pause")
+        end = t0 + 30
+        while not paused and time.monotonic() < end:
+            page.wait_for_timeout(50)  # lets Playwright deliver the CDP events
+        assert paused, "the page's JavaScript did not pause within 30 s"
+        paused_at = paused[0]
         assert _wait_for(lambda: not app.link.driving(), STALE_AFTER + 3.0), app.link.status()
         t_stop = time.monotonic() - t0
         assert _wait_for(lambda: e.session.controller.status.mode == "damping: watchdog", 3.0)
@@ -161,8 +171,11 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
         assert len(app.server.get_clients()) == 1  # still connected: only the heartbeat could tell
         assert "has not answered" in app.status_text(e.session.last)[1]
     finally:
-        cdp.send("Debugger.resume")
-    assert _wait_for(lambda: app.link.driving(), 30), app.link.status()
+        if paused:
+            cdp.send("Debugger.resume")
+    # The unfrozen page first works through the scene updates queued while it was frozen;
+    # on a loaded machine that takes a while.
+    assert _wait_for(lambda: app.link.driving(), 60), app.link.status()
     assert _wait_for(lambda: e.session.controller.status.mode == "active", 5)
     palm = e.snapshot().palm_pos.copy()
     time.sleep(1.0)
@@ -173,4 +186,6 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
     assert "damping: watchdog" in modes and modes[-1] == "active"
     assert np.abs(np.diff(taus, axis=0)).max() <= RATE_LIMIT_PER_TICK + 1e-9  # no torque jump
     assert np.linalg.norm(e.snapshot().palm_pos - palm, axis=1).max() < 0.03  # no jump to an old target
-    print(f"frozen page: commands stopped after {t_stop:.1f} s, damping after {t_damped:.1f} s")
+    # (a page already busy when asked to pause freezes only at its next script statement)
+    print(f"frozen page: commands stopped {t_stop:.1f} s after the pause request, damping after {t_damped:.1f} s "
+          f"(paused {paused_at - t0:.1f} s after the request)")
