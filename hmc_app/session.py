@@ -4,13 +4,17 @@ Operators (the teleop page, a scripted expert, a policy) send `OperatorCommand`s
 own rate; `ControlSession.step()` runs one control tick: read the robot, hand the latest
 command to the HMC-Controller (and the whole-body commands to the lower body), send the
 controller's `MotorCommand`, advance the robot, and pass a `TickRecord` to every
-listener (recorder, UI, plots). The controller sees only `RobotState`; the simulator's
+listener (recorder, UI, plots). While the controller is in damping (its watchdog found no
+fresh command, or an e-stop) the lower body gets the last whole-body command with zero base
+velocity: an operator who has gone silent does not leave the robot walking. The
+controller sees only `RobotState`; the simulator's
 ground truth (true palm forces, task status) is added to the record, labelled as truth,
 for recording, the UI overlay and evaluation.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -97,6 +101,7 @@ class ControlSession:
         self.request_camera(SESSION_CAMERA_OWNER, max(0, int(camera_every)))
         self._pending: OperatorCommand | None = None
         self._command: OperatorCommand | None = None
+        self._whole_body_sent: WholeBodyCommand | None = None
         self._tick = 0
         self.last: TickRecord | None = None
 
@@ -164,6 +169,7 @@ class ControlSession:
         with self._lock:
             self._pending = None
         self._command = None
+        self._whole_body_sent = None
         self._tick = 0
         self.last = None
 
@@ -175,10 +181,16 @@ class ControlSession:
         state = self.robot.read(camera=bool(every) and self._tick % every == 0)
         if pending is not None:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)
-            if self._command is None or pending.whole_body != self._command.whole_body:
-                self.robot.command_whole_body(pending.whole_body)
             self._command = pending
         motor = self.controller.step(state)
+        if self._command is not None:
+            whole_body = self._command.whole_body
+            if self.controller.status.mode.startswith("damping"):
+                # Watchdog or e-stop: the base stops too (height and waist stay).
+                whole_body = dataclasses.replace(whole_body, vx=0.0, vy=0.0, yaw_rate=0.0)
+            if whole_body != self._whole_body_sent:
+                self.robot.command_whole_body(whole_body)
+                self._whole_body_sent = whole_body
         self.robot.write(motor)
         self.robot.step()
         task = self.sim.task_status() if self._tick % self.status_every == 0 else None

@@ -80,3 +80,27 @@ def test_camera_requests_per_owner_render_at_the_fastest_and_release_only_their_
     assert sum(seen) == 5  # no images once nobody asks
     with pytest.raises(ConfigError):
         session.request_camera("x", -1)
+
+
+def test_the_base_stops_walking_when_the_watchdog_damps_and_walks_again_on_a_new_command():
+    import dataclasses
+
+    session = ControlSession(Simulation("lift_bottle", seed=0))
+    hold = session.hold_command()
+    walk = dataclasses.replace(hold, whole_body=dataclasses.replace(hold.whole_body, vx=0.2))
+    pelvis = lambda: session.sim.data.xpos[session.sim.model.body("pelvis").id].copy()  # noqa: E731
+
+    _stream(session, walk, 1.0)
+    a = pelvis()
+    _stream(session, walk, 0.5)
+    walked = pelvis()[0] - a[0]
+    session.run(0.8)  # the operator goes quiet: the watchdog damps after 0.5 s
+    assert session.last.mode == "damping: watchdog"
+    b = pelvis()
+    session.run(0.5)
+    drift = np.linalg.norm(pelvis()[:2] - b[:2])
+    assert walked > 0.05 and drift < 0.01, (walked, drift)
+    _stream(session, walk, 1.0)
+    c = pelvis()
+    _stream(session, walk, 0.5)
+    assert pelvis()[0] - c[0] > 0.05  # the same command resumes the walk
