@@ -98,6 +98,19 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     paths = write_tables(results, tmp_path / "tables")
     text = paths["table_seen_unseen"].read_text()
     assert "| tiny |" in text and "| tiny_argmax |" in text and (tmp_path / "tables" / "trials.csv").is_file()
+    # Resuming reuses matching trials from trials.csv (a marked row comes back as it was) and
+    # runs the ones that do not match (another time cap).
+    from hmc_app.policy.evaluate import read_trials
+
+    rows = read_trials(tmp_path / "tables" / "trials.csv")
+    assert [(r["variant"], r["seed"], r["stages"]) for r in rows] == [(r["variant"], r["seed"], r["stages"]) for r in results]
+    rows[0]["failure"] = "marked"
+    again = evaluate([Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
+                     ["open_drawer"], ["seen"], trials=1, max_seconds=0.3, progress=False, done=rows)
+    assert again[0]["failure"] == "marked" and again[1] is rows[1]
+    other = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.2,
+                     progress=False, done=rows)
+    assert other[0]["failure"] != "marked" and other[0]["duration"] < 0.25
 
 
 def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(dataset, tmp_path):

@@ -69,6 +69,9 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--workers", type=int, default=1, help="worker processes")
     ep.add_argument("--out", default="eval_results", help="folder for the tables")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
+    ep.add_argument("--resume", action="store_true",
+                    help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, "
+                         "checkpoint, router, task, variation, seed and time cap) and run only the rest")
     ep.set_defaults(func=_eval)
 
     bp = bench_subparsers.add_parser("policy", help="policy inference latency and training throughput (CPU)",
@@ -119,8 +122,10 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from hmc_app.errors import ConfigError
-    from hmc_app.policy.evaluate import evaluate, parse_variant, write_tables
+    from hmc_app.policy.evaluate import evaluate, parse_variant, read_trials, write_tables
     from hmc_app.sim.tasks import TASKS, VARIATIONS
 
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
@@ -134,8 +139,10 @@ def _eval(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise ConfigError("--trials must be at least 1")
     variants = [parse_variant(v) for v in args.variants]
+    previous = Path(args.out) / "trials.csv"
+    done = read_trials(previous) if args.resume and previous.is_file() else None
     results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
-                       max_seconds=args.max_seconds)
+                       max_seconds=args.max_seconds, done=done)
     paths = write_tables(results, args.out)
     for p in paths.values():
         print(p.read_text())

@@ -5,12 +5,19 @@ with the drawer's hand-insertion and pulling stages).
 Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all variants
 face the same scenes. A variant is a named checkpoint, optionally with its router mode
 overridden (`NAME=PATH`, `NAME=PATH:argmax`, `NAME=PATH:position`).
+
+Every trial is a row of `trials.csv` (variant, checkpoint, router, task, variation, seed,
+time cap, outcome). With `resume`, rows already in the output folder's `trials.csv` whose
+variant, checkpoint, router, task, variation, seed and time cap all match a planned trial are
+reused instead of run again, so an interrupted or extended evaluation continues where it
+stopped and the tables always cover every trial asked for.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -18,7 +25,7 @@ from pathlib import Path
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["Variant", "parse_variant", "evaluate", "table_success", "table_seen_unseen", "write_tables"]
+__all__ = ["Variant", "parse_variant", "evaluate", "read_trials", "table_success", "table_seen_unseen", "write_tables"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +46,30 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
+_FIELDS = ["variant", "checkpoint", "router", "task", "variation", "seed", "max_seconds", "success", "failure", "stages",
+           "duration", "inference_ms"]
+
+
+def _key(variant: str, checkpoint: str, router, task: str, variation: str, seed, max_seconds) -> tuple:
+    cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
+    return (variant, str(checkpoint), router or "", task, variation, int(seed), cap)
+
+
+def read_trials(path: str | Path) -> list[dict]:
+    """The trials of a `trials.csv` written by `write_tables` (typed back)."""
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            if set(_FIELDS) - set(r):
+                raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
+            rows.append({**r, "router": r["router"] or None, "seed": int(r["seed"]),
+                         "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
+                         "success": r["success"] == "True", "failure": r["failure"] or None,
+                         "stages": json.loads(r["stages"]), "duration": float(r["duration"]),
+                         "inference_ms": float(r["inference_ms"])})
+    return rows
+
+
 def _trial(args: tuple) -> dict:
     variant, task, variation, seed, max_seconds = args
     import torch
@@ -49,12 +80,21 @@ def _trial(args: tuple) -> dict:
 
     policy = load_policy(variant.checkpoint, router=variant.router)
     r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds)
-    return {"variant": variant.name, **asdict(r)}
+    return {"variant": variant.name, "checkpoint": variant.checkpoint, "router": variant.router,
+            "max_seconds": max_seconds, **asdict(r)}
 
 
 def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
-             workers: int = 1, max_seconds: float | None = None, progress: bool = True) -> list[dict]:
-    jobs = [(v, t, var, seed0 + k, max_seconds) for v in variants for t in tasks for var in variations for k in range(trials)]
+             workers: int = 1, max_seconds: float | None = None, progress: bool = True,
+             done: list[dict] | None = None) -> list[dict]:
+    """Every variant on every task and variation, `trials` seeds each; trials in `done`
+    (rows of an earlier `trials.csv`) that match a planned one are reused."""
+    planned = [(v, t, var, seed0 + k, max_seconds) for v in variants for t in tasks for var in variations for k in range(trials)]
+    reuse = {_key(r["variant"], r["checkpoint"], r["router"], r["task"], r["variation"], r["seed"], r["max_seconds"]): r
+             for r in (done or [])}
+    found = {i: reuse.get(_key(v.name, v.checkpoint, v.router, t, var, seed, cap))
+             for i, (v, t, var, seed, cap) in enumerate(planned)}
+    jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []
     bar = None
     if progress:
@@ -73,7 +113,8 @@ def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *
                 bar.update(1) if bar else None
     if bar:
         bar.close()
-    return results
+    fresh = iter(results)
+    return [found[i] if found[i] is not None else next(fresh) for i in range(len(planned))]
 
 
 def _rate(rows: list[dict], key=lambda r: r["success"]) -> str:
@@ -120,10 +161,12 @@ def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
         csv.writer(buf).writerows(rows)
         (out / f"{name}.csv").write_text(buf.getvalue())
         paths[name] = out / f"{name}.md"
-    with open(out / "trials.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["variant", "task", "variation", "seed", "success", "failure", "stages",
-                                          "duration", "inference_ms"])
+    tmp = out / "trials.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_FIELDS)
         w.writeheader()
         for r in results:
-            w.writerow(r)
+            w.writerow({**r, "router": r["router"] or "", "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
+                        "failure": r["failure"] or "", "stages": json.dumps(r["stages"])})
+    tmp.replace(out / "trials.csv")
     return paths
