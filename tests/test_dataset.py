@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TICKS = 500  # 1 s at 500 Hz
 
 
-def _record(folder: Path, name: str, task: str, schedule) -> Path:
+def _record(folder: Path, name: str, task: str, schedule, *, success: bool = True) -> Path:
     """Record `TICKS` ticks of `task`; `schedule(i, hold)` gives the command streamed at tick i
     (every 10th tick, as an operator at 50 Hz), with joint targets drifting so they change."""
     session = ControlSession(Simulation(task), camera_every=20)
@@ -38,7 +38,7 @@ def _record(folder: Path, name: str, task: str, schedule) -> Path:
             q_d[3] += 0.0005 * i  # left shoulder pitch drifts: every command differs
             session.command(dataclasses.replace(cmd, targets=dataclasses.replace(cmd.targets, q_d=q_d)))
         session.step()
-    return rec.close(success=i > 0, stages={"grasped": True})
+    return rec.close(success=success and i > 0, stages={"grasped": success})
 
 
 _CART = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(150.0))
@@ -243,6 +243,16 @@ def test_position_only_masks_every_other_expert_and_the_router(recordings, tmp_p
     # The switching episode did use other experts: counted, so it is visible.
     assert ds.episodes[0]["non_position_samples"] > 0 and ds.episodes[1]["non_position_samples"] == 0
     assert ds.stats["router_target"]["count"] == [0, 0, 0, 0]
+
+
+def test_successful_only_skips_the_episodes_recorded_as_failures(recordings, tmp_path):
+    failed = _record(tmp_path, "failed", "lift_bottle", _position, success=False)
+    out = D.build_dataset([*recordings, failed], tmp_path / "ok", image_size=16, successful_only=True)
+    ds = D.load_dataset(out)
+    assert [Path(e["file"]).name for e in ds.episodes] == [Path(r).name for r in recordings]
+    assert ds.meta["skipped"] == [{"file": str(failed), "reason": "not a successful episode"}]
+    every = D.load_dataset(D.build_dataset([*recordings, failed], tmp_path / "all", image_size=16))
+    assert len(every.episodes) == 3 and len(every) > len(ds)
 
 
 def test_a_failing_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch):

@@ -248,6 +248,7 @@ class _Settings:
     position_only: bool
     recover: bool
     router_tau: float
+    successful_only: bool = False
 
 
 def resize_image(img: np.ndarray, size: int) -> np.ndarray:
@@ -468,7 +469,8 @@ class _Stats:
 # -- build -----------------------------------------------------------------------------------
 def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: float = 25.0, image_size: int = 96,
                   chunk: int = 16, position_only: bool = False, recover: bool = False, router_tau: float = 0.2,
-                  overwrite: bool = False, log: Callable[[str], None] | None = None) -> Path:
+                  overwrite: bool = False, successful_only: bool = False,
+                  log: Callable[[str], None] | None = None) -> Path:
     """Build a dataset from episode recordings into the directory `out` (see the module
     docstring for what it holds) and return its path.
 
@@ -477,7 +479,8 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
     build as position-only pretraining data; recover: use the complete chunks of
     recordings that were not closed cleanly (otherwise they are an error); router_tau:
     time constant of the router target's low-pass filter [s]; overwrite: replace an
-    existing dataset at `out`; log: called with one line per episode.
+    existing dataset at `out`; successful_only: skip episodes whose recorded result is not
+    a success (listed under ``skipped`` in meta.json); log: called with one line per episode.
 
     Raises `DatasetError` / `RecordingError` (both `HmcError`) for bad inputs before
     anything is written; a build that fails later leaves nothing at `out`.
@@ -494,7 +497,8 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
     out = Path(out)
     _check_out(out, overwrite)
     _check_inputs(files, recover)
-    settings = _Settings(float(rate), int(image_size), int(chunk), bool(position_only), bool(recover), float(router_tau))
+    settings = _Settings(float(rate), int(image_size), int(chunk), bool(position_only), bool(recover), float(router_tau),
+                         bool(successful_only))
     log = log or (lambda line: None)
 
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -523,6 +527,10 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
     total = 0
     for p in files:
         ep = read_episode(p, recover=s.recover)
+        if s.successful_only and not (ep.result or {}).get("success"):
+            skipped.append({"file": str(p), "reason": "not a successful episode"})
+            log(f"{p}: skipped (not successful)")
+            continue
         if len(ep.command) and (len(ep.profiles) == 0 or len(ep.whole_body) == 0):
             raise DatasetError(f"{p}: the recording has operator commands but no "
                                f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages")
