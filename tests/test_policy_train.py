@@ -142,3 +142,30 @@ def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(d
         rec = op.step()
     assert np.allclose(op.last_weights, [1, 0, 0, 0]) and np.allclose(rec.command.weights, [1, 0, 0, 0])
     assert np.isfinite(rec.motor.tau_ff).all()
+
+
+def test_finetuning_gives_the_fields_pretraining_never_saw_the_finetuning_datas_scale(tmp_path):
+    """Pretraining on position-only data never sees the impedance gains: fine-tuning must
+    take their statistics from its own data (else a 150 N/m stiffness is learnt in raw units
+    and the policy commands a fraction of it), and keep the pretrained scale elsewhere."""
+    from tests.test_dataset import _record
+
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    files = [_record(folder, "switching", "lift_bottle", _switching)]
+    build_dataset(files, tmp_path / "pos", rate=25, image_size=32, chunk=4, position_only=True)
+    build_dataset(files, tmp_path / "multi", rate=25, image_size=32, chunk=4)
+    pre = load_policy(train(_cfg(tmp_path / "pos", tmp_path / "pre", stage="pretrain", steps=3), model_config("tiny")) / "last")
+    ft = load_policy(train(_cfg(tmp_path / "multi", tmp_path / "ft", stage="finetune", init=str(tmp_path / "pre" / "last"),
+                               steps=3), model_config("tiny")) / "last")
+    ds = load_dataset(tmp_path / "multi")
+    stiff = ds.layout["cartesian_impedance.stiffness"].slice
+    shared = ds.layout["palm_position"].slice
+    assert not pre.action_stats_valid[stiff].any() and ft.action_stats_valid[stiff].all()
+    assert torch.equal(ft.action_mean[shared], pre.action_mean[shared])
+    # What the fine-tuned policy commands where the Cartesian expert applied: the data's 150 N/m.
+    i = int(np.flatnonzero(ds.arrays["action_mask"][:, stiff.start])[0])
+    s = ds[i]
+    out = ft.predict_chunk(torch.tensor(s["image"][None]), torch.tensor(s["proprio"][None]))
+    predicted = out["expert_actions"][0, 2, 0, stiff].numpy()
+    assert np.allclose(predicted, s["action"][stiff], rtol=0.05), (predicted, s["action"][stiff])

@@ -85,6 +85,10 @@ def load_policy(path: str | Path, *, router: str | None = None) -> HMCPolicy:
     model = HMCPolicy(config)
     try:
         state = load_file(str(_require(path, "model.safetensors")))
+        # Checkpoints from before `action_stats_valid` existed gave entries without data mean 0
+        # and std exactly 1 (a floored or measured std is never exactly 1 in practice).
+        if "action_stats_valid" not in state and "action_mean" in state and "action_std" in state:
+            state["action_stats_valid"] = (~((state["action_mean"] == 0) & (state["action_std"] == 1))).float()
         model.load_state_dict(state, strict=True)
     except Exception as exc:  # safetensors raises its own error type for a corrupt file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

@@ -83,14 +83,35 @@ class HMCPolicy(nn.Module):
         for name, size in (("proprio", c.proprio_dim), ("action", c.action_dim), ("wbc", c.wbc_dim)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
+        # 1 where the action statistics came from data (an entry the training data never
+        # marked valid keeps mean 0, std 1 until a later dataset supplies them).
+        self.register_buffer("action_stats_valid", torch.zeros(c.action_dim))
         self._queue: list[dict[str, torch.Tensor]] = []
 
     # -- normalisation -----------------------------------------------------------------------
-    def set_normalization(self, stats: dict[str, tuple]) -> None:
-        """stats: {"proprio"|"action"|"wbc": (mean, std)}; std is floored at 1e-3."""
+    def set_normalization(self, stats: dict[str, tuple], *, action_valid=None, only_unseen: bool = False) -> None:
+        """stats: {"proprio"|"action"|"wbc": (mean, std)}; std is floored at 1e-3.
+        action_valid: which action entries the statistics cover (default all).
+        only_unseen: change only the action entries whose statistics no dataset gave yet
+        (fine-tuning: the pretrained heads keep the scale they learned; fields the
+        pretraining data never held, e.g. impedance gains, take the new data's scale), and
+        leave proprio and WBC statistics as they are."""
+        valid = torch.ones(self.config.action_dim) if action_valid is None else torch.as_tensor(action_valid).float()
         for name, (mean, std) in stats.items():
-            getattr(self, f"{name}_mean").copy_(torch.as_tensor(mean, dtype=torch.float32))
-            getattr(self, f"{name}_std").copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-3))
+            mean = torch.as_tensor(mean, dtype=torch.float32)
+            std = torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-3)
+            if only_unseen:
+                if name != "action":
+                    continue
+                take = (self.action_stats_valid == 0) & (valid > 0)
+                self.action_mean[take] = mean[take]
+                self.action_std[take] = std[take]
+                self.action_stats_valid[take] = 1.0
+                continue
+            getattr(self, f"{name}_mean").copy_(mean)
+            getattr(self, f"{name}_std").copy_(std)
+            if name == "action":
+                self.action_stats_valid.copy_(valid)
 
     # -- the network ------------------------------------------------------------------------
     def encode(self, image: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:

@@ -34,7 +34,7 @@ from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkp
 from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
-__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization"]
+__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid"]
 
 
 @dataclass(frozen=True)
@@ -93,14 +93,20 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
 
 
 def dataset_normalization(ds) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """(mean, std) for proprio, action and whole-body from the dataset's statistics."""
+    """(mean, std) for proprio, action and whole-body from the dataset's statistics (mean 0,
+    std 1 for entries the dataset never marks valid; `action_stats_valid` says which)."""
     out = {}
     for name in ("proprio", "action"):
         v = ds.stats_vector(name)
-        out[name] = (v["mean"], np.where(v["count"] > 0, v["std"], 1.0))
+        out[name] = (np.where(v["count"] > 0, v["mean"], 0.0), np.where(v["count"] > 0, v["std"], 1.0))
     wb = ds.layout["whole_body"].slice
     out["wbc"] = (out["action"][0][wb], out["action"][1][wb])
     return out
+
+
+def action_stats_valid(ds) -> np.ndarray:
+    """1 for the action entries the dataset holds valid samples of, else 0."""
+    return (ds.stats_vector("action")["count"] > 0).astype(np.float32)
 
 
 def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray) -> dict[str, torch.Tensor]:
@@ -169,9 +175,12 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         start_step = int(json.loads((out / "last" / "meta.json").read_text()).get("step", 0))
     elif cfg.init is not None:
         model = load_policy(cfg.init).train()
+        # Entries the pretraining data never held (the other experts' gains and forces) get
+        # this dataset's scale; without it they would be learnt in raw units (hundreds of N/m).
+        model.set_normalization(dataset_normalization(ds), action_valid=action_stats_valid(ds), only_unseen=True)
     else:
         model = HMCPolicy(policy_config_for(ds, model_config))
-        model.set_normalization({k: (torch.as_tensor(m), torch.as_tensor(s)) for k, (m, s) in dataset_normalization(ds).items()})
+        model.set_normalization(dataset_normalization(ds), action_valid=action_stats_valid(ds))
     if not (cfg.resume and (out / "last").is_dir()):
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
     if model.config.action_dim != ds.layout.size:
