@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ import pytest
 import torch
 
 from hmc_app.data.dataset import build_dataset, load_dataset
+from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy
 from hmc_app.policy.cli import model_config
 from hmc_app.policy.train import TrainConfig, train
@@ -111,6 +113,15 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     other = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.2,
                      progress=False, done=rows)
     assert other[0]["failure"] != "marked" and other[0]["duration"] < 0.25
+    # A checkpoint retrained in place (other weights, same path) is evaluated afresh; training
+    # into a folder that holds a run needs --resume (or the old run removed first).
+    with pytest.raises(ConfigError, match="already holds a training run"):
+        train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=6, seed=1), model_config("tiny"))
+    shutil.rmtree(tmp_path / "run")
+    train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=6, seed=1), model_config("tiny"))
+    fresh = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.3,
+                     progress=False, done=rows)
+    assert fresh[0]["failure"] != "marked" and fresh[0]["weights_sha256"] != rows[0]["weights_sha256"]
 
 
 def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(dataset, tmp_path):

@@ -70,7 +70,7 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--out", default="eval_results", help="folder for the tables")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     ep.add_argument("--resume", action="store_true",
-                    help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, "
+                    help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
                          "checkpoint, router, task, variation, seed and time cap) and run only the rest")
     ep.set_defaults(func=_eval)
 

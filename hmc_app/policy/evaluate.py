@@ -6,11 +6,12 @@ Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all v
 face the same scenes. A variant is a named checkpoint, optionally with its router mode
 overridden (`NAME=PATH`, `NAME=PATH:argmax`, `NAME=PATH:position`).
 
-Every trial is a row of `trials.csv` (variant, checkpoint, router, task, variation, seed,
-time cap, outcome). With `resume`, rows already in the output folder's `trials.csv` whose
-variant, checkpoint, router, task, variation, seed and time cap all match a planned trial are
-reused instead of run again, so an interrupted or extended evaluation continues where it
-stopped and the tables always cover every trial asked for.
+Every trial is a row of `trials.csv` (variant, checkpoint, the SHA-256 of its weights
+(first 16 hex digits), router, task, variation, seed, time cap, outcome). With `resume`,
+rows already in the output folder's `trials.csv` whose variant, checkpoint, weights, router,
+task, variation, seed and time cap all match a planned trial are reused instead of run
+again, so an interrupted or extended evaluation continues where it stopped, a checkpoint
+retrained in place is evaluated afresh, and the tables always cover every trial asked for.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["Variant", "parse_variant", "evaluate", "read_trials", "table_success", "table_seen_unseen", "write_tables"]
+__all__ = ["Variant", "parse_variant", "evaluate", "read_trials", "weights_fingerprint", "table_success", "table_seen_unseen", "write_tables"]
 
 
 @dataclass(frozen=True)
@@ -46,13 +47,21 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
-_FIELDS = ["variant", "checkpoint", "router", "task", "variation", "seed", "max_seconds", "success", "failure", "stages",
-           "duration", "inference_ms"]
+_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "task", "variation", "seed", "max_seconds", "success",
+           "failure", "stages", "duration", "inference_ms"]
 
 
-def _key(variant: str, checkpoint: str, router, task: str, variation: str, seed, max_seconds) -> tuple:
+def weights_fingerprint(checkpoint: str | Path) -> str:
+    """First 16 hex digits of the SHA-256 of a checkpoint's weights file."""
+    import hashlib
+
+    f = Path(checkpoint) / "model.safetensors"
+    return hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else ""
+
+
+def _key(variant: str, checkpoint: str, weights: str, router, task: str, variation: str, seed, max_seconds) -> tuple:
     cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
-    return (variant, str(checkpoint), router or "", task, variation, int(seed), cap)
+    return (variant, str(checkpoint), weights, router or "", task, variation, int(seed), cap)
 
 
 def read_trials(path: str | Path) -> list[dict]:
@@ -60,6 +69,7 @@ def read_trials(path: str | Path) -> list[dict]:
     rows = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
+            r.setdefault("weights_sha256", "")  # files from before the column: never reused
             if set(_FIELDS) - set(r):
                 raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
             rows.append({**r, "router": r["router"] or None, "seed": int(r["seed"]),
@@ -80,8 +90,8 @@ def _trial(args: tuple) -> dict:
 
     policy = load_policy(variant.checkpoint, router=variant.router)
     r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds)
-    return {"variant": variant.name, "checkpoint": variant.checkpoint, "router": variant.router,
-            "max_seconds": max_seconds, **asdict(r)}
+    return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights_fingerprint(variant.checkpoint),
+            "router": variant.router, "max_seconds": max_seconds, **asdict(r)}
 
 
 def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
@@ -90,9 +100,10 @@ def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *
     """Every variant on every task and variation, `trials` seeds each; trials in `done`
     (rows of an earlier `trials.csv`) that match a planned one are reused."""
     planned = [(v, t, var, seed0 + k, max_seconds) for v in variants for t in tasks for var in variations for k in range(trials)]
-    reuse = {_key(r["variant"], r["checkpoint"], r["router"], r["task"], r["variation"], r["seed"], r["max_seconds"]): r
-             for r in (done or [])}
-    found = {i: reuse.get(_key(v.name, v.checkpoint, v.router, t, var, seed, cap))
+    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["task"], r["variation"], r["seed"],
+                  r["max_seconds"]): r for r in (done or [])}
+    prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}
+    found = {i: reuse.get(_key(v.name, v.checkpoint, prints[v.checkpoint], v.router, t, var, seed, cap))
              for i, (v, t, var, seed, cap) in enumerate(planned)}
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []

@@ -169,6 +169,8 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     if len(ds) == 0:
         raise ConfigError(f"{cfg.dataset}: the dataset holds no samples")
     out = Path(cfg.out)
+    if not cfg.resume and any((out / name).exists() for name in ("last", "best", "log.jsonl")):
+        raise ConfigError(f"{out} already holds a training run: continue it with --resume or choose another --out")
     start_step = 0
     if cfg.resume and (out / "last").is_dir():
         model = load_policy(out / "last").train()
