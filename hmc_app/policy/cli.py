@@ -32,6 +32,8 @@ def register(subparsers, bench_subparsers) -> None:
                     help="inference routing stored in the checkpoint (default: position after pretrain, soft "
                          "otherwise; argmax for ACT meta's hard switch)")
     tp.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
+    tp.add_argument("--lambda-router", type=float, default=None, metavar="L",
+                    help="weight of the router's KL term in finetune/scratch (default 0.1, or the --init checkpoint's)")
     tp.add_argument("--batch-size", type=int, default=32, help="samples per step and process (default 32)")
     tp.add_argument("--lr", type=float, default=3e-4, help="learning rate (default 3e-4)")
     tp.add_argument("--trunk-lr-scale", type=float, default=0.1, help="trunk learning-rate factor in finetune")
@@ -97,7 +99,7 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(dataset=args.dataset, out=args.out, stage=args.stage, init=args.init, steps=args.steps,
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
-                      resume=args.resume, quiet=args.quiet, router=args.router)
+                      resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router)
     if args.stage == "finetune" and args.init is None and not args.resume:
         from hmc_app.errors import ConfigError
 

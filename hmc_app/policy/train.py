@@ -46,7 +46,8 @@ class TrainConfig:
     threads: torch threads per process (0: cores / processes); resume: continue from
     out/last; quiet: no progress bar; router: the inference routing the checkpoint carries
     (`ROUTER_MODES`; default "position" after pretraining, whose router never trained,
-    else "soft")."""
+    else "soft"); lambda_router: the weight of the router's KL term (default: the model
+    configuration's, 0.1 for a new model, the checkpoint's for `init`)."""
 
     dataset: str
     out: str
@@ -65,8 +66,11 @@ class TrainConfig:
     resume: bool = False
     quiet: bool = False
     router: str | None = None
+    lambda_router: float | None = None
 
     def __post_init__(self) -> None:
+        if self.lambda_router is not None and not self.lambda_router >= 0:
+            raise ConfigError(f"lambda_router must be >= 0, got {self.lambda_router}")
         if self.router is not None and self.router not in ROUTER_MODES:
             raise ConfigError(f"router must be one of {', '.join(ROUTER_MODES)}, got {self.router!r}")
         if self.stage not in STAGES:
@@ -185,6 +189,8 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model.set_normalization(dataset_normalization(ds), action_valid=action_stats_valid(ds))
     if not (cfg.resume and (out / "last").is_dir()):
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
+        if cfg.lambda_router is not None:
+            model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}")
     groups = _freeze_for(model, cfg.stage)
