@@ -180,3 +180,19 @@ def test_finetuning_gives_the_fields_pretraining_never_saw_the_finetuning_datas_
     out = ft.predict_chunk(torch.tensor(s["image"][None]), torch.tensor(s["proprio"][None]))
     predicted = out["expert_actions"][0, 2, 0, stiff].numpy()
     assert np.allclose(predicted, s["action"][stiff], rtol=0.05), (predicted, s["action"][stiff])
+
+
+def test_the_first_policy_observation_sees_the_head_camera(dataset, tmp_path):
+    """Before the session has rendered a frame the operator reads the camera itself: the
+    first chunk is predicted from the scene, not from a blank image."""
+    from hmc_app.data.dataset import resize_image
+    from hmc_app.policy.rollout import PolicyOperator
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    session = ControlSession(Simulation("lift_bottle", seed=2), camera_every=80)
+    op = PolicyOperator(policy, session)
+    first = op.observe(None)["image"].numpy()
+    truth = resize_image(session.robot.render_head_camera(), policy.config.image_size)
+    assert first.std() > 5 and np.array_equal(first, truth)

@@ -17,6 +17,7 @@ becomes a rejected command.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -92,6 +93,7 @@ class PolicyOperator:
         self.execute = execute
         self.image_size = policy.config.image_size
         self._image = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
+        self._has_image = False
         self.last_weights = np.array([1.0, 0, 0, 0])
         self.last_stiffness = 0.0
         self.inference_seconds: list[float] = []
@@ -102,11 +104,18 @@ class PolicyOperator:
         from another thread and may not see the tick that carried the image)."""
         if rec.state.rgb is not None:
             self._image = resize_image(rec.state.rgb, self.image_size)
+            self._has_image = True
 
     def observe(self, rec: TickRecord | None) -> dict[str, torch.Tensor]:
-        state = rec.state if rec is not None else self.session.robot.read()
+        """The policy's observation from the latest tick (or the robot itself before the
+        first). Until a head-camera frame has arrived the camera is read here, so the first
+        chunk is never predicted from a blank image."""
+        state = rec.state if rec is not None else self.session.robot.read(camera=True)
+        if state.rgb is None and not self._has_image:
+            state = dataclasses.replace(state, rgb=self.session.robot.read(camera=True).rgb)
         if state.rgb is not None:
             self._image = resize_image(state.rgb, self.image_size)
+            self._has_image = True
         wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))
         proprio = np.concatenate([state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]).astype(np.float32)
         return {"image": torch.from_numpy(self._image.copy()), "proprio": torch.from_numpy(proprio)}
