@@ -55,6 +55,8 @@ def register(subparsers, bench_subparsers) -> None:
     rp.add_argument("--router", default=None, choices=ROUTER_MODES,
                     help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
+    rp.add_argument("--execute", type=int, default=None, metavar="K",
+                    help="chunk steps played before the policy predicts again (default: the whole chunk)")
     rp.set_defaults(func=_rollout)
 
     ep = subparsers.add_parser("eval", help="evaluate policies over seeded trials and write the tables",
@@ -71,6 +73,8 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--workers", type=int, default=1, help="worker processes")
     ep.add_argument("--out", default="eval_results", help="folder for the tables")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
+    ep.add_argument("--execute", type=int, default=None, metavar="K",
+                    help="chunk steps played before the policy predicts again (default: the whole chunk)")
     ep.add_argument("--resume", action="store_true",
                     help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
                          "checkpoint, router, task, variation, seed and time cap) and run only the rest")
@@ -116,7 +120,8 @@ def _rollout(args: argparse.Namespace) -> int:
 
     make_task(args.task, variation=args.variation, seed=args.seed)  # names checked before loading torch models
     policy = load_policy(args.checkpoint, router=args.router)
-    r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record)
+    r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record,
+                    execute=args.execute)
     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
     print(f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
           f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step")
@@ -144,7 +149,7 @@ def _eval(args: argparse.Namespace) -> int:
     previous = Path(args.out) / "trials.csv"
     done = read_trials(previous) if args.resume and previous.is_file() else None
     results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
-                       max_seconds=args.max_seconds, done=done)
+                       max_seconds=args.max_seconds, done=done, execute=args.execute)
     paths = write_tables(results, args.out)
     for p in paths.values():
         print(p.read_text())

@@ -47,8 +47,8 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
-_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "task", "variation", "seed", "max_seconds", "success",
-           "failure", "stages", "duration", "inference_ms"]
+_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "task", "variation", "seed", "max_seconds",
+           "success", "failure", "stages", "duration", "inference_ms"]
 
 
 def weights_fingerprint(checkpoint: str | Path) -> str:
@@ -59,9 +59,10 @@ def weights_fingerprint(checkpoint: str | Path) -> str:
     return hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else ""
 
 
-def _key(variant: str, checkpoint: str, weights: str, router, task: str, variation: str, seed, max_seconds) -> tuple:
+def _key(variant: str, checkpoint: str, weights: str, router, execute, task: str, variation: str, seed,
+         max_seconds) -> tuple:
     cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
-    return (variant, str(checkpoint), weights, router or "", task, variation, int(seed), cap)
+    return (variant, str(checkpoint), weights, router or "", str(execute or ""), task, variation, int(seed), cap)
 
 
 def read_trials(path: str | Path) -> list[dict]:
@@ -70,9 +71,11 @@ def read_trials(path: str | Path) -> list[dict]:
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
             r.setdefault("weights_sha256", "")  # files from before the column: never reused
+            r.setdefault("execute", "")
             if set(_FIELDS) - set(r):
                 raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
-            rows.append({**r, "router": r["router"] or None, "seed": int(r["seed"]),
+            rows.append({**r, "router": r["router"] or None, "execute": int(r["execute"]) if r["execute"] else None,
+                         "seed": int(r["seed"]),
                          "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
                          "success": r["success"] == "True", "failure": r["failure"] or None,
                          "stages": json.loads(r["stages"]), "duration": float(r["duration"]),
@@ -81,7 +84,7 @@ def read_trials(path: str | Path) -> list[dict]:
 
 
 def _trial(args: tuple) -> dict:
-    variant, task, variation, seed, max_seconds = args
+    variant, task, variation, seed, max_seconds, execute = args
     import torch
 
     torch.set_num_threads(1)
@@ -89,22 +92,23 @@ def _trial(args: tuple) -> dict:
     from hmc_app.policy.rollout import run_rollout
 
     policy = load_policy(variant.checkpoint, router=variant.router)
-    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds)
+    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute)
     return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights_fingerprint(variant.checkpoint),
-            "router": variant.router, "max_seconds": max_seconds, **asdict(r)}
+            "router": variant.router, "execute": execute, "max_seconds": max_seconds, **asdict(r)}
 
 
 def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
              workers: int = 1, max_seconds: float | None = None, progress: bool = True,
-             done: list[dict] | None = None) -> list[dict]:
+             done: list[dict] | None = None, execute: int | None = None) -> list[dict]:
     """Every variant on every task and variation, `trials` seeds each; trials in `done`
     (rows of an earlier `trials.csv`) that match a planned one are reused."""
-    planned = [(v, t, var, seed0 + k, max_seconds) for v in variants for t in tasks for var in variations for k in range(trials)]
-    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["task"], r["variation"], r["seed"],
-                  r["max_seconds"]): r for r in (done or [])}
+    planned = [(v, t, var, seed0 + k, max_seconds, execute) for v in variants for t in tasks for var in variations
+               for k in range(trials)]
+    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["execute"], r["task"], r["variation"],
+                  r["seed"], r["max_seconds"]): r for r in (done or [])}
     prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}
-    found = {i: reuse.get(_key(v.name, v.checkpoint, prints[v.checkpoint], v.router, t, var, seed, cap))
-             for i, (v, t, var, seed, cap) in enumerate(planned)}
+    found = {i: reuse.get(_key(v.name, v.checkpoint, prints[v.checkpoint], v.router, ex, t, var, seed, cap))
+             for i, (v, t, var, seed, cap, ex) in enumerate(planned)}
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []
     bar = None
@@ -177,7 +181,8 @@ def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
         w = csv.DictWriter(f, fieldnames=_FIELDS)
         w.writeheader()
         for r in results:
-            w.writerow({**r, "router": r["router"] or "", "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
+            w.writerow({**r, "router": r["router"] or "", "execute": r.get("execute") or "",
+                        "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
                         "failure": r["failure"] or "", "stages": json.dumps(r["stages"])})
     tmp.replace(out / "trials.csv")
     return paths

@@ -197,9 +197,11 @@ class HMCPolicy(nn.Module):
                 "wbc": out["wbc"] * self.wbc_std + self.wbc_mean}
 
     @torch.no_grad()
-    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int = 4) -> dict[str, torch.Tensor]:
+    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int | None = None) -> dict[str, torch.Tensor]:
         """One step's action for one observation (image (H,W,3) uint8, proprio (P,)):
-        predicts a chunk and plays its first `execute` steps before predicting again."""
+        predicts a chunk and plays its first `execute` steps (default: all of it) before
+        predicting again."""
+        execute = self.config.chunk if execute is None else execute
         if not self._queue:
             chunk = self.predict_chunk(obs["image"][None], obs["proprio"][None])
             for k in range(min(execute, self.config.chunk)):

@@ -35,11 +35,12 @@ from hmc_app.control import (
 )
 from hmc_app.data.action_layout import ACTION_LAYOUT, rotation_from_6d
 from hmc_app.data.dataset import resize_image
+from hmc_app.errors import ConfigError
 from hmc_app.policy.hmc_policy import HMCPolicy
 from hmc_app.session import ControlSession, OperatorCommand, TickRecord
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
 
-__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "run_rollout"]
+__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "run_rollout", "execute_steps"]
 
 
 def _field(vector: np.ndarray, name: str) -> np.ndarray:
@@ -82,15 +83,27 @@ def decode_action(blended: np.ndarray, per_expert: np.ndarray, weights: np.ndarr
     return OperatorCommand(targets, profiles, w, whole_body, int(np.argmax(w)))
 
 
+def execute_steps(policy: HMCPolicy, execute: int | None) -> int:
+    """Chunk steps played before re-planning: the whole chunk by default, as ACT plays its
+    chunks without temporal ensembling. (Re-planning every few steps lets a policy trained
+    on slow, quasi-static demonstrations stall: once the hand rests, its next target is
+    read from where the hand is, and the lift stops short.)"""
+    n = policy.config.chunk if execute is None else int(execute)
+    if not 1 <= n <= policy.config.chunk:
+        raise ConfigError(f"--execute must be between 1 and the policy's chunk ({policy.config.chunk}), got {execute}")
+    return n
+
+
 class PolicyOperator:
     """Drives a `ControlSession` with a policy at `rate` Hz (the session must render the
     head camera every `ticks_per_action` ticks)."""
 
-    def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0, execute: int = 4) -> None:
+    def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
+                 execute: int | None = None) -> None:
         self.policy = policy.eval()
         self.session = session
         self.ticks_per_action = max(1, int(round(1.0 / (rate * session.sim.control_dt))))
-        self.execute = execute
+        self.execute = execute_steps(policy, execute)
         self.image_size = policy.config.image_size
         self._image = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
         self._has_image = False
@@ -152,15 +165,17 @@ class RolloutResult:
 
 
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
-                execute: int = 4, max_seconds: float | None = None, record_to: str | None = None) -> RolloutResult:
+                execute: int | None = None, max_seconds: float | None = None,
+                record_to: str | None = None) -> RolloutResult:
     """One episode of `policy` on a task scene until success, failure or the time limit;
-    `execute`: chunk steps played before the policy predicts again."""
+    `execute`: chunk steps played before the policy predicts again (default: the chunk)."""
     from hmc_app.sim.simulation import Simulation
 
     sim = Simulation(task, variation=variation, seed=seed)
     # The policy looks at the camera only when it predicts a new chunk (every `execute`
     # actions), so the head camera renders at that rate: the image the policy sees is as old
-    # as in the training data (the latest frame before the sample), at a quarter of the cost.
+    # as in the training data (the latest frame before the sample), at a fraction of the cost.
+    execute = execute_steps(policy, execute)
     ticks_per_action = max(1, int(round(1.0 / (rate * sim.control_dt))))
     session = ControlSession(sim, camera_every=ticks_per_action * execute)
     operator = PolicyOperator(policy, session, rate=rate, execute=execute)
