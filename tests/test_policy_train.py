@@ -196,3 +196,16 @@ def test_the_first_policy_observation_sees_the_head_camera(dataset, tmp_path):
     first = op.observe(None)["image"].numpy()
     truth = resize_image(session.robot.render_head_camera(), policy.config.image_size)
     assert first.std() > 5 and np.array_equal(first, truth)
+
+
+def test_the_shipped_policy_lifts_and_holds_the_bottle():
+    """models/hmc_lift_bottle plays out of the box: one unseen trial, judged by the task's
+    own success checker (bottle 10 cm up for 3 s, from the simulator's ground truth)."""
+    from pathlib import Path
+
+    from hmc_app.policy.rollout import run_rollout
+
+    policy = load_policy(Path(__file__).resolve().parents[1] / "models" / "hmc_lift_bottle")
+    assert policy.config.router == "soft" and not policy.config.single_head
+    r = run_rollout(policy, "lift_bottle", variation="unseen", seed=1003, max_seconds=12)
+    assert r.success and r.stages["held"], r
