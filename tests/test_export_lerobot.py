@@ -20,22 +20,11 @@ from hmc_app.data import export_lerobot as X  # noqa: E402
 from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS  # noqa: E402
 from hmc_app.errors import HmcError  # noqa: E402
 
-from test_dataset import _position, _record, _switching  # noqa: E402  (tests/ is on sys.path under pytest)
+from test_dataset import _record, _switching, built, recordings  # noqa: E402,F401  (tests/ is on sys.path under pytest; the fixtures too)
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def recordings(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("recordings")
-    return [_record(folder, "switching", "lift_bottle", _switching), _record(folder, "position", "wipe_table", _position)]
-
-
-@pytest.fixture(scope="module")
-def built(recordings, tmp_path_factory):
-    out = tmp_path_factory.mktemp("ds") / "dataset"
-    D.build_dataset(recordings, out, rate=25.0, image_size=32, chunk=4)
-    return D.load_dataset(out)
 
 
 @pytest.fixture(scope="module")
