@@ -20,7 +20,7 @@ from hmc_app.data import export_lerobot as X  # noqa: E402
 from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS  # noqa: E402
 from hmc_app.errors import HmcError  # noqa: E402
 
-from test_dataset import _record, _switching, built, recordings  # noqa: E402,F401  (tests/ is on sys.path under pytest; the fixtures too)
+from test_dataset import built, recordings  # noqa: E402,F401  (tests/ is on sys.path under pytest; the fixtures too)
 
 ROOT = Path(__file__).resolve().parents[1]
 
