@@ -92,7 +92,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +100,7 @@ from typing import Any
 import numpy as np
 
 from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS, WHOLE_BODY_FIELDS, ActionLayout, rotation_to_6d
+from hmc_app.data.output_folder import check_out, move_into_place, staging_folder
 from hmc_app.errors import ConfigError, HmcError
 
 __all__ = [
@@ -209,14 +209,7 @@ def is_dataset(path: str | Path) -> bool:
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
-    if out.exists() or out.is_symlink():
-        if not out.is_dir():
-            raise DatasetError(f"{out}: exists and is not a directory; choose another --out")
-        if is_dataset(out):
-            if not overwrite:
-                raise DatasetError(f"{out}: already holds a dataset; pass --overwrite to replace it")
-        elif any(out.iterdir()):
-            raise DatasetError(f"{out}: exists, is not empty and is not an hmc dataset; refusing to write into it")
+    check_out(out, overwrite, holds=is_dataset, kind="a dataset", other="an hmc dataset")
 
 
 # -- per episode ---------------------------------------------------------------------------------
@@ -501,14 +494,10 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
                          bool(successful_only))
     log = log or (lambda line: None)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
+    tmp = staging_folder(out)
     try:
-        umask = os.umask(0o022)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; a dataset is an ordinary folder
         _build_into(tmp, files, settings, log)
-        _move_into_place(tmp, out)
+        move_into_place(tmp, out, holds=is_dataset)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -621,18 +610,6 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp / "meta.json.part", tmp / "meta.json")
-
-
-def _move_into_place(tmp: Path, out: Path) -> None:
-    if out.exists():
-        if is_dataset(out):
-            old = Path(tempfile.mkdtemp(prefix=f"{out.name}.old-", dir=out.parent))
-            os.replace(out, old / "dataset")  # step the old dataset aside, then swap in the new one
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-            return
-        out.rmdir()  # an empty directory (checked before the build)
-    os.replace(tmp, out)
 
 
 # -- load ----------------------------------------------------------------------------------------

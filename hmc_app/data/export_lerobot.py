@@ -71,9 +71,7 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -82,6 +80,7 @@ import numpy as np
 
 from hmc_app.data.action_layout import EXPERTS, GROUPS, WHOLE_BODY_FIELDS, ActionField
 from hmc_app.data.dataset import DatasetError, HmcDataset, is_dataset, load_dataset
+from hmc_app.data.output_folder import check_out, move_into_place, staging_folder
 
 __all__ = [
     "CODEBASE_VERSION",
@@ -200,14 +199,7 @@ def is_lerobot_dataset(path: str | Path) -> bool:
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
-    if out.exists() or out.is_symlink():
-        if not out.is_dir():
-            raise DatasetError(f"{out}: exists and is not a directory; choose another --out")
-        if is_lerobot_dataset(out):
-            if not overwrite:
-                raise DatasetError(f"{out}: already holds a LeRobot dataset; pass --overwrite to replace it")
-        elif any(out.iterdir()):
-            raise DatasetError(f"{out}: exists, is not empty and is not a LeRobot dataset; refusing to write into it")
+    check_out(out, overwrite, holds=is_lerobot_dataset, kind="a LeRobot dataset", other="a LeRobot dataset")
 
 
 def _pyarrow():
@@ -428,12 +420,8 @@ def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *
         if abs(r - round(r)) > 1e-9:
             raise DatasetError(f"--rate {r:g}: LeRobot needs a whole number of frames per second")
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
+    tmp = staging_folder(out)
     try:
-        umask = os.umask(0o022)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)
         if dataset_dir is None:
             from hmc_app.data.dataset import build_dataset
 
@@ -442,22 +430,10 @@ def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *
         _export_into(pa, pq, ds, tmp / "lerobot", data_file_mb, log)
         del ds
         shutil.rmtree(tmp / "_hmc_dataset", ignore_errors=True)
-        _move_into_place(tmp / "lerobot", out)
+        move_into_place(tmp / "lerobot", out, holds=is_lerobot_dataset)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out
-
-
-def _move_into_place(new: Path, out: Path) -> None:
-    if out.exists():
-        if is_lerobot_dataset(out):
-            old = Path(tempfile.mkdtemp(prefix=f"{out.name}.old-", dir=out.parent))
-            os.replace(out, old / "dataset")  # step the old export aside, then swap in the new one
-            os.replace(new, out)
-            shutil.rmtree(old, ignore_errors=True)
-            return
-        out.rmdir()  # an empty directory (checked before the export)
-    os.replace(new, out)
 
 
 def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: Callable[[str], None]) -> None:

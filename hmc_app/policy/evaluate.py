@@ -84,7 +84,7 @@ def read_trials(path: str | Path) -> list[dict]:
 
 
 def _trial(args: tuple) -> dict:
-    variant, task, variation, seed, max_seconds, execute = args
+    variant, task, variation, seed, max_seconds, execute, weights = args
     import torch
 
     torch.set_num_threads(1)
@@ -93,7 +93,7 @@ def _trial(args: tuple) -> dict:
 
     policy = load_policy(variant.checkpoint, router=variant.router)
     r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute)
-    return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights_fingerprint(variant.checkpoint),
+    return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights,
             "router": variant.router, "execute": execute, "max_seconds": max_seconds, **asdict(r)}
 
 
@@ -102,13 +102,13 @@ def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *
              done: list[dict] | None = None, execute: int | None = None) -> list[dict]:
     """Every variant on every task and variation, `trials` seeds each; trials in `done`
     (rows of an earlier `trials.csv`) that match a planned one are reused."""
-    planned = [(v, t, var, seed0 + k, max_seconds, execute) for v in variants for t in tasks for var in variations
-               for k in range(trials)]
+    prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}  # hashed once, not per trial
+    planned = [(v, t, var, seed0 + k, max_seconds, execute, prints[v.checkpoint]) for v in variants for t in tasks
+               for var in variations for k in range(trials)]
     reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["execute"], r["task"], r["variation"],
                   r["seed"], r["max_seconds"]): r for r in (done or [])}
-    prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}
-    found = {i: reuse.get(_key(v.name, v.checkpoint, prints[v.checkpoint], v.router, ex, t, var, seed, cap))
-             for i, (v, t, var, seed, cap, ex) in enumerate(planned)}
+    found = {i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, t, var, seed, cap))
+             for i, (v, t, var, seed, cap, ex, w) in enumerate(planned)}
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []
     bar = None
