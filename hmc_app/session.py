@@ -102,6 +102,7 @@ class ControlSession:
         self._pending: OperatorCommand | None = None
         self._command: OperatorCommand | None = None
         self._whole_body_sent: WholeBodyCommand | None = None
+        self._base_stopped = False
         self._tick = 0
         self.last: TickRecord | None = None
 
@@ -170,6 +171,7 @@ class ControlSession:
             self._pending = None
         self._command = None
         self._whole_body_sent = None
+        self._base_stopped = False
         self._tick = 0
         self.last = None
 
@@ -183,14 +185,17 @@ class ControlSession:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)
             self._command = pending
         motor = self.controller.step(state)
-        if self._command is not None:
+        damping = self.controller.status.mode.startswith("damping")
+        if self._command is not None and (pending is not None or damping != self._base_stopped):
+            # Only when the command or the damping state changed (not every tick).
             whole_body = self._command.whole_body
-            if self.controller.status.mode.startswith("damping"):
+            if damping:
                 # Watchdog or e-stop: the base stops too (height and waist stay).
                 whole_body = dataclasses.replace(whole_body, vx=0.0, vy=0.0, yaw_rate=0.0)
             if whole_body != self._whole_body_sent:
                 self.robot.command_whole_body(whole_body)
                 self._whole_body_sent = whole_body
+            self._base_stopped = damping
         self.robot.write(motor)
         self.robot.step()
         task = self.sim.task_status() if self._tick % self.status_every == 0 else None
