@@ -293,9 +293,13 @@ def test_a_plain_name_lands_in_the_folder_and_discard_deletes_it(tmp_path):
 def test_record_bench_measures_the_loop_with_and_without_a_recorder():
     from hmc_app.record.bench import bench_record, format_record_bench
 
-    r = bench_record("lift_bottle", seconds=0.1, repeats=1, camera_every=0)
+    r = bench_record("lift_bottle", seconds=0.1, repeats=2, camera_every=0, realtime_seconds=0.5)
     assert r.ticks_per_s_without > 0 and r.ticks_per_s_with > 0 and r.bytes_per_s > 0
-    assert "overhead:" in format_record_bench(r)
+    # 0.2 s flat out and 0.5 s paced were recorded (about 460 kB per second of robot time)
+    assert 1e5 < r.bytes_per_s < 5e6
+    assert r.realtime_seconds == 0.5 and 0 < r.busy_without_us and 0 < r.busy_with_us
+    text = format_record_bench(r)
+    assert "overhead:" in text and "real time" in text
 
 
 # -- Foxglove schemas --------------------------------------------------------------------------
@@ -500,3 +504,13 @@ def test_a_version_2_file_whose_commands_lack_palm_targets_is_one_clear_error(tm
                                              r"/operator/command") as err:
         read_episode(path)
     assert "\n" not in str(err.value)
+
+
+def test_reader_reads_a_null_number_as_nan():
+    """JSON has no NaN: the writer (orjson) stores a NaN or infinite number as null, and the
+    reader gives NaN back in a float column, not an object column."""
+    from hmc_app.record.episode_reader import _series
+
+    s = _series(Path("x.mcap"), "/task/status", [b'{"time":0.0,"metrics":{"d":1.5}}', b'{"time":0.1,"metrics":{"d":null}}'])
+    d = s.fields["metrics.d"]
+    assert d.dtype == float and d[0] == 1.5 and np.isnan(d[1])

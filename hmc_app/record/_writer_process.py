@@ -1,12 +1,13 @@
-"""The recorder's writer process: JSON encoding, JPEG compression and MCAP writing.
+"""The recorder's writer process: JSON encoding (orjson), JPEG compression and MCAP writing.
 
 It runs in its own process (`python -m hmc_app.record._writer_process`) so that encoding at 500 Hz does not
 compete with the control loop for the GIL. It imports neither MuJoCo nor the controller.
 Messages from `EpisodeRecorder` arrive on stdin as length-prefixed pickles, in order
 (first a dict with path, start_ns, episode, joints, options):
 
-* ("layout", [(name, size), ...]) once, then ("ticks", block (n, width) float64, modes)
-* ("command", t, dict), ("profiles", t, gains), ("whole_body", t, dict), ("task", t, dict),
+* ("batch", [item, ...]): one control block's items in order, each one of
+  ("layout", [(name, size), ...]) (once, first), ("ticks", block (n, width) float64, modes),
+  ("command", t, dict), ("profiles", t, gains), ("whole_body", t, dict), ("task", t, dict),
   ("image", t, rgb), ("event", t, bytes)
 * ("close", result) or ("discard",)
 
@@ -31,12 +32,19 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from hmc_app.record import schema as S
 
 EXPERTS = S.EXPERTS
-_DUMPS = json.JSONEncoder(separators=(",", ":")).encode
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _dumps(obj) -> bytes:
+    """Compact JSON (orjson, ~10x the standard library's speed; numpy arrays and scalars
+    written as numbers with the shortest round-tripping repr, as `json` does)."""
+    return orjson.dumps(obj, option=_OPTIONS)
 _ZERO3 = {"x": 0.0, "y": 0.0, "z": 0.0}
 
 
@@ -107,29 +115,30 @@ class _EpisodeWriter:
             start += size
 
     def ticks(self, block: np.ndarray, modes: list[str]) -> None:
-        cols = {name: block[:, sl].tolist() for name, sl in self.layout}
+        block = np.ascontiguousarray(block, dtype=np.float64)
+        cols = {name: block[:, sl] for name, sl in self.layout}  # rows of these are contiguous views
+        time_, tick, modality = cols["time"][:, 0].tolist(), cols["tick"][:, 0].astype(int).tolist(), cols["modality"][:, 0].astype(int).tolist()
+        q, dq, tau, quat, gyro, temp = (cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"))
+        q_d, dq_d, kp, kd, tau_ff = (cols[k] for k in ("q_d", "dq_d", "kp", "kd", "tau_ff"))
+        weights, wrench, truth = cols["weights"].tolist(), cols["wrench"], cols["force_truth"]
         w = self.write
         for i, mode in enumerate(modes):
-            t = cols["time"][i][0]
-            w(S.STATE, t, _DUMPS({"time": t, "q": cols["q"][i], "dq": cols["dq"][i], "tau": cols["tau"][i],
-                                  "imu_quat": cols["imu_quat"][i], "imu_gyro": cols["imu_gyro"][i],
-                                  "motor_temperature": cols["motor_temperature"][i]}).encode())
-            w(S.MOTOR, t, _DUMPS({"time": t, "q_d": cols["q_d"][i], "dq_d": cols["dq_d"][i], "kp": cols["kp"][i],
-                                  "kd": cols["kd"][i], "tau_ff": cols["tau_ff"][i]}).encode())
-            g = cols["weights"][i]
-            w(S.STATUS, t, _DUMPS({"time": t, "tick": int(cols["tick"][i][0]),
+            t = time_[i]
+            w(S.STATE, t, _dumps({"time": t, "q": q[i], "dq": dq[i], "tau": tau[i], "imu_quat": quat[i],
+                                  "imu_gyro": gyro[i], "motor_temperature": temp[i]}))
+            w(S.MOTOR, t, _dumps({"time": t, "q_d": q_d[i], "dq_d": dq_d[i], "kp": kp[i], "kd": kd[i], "tau_ff": tau_ff[i]}))
+            g = weights[i]
+            w(S.STATUS, t, _dumps({"time": t, "tick": tick[i],
                                    "weights": {EXPERTS[0]: g[0], EXPERTS[1]: g[1], EXPERTS[2]: g[2], EXPERTS[3]: g[3]},
-                                   "mode": mode, "modality": int(cols["modality"][i][0])}).encode())
-            we = cols["wrench"][i]
-            w(S.WRENCH, t, _DUMPS({"time": t, "left": we[:6], "right": we[6:]}).encode())
-            ft = cols["force_truth"][i]
-            w(S.TRUTH_FORCE, t, _DUMPS({"time": t, "left": ft[:3], "right": ft[3:]}).encode())
-            if int(cols["tick"][i][0]) % S.TF_EVERY == 0:
-                qw, qx, qy, qz = cols["imu_quat"][i]
-                w(S.TF, t, _DUMPS({"transforms": [{
+                                   "mode": mode, "modality": modality[i]}))
+            w(S.WRENCH, t, _dumps({"time": t, "left": wrench[i, :6], "right": wrench[i, 6:]}))
+            w(S.TRUTH_FORCE, t, _dumps({"time": t, "left": truth[i, :3], "right": truth[i, 3:]}))
+            if tick[i] % S.TF_EVERY == 0:
+                qw, qx, qy, qz = quat[i].tolist()
+                w(S.TF, t, _dumps({"transforms": [{
                     "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "parent_frame_id": S.WORLD_FRAME,
                     "child_frame_id": S.PELVIS_FRAME, "translation": _ZERO3,
-                    "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}], "time": t}).encode())
+                    "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}], "time": t}))
             if t - self.last_flush >= self.chunk_seconds:
                 self.flush()
                 self.last_flush = t
@@ -140,15 +149,15 @@ class _EpisodeWriter:
     def command(self, t: float, c: dict) -> None:
         m = int(c["modality"])
         g = np.asarray(c["weights"], dtype=float).tolist()
-        self.write(S.COMMAND, t, _DUMPS({
+        self.write(S.COMMAND, t, _dumps({
             "time": t, "modality": m, "modality_name": EXPERTS[m] if 0 <= m < len(EXPERTS) else "",
             "weights": dict(zip(EXPERTS, g)), **{k: np.asarray(c[k], dtype=float).tolist() for k in
-                                                 ("q_d", "dq_d", "palm_velocity")}}).encode())
+                                                 ("q_d", "dq_d", "palm_velocity")}}))
         pos = np.asarray(c["palm_position"], dtype=float).reshape(2, 3)
         rot = np.asarray(c["palm_rotation"], dtype=float).reshape(2, 3, 3)
-        self.write(S.PALM_TARGETS, t, _DUMPS({
+        self.write(S.PALM_TARGETS, t, _dumps({
             "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "frame_id": S.PELVIS_FRAME,
-            "poses": [_pose(pos[h], rot[h]) for h in range(2)], "time": t}).encode())
+            "poses": [_pose(pos[h], rot[h]) for h in range(2)], "time": t}))
 
     def profiles(self, t: float, gains: dict) -> None:
         gains = {e: {k: np.asarray(v, dtype=float) for k, v in d.items()} for e, d in gains.items()}
@@ -156,13 +165,13 @@ class _EpisodeWriter:
             return
         self.last_gains = gains
         body = {e: {k: v.tolist() for k, v in d.items()} for e, d in gains.items()}
-        self.write(S.PROFILES, t, _DUMPS({"time": t, **body}).encode())
+        self.write(S.PROFILES, t, _dumps({"time": t, **body}))
 
     def whole_body(self, t: float, wb: dict) -> None:
-        self.write(S.WHOLE_BODY, t, _DUMPS({"time": t, **{k: float(v) for k, v in wb.items()}}).encode())
+        self.write(S.WHOLE_BODY, t, _dumps({"time": t, **{k: float(v) for k, v in wb.items()}}))
 
     def task(self, t: float, s: dict) -> None:
-        self.write(S.TASK, t, json.dumps({"time": t, **s}, separators=(",", ":")).encode())
+        self.write(S.TASK, t, _dumps({"time": t, **s}))
 
     def image(self, t: float, rgb: np.ndarray) -> None:
         self.images_seen += 1
@@ -173,9 +182,9 @@ class _EpisodeWriter:
         buf = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="JPEG", quality=self.jpeg_quality)
         ns = self.start_ns + int(round(t * 1e9))
-        self.write(S.IMAGE, t, _DUMPS({"timestamp": _stamp(ns),
+        self.write(S.IMAGE, t, _dumps({"timestamp": _stamp(ns),
                                        "frame_id": "head_camera", "data": base64.b64encode(buf.getvalue()).decode("ascii"),
-                                       "format": "jpeg", "time": t}).encode())
+                                       "format": "jpeg", "time": t}))
         self.images += 1
 
     def finish(self, result: dict[str, str] | None) -> None:
@@ -219,38 +228,15 @@ def main() -> int:
         return 1
     _reply("ready")
     failed = False
-    for item in frames:
-        kind = item[0]
+    for frame in frames:
         if failed:
-            if kind in ("close", "discard"):
+            if frame[0] in ("close", "discard"):
                 return 1
             continue
         try:
-            if kind == "ticks":
-                w.ticks(item[1], item[2])
-            elif kind == "layout":
-                w.set_layout(item[1])
-            elif kind == "command":
-                w.command(item[1], item[2])
-            elif kind == "profiles":
-                w.profiles(item[1], item[2])
-            elif kind == "whole_body":
-                w.whole_body(item[1], item[2])
-            elif kind == "task":
-                w.task(item[1], item[2])
-            elif kind == "image":
-                w.image(item[1], item[2])
-            elif kind == "event":
-                w.write(S.EVENTS, item[1], item[2])
-            elif kind == "close":
-                w.finish(item[1])
-                _reply(f"closed {w.images}")
-                return 0
-            elif kind == "discard":
-                w.file.close()
-                w.path.unlink(missing_ok=True)
-                _reply("closed 0")
-                return 0
+            for item in (frame[1] if frame[0] == "batch" else (frame,)):
+                if _handle(w, item):
+                    return 0
         except BaseException as exc:
             _reply(f"error {type(exc).__name__}: {exc}")
             failed = True
@@ -266,6 +252,31 @@ def main() -> int:
         except OSError:
             return 1
     return 0
+
+
+def _handle(w: _EpisodeWriter, item: tuple) -> bool:
+    """Apply one item; True once the episode is closed or discarded (the reply is sent)."""
+    kind = item[0]
+    if kind == "close":
+        w.finish(item[1])
+        _reply(f"closed {w.images}")
+        return True
+    if kind == "discard":
+        w.file.close()
+        w.path.unlink(missing_ok=True)
+        _reply("closed 0")
+        return True
+    if kind == "layout":
+        w.set_layout(item[1])
+    elif kind == "ticks":
+        w.ticks(item[1], item[2])
+    elif kind == "event":
+        w.write(S.EVENTS, item[1], item[2])
+    elif kind in ("command", "profiles", "whole_body", "task", "image"):
+        getattr(w, kind)(item[1], item[2])
+    else:
+        raise ValueError(f"unknown item {kind!r} from the recorder")
+    return False
 
 
 if __name__ == "__main__":

@@ -22,11 +22,15 @@ def register(subparsers, bench_subparsers) -> None:
     cp.set_defaults(func=_cmd_check)
 
     bp = bench_subparsers.add_parser("record", help="cost of recording to the 500 Hz loop",
-                                     description="Control ticks per second of a ControlSession without and with an "
-                                                 "EpisodeRecorder attached, in alternating blocks, and the overhead in %.")
+                                     description="What an EpisodeRecorder costs a ControlSession's loop: flat out, control "
+                                                 "ticks per second without and with it in interleaved pairs of short blocks "
+                                                 "(overhead in % of the rate); in real time, paced at 500 Hz, the extra work "
+                                                 "per tick in % of the 2 ms period and the ticks that overran it.")
     bp.add_argument("--task", default="lift_bottle", help="task scene (default lift_bottle)")
-    bp.add_argument("--seconds", type=float, default=2.0, help="robot time per block [s] (default 2)")
-    bp.add_argument("--repeats", type=int, default=3, help="blocks of each kind (default 3)")
+    bp.add_argument("--seconds", type=float, default=0.5, help="robot time per flat-out block [s] (default 0.5)")
+    bp.add_argument("--repeats", type=int, default=15, help="flat-out pairs of blocks (default 15)")
+    bp.add_argument("--realtime-seconds", type=float, default=4.0,
+                    help="robot time paced at 500 Hz, each way (default 4; 0 skips the real-time part)")
     bp.add_argument("--camera-every", type=int, default=25,
                     help="ticks between head-camera images, 0 for none (default 25: 20 Hz)")
     bp.add_argument("--command-every", type=int, default=10,
@@ -60,5 +64,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     task_class(args.task)  # an unknown name fails before any timing
     print(format_record_bench(bench_record(args.task, seconds=args.seconds, repeats=args.repeats,
-                                           camera_every=args.camera_every, command_every=args.command_every)))
+                                           camera_every=args.camera_every, command_every=args.command_every,
+                                           realtime_seconds=args.realtime_seconds)))
     return 0

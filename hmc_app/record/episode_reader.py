@@ -413,6 +413,11 @@ def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
     for k, col in columns.items():
         if all(isinstance(v, str) for v in col):
             arr = np.array(col, dtype=str)
+        elif all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in col) \
+                and any(v is not None for v in col) and any(v is None for v in col):
+            # a number that was NaN or infinite is written as null (JSON has no NaN), and a
+            # field missing from some messages is None here too: NaN in a float column
+            arr = np.array([np.nan if v is None else v for v in col], dtype=float)
         elif any(v is None or isinstance(v, (str, dict)) for v in col):
             arr = np.empty(len(col), dtype=object)
             for i, v in enumerate(col):

@@ -10,11 +10,15 @@ Use it as a `ControlSession` listener::
 
 Why a process: JSON-encoding ~270 numbers per tick costs ~100-200 us of Python, as much as
 a fifth of a control tick, and a writer *thread* would still hold the GIL the loop needs.
-So `on_tick` only copies the tick's numbers into one row of a block (a few microseconds);
-every `block_ticks` ticks the block goes over a bounded queue to a writer process
-(`_writer_process`, started with 'spawn', no MuJoCo) that encodes, compresses (zstd chunks,
-JPEG images) and writes. Nothing is dropped: when the writer falls `queue_size` blocks
-behind, `on_tick` waits, and ``hmc.result`` counts the waits. Measured in `hmc bench record`.
+So `on_tick` only copies the tick's numbers into one row of a block (a few microseconds)
+and appends the tick's other items (commands, images, task status, events) to a list, in
+order; every `block_ticks` ticks the block and that list go, as one item, over a bounded
+queue to a feeder thread that pipes them to a writer process (`_writer_process`, no
+MuJoCo) that encodes (orjson), compresses (zstd chunks, JPEG images) and writes. One
+hand-over per block, not one per command, matters: every hand-over wakes the feeder, whose
+pickling then competes with the loop for the GIL (MuJoCo releases it in `mj_step` and has
+to win it back). Nothing is dropped: when the writer falls `queue_size` blocks behind,
+`on_tick` waits, and ``hmc.result`` counts the waits. Measured in `hmc bench record`.
 
 Crash safety: the writer finishes a chunk and flushes it to the OS every `chunk_seconds`
 [s] of robot time, so a recording killed with SIGKILL (even together with its writer)
@@ -25,6 +29,7 @@ summary, but no ``hmc.result``: the file still counts as not closed cleanly.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import pickle
@@ -82,8 +87,8 @@ class EpisodeRecorder:
     meta: `EpisodeMeta` or a dict of its fields; overwrite: replace an existing file;
     chunk_seconds: robot time [s] between chunk flushes (bounds what a crash loses);
     jpeg_quality: 1..95; image_every: keep every n-th head-camera image the session
-    renders; block_ticks: ticks per block sent to the writer; queue_size: blocks the writer
-    may fall behind before `on_tick` waits.
+    renders; block_ticks: ticks per hand-over to the writer; queue_size: hand-overs the
+    writer may fall behind before `on_tick` waits.
     """
 
     def __init__(self, path: str | Path | None = None, *, meta: EpisodeMeta | dict | None = None,
@@ -140,6 +145,8 @@ class EpisodeRecorder:
         self._block: np.ndarray | None = None
         self._slices: dict[str, slice] = {}
         self._modes: list[str] = []
+        self._pending: list = []  # this block's items, in order, handed over with it
+        self._events: collections.deque = collections.deque()  # from any thread; drained by the loop
         self._n = 0
         self._closed = False
         self._failed = False
@@ -160,6 +167,20 @@ class EpisodeRecorder:
         self._session = session
         return self
 
+    def detach(self) -> None:
+        """Stop listening to the session (`attach` again to go on); the file stays open."""
+        if self._session is not None:
+            try:
+                self._session.listeners.remove(self.on_tick)
+            except ValueError:
+                pass
+            self._session = None
+
+    @property
+    def backlog(self) -> int:
+        """Hand-overs waiting for the feeder thread (0: the writer process has them all)."""
+        return self._queue.qsize()
+
     def on_tick(self, rec) -> None:
         """A `ControlSession` listener: take one `TickRecord` (ignored once closed)."""
         if self._closed or self._failed:
@@ -167,6 +188,8 @@ class EpisodeRecorder:
         if self._error is not None:
             self._failed = True  # say it once; close() says it again
             raise RecordingError(f"{self.path}: recording failed: {self._error}")
+        while self._events:
+            self._pending.append(self._events.popleft())
         st, m = rec.state, rec.motor
         t = float(st.time)
         self._last_time = t
@@ -176,34 +199,26 @@ class EpisodeRecorder:
         if rec.task is not None:
             self._last_task = rec.task
             s = rec.task
-            self._send(("task", t, {"success": bool(s.success), "failure": s.failure,
+            self._pending.append(("task", t, {"success": bool(s.success), "failure": s.failure,
                                     "timed_out": bool(getattr(s, "timed_out", False)),
                                     "stages": {str(k): bool(v) for k, v in s.stages.items()},
                                     "metrics": {str(k): float(v) for k, v in s.metrics.items()}}))
         if st.rgb is not None:
-            self._send(("image", t, st.rgb))
+            self._pending.append(("image", t, st.rgb))
         if self._block is None:
             self._start_layout(rec)
         row = self._block[self._n]
-        sl = self._slices
         row[0] = t
         row[1] = rec.tick
         row[2] = -1 if cmd is None else cmd.modality
-        row[sl["q"]] = st.q
-        row[sl["dq"]] = st.dq
-        row[sl["tau"]] = st.tau
-        row[sl["imu_quat"]] = st.imu_quat
-        row[sl["imu_gyro"]] = st.imu_gyro
-        row[sl["motor_temperature"]] = st.motor_temperature
-        row[sl["motor"]] = m.packed.ravel()
-        row[sl["weights"]] = rec.weights
-        row[sl["wrench"]] = rec.palm_wrench_estimate.ravel()
-        row[sl["force_truth"]] = rec.palm_force_truth.ravel()
+        # One copy for the rest of the row, in the layout's order (`_start_layout`).
+        np.concatenate((st.q, st.dq, st.tau, st.imu_quat, st.imu_gyro, st.motor_temperature, m.packed.ravel(),
+                        rec.weights, rec.palm_wrench_estimate.ravel(), rec.palm_force_truth.ravel()), out=row[3:])
         self._modes.append(rec.mode)
         self._n += 1
         self.ticks += 1
         if self._n == self.block_ticks:
-            self._flush_block()
+            self._hand_over()
 
     def _start_layout(self, rec) -> None:
         st = rec.state
@@ -220,32 +235,40 @@ class EpisodeRecorder:
         self._slices["motor"] = slice(q_d, q_d + 5 * nj)  # MotorCommand.packed rows, in field order
         self._width = start
         self._block = np.empty((self.block_ticks, start))
-        self._send(("layout", sizes))
+        self._pending.append(("layout", sizes))
 
     def _flush_block(self) -> None:
+        """Close the rows so far into a "ticks" item (keeping ticks and other items in order)."""
         if self._n:
-            self._send(("ticks", self._block[:self._n].copy(), self._modes))
+            self._pending.append(("ticks", self._block[:self._n].copy(), self._modes))
             self._modes = []
             self._n = 0
+
+    def _hand_over(self) -> None:
+        """Send this block's items to the writer as one queue item."""
+        self._flush_block()
+        if self._pending:
+            items, self._pending = self._pending, []
+            self._send(("batch", items))
 
     def _send_command(self, t: float, cmd) -> None:
         self._flush_block()  # keep ticks and commands in order
         self._last_cmd = cmd
         tg = cmd.targets
-        self._send(("command", t, {"modality": int(cmd.modality), "weights": np.asarray(cmd.weights, dtype=float),
+        self._pending.append(("command", t, {"modality": int(cmd.modality), "weights": np.asarray(cmd.weights, dtype=float),
                                    "q_d": tg.q_d, "dq_d": tg.dq_d, "palm_position": tg.palm_position,
                                    "palm_rotation": tg.palm_rotation, "palm_velocity": tg.palm_velocity}))
         if cmd.whole_body != self._last_wb:
             self._last_wb = cmd.whole_body
-            self._send(("whole_body", t, dict(vars(cmd.whole_body))))
+            self._pending.append(("whole_body", t, dict(vars(cmd.whole_body))))
         if cmd.profiles is not self._last_profiles:  # values are compared by the writer
             self._last_profiles = cmd.profiles
-            self._send(("profiles", t, cmd.profiles.gains()))
+            self._pending.append(("profiles", t, cmd.profiles.gains()))
 
     def event(self, kind: str, **data: Any) -> None:
         """Record an operator event (mode switch, slider change, e-stop, ...) at the robot
         time of the latest tick; `data` must be JSON-serialisable (numpy arrays are fine).
-        Call it from the loop's thread, or accept that it may land a block early or late."""
+        Safe from any thread: it is stored with the next tick (at the latest tick's time)."""
         if self._closed:
             raise RecordingError(f"{self.path}: the recording is closed")
         if not isinstance(kind, str) or not kind:
@@ -255,8 +278,7 @@ class EpisodeRecorder:
                                  default=_json_default, allow_nan=False).encode()
         except (TypeError, ValueError) as exc:
             raise RecordingError(f"event {kind!r}: its data cannot be stored as JSON ({exc})") from None
-        self._flush_block()
-        self._send(("event", self._last_time, payload))
+        self._events.append(("event", self._last_time, payload))
 
     def _send(self, item) -> None:
         try:
@@ -338,15 +360,12 @@ class EpisodeRecorder:
 
     def _finish(self, final) -> None:
         self._closed = True
-        if self._session is not None:
-            try:
-                self._session.listeners.remove(self.on_tick)
-            except ValueError:
-                pass
-            self._session = None
+        self.detach()
         try:
             if self._error is None:
-                self._flush_block()
+                while self._events:
+                    self._pending.append(self._events.popleft())
+                self._hand_over()
                 self._send(final)
         except RecordingError:
             pass
