@@ -51,9 +51,11 @@ CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before th
 INSERT_STIFFNESS = 150.0  # [N/m]
 PULL = 0.30  # [m]
 #: Part of the pull made by the base stepping back (whole-body command vx < 0): the
-#: crouched robot's thighs stand about 20 cm from the drawer front, so a drawer pulled
-#: 20 cm by the arm alone runs into them.
-BASE_RETREAT = 0.22  # [m]
+#: crouched robot's thighs stand about 20 cm from the drawer front (less for the unseen
+#: cabinets placed nearer), so a drawer pulled 20 cm by the arm alone runs into them; with
+#: 22 cm of the 30 cm by the base the drawer front still hit the right thigh at 0.198 m
+#: opening in 2 of 15 unseen episodes. The arm makes the other 2 cm.
+BASE_RETREAT = 0.28  # [m]
 PULL_SPEED = 0.1  # [m/s]
 PULL_STIFFNESS = 1500.0  # [N/m], along the pull
 #: Compliant kind: the pull force aimed for [N] (latch 25 N + friction 2 N + margin) and the
@@ -67,11 +69,22 @@ REACH_EXPERT = "joint_impedance"
 #: while it descends, as a teleoperator wiggles a hand into a tight slot. With compliance
 #: the hand slides off an edge into the slot; a stiff hand rams the edges instead.
 SEARCH_RADIUS = 0.012
+#: The descent aims this much off the slot's centre toward the drawer front [m]: the front
+#: panel rises 8.5 cm above the bar, so a hand that lands on that side slides down its face
+#: into the slot, while one that lands on the bar's side sits on the bar and, pulled, slips
+#: over it.
+SLOT_BIAS = 0.01
 SEARCH_POINTS = 8
 _PULL_ROT = 5.0  # [N m/rad]
 _HAND = 1  # right
 _REACH_BELOW_PALM = 0.07 + 0.035  # [m], hand capsule's far end (plus radius) beyond the palm site
 _INSERT_PALM_Z = HANDLE_HEIGHT + 0.005  # [m], palm height in the slot (world)
+#: Impedance kinds: the pull's palm target sits this much below the hook height [m], so the
+#: pull profile's soft vertical spring (400 N/m) presses the hand down about 6 N instead of
+#: letting the bar's pull push it up and over the bar (the hand slipped out in 2 of 15
+#: unseen episodes without it). The position kind keeps the hook height (rigid, it cannot
+#: be pushed up).
+PULL_PRESS_DOWN = 0.015
 
 
 def _fingers_down(rot: np.ndarray) -> np.ndarray:
@@ -108,7 +121,7 @@ class OpenDrawerExpert(ScriptedExpert):
         rot[_HAND] = _fingers_down(rot[_HAND])
         left = start.palm_position[0].copy()
         dz = e["handle_z"] - HANDLE_HEIGHT
-        slot_x = -SLOT_DEPTH / 2
+        slot_x = -SLOT_DEPTH / 2 + SLOT_BIAS
         hook_x = -SLOT_DEPTH + 0.035 + 0.004  # hand capsule against the bar's inner face
 
         def palm(x_c: float, z_world: float, dy: float = 0.0) -> np.ndarray:
@@ -135,6 +148,7 @@ class OpenDrawerExpert(ScriptedExpert):
         crouch = session.sim.task.initial_whole_body()
         retreat = dataclasses.replace(crouch, vx=-BASE_RETREAT / pull_time)
         pull_end = hook_x - (PULL - BASE_RETREAT) - (COMPLIANT_PULL_LEAD if self.kind == "compliant" else 0.0)
+        pull_z = _INSERT_PALM_Z - (0.0 if self.kind == "position" else PULL_PRESS_DOWN)
         return [
             Segment("turn", 2.5, palm(slot_x, above_z), rot, REACH_EXPERT, reach),
             *[Segment(f"insert_{k}", 2.0 / SEARCH_POINTS,
@@ -144,8 +158,8 @@ class OpenDrawerExpert(ScriptedExpert):
               for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))],
             Segment("insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
             Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
-            Segment("pull", pull_time, palm(pull_end, _INSERT_PALM_Z), rot, "cartesian_impedance",
+            Segment("pull", pull_time, palm(pull_end, pull_z), rot, "cartesian_impedance",
                     pulling, correct=False, whole_body=retreat),
-            Segment("release", 1.0, palm(pull_end, _INSERT_PALM_Z), rot, "cartesian_impedance",
+            Segment("release", 1.0, palm(pull_end, pull_z), rot, "cartesian_impedance",
                     pulling, correct=False, whole_body=crouch),
         ]
