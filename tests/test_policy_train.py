@@ -209,3 +209,43 @@ def test_the_shipped_policy_lifts_and_holds_the_bottle():
     assert policy.config.router == "soft" and not policy.config.single_head
     r = run_rollout(policy, "lift_bottle", variation="unseen", seed=1003, max_seconds=12)
     assert r.success and r.stages["held"], r
+
+
+def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path):
+    """--time-input: the last proprioception entry is the time since the episode's first
+    sample (training, with that time's statistics) or since the policy started (rollout),
+    and the prediction depends on it."""
+    from hmc_app.policy.rollout import PolicyOperator
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    ds = load_dataset(dataset)
+    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2),
+                               model_config("tiny").replace(time_input=True)) / "last")
+    assert policy.config.time_input and policy.config.proprio_dim == ds.arrays["proprio"].shape[1] + 1
+    t = np.concatenate([ds.arrays["time"][e["start"]:e["end"]] - ds.arrays["time"][e["start"]] for e in ds.episodes])
+    assert float(policy.proprio_mean[-1]) == pytest.approx(t.mean(), rel=1e-5)
+    assert float(policy.proprio_std[-1]) == pytest.approx(t.std(), rel=1e-4)
+
+    session = ControlSession(Simulation("lift_bottle", seed=2), camera_every=0)
+    for _ in range(50):
+        session.step()
+    op = PolicyOperator(policy, session)
+    assert float(op.observe(None)["proprio"][-1]) == 0.0  # the first observation, as a dataset's first sample
+    for _ in range(100):
+        op.step()
+    obs = op.observe(session.last)  # the state read at the start of the 100th tick
+    assert float(obs["proprio"][-1]) == pytest.approx(99 * session.sim.control_dt, abs=1e-6)
+    later = dict(obs, proprio=obs["proprio"].clone())
+    later["proprio"][-1] = 10.0
+    with torch.no_grad():
+        a = policy.predict_chunk(obs["image"][None], obs["proprio"][None])["action"]
+        b = policy.predict_chunk(later["image"][None], later["proprio"][None])["action"]
+    assert not torch.allclose(a, b)
+
+
+def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
+                             str(tmp_path / "r"), "--stage", "finetune", "--init", str(tmp_path / "pre"), "--time-input"],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "--time-input is for a new" in result.stderr and "Traceback" not in result.stderr

@@ -31,6 +31,9 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--router", default=None, choices=ROUTER_MODES,
                     help="inference routing stored in the checkpoint (default: position after pretrain, soft "
                          "otherwise; argmax for ACT meta's hard switch)")
+    tp.add_argument("--time-input", action="store_true",
+                    help="the policy also observes the time since the episode started (pretrain and scratch; "
+                         "finetune keeps its --init checkpoint's choice)")
     tp.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
     tp.add_argument("--lambda-router", type=float, default=None, metavar="L",
                     help="weight of the router's KL term in finetune/scratch (default 0.1, or the --init checkpoint's)")
@@ -104,11 +107,16 @@ def _train(args: argparse.Namespace) -> int:
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
                       resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router)
+    if args.time_input and (args.init is not None or args.resume):
+        from hmc_app.errors import ConfigError
+
+        raise ConfigError("--time-input is for a new pretrain or scratch run; finetune and --resume keep the "
+                          "checkpoint's own choice")
     if args.stage == "finetune" and args.init is None and not args.resume:
         from hmc_app.errors import ConfigError
 
         raise ConfigError("--stage finetune needs --init PRETRAINED_CHECKPOINT (or use --stage scratch)")
-    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act"))
+    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input))
     print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
     return 0
 

@@ -33,7 +33,12 @@ class HMCPolicyConfig:
     length action_dim); wbc_dim: whole-body command length; head_hidden: expert/WBC MLP
     width; router: the inference routing, one of `ROUTER_MODES`; lambda_action, lambda_router: fine-tuning loss weights;
     experts: expert names (the meta-controller's order); single_head: one head predicts
-    every field of the unified action, the router only names the mode (the ACT baselines)."""
+    every field of the unified action, the router only names the mode (the ACT baselines);
+    time_input: the time since the episode (in a rollout: the policy) started [s] is the
+    last proprioception entry (normalised like the others), so a policy can tell apart
+    states that look alike at different points of a long script (the wipe's raster passes
+    the same hand positions going +y and -y; without it the L1-optimal action there is to
+    stand still)."""
 
     image_size: int = 96
     vis_grid: int = 4
@@ -54,6 +59,7 @@ class HMCPolicyConfig:
     lambda_router: float = 0.1
     experts: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
     single_head: bool = False
+    time_input: bool = False
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:

@@ -110,6 +110,7 @@ class PolicyOperator:
         self.last_weights = np.array([1.0, 0, 0, 0])
         self.last_stiffness = 0.0
         self.inference_seconds: list[float] = []
+        self.start_time = float(session.sim.time)  # the policy's episode time counts from here
         policy.reset()
 
     def watch(self, rec: TickRecord) -> None:
@@ -130,7 +131,10 @@ class PolicyOperator:
             self._image = resize_image(state.rgb, self.image_size)
             self._has_image = True
         wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))
-        proprio = np.concatenate([state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]).astype(np.float32)
+        parts = [state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]
+        if self.policy.config.time_input:
+            parts.append([float(state.time) - self.start_time])
+        proprio = np.concatenate(parts).astype(np.float32)
         return {"image": torch.from_numpy(self._image.copy()), "proprio": torch.from_numpy(proprio)}
 
     def act(self, rec: TickRecord | None) -> OperatorCommand:

@@ -34,7 +34,8 @@ from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkp
 from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
-__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid"]
+__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
+           "episode_time"]
 
 
 @dataclass(frozen=True)
@@ -91,18 +92,30 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
     layout = ds.layout
     masks = tuple(tuple(int(x) for x in layout.head_mask(e)) for e in base.experts)
     image = ds.arrays["image"].shape[1]
-    return base.replace(action_dim=layout.size, expert_masks=masks, proprio_dim=int(ds.arrays["proprio"].shape[1]),
+    proprio = int(ds.arrays["proprio"].shape[1]) + (1 if base.time_input else 0)
+    return base.replace(action_dim=layout.size, expert_masks=masks, proprio_dim=proprio,
                         chunk=int(ds.chunk), image_size=int(image), wbc_dim=int(ds.arrays["whole_body"].shape[1]),
                         action_names=tuple(layout.names))
 
 
-def dataset_normalization(ds) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def episode_time(ds, indices: np.ndarray) -> np.ndarray:
+    """Time of samples `indices` since the first sample of their episode [s], float32."""
+    indices = np.asarray(indices, dtype=np.int64)
+    starts = np.array([e["start"] for e in ds.episodes], dtype=np.int64)[ds.arrays["episode_index"][indices]]
+    return (ds.arrays["time"][indices] - ds.arrays["time"][starts]).astype(np.float32)
+
+
+def dataset_normalization(ds, time_input: bool = False) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """(mean, std) for proprio, action and whole-body from the dataset's statistics (mean 0,
-    std 1 for entries the dataset never marks valid; `action_stats_valid` says which)."""
+    std 1 for entries the dataset never marks valid; `action_stats_valid` says which);
+    time_input: the episode time's mean and std appended to proprio's."""
     out = {}
     for name in ("proprio", "action"):
         v = ds.stats_vector(name)
         out[name] = (np.where(v["count"] > 0, v["mean"], 0.0), np.where(v["count"] > 0, v["std"], 1.0))
+    if time_input:
+        t = episode_time(ds, np.arange(len(ds)))
+        out["proprio"] = tuple(np.append(x, y) for x, y in zip(out["proprio"], (float(t.mean()), float(t.std()))))
     wb = ds.layout["whole_body"].slice
     out["wbc"] = (out["action"][0][wb], out["action"][1][wb])
     return out
@@ -113,17 +126,21 @@ def action_stats_valid(ds) -> np.ndarray:
     return (ds.stats_vector("action")["count"] > 0).astype(np.float32)
 
 
-def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray) -> dict[str, torch.Tensor]:
+def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool = False) -> dict[str, torch.Tensor]:
     """Stack samples into the policy's batch. `exclude`: action entries no expert head
-    predicts (the router's weights and the whole-body command, which have heads of their own)."""
+    predicts (the router's weights and the whole-body command, which have heads of their own);
+    time_input: append each sample's episode time to its proprioception."""
     samples = [ds[int(i)] for i in indices]
     stack = lambda key: np.stack([s[key] for s in samples])  # noqa: E731
     action_mask = stack("action_chunk_mask") & ~exclude
     router_valid = stack("router_valid")
     chunk_valid = stack("action_chunk_valid")
+    proprio = stack("proprio")
+    if time_input:
+        proprio = np.concatenate([proprio, episode_time(ds, indices)[:, None]], axis=1)
     return {
         "image": torch.from_numpy(stack("image")),
-        "proprio": torch.from_numpy(stack("proprio")),
+        "proprio": torch.from_numpy(proprio),
         "action": torch.from_numpy(stack("action_chunk")),
         "action_mask": torch.from_numpy(action_mask),
         "wbc": torch.from_numpy(stack("whole_body_chunk")),
@@ -183,16 +200,20 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model = load_policy(cfg.init).train()
         # Entries the pretraining data never held (the other experts' gains and forces) get
         # this dataset's scale; without it they would be learnt in raw units (hundreds of N/m).
-        model.set_normalization(dataset_normalization(ds), action_valid=action_stats_valid(ds), only_unseen=True)
+        model.set_normalization(dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds),
+                                only_unseen=True)
     else:
         model = HMCPolicy(policy_config_for(ds, model_config))
-        model.set_normalization(dataset_normalization(ds), action_valid=action_stats_valid(ds))
+        model.set_normalization(dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds))
     if not (cfg.resume and (out / "last").is_dir()):
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
         if cfg.lambda_router is not None:
             model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}")
+    if model.config.proprio_dim != ds.arrays["proprio"].shape[1] + int(model.config.time_input):
+        raise ConfigError(f"the model reads {model.config.proprio_dim} proprioception entries, the dataset gives "
+                          f"{ds.arrays['proprio'].shape[1]}" + (" plus the episode time" if model.config.time_input else ""))
     groups = _freeze_for(model, cfg.stage)
     trunk_scale = cfg.trunk_lr_scale if cfg.stage == "finetune" else 1.0
     groups[0]["lr"], groups[1]["lr"] = cfg.lr, cfg.lr * trunk_scale
@@ -218,7 +239,8 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     t0, seen = time.perf_counter(), 0
     meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
     for step in range(start_step + 1, cfg.steps + 1):
-        batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude)
+        batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude,
+                           time_input=model.config.time_input)
         loss, info = net(batch, stage=cfg.stage)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -258,7 +280,8 @@ def _validate(model: HMCPolicy, ds, val_idx: np.ndarray, cfg: TrainConfig, exclu
     model.eval()
     losses = []
     for start in range(0, min(len(val_idx), 8 * cfg.batch_size), cfg.batch_size):
-        batch = make_batch(ds, val_idx[start:start + cfg.batch_size], exclude=exclude)
+        batch = make_batch(ds, val_idx[start:start + cfg.batch_size], exclude=exclude,
+                           time_input=model.config.time_input)
         losses.append(model(batch, stage=cfg.stage)[1]["loss"])
     model.train()
     return float(np.mean(losses))
