@@ -100,12 +100,14 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     paths = write_tables(results, tmp_path / "tables")
     text = paths["table_seen_unseen"].read_text()
     assert "| tiny |" in text and "| tiny_argmax |" in text and (tmp_path / "tables" / "trials.csv").is_file()
+    assert "Drawer Seen Insert" in text and "Lift Bottle" not in text  # the columns of the tasks evaluated
     # Resuming reuses matching trials from trials.csv (a marked row comes back as it was) and
     # runs the ones that do not match (another time cap).
     from hmc_app.policy.evaluate import read_trials
 
     rows = read_trials(tmp_path / "tables" / "trials.csv")
     assert [(r["variant"], r["seed"], r["stages"]) for r in rows] == [(r["variant"], r["seed"], r["stages"]) for r in results]
+    assert [r["metrics"] for r in rows] == [r["metrics"] for r in results] and "opening" in rows[0]["metrics"]
     rows[0]["failure"] = "marked"
     again = evaluate([Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
                      ["open_drawer"], ["seen"], trials=1, max_seconds=0.3, progress=False, done=rows)

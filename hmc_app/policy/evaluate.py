@@ -1,6 +1,6 @@
 """N-trial evaluation of policies over seeded task scenes, in parallel worker processes,
 with tables shaped like the paper's Table II (success per task) and Table I (seen/unseen,
-with the drawer's hand-insertion and pulling stages).
+with the drawer's hand-insertion and pulling stages; the wipe's half-erased stage beside).
 
 Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all variants
 face the same scenes. A variant is a named checkpoint, optionally with its router mode
@@ -48,7 +48,7 @@ def parse_variant(text: str) -> Variant:
 
 
 _FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "task", "variation", "seed", "max_seconds",
-           "success", "failure", "stages", "duration", "inference_ms"]
+           "success", "failure", "stages", "duration", "inference_ms", "metrics"]
 
 
 def weights_fingerprint(checkpoint: str | Path) -> str:
@@ -72,6 +72,7 @@ def read_trials(path: str | Path) -> list[dict]:
         for r in csv.DictReader(f):
             r.setdefault("weights_sha256", "")  # files from before the column: never reused
             r.setdefault("execute", "")
+            r.setdefault("metrics", "{}")  # files from before the column
             if set(_FIELDS) - set(r):
                 raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
             rows.append({**r, "router": r["router"] or None, "execute": int(r["execute"]) if r["execute"] else None,
@@ -79,7 +80,7 @@ def read_trials(path: str | Path) -> list[dict]:
                          "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
                          "success": r["success"] == "True", "failure": r["failure"] or None,
                          "stages": json.loads(r["stages"]), "duration": float(r["duration"]),
-                         "inference_ms": float(r["inference_ms"])})
+                         "inference_ms": float(r["inference_ms"]), "metrics": json.loads(r["metrics"] or "{}")})
     return rows
 
 
@@ -145,17 +146,31 @@ def table_success(results: list[dict]) -> list[list[str]]:
     return rows
 
 
+#: Table I's columns per task: (header, variation, stage flag or None for success).
+SEEN_UNSEEN_COLUMNS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
+    "lift_bottle": (("Lift Bottle Seen", "seen", None), ("Lift Bottle Unseen", "unseen", None)),
+    "open_drawer": (("Drawer Seen Insert", "seen", "hand_inserted"), ("Drawer Seen Pull", "seen", "pulled"),
+                    ("Drawer Unseen Insert", "unseen", "hand_inserted"), ("Drawer Unseen Pull", "unseen", "pulled")),
+    "wipe_table": (("Wipe Seen", "seen", None), ("Wipe Seen Half Erased", "seen", "half_erased"),
+                   ("Wipe Unseen", "unseen", None), ("Wipe Unseen Half Erased", "unseen", "half_erased")),
+}
+
+
 def table_seen_unseen(results: list[dict]) -> list[list[str]]:
-    """Table I: lift_bottle seen/unseen success and open_drawer seen/unseen hand-insert and pull [%]."""
-    rows = [["Method", "Lift Bottle Seen", "Lift Bottle Unseen", "Drawer Seen Insert", "Drawer Seen Pull",
-             "Drawer Unseen Insert", "Drawer Unseen Pull"]]
+    """Table I [%]: lift_bottle seen/unseen success, open_drawer seen/unseen hand-insert and
+    pull stages and (beyond the paper's table) wipe_table seen/unseen success and
+    half-erased stage; the columns of the tasks evaluated, in that order (all of them when
+    none of these was)."""
+    evaluated = {r["task"] for r in results}
+    tasks = [t for t in SEEN_UNSEEN_COLUMNS if t in evaluated] or list(SEEN_UNSEEN_COLUMNS)
+    columns = [(t, c) for t in tasks for c in SEEN_UNSEEN_COLUMNS[t]]
+    rows = [["Method", *[c[0] for _, c in columns]]]
     for v in dict.fromkeys(r["variant"] for r in results):
-        sel = lambda t, var: [r for r in results if r["variant"] == v and r["task"] == t and r["variation"] == var]  # noqa: E731
-        rows.append([v, _rate(sel("lift_bottle", "seen")), _rate(sel("lift_bottle", "unseen")),
-                     _rate(sel("open_drawer", "seen"), lambda r: r["stages"].get("hand_inserted")),
-                     _rate(sel("open_drawer", "seen"), lambda r: r["stages"].get("pulled")),
-                     _rate(sel("open_drawer", "unseen"), lambda r: r["stages"].get("hand_inserted")),
-                     _rate(sel("open_drawer", "unseen"), lambda r: r["stages"].get("pulled"))])
+        row = [v]
+        for task, (_, variation, stage) in columns:
+            sel = [r for r in results if r["variant"] == v and r["task"] == task and r["variation"] == variation]
+            row.append(_rate(sel) if stage is None else _rate(sel, lambda r, s=stage: r["stages"].get(s)))
+        rows.append(row)
     return rows
 
 
@@ -183,6 +198,7 @@ def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
         for r in results:
             w.writerow({**r, "router": r["router"] or "", "execute": r.get("execute") or "",
                         "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
-                        "failure": r["failure"] or "", "stages": json.dumps(r["stages"])})
+                        "failure": r["failure"] or "", "stages": json.dumps(r["stages"]),
+                        "metrics": json.dumps(r.get("metrics") or {})})
     tmp.replace(out / "trials.csv")
     return paths

@@ -156,7 +156,8 @@ class PolicyOperator:
 
 @dataclass(frozen=True)
 class RolloutResult:
-    """success, failure reason, stage flags, simulated duration [s], mean policy latency [ms]."""
+    """success, failure reason, stage flags, simulated duration [s], mean policy latency [ms],
+    the task's metrics at the end (ground truth: e.g. the wipe's erased_fraction)."""
 
     task: str
     variation: str
@@ -166,6 +167,7 @@ class RolloutResult:
     stages: dict
     duration: float
     inference_ms: float
+    metrics: dict = dataclasses.field(default_factory=dict)
 
 
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
@@ -202,4 +204,5 @@ def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: 
         if recorder is not None:
             recorder.close(success=status.success, stages=status.stages)
     ms = 1e3 * float(np.mean(operator.inference_seconds)) if operator.inference_seconds else 0.0
-    return RolloutResult(task, variation, seed, bool(status.success), status.failure, dict(status.stages), sim.time, ms)
+    return RolloutResult(task, variation, seed, bool(status.success), status.failure, dict(status.stages), sim.time, ms,
+                         {str(k): float(v) for k, v in status.metrics.items()})
