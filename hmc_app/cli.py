@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
     tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
     tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
+    tp.add_argument("--stale-after", type=float, default=1.0, metavar="S",
+                    help="seconds without an answer from the controlling tab before its commands stop and the arms "
+                         "damp (default 1; raise it for a page that renders slowly, e.g. software WebGL)")
 
     bp = sub.add_parser("bench", help="benchmarks", description="Measure speed. `hmc bench sim`: per task scene, mj_step time, "
                         "one 500 Hz control tick with a PD hold through RobotInterface, and the real-time factor, on one core.")
@@ -94,8 +97,10 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot", file=sys.stderr)
+    if not (args.stale_after > 0 and args.stale_after <= 60):
+        raise ConfigError(f"--stale-after must lie in (0, 60] seconds, got {args.stale_after:g}")
     return serve(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml,
-                 host=args.host, port=args.port, duration=args.duration)
+                 host=args.host, port=args.port, duration=args.duration, stale_after=args.stale_after)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

@@ -28,6 +28,7 @@ def test_every_command_explains_itself(args, capsys):
     (["teleop", "--variation", "novel", "--duration", "0.1"], "unknown variation 'novel'; valid: seen, unseen"),
     (["teleop", "--robot-xml", "/nonexistent/g1.xml", "--duration", "0.1"], "no such file"),
     (["bench", "sim", "--tasks", "sweep_floor"], "unknown task"),
+    (["teleop", "--stale-after", "0", "--duration", "0.1"], "--stale-after must lie in (0, 60] seconds, got 0"),
 ])
 def test_user_mistakes_get_one_line_errors_not_tracebacks(args, message):
     result = _hmc(*args)

@@ -247,9 +247,11 @@ class TeleopApp:
 
 
 def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, robot_xml: str | None = None,
-          host: str = "127.0.0.1", port: int = 8080, duration: float | None = None) -> int:
+          host: str = "127.0.0.1", port: int = 8080, duration: float | None = None,
+          stale_after: float = STALE_AFTER) -> int:
     """Run the page until Ctrl-C (or for `duration` simulated seconds)."""
-    app = TeleopApp(task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port)
+    app = TeleopApp(task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port,
+                    stale_after=stale_after)
     app.start()
     print(f"hmc teleop: {task} ({variation}, seed {seed}) at {app.url}  (Ctrl-C stops)", flush=True)
     next_report = 1.0
