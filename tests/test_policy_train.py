@@ -251,3 +251,22 @@ def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
                              str(tmp_path / "r"), "--stage", "finetune", "--init", str(tmp_path / "pre"), "--time-input"],
                             capture_output=True, text=True)
     assert result.returncode == 2 and "--time-input is for a new" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_rollout_starts_with_one_held_tick_so_the_first_observation_has_the_force_estimate(dataset, tmp_path):
+    """A dataset's first sample carries the force estimator's first estimate; a policy's
+    first observation must too (zeros there sent a wipe policy's first chunk astray)."""
+    from hmc_app.policy.rollout import PolicyOperator
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    session = ControlSession(Simulation("wipe_table", seed=2), camera_every=0)
+    op = PolicyOperator(policy, session)
+    first = op.step()
+    assert first.tick == 0 and not op.inference_seconds  # held, the policy has not acted yet
+    assert np.abs(first.palm_wrench_estimate).max() > 0.1
+    op.step()
+    assert len(op.inference_seconds) == 1  # it acts on the first tick's record
+    obs = op.observe(first)
+    assert np.allclose(obs["proprio"][-12:].numpy(), first.palm_wrench_estimate.ravel(), atol=1e-5)

@@ -111,6 +111,7 @@ class PolicyOperator:
         self.last_stiffness = 0.0
         self.inference_seconds: list[float] = []
         self.start_time = float(session.sim.time)  # the policy's episode time counts from here
+        self._acted = False
         policy.reset()
 
     def watch(self, rec: TickRecord) -> None:
@@ -130,7 +131,7 @@ class PolicyOperator:
         if state.rgb is not None:
             self._image = resize_image(state.rgb, self.image_size)
             self._has_image = True
-        wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))
+        wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))  # no tick yet: see `step`
         parts = [state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]
         if self.policy.config.time_input:
             parts.append([float(state.time) - self.start_time])
@@ -147,10 +148,19 @@ class PolicyOperator:
         return cmd
 
     def step(self) -> TickRecord:
-        """One control tick; a new policy action every `ticks_per_action` ticks."""
+        """One control tick; a new policy action every `ticks_per_action` ticks.
+
+        A session that has not ticked yet first holds its posture for one tick: a dataset's
+        first sample carries the force estimator's first estimate, which only a tick gives,
+        and a first observation with zeros in its place is one the policy never saw (the
+        contact signal; a wipe policy's first chunk went astray on it and never recovered)."""
         rec = self.session.last
-        if rec is None or rec.tick % self.ticks_per_action == self.ticks_per_action - 1:
+        if rec is None:
+            self.session.command(self.session.hold_command())
+            return self.session.step()
+        if not self._acted or rec.tick % self.ticks_per_action == self.ticks_per_action - 1:
             self.session.command(self.act(rec))
+            self._acted = True
         return self.session.step()
 
 
