@@ -270,3 +270,13 @@ def test_a_rollout_starts_with_one_held_tick_so_the_first_observation_has_the_fo
     assert len(op.inference_seconds) == 1  # it acts on the first tick's record
     obs = op.observe(first)
     assert np.allclose(obs["proprio"][-12:].numpy(), first.palm_wrench_estimate.ravel(), atol=1e-5)
+
+
+def test_table_one_gives_the_wipes_mean_erased_fraction():
+    from hmc_app.policy.evaluate import table_seen_unseen
+
+    rows = [{"variant": "v", "task": "wipe_table", "variation": "seen", "success": k == 0, "stages": {},
+             "metrics": {"erased_fraction": f}} for k, f in enumerate((0.9, 0.3))]
+    table = table_seen_unseen(rows)
+    assert table[0] == ["Method", "Wipe Seen", "Wipe Seen Erased", "Wipe Unseen", "Wipe Unseen Erased"]
+    assert table[1] == ["v", "50", "60", "-", "-"]

@@ -1,6 +1,6 @@
 """N-trial evaluation of policies over seeded task scenes, in parallel worker processes,
 with tables shaped like the paper's Table II (success per task) and Table I (seen/unseen,
-with the drawer's hand-insertion and pulling stages; the wipe's half-erased stage beside).
+with the drawer's hand-insertion and pulling stages; the wipe's mean erased fraction beside).
 
 Trial seeds are `seed0 + k` for k < trials, the same for every variant, so all variants
 face the same scenes. A variant is a named checkpoint, optionally with its router mode
@@ -146,20 +146,26 @@ def table_success(results: list[dict]) -> list[list[str]]:
     return rows
 
 
-#: Table I's columns per task: (header, variation, stage flag or None for success).
+#: Table I's columns per task: (header, variation, what): what is None (success rate), a
+#: stage flag (its rate) or "mean:METRIC" (the mean of a final task metric, x 100).
 SEEN_UNSEEN_COLUMNS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
     "lift_bottle": (("Lift Bottle Seen", "seen", None), ("Lift Bottle Unseen", "unseen", None)),
     "open_drawer": (("Drawer Seen Insert", "seen", "hand_inserted"), ("Drawer Seen Pull", "seen", "pulled"),
                     ("Drawer Unseen Insert", "unseen", "hand_inserted"), ("Drawer Unseen Pull", "unseen", "pulled")),
-    "wipe_table": (("Wipe Seen", "seen", None), ("Wipe Seen Half Erased", "seen", "half_erased"),
-                   ("Wipe Unseen", "unseen", None), ("Wipe Unseen Half Erased", "unseen", "half_erased")),
+    "wipe_table": (("Wipe Seen", "seen", None), ("Wipe Seen Erased", "seen", "mean:erased_fraction"),
+                   ("Wipe Unseen", "unseen", None), ("Wipe Unseen Erased", "unseen", "mean:erased_fraction")),
 }
+
+
+def _mean_metric(rows: list[dict], name: str) -> str:
+    values = [float(r["metrics"][name]) for r in rows if name in (r.get("metrics") or {})]
+    return f"{100 * sum(values) / len(values):.0f}" if values else "-"
 
 
 def table_seen_unseen(results: list[dict]) -> list[list[str]]:
     """Table I [%]: lift_bottle seen/unseen success, open_drawer seen/unseen hand-insert and
-    pull stages and (beyond the paper's table) wipe_table seen/unseen success and
-    half-erased stage; the columns of the tasks evaluated, in that order (all of them when
+    pull stages and (beyond the paper's table) wipe_table seen/unseen success and mean
+    erased fraction of the marks at the end; the columns of the tasks evaluated, in that order (all of them when
     none of these was)."""
     evaluated = {r["task"] for r in results}
     tasks = [t for t in SEEN_UNSEEN_COLUMNS if t in evaluated] or list(SEEN_UNSEEN_COLUMNS)
@@ -169,7 +175,12 @@ def table_seen_unseen(results: list[dict]) -> list[list[str]]:
         row = [v]
         for task, (_, variation, stage) in columns:
             sel = [r for r in results if r["variant"] == v and r["task"] == task and r["variation"] == variation]
-            row.append(_rate(sel) if stage is None else _rate(sel, lambda r, s=stage: r["stages"].get(s)))
+            if stage is None:
+                row.append(_rate(sel))
+            elif stage.startswith("mean:"):
+                row.append(_mean_metric(sel, stage[5:]))
+            else:
+                row.append(_rate(sel, lambda r, s=stage: r["stages"].get(s)))
         rows.append(row)
     return rows
 
