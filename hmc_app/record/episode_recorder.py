@@ -143,7 +143,6 @@ class EpisodeRecorder:
         self._reader.start()
         self.block_ticks = int(block_ticks)
         self._block: np.ndarray | None = None
-        self._slices: dict[str, slice] = {}
         self._modes: list[str] = []
         self._pending: list = []  # this block's items, in order, handed over with it
         self._events: collections.deque = collections.deque()  # from any thread; drained by the loop
@@ -188,8 +187,7 @@ class EpisodeRecorder:
         if self._error is not None:
             self._failed = True  # say it once; close() says it again
             raise RecordingError(f"{self.path}: recording failed: {self._error}")
-        while self._events:
-            self._pending.append(self._events.popleft())
+        self._take_events()
         st, m = rec.state, rec.motor
         t = float(st.time)
         self._last_time = t
@@ -227,15 +225,14 @@ class EpisodeRecorder:
                  ("imu_gyro", 3), ("motor_temperature", len(st.motor_temperature)),
                  ("q_d", nj), ("dq_d", nj), ("kp", nj), ("kd", nj), ("tau_ff", nj),
                  ("weights", len(rec.weights)), ("wrench", 12), ("force_truth", 6)]
-        start = 0
-        for name, size in sizes:
-            self._slices[name] = slice(start, start + size)
-            start += size
-        q_d = self._slices["q_d"].start
-        self._slices["motor"] = slice(q_d, q_d + 5 * nj)  # MotorCommand.packed rows, in field order
-        self._width = start
-        self._block = np.empty((self.block_ticks, start))
+        # on_tick fills rows in this order; q_d .. tau_ff are MotorCommand.packed's rows.
+        self._block = np.empty((self.block_ticks, sum(size for _, size in sizes)))
         self._pending.append(("layout", sizes))
+
+    def _take_events(self) -> None:
+        """Move the events other threads queued into this block's items, in order."""
+        while self._events:
+            self._pending.append(self._events.popleft())
 
     def _flush_block(self) -> None:
         """Close the rows so far into a "ticks" item (keeping ticks and other items in order)."""
@@ -363,8 +360,7 @@ class EpisodeRecorder:
         self.detach()
         try:
             if self._error is None:
-                while self._events:
-                    self._pending.append(self._events.popleft())
+                self._take_events()
                 self._hand_over()
                 self._send(final)
         except RecordingError:
