@@ -104,6 +104,33 @@ def test_select_action_plays_a_chunk_then_replans():
     model.reset()
 
 
+def test_temporal_ensembling_averages_the_chunks_that_cover_a_step():
+    """ACT's temporal ensembling: at step 1 the action is exp(-m i)-weighted mean of the
+    first chunk's step 1 (i = 0, the oldest) and the second chunk's step 0 (i = 1)."""
+    model = HMCPolicy(tiny()).eval()
+    b = batch()
+    obs = [{"image": b["image"][k], "proprio": b["proprio"][k]} for k in range(2)]
+    first = model.predict_chunk(obs[0]["image"][None], obs[0]["proprio"][None])
+    second = model.predict_chunk(obs[1]["image"][None], obs[1]["proprio"][None])
+    assert not torch.allclose(first["action"][0, 1], second["action"][0, 0])  # the two chunks disagree
+    m = 0.5
+    model.reset()
+    step0 = model.select_action(obs[0], ensemble=m)
+    step1 = model.select_action(obs[1], ensemble=m)
+    torch.testing.assert_close(step0["action"], first["action"][0, 0])
+    w = torch.tensor([1.0, np.exp(-m)])
+    w = w / w.sum()
+    for key, a, c in (("action", first["action"][0, 1], second["action"][0, 0]),
+                      ("weights", first["weights"][0, 1], second["weights"][0, 0]),
+                      ("wbc", first["wbc"][0, 1], second["wbc"][0, 0]),
+                      ("expert_actions", first["expert_actions"][0, :, 1], second["expert_actions"][0, :, 0])):
+        torch.testing.assert_close(step1[key], w[0] * a + w[1] * c)
+    assert float(step1["weights"].sum()) == pytest.approx(1.0, abs=1e-6) and bool((step1["weights"] >= 0).all())
+    for _ in range(tiny().chunk + 3):  # chunks older than the chunk length drop out
+        model.select_action(obs[0], ensemble=m)
+    assert len(model._chunks) == tiny().chunk
+
+
 @pytest.mark.parametrize("field,value", [("d_model", 31), ("router", "fuzzy"), ("expert_masks", MASKS[:2]), ("chunk", 0)])
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ConfigError, match=field if field != "d_model" else "divisible"):

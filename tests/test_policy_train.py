@@ -272,6 +272,40 @@ def test_a_rollout_starts_with_one_held_tick_so_the_first_observation_has_the_fo
     assert np.allclose(obs["proprio"][-12:].numpy(), first.palm_wrench_estimate.ravel(), atol=1e-5)
 
 
+@pytest.mark.parametrize("playing", [{}, {"execute": 2}, {"ensemble": 0.01}])
+def test_every_rollout_chunk_is_predicted_from_a_camera_frame_of_its_own_tick(dataset, tmp_path, playing):
+    """As in a dataset sample (the latest frame at or before its tick, recorded at the policy
+    rate), the frame a rollout's policy predicts from is of the tick it predicts at, whether
+    it plays whole chunks, part of them or ensembles them; the frame is the scene's."""
+    from hmc_app.data.dataset import resize_image
+    from hmc_app.policy.rollout import rollout_operator
+    from hmc_app.sim.simulation import Simulation
+
+    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    op = rollout_operator(policy, Simulation("lift_bottle", seed=2), **playing)
+    seen = []
+    predict = policy.predict_chunk
+    policy.predict_chunk = lambda image, proprio: (seen.append((op.session.last.tick, image[0].numpy().copy())),
+                                                   predict(image, proprio))[1]
+    frames = {}
+    op.session.listeners.append(lambda rec: rec.state.rgb is not None and frames.setdefault(rec.tick, rec.state.rgb))
+    acts = 3 * policy.config.chunk + 1
+    for _ in range(2 + (acts - 1) * op.ticks_per_action):  # the held tick, then `acts` actions
+        op.step()
+    per_prediction = {"execute": 2, "ensemble": 1}.get(next(iter(playing), ""), policy.config.chunk)
+    expected = -(-acts // per_prediction)
+    assert len(seen) == len(op.image_ages) == expected and set(op.image_ages) == {0}
+    for tick, image in seen:
+        assert np.array_equal(image, resize_image(frames[tick], policy.config.image_size))
+
+
+def test_the_cli_refuses_ensembling_with_execute_in_one_line(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "rollout", "--checkpoint", str(tmp_path),
+                             "--ensemble", "0.01", "--execute", "4"], capture_output=True, text=True)
+    assert result.returncode == 2 and "does not combine with --execute" in result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
 def test_table_one_gives_the_wipes_mean_erased_fraction():
     from hmc_app.policy.evaluate import table_seen_unseen
 

@@ -60,6 +60,9 @@ def register(subparsers, bench_subparsers) -> None:
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
     rp.add_argument("--execute", type=int, default=None, metavar="K",
                     help="chunk steps played before the policy predicts again (default: the whole chunk)")
+    rp.add_argument("--ensemble", type=float, default=None, metavar="M",
+                    help="ACT's temporal ensembling: predict a chunk at every step and average the overlapping "
+                         "predictions with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
     rp.set_defaults(func=_rollout)
 
     ep = subparsers.add_parser("eval", help="evaluate policies over seeded trials and write the tables",
@@ -78,9 +81,12 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     ep.add_argument("--execute", type=int, default=None, metavar="K",
                     help="chunk steps played before the policy predicts again (default: the whole chunk)")
+    ep.add_argument("--ensemble", type=float, default=None, metavar="M",
+                    help="ACT's temporal ensembling: predict a chunk at every step and average the overlapping "
+                         "predictions with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
     ep.add_argument("--resume", action="store_true",
                     help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
-                         "checkpoint, router, task, variation, seed and time cap) and run only the rest")
+                         "checkpoint, router, chunk playing, task, variation, seed and time cap) and run only the rest")
     ep.set_defaults(func=_eval)
 
     bp = bench_subparsers.add_parser("policy", help="policy inference latency and training throughput (CPU)",
@@ -123,13 +129,14 @@ def _train(args: argparse.Namespace) -> int:
 
 def _rollout(args: argparse.Namespace) -> int:
     from hmc_app.policy.checkpoint import load_policy
-    from hmc_app.policy.rollout import run_rollout
+    from hmc_app.policy.rollout import ensemble_coefficient, run_rollout
     from hmc_app.sim.tasks import make_task
 
     make_task(args.task, variation=args.variation, seed=args.seed)  # names checked before loading torch models
+    ensemble_coefficient(args.ensemble, args.execute)
     policy = load_policy(args.checkpoint, router=args.router)
     r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record,
-                    execute=args.execute)
+                    execute=args.execute, ensemble=args.ensemble)
     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
     print(f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
           f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step")
@@ -154,10 +161,13 @@ def _eval(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise ConfigError("--trials must be at least 1")
     variants = [parse_variant(v) for v in args.variants]
+    from hmc_app.policy.rollout import ensemble_coefficient
+
+    ensemble_coefficient(args.ensemble, args.execute)  # checked here, not in every worker
     previous = Path(args.out) / "trials.csv"
     done = read_trials(previous) if args.resume and previous.is_file() else None
     results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
-                       max_seconds=args.max_seconds, done=done, execute=args.execute)
+                       max_seconds=args.max_seconds, done=done, execute=args.execute, ensemble=args.ensemble)
     paths = write_tables(results, args.out)
     for p in paths.values():
         print(p.read_text())

@@ -47,7 +47,7 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
-_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "task", "variation", "seed", "max_seconds",
+_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "ensemble", "task", "variation", "seed", "max_seconds",
            "success", "failure", "stages", "duration", "inference_ms", "metrics"]
 
 
@@ -59,10 +59,11 @@ def weights_fingerprint(checkpoint: str | Path) -> str:
     return hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else ""
 
 
-def _key(variant: str, checkpoint: str, weights: str, router, execute, task: str, variation: str, seed,
+def _key(variant: str, checkpoint: str, weights: str, router, execute, ensemble, task: str, variation: str, seed,
          max_seconds) -> tuple:
     cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
-    return (variant, str(checkpoint), weights, router or "", str(execute or ""), task, variation, int(seed), cap)
+    ens = "" if ensemble in (None, "") else f"{float(ensemble):g}"
+    return (variant, str(checkpoint), weights, router or "", str(execute or ""), ens, task, variation, int(seed), cap)
 
 
 def read_trials(path: str | Path) -> list[dict]:
@@ -72,10 +73,12 @@ def read_trials(path: str | Path) -> list[dict]:
         for r in csv.DictReader(f):
             r.setdefault("weights_sha256", "")  # files from before the column: never reused
             r.setdefault("execute", "")
+            r.setdefault("ensemble", "")  # files from before temporal ensembling
             r.setdefault("metrics", "{}")  # files from before the column
             if set(_FIELDS) - set(r):
                 raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
             rows.append({**r, "router": r["router"] or None, "execute": int(r["execute"]) if r["execute"] else None,
+                         "ensemble": float(r["ensemble"]) if r["ensemble"] else None,
                          "seed": int(r["seed"]),
                          "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
                          "success": r["success"] == "True", "failure": r["failure"] or None,
@@ -85,7 +88,7 @@ def read_trials(path: str | Path) -> list[dict]:
 
 
 def _trial(args: tuple) -> dict:
-    variant, task, variation, seed, max_seconds, execute, weights = args
+    variant, task, variation, seed, max_seconds, execute, ensemble, weights = args
     import torch
 
     torch.set_num_threads(1)
@@ -93,23 +96,26 @@ def _trial(args: tuple) -> dict:
     from hmc_app.policy.rollout import run_rollout
 
     policy = load_policy(variant.checkpoint, router=variant.router)
-    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute)
+    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute,
+                    ensemble=ensemble)
     return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights,
-            "router": variant.router, "execute": execute, "max_seconds": max_seconds, **asdict(r)}
+            "router": variant.router, "execute": execute, "ensemble": ensemble, "max_seconds": max_seconds, **asdict(r)}
 
 
 def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
              workers: int = 1, max_seconds: float | None = None, progress: bool = True,
-             done: list[dict] | None = None, execute: int | None = None) -> list[dict]:
+             done: list[dict] | None = None, execute: int | None = None,
+             ensemble: float | None = None) -> list[dict]:
     """Every variant on every task and variation, `trials` seeds each; trials in `done`
-    (rows of an earlier `trials.csv`) that match a planned one are reused."""
+    (rows of an earlier `trials.csv`) that match a planned one are reused. `execute` and
+    `ensemble` choose how chunks are played (see `hmc_app.policy.rollout.PolicyOperator`)."""
     prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}  # hashed once, not per trial
-    planned = [(v, t, var, seed0 + k, max_seconds, execute, prints[v.checkpoint]) for v in variants for t in tasks
+    planned = [(v, t, var, seed0 + k, max_seconds, execute, ensemble, prints[v.checkpoint]) for v in variants for t in tasks
                for var in variations for k in range(trials)]
-    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["execute"], r["task"], r["variation"],
-                  r["seed"], r["max_seconds"]): r for r in (done or [])}
-    found = {i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, t, var, seed, cap))
-             for i, (v, t, var, seed, cap, ex, w) in enumerate(planned)}
+    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["execute"], r["ensemble"], r["task"],
+                  r["variation"], r["seed"], r["max_seconds"]): r for r in (done or [])}
+    found = {i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, ens, t, var, seed, cap))
+             for i, (v, t, var, seed, cap, ex, ens, w) in enumerate(planned)}
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []
     bar = None

@@ -87,6 +87,8 @@ class HMCPolicy(nn.Module):
         # marked valid keeps mean 0, std 1 until a later dataset supplies them).
         self.register_buffer("action_stats_valid", torch.zeros(c.action_dim))
         self._queue: list[dict[str, torch.Tensor]] = []
+        self._chunks: list[tuple[int, dict[str, torch.Tensor]]] = []  # (step it was predicted at, chunk)
+        self._step = 0
 
     # -- normalisation -----------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, tuple], *, action_valid=None, only_unseen: bool = False) -> None:
@@ -178,8 +180,15 @@ class HMCPolicy(nn.Module):
 
     # -- acting -----------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget queued actions (call at the start of an episode)."""
+        """Forget queued actions and past chunks (call at the start of an episode)."""
         self._queue.clear()
+        self._chunks.clear()
+        self._step = 0
+
+    @property
+    def queued(self) -> int:
+        """Chunk steps still queued: 0 means the next `select_action` predicts a new chunk."""
+        return len(self._queue)
 
     @torch.no_grad()
     def predict_chunk(self, image: torch.Tensor, proprio: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -197,17 +206,37 @@ class HMCPolicy(nn.Module):
                 "wbc": out["wbc"] * self.wbc_std + self.wbc_mean}
 
     @torch.no_grad()
-    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int | None = None) -> dict[str, torch.Tensor]:
-        """One step's action for one observation (image (H,W,3) uint8, proprio (P,)):
-        predicts a chunk and plays its first `execute` steps (default: all of it) before
-        predicting again."""
+    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int | None = None,
+                      ensemble: float | None = None) -> dict[str, torch.Tensor]:
+        """One step's action for one observation (image (H,W,3) uint8, proprio (P,)).
+
+        Default: predicts a chunk and plays its first `execute` steps (default: all of it)
+        before predicting again. With `ensemble` = m >= 0 (ACT's temporal ensembling): a
+        chunk is predicted at every step, and the action for step t is the weighted mean of
+        what every chunk still covering t predicted for it,
+
+            a_t = sum_i w_i a_t^(i) / sum_i w_i,   w_i = exp(-m i),  i = 0 the oldest chunk,
+
+        for every output (blended and per-expert actions, router weights, which stay on the
+        simplex as a convex combination, and the whole-body command)."""
+        if ensemble is not None:
+            return self._ensembled(obs, float(ensemble))
         execute = self.config.chunk if execute is None else execute
         if not self._queue:
             chunk = self.predict_chunk(obs["image"][None], obs["proprio"][None])
-            for k in range(min(execute, self.config.chunk)):
-                self._queue.append({"expert_actions": chunk["expert_actions"][0, :, k], "action": chunk["action"][0, k],
-                                    "weights": chunk["weights"][0, k], "wbc": chunk["wbc"][0, k]})
+            self._queue.extend(_chunk_step(chunk, k) for k in range(min(execute, self.config.chunk)))
         return self._queue.pop(0)
+
+    def _ensembled(self, obs: dict[str, torch.Tensor], m: float) -> dict[str, torch.Tensor]:
+        if not m >= 0:
+            raise ValueError(f"temporal ensembling coefficient must be >= 0, got {m}")
+        self._chunks.append((self._step, self.predict_chunk(obs["image"][None], obs["proprio"][None])))
+        self._chunks = [(s, c) for s, c in self._chunks if self._step - s < self.config.chunk]
+        steps = [_chunk_step(c, self._step - s) for s, c in self._chunks]  # oldest first
+        w = torch.exp(-m * torch.arange(len(steps), dtype=torch.float32))
+        w = w / w.sum()
+        self._step += 1
+        return {key: sum(wi * st[key] for wi, st in zip(w, steps)) for key in steps[0]}
 
     # -- stage bookkeeping --------------------------------------------------------------------
     def stage_parameters(self, stage: str) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
@@ -220,6 +249,12 @@ class HMCPolicy(nn.Module):
         else:
             heads = [*self.experts.parameters(), *self.router.parameters(), *self.wbc.parameters()]
         return heads, trunk
+
+
+def _chunk_step(chunk: dict[str, torch.Tensor], k: int) -> dict[str, torch.Tensor]:
+    """Step k of a `predict_chunk` output for its first observation."""
+    return {"expert_actions": chunk["expert_actions"][0, :, k], "action": chunk["action"][0, k],
+            "weights": chunk["weights"][0, k], "wbc": chunk["wbc"][0, k]}
 
 
 def _masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,8 @@ from hmc_app.policy.hmc_policy import HMCPolicy
 from hmc_app.session import ControlSession, OperatorCommand, TickRecord
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
 
-__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "run_rollout", "execute_steps"]
+__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "rollout_operator", "run_rollout", "execute_steps",
+           "ensemble_coefficient"]
 
 
 def _field(vector: np.ndarray, name: str) -> np.ndarray:
@@ -94,15 +95,33 @@ def execute_steps(policy: HMCPolicy, execute: int | None) -> int:
     return n
 
 
+def ensemble_coefficient(ensemble: float | None, execute: int | None) -> float | None:
+    """A checked temporal-ensembling coefficient m (None: chunks are played, not ensembled).
+    Ensembling predicts at every step, so it does not combine with `execute`."""
+    if ensemble is None:
+        return None
+    m = float(ensemble)
+    if not 0.0 <= m <= 10.0:
+        raise ConfigError(f"--ensemble must be a coefficient between 0 and 10 (ACT uses 0.01), got {ensemble}")
+    if execute is not None:
+        raise ConfigError("--ensemble predicts a chunk at every step; it does not combine with --execute")
+    return m
+
+
 class PolicyOperator:
     """Drives a `ControlSession` with a policy at `rate` Hz (the session must render the
-    head camera every `ticks_per_action` ticks)."""
+    head camera every `ticks_per_action` ticks, times `execute` when chunks are played).
+
+    execute: chunk steps played before predicting again (default: the whole chunk);
+    ensemble: ACT's temporal ensembling coefficient m instead (a chunk predicted at every
+    step, overlapping predictions averaged with weights exp(-m i), i = 0 the oldest)."""
 
     def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
-                 execute: int | None = None) -> None:
+                 execute: int | None = None, ensemble: float | None = None) -> None:
         self.policy = policy.eval()
         self.session = session
         self.ticks_per_action = max(1, int(round(1.0 / (rate * session.sim.control_dt))))
+        self.ensemble = ensemble_coefficient(ensemble, execute)
         self.execute = execute_steps(policy, execute)
         self.image_size = policy.config.image_size
         self._image = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
@@ -111,7 +130,10 @@ class PolicyOperator:
         self.last_stiffness = 0.0
         self.inference_seconds: list[float] = []
         self.start_time = float(session.sim.time)  # the policy's episode time counts from here
-        self._acted = False
+        #: Per predicted chunk, the age [ticks] of the head-camera frame it was predicted from.
+        self.image_ages: list[int] = []
+        self._image_tick = -1
+        self._next_act: int | None = None  # tick of the next action (None: act at the next tick)
         policy.reset()
 
     def watch(self, rec: TickRecord) -> None:
@@ -120,17 +142,20 @@ class PolicyOperator:
         if rec.state.rgb is not None:
             self._image = resize_image(rec.state.rgb, self.image_size)
             self._has_image = True
+            self._image_tick = rec.tick
 
     def observe(self, rec: TickRecord | None) -> dict[str, torch.Tensor]:
         """The policy's observation from the latest tick (or the robot itself before the
         first). Until a head-camera frame has arrived the camera is read here, so the first
         chunk is never predicted from a blank image."""
         state = rec.state if rec is not None else self.session.robot.read(camera=True)
+        tick = rec.tick if rec is not None else 0
         if state.rgb is None and not self._has_image:
             state = dataclasses.replace(state, rgb=self.session.robot.read(camera=True).rgb)
         if state.rgb is not None:
             self._image = resize_image(state.rgb, self.image_size)
             self._has_image = True
+            self._image_tick = tick
         wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))  # no tick yet: see `step`
         parts = [state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]
         if self.policy.config.time_input:
@@ -140,7 +165,10 @@ class PolicyOperator:
 
     def act(self, rec: TickRecord | None) -> OperatorCommand:
         t0 = time.perf_counter()
-        out = self.policy.select_action(self.observe(rec), execute=self.execute)
+        obs = self.observe(rec)
+        if self.ensemble is not None or not self.policy.queued:
+            self.image_ages.append((rec.tick if rec is not None else 0) - self._image_tick)
+        out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
         self.inference_seconds.append(time.perf_counter() - t0)
         cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
         self.last_weights = cmd.weights
@@ -148,7 +176,11 @@ class PolicyOperator:
         return cmd
 
     def step(self) -> TickRecord:
-        """One control tick; a new policy action every `ticks_per_action` ticks.
+        """One control tick; a new policy action every `ticks_per_action` ticks, the first at
+        the first tick the operator sees. On a fresh session the actions fall on the ticks
+        that are multiples of `ticks_per_action`, the ticks whose record carries the head
+        camera frame when the session renders it every `ticks_per_action` (times `execute`)
+        ticks, so every chunk is predicted from a frame of its own tick, as in the dataset.
 
         A session that has not ticked yet first holds its posture for one tick: a dataset's
         first sample carries the force estimator's first estimate, which only a tick gives,
@@ -158,9 +190,9 @@ class PolicyOperator:
         if rec is None:
             self.session.command(self.session.hold_command())
             return self.session.step()
-        if not self._acted or rec.tick % self.ticks_per_action == self.ticks_per_action - 1:
+        if self._next_act is None or rec.tick >= self._next_act:
             self.session.command(self.act(rec))
-            self._acted = True
+            self._next_act = rec.tick + self.ticks_per_action
         return self.session.step()
 
 
@@ -180,21 +212,32 @@ class RolloutResult:
     metrics: dict = dataclasses.field(default_factory=dict)
 
 
+def rollout_operator(policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int | None = None,
+                     ensemble: float | None = None) -> PolicyOperator:
+    """A fresh `ControlSession` on `sim` and the `PolicyOperator` that drives it.
+
+    The policy looks at the camera only when it predicts a new chunk (every `execute`
+    actions; every action when ensembling), so the head camera renders at that rate, on the
+    ticks the predictions fall on (see `PolicyOperator.step`): each chunk sees a frame of
+    its own tick, as a dataset sample does, at a fraction of the cost of rendering every
+    action."""
+    predict_every = 1 if ensemble_coefficient(ensemble, execute) is not None else execute_steps(policy, execute)
+    ticks_per_action = max(1, int(round(1.0 / (rate * sim.control_dt))))
+    session = ControlSession(sim, camera_every=ticks_per_action * predict_every)
+    return PolicyOperator(policy, session, rate=rate, execute=execute, ensemble=ensemble)
+
+
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
-                execute: int | None = None, max_seconds: float | None = None,
+                execute: int | None = None, ensemble: float | None = None, max_seconds: float | None = None,
                 record_to: str | None = None) -> RolloutResult:
     """One episode of `policy` on a task scene until success, failure or the time limit;
-    `execute`: chunk steps played before the policy predicts again (default: the chunk)."""
+    `execute`: chunk steps played before the policy predicts again (default: the chunk);
+    `ensemble`: temporal ensembling instead (see `PolicyOperator`)."""
     from hmc_app.sim.simulation import Simulation
 
     sim = Simulation(task, variation=variation, seed=seed)
-    # The policy looks at the camera only when it predicts a new chunk (every `execute`
-    # actions), so the head camera renders at that rate: the image the policy sees is as old
-    # as in the training data (the latest frame before the sample), at a fraction of the cost.
-    execute = execute_steps(policy, execute)
-    ticks_per_action = max(1, int(round(1.0 / (rate * sim.control_dt))))
-    session = ControlSession(sim, camera_every=ticks_per_action * execute)
-    operator = PolicyOperator(policy, session, rate=rate, execute=execute)
+    operator = rollout_operator(policy, sim, rate=rate, execute=execute, ensemble=ensemble)
+    session = operator.session
     recorder = None
     if record_to is not None:
         from hmc_app.record import EpisodeMeta, EpisodeRecorder
