@@ -102,6 +102,21 @@ def test_without_commands_the_watchdog_damps_and_a_snap_resumes_without_a_jump()
     assert np.linalg.norm(engine.snapshot().palm_pos - palm_before, axis=1).max() < 0.03
 
 
+def test_a_snap_keeps_a_tracked_waist_command_and_resets_a_far_one():
+    """A stall/resume of a slow page snaps the targets to the robot: the whole-body command
+    stays as it was while the waist tracks it, and goes to the measured waist when not."""
+    engine = _engine("position")
+    before = engine.operator_tick().whole_body
+    engine.snap_to_hands()
+    assert engine.operator_tick().whole_body == before  # no churn
+    engine.operator.set_whole_body(waist_rpy=(0.0, 0.0, 0.3))  # a command the waist has not followed yet
+    engine.snap_to_hands()
+    yaw, roll, pitch = engine.session.last.state.q[:3]
+    after = engine.operator_tick().whole_body
+    assert (after.waist_roll, after.waist_pitch, after.waist_yaw) == pytest.approx((roll, pitch, yaw))
+    assert abs(after.waist_yaw - 0.3) > 0.2
+
+
 def test_rebuild_switches_the_task_and_keeps_operator_settings():
     engine = _engine("hybrid")
     engine.operator.set_cartesian_gains(0, stiffness=500.0)

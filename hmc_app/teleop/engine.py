@@ -50,6 +50,11 @@ __all__ = ["TeleopEngine", "OPERATOR_RATE"]
 OPERATOR_RATE = 50.0
 #: The owner name of policy mode's head-camera request (`ControlSession.request_camera`).
 POLICY_CAMERA_OWNER = "policy"
+#: A snap keeps the commanded waist angles while each is within this of the measured one
+#: [rad] (about 1.1 deg): the waist tracks its command to a few milliradians, and setting
+#: the command to the measurement on every stall/resume of a slow page churned the
+#: whole-body command (and the recording) with changes a viewer never asked for.
+WAIST_SNAP_TOLERANCE = 0.02
 
 
 def _static_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
@@ -134,14 +139,17 @@ class TeleopEngine:
 
     def snap_to_hands(self) -> None:
         """Hand targets to the palms' current poses, IK to the measured posture, waist to its
-        current angles: the next command asks for where the robot is (no jump)."""
+        current angles unless the command is already within `WAIST_SNAP_TOLERANCE` of them:
+        the next command asks for where the robot is (no jump)."""
         snap = self.runner.snapshot()
         q = self.session.last.state.q if self.session.last is not None else self.sim.upper_qpos()
         for h in range(2):
             self.operator.set_hand_target(h, snap.palm_pos[h], snap.palm_rot[h])
         self.ik.reset(q)
         yaw, roll, pitch = q[:3]
-        self.operator.set_whole_body(waist_rpy=(roll, pitch, yaw))
+        measured = np.array([roll, pitch, yaw])
+        if np.abs(self.operator.waist_rpy - measured).max() > WAIST_SNAP_TOLERANCE:
+            self.operator.set_whole_body(waist_rpy=measured)
         for cb in self.on_snap:
             cb()
 
