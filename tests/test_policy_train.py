@@ -115,6 +115,12 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     other = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.2,
                      progress=False, done=rows)
     assert other[0]["failure"] != "marked" and other[0]["duration"] < 0.25
+    # Writing one variant's re-run into the folder keeps the other trials in trials.csv; the
+    # tables show what was evaluated.
+    write_tables(other, tmp_path / "tables", keep=rows)
+    kept = read_trials(tmp_path / "tables" / "trials.csv")
+    assert [(r["variant"], r["max_seconds"]) for r in kept] == [("tiny", 0.2), ("tiny", 0.3), ("tiny_argmax", 0.3)]
+    assert "tiny_argmax" not in (tmp_path / "tables" / "table_seen_unseen.md").read_text()
     # A checkpoint retrained in place (other weights, same path) is evaluated afresh; training
     # into a folder that holds a run needs --resume (or the old run removed first).
     with pytest.raises(ConfigError, match="already holds a training run"):

@@ -77,7 +77,8 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--trials", type=int, default=15, help="trials per variant, task and variation (default 15)")
     ep.add_argument("--seed0", type=int, default=1000, help="first trial seed")
     ep.add_argument("--workers", type=int, default=1, help="worker processes")
-    ep.add_argument("--out", default="eval_results", help="folder for the tables")
+    ep.add_argument("--out", default="eval_results",
+                    help="folder for the tables; its trials.csv keeps the trials already there that this run does not redo")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     ep.add_argument("--execute", type=int, default=None, metavar="K",
                     help="chunk steps played before the policy predicts again (default: the whole chunk)")
@@ -165,10 +166,11 @@ def _eval(args: argparse.Namespace) -> int:
 
     ensemble_coefficient(args.ensemble, args.execute)  # checked here, not in every worker
     previous = Path(args.out) / "trials.csv"
-    done = read_trials(previous) if args.resume and previous.is_file() else None
+    earlier = read_trials(previous) if previous.is_file() else []  # an unreadable one stops here, untouched
     results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
-                       max_seconds=args.max_seconds, done=done, execute=args.execute, ensemble=args.ensemble)
-    paths = write_tables(results, args.out)
+                       max_seconds=args.max_seconds, done=earlier if args.resume else None, execute=args.execute,
+                       ensemble=args.ensemble)
+    paths = write_tables(results, args.out, keep=earlier)
     for p in paths.values():
         print(p.read_text())
     print(f"tables and trials in {args.out}/")

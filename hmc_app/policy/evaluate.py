@@ -197,8 +197,18 @@ def _markdown(rows: list[list[str]]) -> str:
     return "\n".join(out)
 
 
-def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
-    """Markdown and CSV of both tables plus every trial (trials.csv) into `out`."""
+def _row_key(r: dict) -> tuple:
+    return _key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r.get("execute"), r.get("ensemble"),
+                r["task"], r["variation"], r["seed"], r["max_seconds"])
+
+
+def write_tables(results: list[dict], out: str | Path, *, keep: list[dict] | None = None) -> dict[str, Path]:
+    """Markdown and CSV of both tables plus every trial (trials.csv) into `out`. The tables
+    cover `results`; trials.csv also keeps the rows of `keep` (an earlier trials.csv) that
+    `results` does not redo, so evaluating a few variants into a folder loses none of the
+    trials already there."""
+    done = {_row_key(r) for r in results}
+    kept = [r for r in (keep or []) if _row_key(r) not in done]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
@@ -212,7 +222,7 @@ def write_tables(results: list[dict], out: str | Path) -> dict[str, Path]:
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=_FIELDS)
         w.writeheader()
-        for r in results:
+        for r in [*results, *kept]:
             w.writerow({**r, "router": r["router"] or "", "execute": r.get("execute") or "",
                         "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
                         "failure": r["failure"] or "", "stages": json.dumps(r["stages"]),
