@@ -136,6 +136,11 @@ class PolicyOperator:
         self._next_act: int | None = None  # tick of the next action (None: act at the next tick)
         policy.reset()
 
+    @property
+    def predict_every(self) -> int:
+        """Actions between chunk predictions (1 when ensembling)."""
+        return 1 if self.ensemble is not None else self.execute
+
     def watch(self, rec: TickRecord) -> None:
         """A session listener: keep the latest head-camera frame (for operators that act
         from another thread and may not see the tick that carried the image)."""
@@ -221,10 +226,9 @@ def rollout_operator(policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int
     ticks the predictions fall on (see `PolicyOperator.step`): each chunk sees a frame of
     its own tick, as a dataset sample does, at a fraction of the cost of rendering every
     action."""
-    predict_every = 1 if ensemble_coefficient(ensemble, execute) is not None else execute_steps(policy, execute)
-    ticks_per_action = max(1, int(round(1.0 / (rate * sim.control_dt))))
-    session = ControlSession(sim, camera_every=ticks_per_action * predict_every)
-    return PolicyOperator(policy, session, rate=rate, execute=execute, ensemble=ensemble)
+    operator = PolicyOperator(policy, ControlSession(sim), rate=rate, execute=execute, ensemble=ensemble)
+    operator.session.camera_every = operator.ticks_per_action * operator.predict_every
+    return operator
 
 
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
