@@ -114,10 +114,16 @@ class PolicyOperator:
 
     execute: chunk steps played before predicting again (default: the whole chunk);
     ensemble: ACT's temporal ensembling coefficient m instead (a chunk predicted at every
-    step, overlapping predictions averaged with weights exp(-m i), i = 0 the oldest)."""
+    step, overlapping predictions averaged with weights exp(-m i), i = 0 the oldest);
+    threads: torch threads for this process (None: leave them). One by default: a single
+    observation gains nothing from more, and OpenMP threads that spin against the simulation
+    (and anything else on a small machine) slowed each prediction of `hmc rollout
+    --ensemble` from 7 to 58 ms on the 2-core development VM."""
 
     def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
-                 execute: int | None = None, ensemble: float | None = None) -> None:
+                 execute: int | None = None, ensemble: float | None = None, threads: int | None = 1) -> None:
+        if threads is not None:
+            torch.set_num_threads(int(threads))
         self.policy = policy.eval()
         self.session = session
         self.ticks_per_action = max(1, int(round(1.0 / (rate * session.sim.control_dt))))
