@@ -219,6 +219,19 @@ def test_the_shipped_policy_lifts_and_holds_the_bottle():
     assert r.success and r.stages["held"], r
 
 
+def test_the_shipped_drawer_policy_opens_the_drawer():
+    """models/hmc_open_drawer plays out of the box: one seen trial, judged by the task's own
+    checker (the drawer's slide joint at least 20 cm open, from the simulator)."""
+    from pathlib import Path
+
+    from hmc_app.policy.rollout import run_rollout
+
+    policy = load_policy(Path(__file__).resolve().parents[1] / "models" / "hmc_open_drawer")
+    assert policy.config.time_input and policy.config.router == "soft"
+    r = run_rollout(policy, "open_drawer", variation="seen", seed=1001, max_seconds=12)
+    assert r.success and r.stages["pulled"] and r.metrics["opening"] >= 0.2, r
+
+
 def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path):
     """--time-input: the last proprioception entry is the time since the episode's first
     sample (training, with that time's statistics) or since the policy started (rollout),
