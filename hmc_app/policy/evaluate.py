@@ -47,8 +47,8 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
-_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "ensemble", "task", "variation", "seed", "max_seconds",
-           "success", "failure", "stages", "duration", "inference_ms", "metrics"]
+_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "ensemble", "task", "variation", "seed",
+           "max_seconds", "success", "failure", "stages", "duration", "inference_ms", "metrics"]
 
 
 def weights_fingerprint(checkpoint: str | Path) -> str:
@@ -64,6 +64,11 @@ def _key(variant: str, checkpoint: str, weights: str, router, execute, ensemble,
     cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
     ens = "" if ensemble in (None, "") else f"{float(ensemble):g}"
     return (variant, str(checkpoint), weights, router or "", str(execute or ""), ens, task, variation, int(seed), cap)
+
+
+def _row_key(r: dict) -> tuple:
+    return _key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r.get("execute"), r.get("ensemble"),
+                r["task"], r["variation"], r["seed"], r["max_seconds"])
 
 
 def read_trials(path: str | Path) -> list[dict]:
@@ -112,8 +117,7 @@ def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *
     prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}  # hashed once, not per trial
     planned = [(v, t, var, seed0 + k, max_seconds, execute, ensemble, prints[v.checkpoint]) for v in variants for t in tasks
                for var in variations for k in range(trials)]
-    reuse = {_key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r["execute"], r["ensemble"], r["task"],
-                  r["variation"], r["seed"], r["max_seconds"]): r for r in (done or [])}
+    reuse = {_row_key(r): r for r in (done or [])}
     found = {i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, ens, t, var, seed, cap))
              for i, (v, t, var, seed, cap, ex, ens, w) in enumerate(planned)}
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
@@ -195,11 +199,6 @@ def _markdown(rows: list[list[str]]) -> str:
     out = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
     out += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     return "\n".join(out)
-
-
-def _row_key(r: dict) -> tuple:
-    return _key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r.get("execute"), r.get("ensemble"),
-                r["task"], r["variation"], r["seed"], r["max_seconds"])
 
 
 def write_tables(results: list[dict], out: str | Path, *, keep: list[dict] | None = None) -> dict[str, Path]:
