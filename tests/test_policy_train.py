@@ -265,6 +265,35 @@ def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path):
     assert not torch.allclose(a, b)
 
 
+def test_random_shift_augmentation_translates_each_training_image_within_the_bound(dataset, tmp_path):
+    """--augment-shift K: every training image is its sample's camera frame moved by at most K
+    pixels (found by search against the stored frame), not all by the same offset; the
+    labels are untouched and a run trains with it."""
+    from hmc_app.policy.train import make_batch
+
+    ds = load_dataset(dataset)
+    idx = np.arange(min(8, len(ds)))
+    exclude = np.zeros(ds.layout.size, dtype=bool)
+    plain = make_batch(ds, idx, exclude=exclude)
+    moved = make_batch(ds, idx, exclude=exclude, shift=3, rng=np.random.default_rng(0))
+    k, h = 3, plain["image"].shape[1]
+    offsets = set()
+    for a, b in zip(plain["image"].numpy(), moved["image"].numpy()):
+        padded = np.pad(a, ((k, k), (k, k), (0, 0)), mode="edge")
+        hits = [(dy, dx) for dy in range(2 * k + 1) for dx in range(2 * k + 1)
+                if np.array_equal(padded[dy:dy + h, dx:dx + h], b)]
+        assert hits, "an augmented image is not a shift of its frame"
+        offsets.add(hits[0])
+    assert len(offsets) > 1 and any(o != (k, k) for o in offsets)
+    for key in ("action", "proprio", "router_target", "wbc"):
+        assert torch.equal(plain[key], moved[key])
+    run = train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=3, augment_shift=2), model_config("tiny"))
+    assert (run / "last" / "model.safetensors").is_file()
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
+                             str(tmp_path / "r"), "--stage", "scratch", "--augment-shift", "-2"], capture_output=True, text=True)
+    assert result.returncode == 2 and "augment_shift must be" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
     result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
                              str(tmp_path / "r"), "--stage", "finetune", "--init", str(tmp_path / "pre"), "--time-input"],

@@ -40,6 +40,9 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--batch-size", type=int, default=32, help="samples per step and process (default 32)")
     tp.add_argument("--lr", type=float, default=3e-4, help="learning rate (default 3e-4)")
     tp.add_argument("--trunk-lr-scale", type=float, default=0.1, help="trunk learning-rate factor in finetune")
+    tp.add_argument("--augment-shift", type=int, default=0, metavar="PX",
+                    help="random-shift image augmentation: translate each training image by up to PX pixels "
+                         "(edges repeated; 0: none, the default)")
     tp.add_argument("--val-every", type=int, default=200, help="steps between validation passes")
     tp.add_argument("--save-every", type=int, default=500, help="steps between checkpoints")
     tp.add_argument("--seed", type=int, default=0, help="random seed")
@@ -113,7 +116,8 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(dataset=args.dataset, out=args.out, stage=args.stage, init=args.init, steps=args.steps,
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
-                      resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router)
+                      resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router,
+                      augment_shift=args.augment_shift)
     if args.time_input and (args.init is not None or args.resume):
         from hmc_app.errors import ConfigError
 

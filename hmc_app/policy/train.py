@@ -35,7 +35,7 @@ from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
 __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
-           "episode_time"]
+           "episode_time", "shift_images"]
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,9 @@ class TrainConfig:
     out/last; quiet: no progress bar; router: the inference routing the checkpoint carries
     (`ROUTER_MODES`; default "position" after pretraining, whose router never trained,
     else "soft"); lambda_router: the weight of the router's KL term (default: the model
-    configuration's, 0.1 for a new model, the checkpoint's for `init`)."""
+    configuration's, 0.1 for a new model, the checkpoint's for `init`); augment_shift:
+    random-shift image augmentation for training batches, up to this many pixels each way
+    (0: none; see `shift_images`)."""
 
     dataset: str
     out: str
@@ -68,8 +70,11 @@ class TrainConfig:
     quiet: bool = False
     router: str | None = None
     lambda_router: float | None = None
+    augment_shift: int = 0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.augment_shift, int) and 0 <= self.augment_shift <= 16):
+            raise ConfigError(f"augment_shift must be a whole number of pixels in [0, 16], got {self.augment_shift!r}")
         if self.lambda_router is not None and not self.lambda_router >= 0:
             raise ConfigError(f"lambda_router must be >= 0, got {self.lambda_router}")
         if self.router is not None and self.router not in ROUTER_MODES:
@@ -126,10 +131,24 @@ def action_stats_valid(ds) -> np.ndarray:
     return (ds.stats_vector("action")["count"] > 0).astype(np.float32)
 
 
-def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool = False) -> dict[str, torch.Tensor]:
+def shift_images(images: np.ndarray, shift: int, rng: np.random.Generator) -> np.ndarray:
+    """Random-shift augmentation (as in DrQ): each (H, W, 3) image padded by `shift` pixels
+    (edge pixels repeated) and cropped back to H x W at a random offset, i.e. translated by
+    (dy, dx) with |dy|, |dx| <= shift, independently per image."""
+    if shift <= 0:
+        return images
+    n, h, w = images.shape[:3]
+    padded = np.pad(images, ((0, 0), (shift, shift), (shift, shift), (0, 0)), mode="edge")
+    offsets = rng.integers(0, 2 * shift + 1, size=(n, 2))
+    return np.stack([padded[i, dy:dy + h, dx:dx + w] for i, (dy, dx) in enumerate(offsets)])
+
+
+def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool = False, shift: int = 0,
+               rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
     """Stack samples into the policy's batch. `exclude`: action entries no expert head
     predicts (the router's weights and the whole-body command, which have heads of their own);
-    time_input: append each sample's episode time to its proprioception."""
+    time_input: append each sample's episode time to its proprioception; shift: random-shift
+    the images by up to this many pixels (`shift_images`, drawing from `rng`)."""
     samples = [ds[int(i)] for i in indices]
     stack = lambda key: np.stack([s[key] for s in samples])  # noqa: E731
     action_mask = stack("action_chunk_mask") & ~exclude
@@ -139,7 +158,7 @@ def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool
     if time_input:
         proprio = np.concatenate([proprio, episode_time(ds, indices)[:, None]], axis=1)
     return {
-        "image": torch.from_numpy(stack("image")),
+        "image": torch.from_numpy(shift_images(stack("image"), shift, rng or np.random.default_rng())),
         "proprio": torch.from_numpy(proprio),
         "action": torch.from_numpy(stack("action_chunk")),
         "action_mask": torch.from_numpy(action_mask),
@@ -240,7 +259,7 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
     for step in range(start_step + 1, cfg.steps + 1):
         batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude,
-                           time_input=model.config.time_input)
+                           time_input=model.config.time_input, shift=cfg.augment_shift, rng=rng)
         loss, info = net(batch, stage=cfg.stage)
         opt.zero_grad(set_to_none=True)
         loss.backward()
