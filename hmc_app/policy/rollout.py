@@ -118,10 +118,15 @@ class PolicyOperator:
     threads: torch threads for this process (None: leave them). One by default: a single
     observation gains nothing from more, and OpenMP threads that spin against the simulation
     (and anything else on a small machine) slowed each prediction of `hmc rollout
-    --ensemble` from 7 to 58 ms on the 2-core development VM."""
+    --ensemble` from 7 to 58 ms on the 2-core development VM; read_camera: before the
+    session's first frame, `observe` renders the head camera itself (on the caller's thread:
+    pass False where another thread owns the renderer, as in the teleop page, and wait for
+    `has_image`)."""
 
     def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
-                 execute: int | None = None, ensemble: float | None = None, threads: int | None = 1) -> None:
+                 execute: int | None = None, ensemble: float | None = None, threads: int | None = 1,
+                 read_camera: bool = True) -> None:
+        self.read_camera = bool(read_camera)
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.policy = policy.eval()
@@ -143,6 +148,11 @@ class PolicyOperator:
         policy.reset()
 
     @property
+    def has_image(self) -> bool:
+        """A head-camera frame has been seen (the policy never predicts from a blank one)."""
+        return self._has_image
+
+    @property
     def predict_every(self) -> int:
         """Actions between chunk predictions (1 when ensembling)."""
         return 1 if self.ensemble is not None else self.execute
@@ -161,7 +171,7 @@ class PolicyOperator:
         chunk is never predicted from a blank image."""
         state = rec.state if rec is not None else self.session.robot.read(camera=True)
         tick = rec.tick if rec is not None else 0
-        if state.rgb is None and not self._has_image:
+        if state.rgb is None and not self._has_image and self.read_camera:
             state = dataclasses.replace(state, rgb=self.session.robot.read(camera=True).rgb)
         if state.rgb is not None:
             self._image = resize_image(state.rgb, self.image_size)

@@ -175,7 +175,9 @@ class TeleopEngine:
         policy = load_policy(checkpoint)
         with self.lock:
             self.stop_policy(snap=False)
-            op = PolicyOperator(policy, self.session)
+            # The simulation thread owns the renderer (EGL): the policy waits for its first
+            # frame instead of rendering one from the operator thread (EGL_BAD_ACCESS).
+            op = PolicyOperator(policy, self.session, read_camera=False)
             self.session.request_camera(POLICY_CAMERA_OWNER, op.ticks_per_action)
             self.session.listeners.append(op.watch)
             self.policy = op
@@ -195,7 +197,7 @@ class TeleopEngine:
             if snap:
                 self.snap_to_hands()
 
-    def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand:
+    def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
         """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session
         (in policy mode: the policy's command, at its own rate)."""
         op_policy = getattr(self, "policy", None)
@@ -203,8 +205,10 @@ class TeleopEngine:
             with self.lock:
                 self._policy_ticks = getattr(self, "_policy_ticks", 0) + 1
                 every = max(1, int(round(OPERATOR_RATE / (1.0 / (op_policy.ticks_per_action * self.sim.control_dt)))))
-                if self.last_command is None or self._policy_ticks % every == 0:
+                if op_policy.has_image and (not op_policy.inference_seconds or self._policy_ticks % every == 0):
                     self.last_command = op_policy.act(self.session.last)
+                if self.last_command is None:  # no command yet and no frame yet: nothing to send
+                    return None
                 self.session.command(self.last_command)
                 self.command_rate.tick()
                 return self.last_command
