@@ -11,6 +11,11 @@ from hmc_app.policy.config import ROUTER_MODES
 SIZES = ("tiny", "cpu", "gpu")
 
 
+_EXECUTE_HELP = "chunk steps played before the policy predicts again (default: the whole chunk)"
+_ENSEMBLE_HELP = ("ACT's temporal ensembling: predict a chunk at every step and average the overlapping predictions "
+                  "with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
+
+
 def register(subparsers, bench_subparsers) -> None:
     tp = subparsers.add_parser(
         "train", help="train the HMC-Policy or a baseline on a dataset",
@@ -62,10 +67,9 @@ def register(subparsers, bench_subparsers) -> None:
                     help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
     rp.add_argument("--execute", type=int, default=None, metavar="K",
-                    help="chunk steps played before the policy predicts again (default: the whole chunk)")
+                    help=_EXECUTE_HELP)
     rp.add_argument("--ensemble", type=float, default=None, metavar="M",
-                    help="ACT's temporal ensembling: predict a chunk at every step and average the overlapping "
-                         "predictions with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
+                    help=_ENSEMBLE_HELP)
     rp.set_defaults(func=_rollout)
 
     ep = subparsers.add_parser("eval", help="evaluate policies over seeded trials and write the tables",
@@ -84,10 +88,9 @@ def register(subparsers, bench_subparsers) -> None:
                     help="folder for the tables; its trials.csv keeps the trials already there that this run does not redo")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     ep.add_argument("--execute", type=int, default=None, metavar="K",
-                    help="chunk steps played before the policy predicts again (default: the whole chunk)")
+                    help=_EXECUTE_HELP)
     ep.add_argument("--ensemble", type=float, default=None, metavar="M",
-                    help="ACT's temporal ensembling: predict a chunk at every step and average the overlapping "
-                         "predictions with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
+                    help=_ENSEMBLE_HELP)
     ep.add_argument("--resume", action="store_true",
                     help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
                          "checkpoint, router, chunk playing, task, variation, seed and time cap) and run only the rest")

@@ -131,13 +131,14 @@ def action_stats_valid(ds) -> np.ndarray:
     return (ds.stats_vector("action")["count"] > 0).astype(np.float32)
 
 
-def shift_images(images: np.ndarray, shift: int, rng: np.random.Generator) -> np.ndarray:
+def shift_images(images: np.ndarray, shift: int, rng: np.random.Generator | None = None) -> np.ndarray:
     """Random-shift augmentation (as in DrQ): each (H, W, 3) image padded by `shift` pixels
     (edge pixels repeated) and cropped back to H x W at a random offset, i.e. translated by
     (dy, dx) with |dy|, |dx| <= shift, independently per image."""
     if shift <= 0:
         return images
     n, h, w = images.shape[:3]
+    rng = rng if rng is not None else np.random.default_rng()
     padded = np.pad(images, ((0, 0), (shift, shift), (shift, shift), (0, 0)), mode="edge")
     offsets = rng.integers(0, 2 * shift + 1, size=(n, 2))
     return np.stack([padded[i, dy:dy + h, dx:dx + w] for i, (dy, dx) in enumerate(offsets)])
@@ -158,7 +159,7 @@ def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool
     if time_input:
         proprio = np.concatenate([proprio, episode_time(ds, indices)[:, None]], axis=1)
     return {
-        "image": torch.from_numpy(shift_images(stack("image"), shift, rng or np.random.default_rng())),
+        "image": torch.from_numpy(shift_images(stack("image"), shift, rng)),
         "proprio": torch.from_numpy(proprio),
         "action": torch.from_numpy(stack("action_chunk")),
         "action_mask": torch.from_numpy(action_mask),
