@@ -39,6 +39,9 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--time-input", action="store_true",
                     help="the policy also observes the time since the episode started (pretrain and scratch; "
                          "finetune keeps its --init checkpoint's choice)")
+    tp.add_argument("--time-frequencies", type=int, default=8, metavar="N",
+                    help="with --time-input: sinusoid frequencies of the time token (periods 0.5 s x 2^k, "
+                         "k < N; default 8; 0: the time is only a proprioception entry)")
     tp.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
     tp.add_argument("--lambda-router", type=float, default=None, metavar="L",
                     help="weight of the router's KL term in finetune/scratch (default 0.1, or the --init checkpoint's)")
@@ -130,7 +133,9 @@ def _train(args: argparse.Namespace) -> int:
         from hmc_app.errors import ConfigError
 
         raise ConfigError("--stage finetune needs --init PRETRAINED_CHECKPOINT (or use --stage scratch)")
-    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input))
+    time_token = args.time_frequencies if args.time_input else 0
+    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input,
+                                                     time_token=time_token))
     print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
     return 0
 

@@ -38,7 +38,9 @@ class HMCPolicyConfig:
     last proprioception entry (normalised like the others), so a policy can tell apart
     states that look alike at different points of a long script (the wipe's raster passes
     the same hand positions going +y and -y; without it the L1-optimal action there is to
-    stand still)."""
+    stand still); time_token: with time_input, the number of sinusoid frequencies of a
+    Fourier encoding of that time, fed to the trunk as a token of its own (0: none, the time
+    is only a proprioception entry; see `HMCPolicy.time_features`)."""
 
     image_size: int = 96
     vis_grid: int = 4
@@ -60,6 +62,7 @@ class HMCPolicyConfig:
     experts: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
     single_head: bool = False
     time_input: bool = False
+    time_token: int = 0
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
@@ -80,6 +83,10 @@ class HMCPolicyConfig:
         for name, mask in zip(self.experts, self.expert_masks):
             if len(mask) != self.action_dim or not set(mask) <= {0, 1}:
                 raise ConfigError(f"HMCPolicyConfig.expert_masks[{name}] must be {self.action_dim} zeros and ones")
+        if not isinstance(self.time_token, int) or not 0 <= self.time_token <= 16:
+            raise ConfigError(f"HMCPolicyConfig.time_token must be an integer in 0..16, got {self.time_token!r}")
+        if self.time_token and not self.time_input:
+            raise ConfigError("HMCPolicyConfig.time_token needs time_input")
         if self.lambda_action < 0 or self.lambda_router < 0:
             raise ConfigError("HMCPolicyConfig.lambda_action and lambda_router must be >= 0")
         object.__setattr__(self, "expert_masks", tuple(tuple(int(x) for x in m) for m in self.expert_masks))

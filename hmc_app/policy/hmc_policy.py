@@ -3,7 +3,9 @@ whole-body commander head (the paper's "Learning Algorithm" section).
 
     v_t = f_vis(o_vis) in R^{N_v x d}        (small CNN over the head camera, a grid of tokens)
     p_t = f_prop(o_prop) in R^{N_p x d}      (MLP over proprioception, split into tokens)
-    z_t = f_trunk([cls, v_t, p_t])[cls]      (Transformer encoder, read at a learned token)
+    tau_t = f_time(phi(t)) in R^{1 x d}      (optional: MLP over a Fourier encoding of the
+                                              episode time t, `time_features`)
+    z_t = f_trunk([cls, v_t, p_t, tau_t])[cls]  (Transformer encoder, read at a learned token)
     a_{t,i} = g_i(z_t),  i in experts         (one MLP per expert, a chunk of K unified actions)
     g_t = softmax(r(z_t))                     (router; one belief per chunk step)
     a_hat_t = sum_i g_{t,i} a_{t,i},  a_wbc = h(z_t)
@@ -31,9 +33,23 @@ from torch import nn
 
 from hmc_app.policy.config import HMCPolicyConfig
 
-__all__ = ["HMCPolicy", "STAGES"]
+__all__ = ["HMCPolicy", "STAGES", "TIME_BASE_PERIOD", "time_features"]
 
 STAGES = ("pretrain", "finetune", "scratch")
+
+#: Shortest period of the time encoding [s]; frequency k has period TIME_BASE_PERIOD * 2^k.
+TIME_BASE_PERIOD = 0.5
+
+
+def time_features(t: torch.Tensor, n: int) -> torch.Tensor:
+    """Fourier encoding of times t [s] (shape (B,)): (B, 2n) with entries
+    sin(2 pi t / P_k), cos(2 pi t / P_k), P_k = TIME_BASE_PERIOD * 2^k, k = 0..n-1 (n = 8
+    spans 0.5 to 64 s). A script's phase boundaries are steps in time; a sum of sinusoids
+    at these periods places them within a fraction of the shortest period, which one
+    normalised scalar through an MLP resolves only coarsely."""
+    periods = TIME_BASE_PERIOD * 2.0 ** torch.arange(n, dtype=torch.float32, device=t.device)
+    phase = 2.0 * torch.pi * t.float()[:, None] / periods
+    return torch.cat([torch.sin(phase), torch.cos(phase)], 1)
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
@@ -67,7 +83,9 @@ class HMCPolicy(nn.Module):
         d = c.d_model
         self.vis = VisualTokenizer(d, c.vis_grid)
         self.prop = nn.Sequential(nn.Linear(c.proprio_dim, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, c.n_prop_tokens * d))
-        n_tokens = 1 + c.vis_grid ** 2 + c.n_prop_tokens
+        n_tokens = 1 + c.vis_grid ** 2 + c.n_prop_tokens + int(c.time_token > 0)
+        if c.time_token:
+            self.time_embed = nn.Sequential(nn.Linear(2 * c.time_token, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, d))
         self.cls = nn.Parameter(torch.zeros(1, 1, d))
         self.pos_embed = nn.Parameter(torch.randn(1, n_tokens, d) * 0.02)
         layer = nn.TransformerEncoderLayer(d, c.n_heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True, activation="gelu")
@@ -120,7 +138,10 @@ class HMCPolicy(nn.Module):
         c = self.config
         b = image.shape[0]
         prop = (proprio.float() - self.proprio_mean) / self.proprio_std
-        tokens = torch.cat([self.cls.expand(b, -1, -1), self.vis(image), self.prop(prop).view(b, c.n_prop_tokens, c.d_model)], 1)
+        parts = [self.cls.expand(b, -1, -1), self.vis(image), self.prop(prop).view(b, c.n_prop_tokens, c.d_model)]
+        if c.time_token:  # the raw time [s], the last proprioception entry
+            parts.append(self.time_embed(time_features(proprio[:, -1], c.time_token))[:, None])
+        tokens = torch.cat(parts, 1)
         return self.norm(self.trunk(tokens + self.pos_embed)[:, 0])
 
     def heads(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -244,6 +265,8 @@ class HMCPolicy(nn.Module):
         stage; in "pretrain" only the trunk, tokenizers, position head and WBC head train."""
         trunk = [*self.vis.parameters(), *self.prop.parameters(), *self.trunk.parameters(), *self.norm.parameters(),
                  self.cls, self.pos_embed]
+        if self.config.time_token:
+            trunk += list(self.time_embed.parameters())
         if stage == "pretrain":
             heads = [*self.experts[0].parameters(), *self.wbc.parameters()]
         else:
