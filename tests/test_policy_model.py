@@ -177,3 +177,46 @@ def test_loading_a_broken_checkpoint_gives_a_clear_error(tmp_path):
     (tmp_path / "c" / "model.safetensors").write_bytes(b"not safetensors")
     with pytest.raises(CheckpointError, match="weights do not fit"):
         load_policy(tmp_path / "c")
+
+
+def _fit_a_raster_in_time(time_token: int, steps: int = 150) -> float:
+    """Train on samples that differ only in the episode time t (the last proprioception
+    entry), with a wipe-like script as the target: x steps every 4 s, y sweeps back and
+    forth in each 4 s; returns the final L1 of the position head (normalised units)."""
+    torch.manual_seed(0)
+    model = HMCPolicy(tiny(time_input=True, time_token=time_token))
+    t = torch.linspace(0.0, 24.0, 96)
+    model.proprio_mean[-1], model.proprio_std[-1] = float(t.mean()), float(t.std())
+    steps_t = t[:, None] + torch.arange(K) * 0.04  # the chunk's steps, 25 Hz
+    line = torch.floor(steps_t / 4.0)
+    phase = (steps_t % 4.0) / 4.0
+    sweep = torch.where(line % 2 == 0, phase, 1.0 - phase) * 2.0 - 1.0
+    action = torch.zeros(len(t), K, A)
+    action[..., 0], action[..., 1] = (line - 2.5) / 1.7, sweep
+    proprio = torch.zeros(len(t), P)
+    proprio[:, -1] = t
+    data = {"image": torch.zeros(len(t), 32, 32, 3, dtype=torch.uint8), "proprio": proprio, "action": action,
+            "action_mask": torch.zeros(len(t), K, A).index_fill_(2, torch.tensor([0, 1]), 1.0),
+            "wbc": torch.zeros(len(t), K, W), "chunk_mask": torch.ones(len(t), K)}
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for _ in range(steps):
+        loss, info = model(data, stage="pretrain")
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return info["position_l1"]
+
+
+def test_the_time_token_resolves_a_script_that_only_the_clock_tells_apart():
+    """A raster whose targets depend on the time alone (the wipe's: the hand passes the same
+    places at different moments): with the Fourier time token the policy fits it several
+    times better than with the time as one normalised proprioception entry."""
+    plain, token = _fit_a_raster_in_time(0), _fit_a_raster_in_time(8)
+    assert token < 0.1 and token < 0.3 * plain, (token, plain)
+
+
+def test_the_time_token_needs_the_time_input():
+    with pytest.raises(ConfigError, match="time_token needs time_input"):
+        tiny(time_token=8)
+    with pytest.raises(ConfigError, match="time_token must be"):
+        tiny(time_input=True, time_token=-1)

@@ -51,6 +51,9 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--augment-shift", type=int, default=0, metavar="PX",
                     help="random-shift image augmentation: translate each training image by up to PX pixels "
                          "(edges repeated; 0: none, the default)")
+    tp.add_argument("--proprio-noise", type=float, default=0.0, metavar="S",
+                    help="observation-noise augmentation: add Gaussian noise of S standard deviations to each "
+                         "training sample's proprioception (not to the time; 0: none, the default)")
     tp.add_argument("--val-every", type=int, default=200, help="steps between validation passes")
     tp.add_argument("--save-every", type=int, default=500, help="steps between checkpoints")
     tp.add_argument("--seed", type=int, default=0, help="random seed")
@@ -123,7 +126,7 @@ def _train(args: argparse.Namespace) -> int:
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
                       resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router,
-                      augment_shift=args.augment_shift)
+                      augment_shift=args.augment_shift, proprio_noise=args.proprio_noise)
     if args.time_input and (args.init is not None or args.resume):
         from hmc_app.errors import ConfigError
 

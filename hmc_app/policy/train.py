@@ -50,7 +50,12 @@ class TrainConfig:
     else "soft"); lambda_router: the weight of the router's KL term (default: the model
     configuration's, 0.1 for a new model, the checkpoint's for `init`); augment_shift:
     random-shift image augmentation for training batches, up to this many pixels each way
-    (0: none; see `shift_images`)."""
+    (0: none; see `shift_images`); proprio_noise: observation-noise augmentation, Gaussian
+    noise of this many of the model's proprioception standard deviations added to each
+    training sample's proprioception (the episode time excepted; 0: none): a policy
+    trained on exact demonstration states learns to read the next target off the current
+    joint velocities and palm wrenches, and in closed loop a deviation of a few standard
+    deviations there sends it off the demonstrations within two seconds."""
 
     dataset: str
     out: str
@@ -71,8 +76,11 @@ class TrainConfig:
     router: str | None = None
     lambda_router: float | None = None
     augment_shift: int = 0
+    proprio_noise: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.proprio_noise, (int, float)) and 0 <= self.proprio_noise <= 5):
+            raise ConfigError(f"proprio_noise must be a number of standard deviations in [0, 5], got {self.proprio_noise!r}")
         if not (isinstance(self.augment_shift, int) and 0 <= self.augment_shift <= 16):
             raise ConfigError(f"augment_shift must be a whole number of pixels in [0, 16], got {self.augment_shift!r}")
         if self.lambda_router is not None and not self.lambda_router >= 0:
@@ -145,11 +153,13 @@ def shift_images(images: np.ndarray, shift: int, rng: np.random.Generator | None
 
 
 def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool = False, shift: int = 0,
-               rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+               noise: np.ndarray | None = None, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
     """Stack samples into the policy's batch. `exclude`: action entries no expert head
     predicts (the router's weights and the whole-body command, which have heads of their own);
     time_input: append each sample's episode time to its proprioception; shift: random-shift
-    the images by up to this many pixels (`shift_images`, drawing from `rng`)."""
+    the images by up to this many pixels (`shift_images`, drawing from `rng`); noise: per
+    proprioception entry (time included), the standard deviation of Gaussian noise added to
+    it (raw units, drawing from `rng`)."""
     samples = [ds[int(i)] for i in indices]
     stack = lambda key: np.stack([s[key] for s in samples])  # noqa: E731
     action_mask = stack("action_chunk_mask") & ~exclude
@@ -158,6 +168,9 @@ def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool
     proprio = stack("proprio")
     if time_input:
         proprio = np.concatenate([proprio, episode_time(ds, indices)[:, None]], axis=1)
+    if noise is not None:
+        rng = rng if rng is not None else np.random.default_rng()
+        proprio = (proprio + rng.standard_normal(proprio.shape) * noise).astype(np.float32)
     return {
         "image": torch.from_numpy(shift_images(stack("image"), shift, rng)),
         "proprio": torch.from_numpy(proprio),
@@ -246,6 +259,11 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     if len(train_idx) == 0:
         raise ConfigError("no training samples left after the validation split")
     rng = np.random.default_rng(cfg.seed * 1000 + rank)
+    noise = None
+    if cfg.proprio_noise > 0:  # in the model's own scale; never on the clock
+        noise = cfg.proprio_noise * model.proprio_std.numpy().copy()
+        if model.config.time_input:
+            noise[-1] = 0.0
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1))
@@ -260,7 +278,7 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
     for step in range(start_step + 1, cfg.steps + 1):
         batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude,
-                           time_input=model.config.time_input, shift=cfg.augment_shift, rng=rng)
+                           time_input=model.config.time_input, shift=cfg.augment_shift, noise=noise, rng=rng)
         loss, info = net(batch, stage=cfg.stage)
         opt.zero_grad(set_to_none=True)
         loss.backward()
