@@ -294,6 +294,34 @@ def test_random_shift_augmentation_translates_each_training_image_within_the_bou
     assert result.returncode == 2 and "augment_shift must be" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_proprio_noise_perturbs_the_proprioception_but_not_the_clock_or_the_labels(dataset, tmp_path):
+    """--proprio-noise S: each training sample's proprioception gets Gaussian noise of S of
+    the model's standard deviations per entry, the episode time none; labels are untouched
+    and a run trains with it; a bad S is one line."""
+    from hmc_app.policy.train import dataset_normalization, make_batch
+
+    ds = load_dataset(dataset)
+    idx = np.arange(min(64, len(ds)))
+    exclude = np.zeros(ds.layout.size, dtype=bool)
+    noise = 0.5 * dataset_normalization(ds, time_input=True)["proprio"][1]
+    noise[-1] = 0.0
+    plain = make_batch(ds, idx, exclude=exclude, time_input=True)
+    noisy = make_batch(ds, idx, exclude=exclude, time_input=True, noise=noise, rng=np.random.default_rng(0))
+    z = ((noisy["proprio"] - plain["proprio"]).numpy())
+    assert np.array_equal(z[:, -1], np.zeros(len(idx)))
+    varied = noise > 0
+    assert varied[:-1].sum() > 40 and abs(float((z[:, varied] / noise[varied]).std()) - 1.0) < 0.05
+    assert np.array_equal(z[:, ~varied], np.zeros((len(idx), int((~varied).sum()))))
+    for key in ("action", "image", "router_target", "wbc"):
+        assert torch.equal(plain[key], noisy[key])
+    run = train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=3, proprio_noise=0.5),
+                model_config("tiny").replace(time_input=True))
+    assert (run / "last" / "model.safetensors").is_file()
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
+                             str(tmp_path / "r"), "--stage", "scratch", "--proprio-noise", "-1"], capture_output=True, text=True)
+    assert result.returncode == 2 and "proprio_noise must be" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
     result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
                              str(tmp_path / "r"), "--stage", "finetune", "--init", str(tmp_path / "pre"), "--time-input"],
