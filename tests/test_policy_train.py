@@ -232,17 +232,19 @@ def test_the_shipped_drawer_policy_opens_the_drawer():
     assert r.success and r.stages["pulled"] and r.metrics["opening"] >= 0.2, r
 
 
-def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path):
+@pytest.mark.parametrize("time_token", [0, 8])
+def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path, time_token):
     """--time-input: the last proprioception entry is the time since the episode's first
     sample (training, with that time's statistics) or since the policy started (rollout),
-    and the prediction depends on it."""
+    and the prediction depends on it (with and without the Fourier time token)."""
     from hmc_app.policy.rollout import PolicyOperator
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
     ds = load_dataset(dataset)
     policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2),
-                               model_config("tiny").replace(time_input=True)) / "last")
+                               model_config("tiny").replace(time_input=True, time_token=time_token)) / "last")
+    assert policy.config.time_token == time_token
     assert policy.config.time_input and policy.config.proprio_dim == ds.arrays["proprio"].shape[1] + 1
     t = np.concatenate([ds.arrays["time"][e["start"]:e["end"]] - ds.arrays["time"][e["start"]] for e in ds.episodes])
     assert float(policy.proprio_mean[-1]) == pytest.approx(t.mean(), rel=1e-5)
