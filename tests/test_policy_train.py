@@ -322,6 +322,10 @@ def test_proprio_noise_perturbs_the_proprioception_but_not_the_clock_or_the_labe
     result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
                              str(tmp_path / "r"), "--stage", "scratch", "--proprio-noise", "-1"], capture_output=True, text=True)
     assert result.returncode == 2 and "proprio_noise must be" in result.stderr and "Traceback" not in result.stderr
+    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
+                             str(tmp_path / "r"), "--stage", "scratch", "--time-input", "--time-frequencies", "20"],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "--time-frequencies must be" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
