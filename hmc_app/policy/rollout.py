@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,9 @@ from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
 
 __all__ = ["PolicyOperator", "decode_action", "RolloutResult", "rollout_operator", "run_rollout", "execute_steps",
            "ensemble_coefficient"]
+
+#: Latest actions whose timing and frame age a `PolicyOperator` keeps.
+HISTORY = 100_000
 
 
 def _field(vector: np.ndarray, name: str) -> np.ndarray:
@@ -139,10 +143,15 @@ class PolicyOperator:
         self._has_image = False
         self.last_weights = np.array([1.0, 0, 0, 0])
         self.last_stiffness = 0.0
-        self.inference_seconds: list[float] = []
+        #: Actions taken so far.
+        self.actions = 0
+        #: Wall time [s] of each of the latest actions (bounded: the page's policy mode
+        #: runs for as long as the user lets it).
+        self.inference_seconds: deque[float] = deque(maxlen=HISTORY)
         self.start_time = float(session.sim.time)  # the policy's episode time counts from here
-        #: Per predicted chunk, the age [ticks] of the head-camera frame it was predicted from.
-        self.image_ages: list[int] = []
+        #: Per predicted chunk (the latest `HISTORY`), the age [ticks] of the head-camera
+        #: frame it was predicted from.
+        self.image_ages: deque[int] = deque(maxlen=HISTORY)
         self._image_tick = -1
         self._next_act: int | None = None  # tick of the next action (None: act at the next tick)
         policy.reset()
@@ -191,6 +200,7 @@ class PolicyOperator:
             self.image_ages.append((rec.tick if rec is not None else 0) - self._image_tick)
         out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
         self.inference_seconds.append(time.perf_counter() - t0)
+        self.actions += 1
         cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
         self.last_weights = cmd.weights
         self.last_stiffness = float(cmd.profiles.cartesian_impedance.stiffness[1, :3].mean())
