@@ -232,6 +232,20 @@ def test_the_shipped_drawer_policy_opens_the_drawer():
     assert r.success and r.stages["pulled"] and r.metrics["opening"] >= 0.2, r
 
 
+def test_the_shipped_wipe_policy_wipes_the_table():
+    """models/hmc_scratch_wipe_table plays out of the box: one seen trial, judged by the
+    task's own checker (at least 90 % of the marker cells erased by hand contact in the
+    force band while sliding, from the simulator's contacts)."""
+    from pathlib import Path
+
+    from hmc_app.policy.rollout import run_rollout
+
+    policy = load_policy(Path(__file__).resolve().parents[1] / "models" / "hmc_scratch_wipe_table")
+    assert policy.config.time_input and policy.config.time_token == 8
+    r = run_rollout(policy, "wipe_table", variation="seen", seed=1008, max_seconds=22)
+    assert r.success and r.metrics["erased_fraction"] >= 0.9 and r.failure is None, r
+
+
 @pytest.mark.parametrize("time_token", [0, 8])
 def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path, time_token):
     """--time-input: the last proprioception entry is the time since the episode's first
