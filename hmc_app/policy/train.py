@@ -55,7 +55,7 @@ class TrainConfig:
     training sample's proprioception (the episode time excepted; 0: none): a policy
     trained on exact demonstration states learns to read the next target off the current
     joint velocities and palm wrenches, and in closed loop a deviation of a few standard
-    deviations there sends it off the demonstrations within two seconds."""
+    deviations there sends it off the demonstrations within 2-3 s (the wipe)."""
 
     dataset: str
     out: str
