@@ -146,6 +146,8 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
     assert rec.command is engine.last_command and rec.mode == "active"
     assert engine.session.camera_every == engine.policy.ticks_per_action
     assert engine.policy._image.std() > 0  # the policy saw the head camera
+    # 25 Hz in simulated time (paced by the simulation's ticks, not the operator thread's)
+    assert abs(engine.policy.actions - 0.5 / (engine.policy.ticks_per_action * engine.sim.control_dt)) <= 1
     np.testing.assert_allclose(rec.command.weights.sum(), 1.0)
     engine.stop_policy()
     assert engine.policy is None and engine.session.camera_every == 0

@@ -201,6 +201,8 @@ class PolicyOperator:
         out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
         self.inference_seconds.append(time.perf_counter() - t0)
         self.actions += 1
+        if rec is not None:
+            self._next_act = rec.tick + self.ticks_per_action
         cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
         self.last_weights = cmd.weights
         self.last_stiffness = float(cmd.profiles.cartesian_impedance.stiffness[1, :3].mean())
@@ -221,10 +223,16 @@ class PolicyOperator:
         if rec is None:
             self.session.command(self.session.hold_command())
             return self.session.step()
-        if self._next_act is None or rec.tick >= self._next_act:
+        if self.due(rec):
             self.session.command(self.act(rec))
-            self._next_act = rec.tick + self.ticks_per_action
         return self.session.step()
+
+    def due(self, rec: TickRecord) -> bool:
+        """Whether the tick of `rec` is due a new action: the first tick the operator acts
+        on, then `ticks_per_action` simulation ticks after the last action (paced by the
+        simulation's clock, not the caller's: the page's operator thread runs on wall time,
+        and a simulation slower than real time must still see the policy's 25 Hz)."""
+        return self._next_act is None or rec.tick >= self._next_act
 
 
 @dataclass(frozen=True)

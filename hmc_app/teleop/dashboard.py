@@ -127,6 +127,9 @@ class Dashboard:
         with tabs.add_tab("Policy"):
             models = _checkpoints()
             self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none in models/)",), disabled=not models)
+            self.policy_fresh = gui.add_checkbox("Start from the scene's initial state", True, disabled=not models,
+                                                 hint="reset the scene (same task, variation and seed) first, as "
+                                                      "hmc rollout does; off: take over from where the robot is")
             self.policy_run = gui.add_button("Run policy", disabled=not models)
             self.policy_stop = gui.add_button("Stop policy (back to the gizmos)", disabled=True)
             self.policy_status = gui.add_markdown("A policy drives the robot; the plots show its router weights "
@@ -178,6 +181,9 @@ class Dashboard:
     # -- policy ------------------------------------------------------------------------------
     def _run_policy(self) -> None:
         name = self.policy.value
+        if self.policy_fresh.value:  # the episode clock and the task's time limit start with the policy
+            engine = self.app.engine
+            self.app.reset_scene(engine.task_name, engine.variation, engine.seed)
         try:
             text = self.app.engine.start_policy(str(Path("models") / name))
         except Exception as exc:  # a broken checkpoint: say so on the page, keep teleoperating

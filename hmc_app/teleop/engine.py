@@ -203,10 +203,9 @@ class TeleopEngine:
         op_policy = getattr(self, "policy", None)
         if op_policy is not None:
             with self.lock:
-                self._policy_ticks = getattr(self, "_policy_ticks", 0) + 1
-                every = max(1, int(round(OPERATOR_RATE / (1.0 / (op_policy.ticks_per_action * self.sim.control_dt)))))
-                if op_policy.has_image and (not op_policy.actions or self._policy_ticks % every == 0):
-                    self.last_command = op_policy.act(self.session.last)
+                rec = self.session.last
+                if op_policy.has_image and rec is not None and op_policy.due(rec):
+                    self.last_command = op_policy.act(rec)
                 if self.last_command is None:  # no command yet and no frame yet: nothing to send
                     return None
                 self.session.command(self.last_command)
