@@ -241,15 +241,7 @@ class TeleopEngine:
         """The page's operator tick: an `operator_tick` while `drive` (a tab in control and
         answering, `ControlLink`), nothing otherwise (the controller's watchdog then damps
         the arms). The first tick after a pause snaps the targets to the hands first
-        (`snap_to_hands`), so control resumes from the current state without a jump.
-
-        In policy mode the policy is the operator and the page only watches it: its
-        commands go on while the tab stalls (a software-rendered tab missing heartbeats
-        paused a drawer policy for most of 40 s), and E-STOP, Stop policy and the
-        controller's own safety stay as they are."""
-        if getattr(self, "policy", None) is not None:
-            self._paused = False
-            return self.operator_tick(dt)
+        (`snap_to_hands`), so control resumes from the current state without a jump."""
         if not drive:
             self._paused = True
             return None
