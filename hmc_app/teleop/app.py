@@ -261,6 +261,8 @@ def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, r
             if app.engine.runner.error and duration is not None:
                 print(f"hmc teleop: {app.engine.runner.error}", flush=True)
                 break
+            if app.engine.sim.time < next_report - 1.0:  # the scene was reset: its clock restarted
+                next_report = float(np.floor(app.engine.sim.time)) + 1.0
             if app.engine.sim.time >= next_report:
                 st = app._last_task
                 if st is not None:
