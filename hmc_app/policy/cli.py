@@ -6,7 +6,7 @@ import argparse
 
 __all__ = ["register"]
 
-from hmc_app.policy.config import ROUTER_MODES
+from hmc_app.policy.config import MAX_TIME_TOKEN, ROUTER_MODES
 
 SIZES = ("tiny", "cpu", "gpu")
 
@@ -136,10 +136,10 @@ def _train(args: argparse.Namespace) -> int:
         from hmc_app.errors import ConfigError
 
         raise ConfigError("--stage finetune needs --init PRETRAINED_CHECKPOINT (or use --stage scratch)")
-    if not 0 <= args.time_frequencies <= 16:
+    if not 0 <= args.time_frequencies <= MAX_TIME_TOKEN:
         from hmc_app.errors import ConfigError
 
-        raise ConfigError(f"--time-frequencies must be a whole number in 0..16, got {args.time_frequencies}")
+        raise ConfigError(f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}")
     time_token = args.time_frequencies if args.time_input else 0
     out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input,
                                                      time_token=time_token))

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["HMCPolicyConfig", "ROUTER_MODES"]
+__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN"]
 
 #: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
 #: the router's top expert only (the "HMC w/o soft routing" ablation and ACT meta's hard
@@ -19,6 +19,9 @@ __all__ = ["HMCPolicyConfig", "ROUTER_MODES"]
 #: position-only data, whose router never trained: stage-1 checkpoints, ACT vanilla, the
 #: stiff policy).
 ROUTER_MODES = ("soft", "argmax", "position")
+
+#: Most sinusoid frequencies of the time token (periods up to 0.5 s x 2^15, about 4.5 h).
+MAX_TIME_TOKEN = 16
 
 
 @dataclass(frozen=True)
@@ -83,8 +86,8 @@ class HMCPolicyConfig:
         for name, mask in zip(self.experts, self.expert_masks):
             if len(mask) != self.action_dim or not set(mask) <= {0, 1}:
                 raise ConfigError(f"HMCPolicyConfig.expert_masks[{name}] must be {self.action_dim} zeros and ones")
-        if not isinstance(self.time_token, int) or not 0 <= self.time_token <= 16:
-            raise ConfigError(f"HMCPolicyConfig.time_token must be an integer in 0..16, got {self.time_token!r}")
+        if not isinstance(self.time_token, int) or not 0 <= self.time_token <= MAX_TIME_TOKEN:
+            raise ConfigError(f"HMCPolicyConfig.time_token must be an integer in 0..{MAX_TIME_TOKEN}, got {self.time_token!r}")
         if self.time_token and not self.time_input:
             raise ConfigError("HMCPolicyConfig.time_token needs time_input")
         if self.lambda_action < 0 or self.lambda_router < 0:
