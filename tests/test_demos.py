@@ -8,6 +8,7 @@ import pytest
 from hmc_app.cli import main
 from hmc_app.control import EXPERTS
 from hmc_app.data import make_expert, run_episode
+from hmc_app.data.hand_pushes import HandPushes, PushConfig
 from hmc_app.errors import ConfigError
 from hmc_app.session import ControlSession
 from hmc_app.sim.simulation import Simulation
@@ -109,12 +110,64 @@ def test_an_unknown_kind_is_a_config_error():
         make_expert("wipe_table", "stiff")
 
 
+def test_hand_pushes_are_drawn_from_the_seed_and_never_overlap_on_a_hand():
+    cfg = PushConfig(force=20.0, rate=2.0, duration=0.3, start=1.0)
+    a, again, other = HandPushes(cfg, 7, 30.0), HandPushes(cfg, 7, 30.0), HandPushes(cfg, 8, 30.0)
+    assert len(a.pushes) > 20
+    assert [(t, h) for t, h, _ in a.pushes] == [(t, h) for t, h, _ in again.pushes]
+    assert [t for t, _, _ in a.pushes] != [t for t, _, _ in other.pushes]
+    assert {h for _, h, _ in a.pushes} == {0, 1}
+    for hand in (0, 1):
+        starts = [t for t, h, _ in a.pushes if h == hand]
+        assert np.all(np.diff(starts) >= cfg.duration)
+    assert all(1.0 < t < 30.0 and 10.0 - 1e-9 <= np.linalg.norm(f) <= 20.0 for t, _, f in a.pushes)
+    t0, hand, peak = a.pushes[0]
+    assert not a.forces(t0 - 1e-3).any() and not a.forces(t0 + cfg.duration + 1e-3)[hand].any()
+    np.testing.assert_allclose(a.forces(t0 + cfg.duration / 2)[hand], peak)
+    assert HandPushes(PushConfig(force=20.0, hands="right"), 7, 30.0).pushes[0][1] == 1
+    assert HandPushes(PushConfig(), 7, 30.0).pushes == []  # force 0: none
+
+
+def test_a_pushed_demo_keeps_the_experts_labels_until_the_push_and_records_every_push(tmp_path):
+    from hmc_app.data.demos import recorder_available
+
+    push = PushConfig(force=20.0, rate=1.0, start=0.5, hands="right")
+    runs = {}
+    for name, p in (("pushed", push), ("clean", None)):
+        ticks = []
+        result = run_episode("lift_bottle", "multi", "seen", 0, max_time=4.0, push=p, listener=ticks.append,
+                             out=tmp_path / name)
+        runs[name] = (result, ticks)
+    (pushed, ticks), (clean, ref) = runs["pushed"], runs["clean"]
+    assert pushed.pushes >= 1 and clean.pushes == 0
+    first = HandPushes(push, 0, 4.0).pushes[0][0]
+    before = int(first / 0.002)
+    # The same scene, perception error and script: identical commands until the first push.
+    assert all(a.command is b.command or a.command.targets.palm_position.tobytes()
+               == b.command.targets.palm_position.tobytes() for a, b in zip(ticks[:before], ref[:before]))
+    felt = max(np.linalg.norm(a.palm_wrench_estimate[1, :3] - b.palm_wrench_estimate[1, :3])
+               for a, b in zip(ticks, ref))
+    assert felt > 5.0  # the robot's own estimate feels the push
+    if recorder_available():
+        from hmc_app.record import read_episode
+
+        ep = read_episode(pushed.path)
+        events = [e for e in ep.events if e.kind == "push"]
+        assert len(events) == pushed.pushes and all(e.data["hand"] == "right" for e in events)
+        assert events[0].time == pytest.approx(first, abs=0.004)
+        assert ep.meta["push_force_n"] in (20.0, "20.0") and "push_force_n" not in read_episode(clean.path).meta
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--task", "nope", "--experts", "multi", "--episodes", "1"], "unknown task"),
     (["--task", "wipe_table", "--experts", "stiff", "--episodes", "1"], "unknown expert kind"),
     (["--task", "wipe_table", "--experts", "multi", "--variation", "odd", "--episodes", "1"], "unknown variation"),
     (["--task", "wipe_table", "--experts", "multi", "--episodes", "0"], "--episodes"),
     (["--task", "wipe_table", "--experts", "multi", "--episodes", "2", "--workers", "0"], "--workers"),
+    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "-1"], "--push-force"),
+    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "5", "--push-rate", "0"],
+     "--push-rate"),
+    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-hands", "feet"], "--push-hands"),
 ])
 def test_hmc_demos_rejects_bad_arguments_with_one_line(argv, message, capsys, tmp_path):
     assert main(["demos", *argv, "--out", str(tmp_path)]) == 2

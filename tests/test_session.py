@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hmc_app.control import ControlTargets, ExpertProfiles, HybridForcePositionProfile
-from hmc_app.errors import ConfigError
+from hmc_app.errors import CommandError, ConfigError
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from tests.test_control import ArmScene, TABLE_POSE, _table_rig
@@ -55,6 +55,54 @@ def test_true_palm_force_is_the_table_reaction_while_pressing():
     truth = session.last.palm_force_truth
     assert truth[1, 2] > 13.0 and np.linalg.norm(truth[0]) < 0.5  # the table pushes the right hand up
     np.testing.assert_allclose(session.last.palm_wrench_estimate[1, 2], truth[1, 2], rtol=0.1)
+
+
+def test_a_push_on_the_hand_moves_the_palm_is_felt_by_the_estimator_and_ends_when_removed():
+    from hmc_app.data.hand_pushes import HandPushes
+
+    def arm():
+        session = ControlSession(Simulation(ArmScene(TABLE_POSE)))
+        hold = session.hold_command()
+        return session, OperatorCommand(hold.targets, ExpertProfiles(), [0, 0, 1, 0], modality=2)
+
+    pushed, cmd = arm()
+    ref, ref_cmd = arm()
+    hand = HandPushes.body_names(pushed.sim.model)[1]
+    assert hand == "right_wrist_yaw_link"
+
+    def palm_offset():
+        return pushed.sim.data.site("right_palm").xpos - ref.sim.data.site("right_palm").xpos
+
+    for s, c in ((pushed, cmd), (ref, ref_cmd)):
+        _stream(s, c, 0.5)
+    pushed.sim.apply_external_force(hand, [0.0, 20.0, 0.0])
+    for s, c in ((pushed, cmd), (ref, ref_cmd)):
+        _stream(s, c, 0.6)
+    moved = palm_offset()
+    assert moved[1] > 0.03 and abs(moved[0]) < 0.01 and abs(moved[2]) < 0.01, moved  # along the push
+    assert np.allclose(pushed.last.palm_force_truth, 0.0)  # no contact: the push is not a contact force
+    np.testing.assert_allclose(pushed.last.palm_wrench_estimate[1, :3], [0.0, 20.0, 0.0], atol=1.5)
+    pushed.sim.apply_external_force(hand, np.zeros(3))
+    for s, c in ((pushed, cmd), (ref, ref_cmd)):
+        _stream(s, c, 1.0)
+    assert np.linalg.norm(palm_offset()) < 0.003  # the impedance brings the hand back
+    assert np.linalg.norm(pushed.last.palm_wrench_estimate[1, :3]) < 0.5
+
+
+@pytest.mark.parametrize("body, force, message", [
+    ("no_such_body", [0.0, 0.0, 1.0], "unknown body"),
+    ("right_wrist_yaw_link", [0.0, np.nan, 1.0], "3 finite numbers"),
+    ("right_wrist_yaw_link", [1.0, 2.0], "3 finite numbers"),
+])
+def test_a_bad_external_force_is_refused_and_the_previous_push_stays(body, force, message):
+    sim = Simulation(ArmScene(TABLE_POSE))
+    hand = sim.model.body("right_wrist_yaw_link").id
+    sim.apply_external_force("right_wrist_yaw_link", [0.0, 5.0, 0.0])
+    with pytest.raises(CommandError, match=message):
+        sim.apply_external_force(body, force)
+    np.testing.assert_array_equal(sim.data.xfrc_applied[hand], [0.0, 5.0, 0.0, 0.0, 0.0, 0.0])
+    sim.reset()
+    assert not sim.data.xfrc_applied.any()
 
 
 def test_camera_requests_per_owner_render_at_the_fastest_and_release_only_their_own(empty_sim):

@@ -31,12 +31,21 @@ def register(subparsers, bench_subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
     p.add_argument("--camera-every", type=int, default=50, metavar="TICKS",
                    help="control ticks between recorded head-camera images (default 50: 10 Hz; 0: none)")
+    p.add_argument("--push-force", type=float, default=0.0, metavar="N",
+                   help="peak force of random pushes on the hands [N] during each episode, DART-style data: the "
+                        "expert's labels stay its own while the pushed robot visits states off its trajectory "
+                        "(default 0: none)")
+    p.add_argument("--push-rate", type=float, default=0.5, metavar="HZ", help="mean pushes per second (default 0.5)")
+    p.add_argument("--push-duration", type=float, default=0.3, metavar="S",
+                   help="length of one half-sine push [s] (default 0.3)")
+    p.add_argument("--push-hands", default="both", help="which hands are pushed: left, right, both (default both)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
     from hmc_app.data.demos import _check, format_rates, recorder_available, run_demos
+    from hmc_app.data.hand_pushes import PushConfig
 
     _check(args.task, args.experts, args.variation)
     if args.episodes < 1:
@@ -47,13 +56,15 @@ def cmd_demos(args: argparse.Namespace) -> int:
         raise ConfigError(f"--camera-every must be >= 0, got {args.camera_every}")
     if args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
+    push = PushConfig(force=args.push_force, rate=args.push_rate, duration=args.push_duration,
+                      hands=args.push_hands)
     if not recorder_available():
         print("hmc demos: the MCAP recorder (hmc_app.record) is not installed; running without recording",
               file=sys.stderr)
     t0 = time.perf_counter()
     results = run_demos(args.task, args.experts, args.variation, args.episodes, out=args.out,
                         workers=args.workers, seed=args.seed, progress=not args.no_progress,
-                        camera_every=args.camera_every)
+                        camera_every=args.camera_every, push=push)
     print(format_rates(results))
     print(f"  wall time {time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

@@ -3,7 +3,8 @@
 `run_episode` runs one scripted episode through a `ControlSession` (the same loop as
 teleoperation) and returns an `EpisodeResult`; when an output directory is given and the
 recorder (`hmc_app.record.EpisodeRecorder`) is installed, the episode is written there as
-MCAP through it. `run_demos` runs many episodes, episode i with seed `seed + i`, in
+MCAP through it. With a `PushConfig` (`hmc_app.data.hand_pushes`), random pushes on the
+hands disturb the episode while the expert's labels stay its own (DART-style data). `run_demos` runs many episodes, episode i with seed `seed + i`, in
 `workers` processes with a tqdm progress bar, and `format_rates` prints the success rate
 and, per stage flag, the fraction of episodes that reached it.
 """
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hmc_app.control import EXPERTS
+from hmc_app.data.hand_pushes import HandPushes, PushConfig
 from hmc_app.data.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.sim.tasks import TASKS, VARIATIONS
@@ -46,7 +48,7 @@ class EpisodeResult:
     [s of simulated time]; wall [s]; path of the recording (None when not recorded);
     metrics: the task's final metrics; modality_ticks: control ticks per modality id;
     phases: the script's segments the episode entered, in order; script_finished: whether
-    the script played its last segment to the end."""
+    the script played its last segment to the end; pushes: how many hand pushes started."""
 
     task: str
     kind: str
@@ -62,6 +64,7 @@ class EpisodeResult:
     modality_ticks: tuple[int, ...] = (0, 0, 0, 0)
     phases: tuple[str, ...] = ()
     script_finished: bool = False
+    pushes: int = 0
 
 
 def _check(task: str, kind: str, variation: str) -> None:
@@ -91,12 +94,14 @@ def recorder_available() -> bool:
 
 def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *, out: str | Path | None = None,
                 max_time: float | None = None, stop_on: str | None = None, noise_scale: float = 1.0,
-                listener: Callable | None = None, camera_every: int = 0) -> EpisodeResult:
+                listener: Callable | None = None, camera_every: int = 0,
+                push: PushConfig | None = None) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
     [s] (default: the task's time limit); stop_on: end as soon as this stage flag is set
     (tests); listener: an extra `TickRecord` listener; camera_every: control ticks between
-    head-camera images in the recording (0: none; 50: 10 Hz)."""
+    head-camera images in the recording (0: none; 50: 10 Hz); push: random pushes on the
+    hands (None or force 0: none), drawn from the episode seed."""
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
@@ -121,11 +126,16 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
         path = str(Path(out) / f"{task}_{kind}_{variation}_{seed:05d}.mcap")
         meta = EpisodeMeta.from_session(session, source="scripted", operator=f"{type(expert).__name__}:{kind}",
                                         extra={"expert_kind": kind,
-                                               "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale)})
+                                               "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale),
+                                               **_push_meta(push)})
         recorder = EpisodeRecorder(path, meta=meta, overwrite=True)
         session.listeners.append(recorder.on_tick)
     expert.reset(session)
     limit = sim.task.time_limit if max_time is None else min(max_time, sim.task.time_limit)
+    pushes = HandPushes(push, seed, limit) if push is not None and push.enabled else None
+    push_bodies = HandPushes.body_names(sim.model) if pushes is not None else ()
+    pushed = np.zeros((2, 3))
+    n_pushes = 0
     status = sim.task_status()
     failure: str | None = None
     finished_at: float | None = None
@@ -142,6 +152,18 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
                 session.command(cmd)
                 if expert.finished and finished_at is None:
                     finished_at = sim.time
+            if pushes is not None:
+                t = sim.time
+                force = pushes.forces(t)
+                for h in range(2):
+                    if force[h].any() or pushed[h].any():
+                        sim.apply_external_force(push_bodies[h], force[h])
+                pushed = force
+                for t0, hand, peak in pushes.started_between(t - sim.control_dt, t):
+                    n_pushes += 1
+                    if recorder is not None:
+                        recorder.event("push", hand=("left", "right")[hand], peak_force_n=peak,
+                                       duration_s=push.duration)
             rec = session.step()
             tick += 1
             if rec.task is not None:
@@ -171,21 +193,29 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
     return EpisodeResult(task, kind, variation, int(seed), bool(success), failure, dict(status.stages),
                          float(sim.time), time.perf_counter() - wall0, path,
                          {k: float(v) for k, v in status.metrics.items()}, tuple(int(x) for x in modality_ticks),
-                         tuple(expert.phases), bool(expert.finished))
+                         tuple(expert.phases), bool(expert.finished), n_pushes)
+
+
+def _push_meta(push: PushConfig | None) -> dict[str, str]:
+    if push is None or not push.enabled:
+        return {}
+    return {"push_force_n": repr(push.force), "push_rate_hz": repr(push.rate),
+            "push_duration_s": repr(push.duration), "push_start_s": repr(push.start), "push_hands": push.hands}
 
 
 def _worker(args: tuple) -> EpisodeResult:
-    task, kind, variation, seed, out, camera_every = args
+    task, kind, variation, seed, out, camera_every, push = args
     try:
-        return run_episode(task, kind, variation, seed, out=out, camera_every=camera_every)
+        return run_episode(task, kind, variation, seed, out=out, camera_every=camera_every, push=push)
     except HmcError as exc:  # a failed episode is a result, not a crash of the whole batch
         return EpisodeResult(task, kind, variation, int(seed), False, f"error: {exc}", {}, 0.0, 0.0)
 
 
 def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str | Path | None = None,
-              workers: int = 1, seed: int = 0, progress: bool = True, camera_every: int = 0) -> list[EpisodeResult]:
+              workers: int = 1, seed: int = 0, progress: bool = True, camera_every: int = 0,
+              push: PushConfig | None = None) -> list[EpisodeResult]:
     """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) in `workers` processes,
-    with a progress bar on stderr. Results in seed order."""
+    with a progress bar on stderr, each with `push` (see `run_episode`). Results in seed order."""
     _check(task, kind, variation)
     if episodes < 1:
         raise ConfigError("--episodes must be at least 1")
@@ -195,7 +225,7 @@ def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str |
 
     if camera_every < 0:
         raise ConfigError("--camera-every must be >= 0")
-    jobs = [(task, kind, variation, seed + i, None if out is None else str(out), int(camera_every))
+    jobs = [(task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push)
             for i in range(episodes)]
     bar = tqdm(total=episodes, desc=f"{task} {kind} {variation}", unit="ep", disable=not progress, file=sys.stderr)
     results: list[EpisodeResult] = []
@@ -248,6 +278,9 @@ def format_rates(results: list[EpisodeResult]) -> str:
             reasons[key] = reasons.get(key, 0) + 1
     if reasons:
         lines.append("  failures: " + ", ".join(f"{k} x{v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])))
+    n_push = sum(r.pushes for r in results)
+    if n_push:
+        lines.append(f"  pushes: {n_push} on the hands, {n_push / n:.1f} per episode")
     wall = sum(r.wall for r in results)
     lines.append(f"  {wall:.0f} s of worker time, {sum(r.duration for r in results):.0f} s simulated")
     return "\n".join(lines)

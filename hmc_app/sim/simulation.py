@@ -160,6 +160,21 @@ class Simulation:
     def set_whole_body(self, command: WholeBodyCommand) -> None:
         self.whole_body.set_command(command)
 
+    def apply_external_force(self, body: str, force: np.ndarray) -> None:
+        """Push `body` with a force [N] (world frame, through its centre of mass), held on
+        every step until changed; zeros remove it and `reset()` clears every push. A
+        disturbance of the world, not a command: a real robot's joint torques would feel it
+        and nothing would report it. Raises `CommandError` for an unknown body or a
+        non-finite or wrongly shaped force (the previous push stays)."""
+        f = np.asarray(force, dtype=float)
+        if f.shape != (3,) or not np.isfinite(f).all():
+            raise CommandError(f"an external force must be 3 finite numbers [N], got {force!r}")
+        try:
+            b = self.model.body(body).id
+        except KeyError:
+            raise CommandError(f"unknown body {body!r} for an external force") from None
+        self.data.xfrc_applied[b, :3] = f
+
     def _load_upper(self, c: MotorCommand) -> None:
         m, d, a = self.model, self.data, self._ix.act_upper
         m.actuator_biasprm[a, 1] = -c.kp
