@@ -190,20 +190,57 @@ def test_finetuning_gives_the_fields_pretraining_never_saw_the_finetuning_datas_
     assert np.allclose(predicted, s["action"][stiff], rtol=0.05), (predicted, s["action"][stiff])
 
 
-def test_the_first_policy_observation_sees_the_head_camera(dataset, tmp_path):
-    """Before the session has rendered a frame the operator reads the camera itself: the
-    first chunk is predicted from the scene, not from a blank image."""
-    from hmc_app.data.dataset import resize_image
+def test_the_policy_operator_owns_its_camera_frames_and_never_predicts_from_a_blank_image(dataset, tmp_path):
+    """The operator asks the session for its own frames (one per prediction; one per action
+    for the page's late operator thread) and withdraws the request on close; before the
+    first frame it holds the posture and refuses to act; its first chunk sees the scene."""
+    from hmc_app.errors import HmcError
     from hmc_app.policy.rollout import PolicyOperator
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
     policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
-    session = ControlSession(Simulation("lift_bottle", seed=2), camera_every=80)
+    session = ControlSession(Simulation("lift_bottle", seed=2), camera_every=0)
+    session.request_camera("recording", 50)
     op = PolicyOperator(policy, session)
-    first = op.observe(None)["image"].numpy()
-    truth = resize_image(session.robot.render_head_camera(), policy.config.image_size)
-    assert first.std() > 5 and np.array_equal(first, truth)
+    assert session.camera_requests == {"recording": 50, "policy": 20 * op.execute}
+    assert not op.has_image and op.observe(None)["image"].numpy().max() == 0
+    with pytest.raises(HmcError, match="no head-camera frame"):
+        op.act(None)
+    held = op.step()  # tick 0: held, and its record carries the first frame
+    assert held.tick == 0 and held.state.rgb is not None and not op.inference_seconds
+    assert op.has_image and held.command is not None and np.array_equal(held.command.weights, [0, 1, 0, 0])
+    op.step()
+    assert len(op.inference_seconds) == 1 and op.image_ages[-1] == 0
+    image = op.observe(session.last)["image"].numpy()
+    assert image.std() > 5 and image.shape == (policy.config.image_size,) * 2 + (3,)
+    op.close()
+    assert session.camera_requests == {"recording": 50} and op.watch not in session.listeners
+    late = PolicyOperator(policy, session, camera_owner="page", frame_every_action=True)
+    assert session.camera_requests == {"recording": 50, "page": 20}
+    late.close()
+
+
+def test_an_operator_that_sees_ticks_late_still_acts_at_the_policy_rate(dataset, tmp_path):
+    """The page's operator thread sees the session every few ticks, not on the ticks the
+    actions fall due: the actions stay on the 25 Hz grid of the first one (a late action
+    does not delay the next), so the policy's chunk plays at the speed it was trained at."""
+    from hmc_app.policy.rollout import PolicyOperator
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    session = ControlSession(Simulation("lift_bottle", seed=2))
+    op = PolicyOperator(policy, session, frame_every_action=True)
+    session.command(session.hold_command())
+    acted = []
+    for _ in range(1000):
+        rec = session.step()
+        if rec.tick % 15 == 0 and op.has_image and op.due(rec):  # it looks every 15 ticks (30 ms)
+            session.command(op.act(rec))
+            acted.append(rec.tick)
+    assert len(acted) == 1000 // op.ticks_per_action  # 50 actions in 2 s: 25 Hz (one per 30 ms would be 34)
+    assert max(np.diff(acted)) < 2 * op.ticks_per_action
 
 
 def test_the_shipped_policy_lifts_and_holds_the_bottle():

@@ -36,7 +36,7 @@ from hmc_app.control import (
 )
 from hmc_app.data.action_layout import ACTION_LAYOUT, rotation_from_6d
 from hmc_app.data.dataset import resize_image
-from hmc_app.errors import ConfigError
+from hmc_app.errors import ConfigError, HmcError
 from hmc_app.policy.hmc_policy import HMCPolicy
 from hmc_app.session import ControlSession, OperatorCommand, TickRecord
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
@@ -122,15 +122,19 @@ class PolicyOperator:
     threads: torch threads for this process (None: leave them). One by default: a single
     observation gains nothing from more, and OpenMP threads that spin against the simulation
     (and anything else on a small machine) slowed each prediction of `hmc rollout
-    --ensemble` from 7 to 58 ms on the 2-core development VM; read_camera: before the
-    session's first frame, `observe` renders the head camera itself (on the caller's thread:
-    pass False where another thread owns the renderer, as in the teleop page, and wait for
-    `has_image`)."""
+    --ensemble` from 7 to 58 ms on the 2-core development VM.
+
+    Head camera: the operator owns its images. It asks the session for a frame every
+    prediction (`ControlSession.request_camera` as `camera_owner`; every action with
+    `frame_every_action`, for an operator on another thread that acts a few ticks late, as
+    the teleop page's) and keeps the latest from a session listener (`watch`), so the
+    renderer stays on the thread that steps the session. It never predicts from a blank
+    image: `act` before the first frame is an error (`step` holds the posture until one
+    arrives). `close()` withdraws the request and the listener."""
 
     def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
                  execute: int | None = None, ensemble: float | None = None, threads: int | None = 1,
-                 read_camera: bool = True) -> None:
-        self.read_camera = bool(read_camera)
+                 camera_owner: str = "policy", frame_every_action: bool = False) -> None:
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.policy = policy.eval()
@@ -155,6 +159,16 @@ class PolicyOperator:
         self._image_tick = -1
         self._next_act: int | None = None  # tick of the next action (None: act at the next tick)
         policy.reset()
+        self.camera_owner = str(camera_owner)
+        self.camera_every = self.ticks_per_action * (1 if frame_every_action else self.predict_every)
+        session.request_camera(self.camera_owner, self.camera_every)
+        session.listeners.append(self.watch)
+
+    def close(self) -> None:
+        """Withdraw the camera request and the frame listener (the session drives on)."""
+        self.session.release_camera(self.camera_owner)
+        if self.watch in self.session.listeners:
+            self.session.listeners.remove(self.watch)
 
     @property
     def has_image(self) -> bool:
@@ -167,25 +181,17 @@ class PolicyOperator:
         return 1 if self.ensemble is not None else self.execute
 
     def watch(self, rec: TickRecord) -> None:
-        """A session listener: keep the latest head-camera frame (for operators that act
-        from another thread and may not see the tick that carried the image)."""
+        """The session listener that keeps the latest head-camera frame (an operator acting
+        from another thread may not see the tick that carried it)."""
         if rec.state.rgb is not None:
             self._image = resize_image(rec.state.rgb, self.image_size)
             self._has_image = True
             self._image_tick = rec.tick
 
     def observe(self, rec: TickRecord | None) -> dict[str, torch.Tensor]:
-        """The policy's observation from the latest tick (or the robot itself before the
-        first). Until a head-camera frame has arrived the camera is read here, so the first
-        chunk is never predicted from a blank image."""
-        state = rec.state if rec is not None else self.session.robot.read(camera=True)
-        tick = rec.tick if rec is not None else 0
-        if state.rgb is None and not self._has_image and self.read_camera:
-            state = dataclasses.replace(state, rgb=self.session.robot.read(camera=True).rgb)
-        if state.rgb is not None:
-            self._image = resize_image(state.rgb, self.image_size)
-            self._has_image = True
-            self._image_tick = tick
+        """The policy's observation from the latest tick (or the robot's state before the
+        first), with the latest head-camera frame (blank before the first: see `has_image`)."""
+        state = rec.state if rec is not None else self.session.robot.read()
         wrench = rec.palm_wrench_estimate if rec is not None else np.zeros((2, 6))  # no tick yet: see `step`
         parts = [state.q, state.dq, state.imu_quat, state.imu_gyro, wrench[0], wrench[1]]
         if self.policy.config.time_input:
@@ -194,15 +200,23 @@ class PolicyOperator:
         return {"image": torch.from_numpy(self._image.copy()), "proprio": torch.from_numpy(proprio)}
 
     def act(self, rec: TickRecord | None) -> OperatorCommand:
+        """The policy's command for the tick of `rec`. Raises `HmcError` before the first
+        head-camera frame (wait for `has_image`)."""
         t0 = time.perf_counter()
         obs = self.observe(rec)
+        if not self._has_image:
+            raise HmcError("the policy has no head-camera frame yet: step the session until `has_image` "
+                           f"(it asked for one every {self.camera_every} ticks)")
         if self.ensemble is not None or not self.policy.queued:
             self.image_ages.append((rec.tick if rec is not None else 0) - self._image_tick)
         out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
         self.inference_seconds.append(time.perf_counter() - t0)
         self.actions += 1
         if rec is not None:
-            self._next_act = rec.tick + self.ticks_per_action
+            # On the grid of the first action, so that an operator that sees ticks late still
+            # acts at `rate` on average; more than a period late (a stall), from this tick.
+            nxt = (rec.tick if self._next_act is None else self._next_act) + self.ticks_per_action
+            self._next_act = nxt if nxt > rec.tick else rec.tick + self.ticks_per_action
         cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
         self.last_weights = cmd.weights
         self.last_stiffness = float(cmd.profiles.cartesian_impedance.stiffness[1, :3].mean())
@@ -220,7 +234,7 @@ class PolicyOperator:
         and a first observation with zeros in its place is one the policy never saw (the
         contact signal; a wipe policy's first chunk went astray on it and never recovered)."""
         rec = self.session.last
-        if rec is None:
+        if rec is None or not self._has_image:
             self.session.command(self.session.hold_command())
             return self.session.step()
         if self.due(rec):
@@ -229,9 +243,10 @@ class PolicyOperator:
 
     def due(self, rec: TickRecord) -> bool:
         """Whether the tick of `rec` is due a new action: the first tick the operator acts
-        on, then `ticks_per_action` simulation ticks after the last action (paced by the
-        simulation's clock, not the caller's: the page's operator thread runs on wall time,
-        and a simulation slower than real time must still see the policy's 25 Hz)."""
+        on, then every `ticks_per_action` simulation ticks from it (paced by the simulation's
+        clock, not the caller's: the page's operator thread runs on wall time, and a
+        simulation slower than real time must still see the policy's 25 Hz; an action taken
+        a few ticks late does not delay the next)."""
         return self._next_act is None or rec.tick >= self._next_act
 
 
@@ -260,9 +275,7 @@ def rollout_operator(policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int
     ticks the predictions fall on (see `PolicyOperator.step`): each chunk sees a frame of
     its own tick, as a dataset sample does, at a fraction of the cost of rendering every
     action."""
-    operator = PolicyOperator(policy, ControlSession(sim), rate=rate, execute=execute, ensemble=ensemble)
-    operator.session.camera_every = operator.ticks_per_action * operator.predict_every
-    return operator
+    return PolicyOperator(policy, ControlSession(sim), rate=rate, execute=execute, ensemble=ensemble)
 
 
 def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,

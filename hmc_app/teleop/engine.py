@@ -175,12 +175,10 @@ class TeleopEngine:
         policy = load_policy(checkpoint)
         with self.lock:
             self.stop_policy(snap=False)
-            # The simulation thread owns the renderer (EGL): the policy waits for its first
-            # frame instead of rendering one from the operator thread (EGL_BAD_ACCESS).
-            op = PolicyOperator(policy, self.session, read_camera=False)
-            self.session.request_camera(POLICY_CAMERA_OWNER, op.ticks_per_action)
-            self.session.listeners.append(op.watch)
-            self.policy = op
+            # The simulation thread renders (it owns EGL); the operator thread acts a few
+            # ticks late, so a frame every action keeps the frames fresh.
+            self.policy = PolicyOperator(policy, self.session, camera_owner=POLICY_CAMERA_OWNER,
+                                         frame_every_action=True)
         meta = read_meta(checkpoint)
         return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}"
 
@@ -191,9 +189,7 @@ class TeleopEngine:
             if op is None:
                 return
             self.policy = None
-            self.session.release_camera(POLICY_CAMERA_OWNER)  # a recording keeps its images
-            if op.watch in self.session.listeners:
-                self.session.listeners.remove(op.watch)
+            op.close()  # its camera request only: a recording keeps its images
             if snap:
                 self.snap_to_hands()
 
