@@ -1,6 +1,7 @@
 """Demonstration data: scripted experts for the three tasks, the bulk runner behind
-`hmc demos` and its random hand pushes (`hmc_app.data.hand_pushes`); the MCAP-to-dataset builder (`hmc_app.data.dataset`) and the unified action
-layout (`hmc_app.data.action_layout`).
+`hmc demos` and its random hand pushes (`hmc_app.data.hand_pushes`); the MCAP-to-dataset
+builder (`hmc_app.data.dataset`) and the unified action layout
+(`hmc_app.data.action_layout`).
 
 Names are imported on first use, so `hmc_app.data.action_layout` (numpy only) does not load
 the simulator."""

@@ -4,9 +4,10 @@
 teleoperation) and returns an `EpisodeResult`; when an output directory is given and the
 recorder (`hmc_app.record.EpisodeRecorder`) is installed, the episode is written there as
 MCAP through it. With a `PushConfig` (`hmc_app.data.hand_pushes`), random pushes on the
-hands disturb the episode while the expert's labels stay its own (DART-style data). `run_demos` runs many episodes, episode i with seed `seed + i`, in
-`workers` processes with a tqdm progress bar, and `format_rates` prints the success rate
-and, per stage flag, the fraction of episodes that reached it.
+hands disturb the episode while the expert's labels stay its own (DART-style data).
+`run_demos` runs many episodes, episode i with seed `seed + i`, in `workers` processes
+with a tqdm progress bar, and `format_rates` prints the success rate and, per stage flag,
+the fraction of episodes that reached it.
 """
 
 from __future__ import annotations
