@@ -14,6 +14,7 @@ import os
 import sys
 
 from hmc_app.errors import ConfigError, HmcError
+from hmc_app.teleop.heartbeat import STALE_AFTER
 
 # Headless rendering (the head camera) needs an OpenGL back-end chosen before MuJoCo loads:
 # EGL on a Linux machine without a display, unless the user picked one.
@@ -50,9 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
     tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
     tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
-    tp.add_argument("--stale-after", type=float, default=1.0, metavar="S",
+    tp.add_argument("--stale-after", type=float, default=STALE_AFTER, metavar="S",
                     help="seconds without an answer from the controlling tab before its commands stop and the arms "
-                         "damp (default 1; raise it for a page that renders slowly, e.g. software WebGL)")
+                         f"damp (default {STALE_AFTER:g}; raise it for a page that renders slowly, e.g. software WebGL)")
 
     bp = sub.add_parser("bench", help="benchmarks", description="Measure speed. `hmc bench sim`: per task scene, mj_step time, "
                         "one 500 Hz control tick with a PD hold through RobotInterface, and the real-time factor, on one core.")

@@ -5,7 +5,19 @@
 who controls what when several tabs are open.
 """
 
-from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
-from hmc_app.teleop.operator_state import FORCE_AXES, MODES, OperatorState
+from __future__ import annotations
+
+import importlib
 
 __all__ = ["TeleopEngine", "OperatorState", "OPERATOR_RATE", "FORCE_AXES", "MODES"]
+
+# Names are imported on first use, so that a light submodule (`hmc_app.teleop.heartbeat`,
+# which `hmc --help` reads its default from) does not load mink, viser and the simulator.
+_WHERE = {"TeleopEngine": "engine", "OPERATOR_RATE": "engine", "OperatorState": "operator_state",
+          "FORCE_AXES": "operator_state", "MODES": "operator_state"}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"hmc_app.teleop.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'hmc_app.teleop' has no attribute {name!r}")
