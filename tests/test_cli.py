@@ -66,3 +66,13 @@ def test_bench_policy_prints_latency_and_throughput():
     result = _hmc("bench", "policy", "--size", "tiny", "--threads", "1")
     assert result.returncode == 0, result.stderr
     assert "inference p95 (ms)" in result.stdout and "| tiny |" in result.stdout
+
+
+def test_bench_policy_measures_the_time_token_configuration_and_rejects_a_bad_one():
+    from hmc_app.policy.bench import bench_policy
+
+    plain = bench_policy(size="tiny", calls=3, train_steps=1, batch_size=2)
+    timed = bench_policy(size="tiny", calls=3, train_steps=1, batch_size=2, time_token=8)
+    assert timed["size"] == "tiny, time token 8" and timed["params"] > plain["params"]  # the token's MLP
+    bad = _hmc("bench", "policy", "--size", "tiny", "--time-frequencies", "17")
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("hmc: error: --time-frequencies")

@@ -15,21 +15,23 @@ from hmc_app.policy.hmc_policy import HMCPolicy
 __all__ = ["bench_policy", "format_policy_bench"]
 
 
-def _config(size: str, image_size: int, chunk: int):
+def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
     from hmc_app.policy.cli import model_config
 
     masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in ("position", "joint_impedance",
                                                                               "cartesian_impedance", "hybrid"))
-    proprio = sum(s for _, s, _, _ in PROPRIO_LAYOUT)
+    proprio = sum(s for _, s, _, _ in PROPRIO_LAYOUT) + (1 if time_token else 0)  # the time entry
     return model_config(size).replace(action_dim=ACTION_LAYOUT.size, expert_masks=masks, proprio_dim=proprio,
-                                      chunk=chunk, image_size=image_size)
+                                      chunk=chunk, image_size=image_size, time_input=bool(time_token),
+                                      time_token=int(time_token))
 
 
 def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, calls: int = 200, batch_size: int = 32,
-                 train_steps: int = 20, threads: int = 0) -> dict:
+                 train_steps: int = 20, threads: int = 0, time_token: int = 0) -> dict:
+    """time_token: time input with a Fourier time token of that many frequencies (0: none)."""
     if threads:
         torch.set_num_threads(threads)
-    cfg = _config(size, image_size, chunk)
+    cfg = _config(size, image_size, chunk, time_token)
     model = HMCPolicy(cfg).eval()
     obs_img = torch.randint(0, 255, (1, image_size, image_size, 3), dtype=torch.uint8)
     obs_prop = torch.randn(1, cfg.proprio_dim)
@@ -62,7 +64,7 @@ def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, ca
         opt.step()
     sps = b * train_steps / (time.perf_counter() - t0)
     params = sum(p.numel() for p in model.parameters())
-    return {"size": size, "params": params, "p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)),
+    return {"size": size + (f", time token {time_token}" if time_token else ""), "params": params, "p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)),
             "train_samples_per_s": float(sps), "threads": torch.get_num_threads()}
 
 

@@ -107,6 +107,9 @@ def register(subparsers, bench_subparsers) -> None:
                                                  "per second, with the dataset's action and proprioception sizes.")
     bp.add_argument("--size", default="cpu", choices=SIZES, help="policy size (default cpu)")
     bp.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    bp.add_argument("--time-frequencies", type=int, default=0, metavar="N",
+                    help="time input with a Fourier time token of N frequencies, as the shipped drawer and wipe "
+                         "models have (default 0: no time input, as the shipped bottle model)")
     bp.set_defaults(func=_bench)
 
 
@@ -199,5 +202,10 @@ def _eval(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from hmc_app.policy.bench import bench_policy, format_policy_bench
 
-    print(format_policy_bench(bench_policy(size=args.size, threads=args.threads)))
+    from hmc_app.errors import ConfigError
+    from hmc_app.policy.config import MAX_TIME_TOKEN
+
+    if not 0 <= args.time_frequencies <= MAX_TIME_TOKEN:
+        raise ConfigError(f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}")
+    print(format_policy_bench(bench_policy(size=args.size, threads=args.threads, time_token=args.time_frequencies)))
     return 0
