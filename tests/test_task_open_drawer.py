@@ -175,6 +175,23 @@ def test_success_from_drawer_opening():
     assert SUCCESS_OPENING == pytest.approx(0.20)
 
 
+def test_the_outcome_latches_the_first_failure_decides_the_episode():
+    sim = _sim(seed=0)
+    start = sim.data.qpos.copy()
+    front = sim.data.geom_xpos[sim.model.geom("drawer_front").id].copy()
+    assert not sim.task_status().done
+    _pose_palm(sim, [front[0] - 0.005, front[1], 0.60])  # rammed into the drawer front
+    rammed = sim.task_status()
+    assert not rammed.success and rammed.failure.startswith("excessive_contact_force")
+    sim.data.qpos[:] = start  # the hand back where it was, and then the drawer opened
+    _set_opening(sim, 0.22)
+    s = sim.task_status()
+    assert s.metrics["opening"] == pytest.approx(0.22)  # live metrics: the task alone would call it a success
+    assert not s.success and s.failure == rammed.failure and s.done
+    sim.reset()  # a new episode
+    assert not sim.task_status().done
+
+
 def test_hand_inserted_when_palm_is_posed_in_slot():
     sim = _sim(seed=4)
     assert not sim.task_status().stages["hand_inserted"]

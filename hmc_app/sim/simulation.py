@@ -136,6 +136,7 @@ class Simulation:
         mujoco.mj_forward(m, d)
         self.thermal.reset()
         self.episode_end = None
+        self._outcome: TaskStatus | None = None
         self._warning_stats = [d.warning[int(w)] for w, _ in _WARNINGS]
         self._warn_counts = self._warning_counts()
         self._legs_height = None
@@ -224,8 +225,16 @@ class Simulation:
         return self._context
 
     def task_status(self) -> TaskStatus:
-        """The task's success/failure/stages now, with the time limit applied."""
+        """The task's success/failure/stages now, with the time limit applied. The outcome
+        latches: the first status with a success or a failure decides the episode, and
+        later ones carry that success and failure (stages and metrics stay live), so a
+        drawer pushed too hard after it opened, or a table wiped after a failure, does not
+        change what happened. `reset()` clears it."""
         s = self.task.status(self.model, self.data, self.context())
+        if self._outcome is not None:
+            s = TaskStatus(self._outcome.success, self._outcome.failure, s.stages, s.metrics)
+        elif s.success or s.failure is not None:
+            self._outcome = s
         if not s.done and self.time >= self.task.time_limit:
             return TaskStatus(s.success, s.failure, s.stages, s.metrics, timed_out=True)
         return s
