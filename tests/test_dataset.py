@@ -15,7 +15,7 @@ import pytest
 from hmc_app.control import CartesianImpedanceProfile, ExpertProfiles, HybridForcePositionProfile
 from hmc_app.data import dataset as D
 from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS, rotation_from_6d, rotation_to_6d
-from hmc_app.errors import HmcError
+from hmc_app.errors import ConfigError, HmcError
 from hmc_app.record import EpisodeMeta, EpisodeRecorder, read_episode
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
@@ -268,6 +268,39 @@ def test_a_failing_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch
     monkeypatch.setattr(D, "_episode_samples", flaky)
     with pytest.raises(RuntimeError):
         D.build_dataset(recordings, tmp_path / "ds", image_size=16)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_parallel_build_is_the_serial_build(recordings, tmp_path):
+    """--workers K reads the recordings in K processes; the dataset (arrays, episodes,
+    skipped list, statistics) and the log's order are those of the one-process build."""
+    failed = _record(tmp_path, "failed", "lift_bottle", _position, success=False)
+    files = [recordings[0], failed, recordings[1]]
+    logs = {1: [], 2: []}
+    built = {k: D.load_dataset(D.build_dataset(files, tmp_path / f"w{k}", image_size=16, successful_only=True,
+                                               workers=k, log=logs[k].append)) for k in (1, 2)}
+    one, two = built[1], built[2]
+    assert logs[1] == logs[2] and len(logs[2]) == 3 and "skipped" in logs[2][1]
+    assert [e["name"] for e in two.episodes] == ["switching", "position"] and len(two.meta["skipped"]) == 1
+    for name in one.arrays:
+        assert np.array_equal(one.arrays[name], two.arrays[name]), name
+    strip = lambda m: {k: v for k, v in m.items() if k != "created"}  # noqa: E731
+    assert strip(one.meta) == strip(two.meta)
+    with pytest.raises(ConfigError, match="--workers"):
+        D.build_dataset(files, tmp_path / "bad", workers=0)
+
+
+def test_a_failing_parallel_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch):
+    real = D._episode_samples
+
+    def flaky(ep, s):  # the worker processes are forked: they see this too
+        if ep.path.name == Path(recordings[1]).name:
+            raise D.DatasetError("disk on fire")
+        return real(ep, s)
+
+    monkeypatch.setattr(D, "_episode_samples", flaky)
+    with pytest.raises(D.DatasetError, match="disk on fire"):
+        D.build_dataset(recordings, tmp_path / "ds", image_size=16, workers=2)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -462,7 +462,7 @@ class _Stats:
 # -- build -----------------------------------------------------------------------------------
 def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: float = 25.0, image_size: int = 96,
                   chunk: int = 16, position_only: bool = False, recover: bool = False, router_tau: float = 0.2,
-                  overwrite: bool = False, successful_only: bool = False,
+                  overwrite: bool = False, successful_only: bool = False, workers: int = 1,
                   log: Callable[[str], None] | None = None) -> Path:
     """Build a dataset from episode recordings into the directory `out` (see the module
     docstring for what it holds) and return its path.
@@ -473,7 +473,9 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
     recordings that were not closed cleanly (otherwise they are an error); router_tau:
     time constant of the router target's low-pass filter [s]; overwrite: replace an
     existing dataset at `out`; successful_only: skip episodes whose recorded result is not
-    a success (listed under ``skipped`` in meta.json); log: called with one line per episode.
+    a success (listed under ``skipped`` in meta.json); workers: processes reading the
+    recordings in parallel (the dataset is the same for any number); log: called with one
+    line per episode, in the recordings' order.
 
     Raises `DatasetError` / `RecordingError` (both `HmcError`) for bad inputs before
     anything is written; a build that fails later leaves nothing at `out`.
@@ -486,6 +488,8 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
         raise ConfigError(f"--chunk must be an integer >= 1, got {chunk}")
     if not (math.isfinite(router_tau) and router_tau >= 0):
         raise ConfigError(f"--router-tau must be >= 0 s, got {router_tau}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ConfigError(f"--workers must be an integer >= 1, got {workers}")
     files = collect_recordings(recordings)
     out = Path(out)
     _check_out(out, overwrite)
@@ -496,7 +500,7 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
 
     tmp = staging_folder(out)
     try:
-        _build_into(tmp, files, settings, log)
+        _build_into(tmp, files, settings, log, workers)
         move_into_place(tmp, out, holds=is_dataset)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -504,60 +508,88 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
     return out
 
 
-def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str], None]) -> None:
+def _read_part(job: tuple[int, Path, _Settings, Path]) -> dict[str, Any]:
+    """Read recording `i` and save its arrays as parts/<i>.<name>.npy (one worker's job);
+    returns what the builder needs to know of it, or why it is skipped."""
     from hmc_app.record import read_episode
 
-    parts = tmp / "parts"
-    parts.mkdir()
-    stats = _Stats()
-    episodes: list[dict[str, Any]] = []
-    skipped: list[dict[str, str]] = []
-    lengths: list[int] = []
-    total = 0
-    for p in files:
-        ep = read_episode(p, recover=s.recover)
-        if s.successful_only and not (ep.result or {}).get("success"):
-            skipped.append({"file": str(p), "reason": "not a successful episode"})
-            log(f"{p}: skipped (not successful)")
-            continue
-        if len(ep.command) and (len(ep.profiles) == 0 or len(ep.whole_body) == 0):
-            raise DatasetError(f"{p}: the recording has operator commands but no "
-                               f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages")
-        try:
-            arrays = _episode_samples(ep, s)
-        except KeyError as exc:
-            raise DatasetError(f"{p}: the recording lacks a field the dataset needs ({exc.args[0]})") from None
-        if arrays is None:
-            skipped.append({"file": str(p), "reason": "no operator command in the recording"})
-            log(f"{p}: skipped (no operator command)")
-            continue
-        non_position = int(arrays.pop("_non_position"))
-        n = len(arrays["time"])
-        e = len(episodes)
-        arrays["episode_index"] = np.full(n, e, dtype=np.int32)
-        stats.add(arrays)
-        for name, arr in arrays.items():
-            np.save(parts / f"{e:06d}.{name}.npy", arr)
-        counts = np.bincount(arrays["modality"], minlength=len(EXPERTS))
-        meta, result = ep.meta, ep.result or {}
-        episodes.append({
-            "index": e, "file": str(p.resolve()), "name": p.stem,
+    i, p, s, parts = job
+    ep = read_episode(p, recover=s.recover)
+    if s.successful_only and not (ep.result or {}).get("success"):
+        return {"skipped": "not a successful episode", "log": f"{p}: skipped (not successful)"}
+    if len(ep.command) and (len(ep.profiles) == 0 or len(ep.whole_body) == 0):
+        raise DatasetError(f"{p}: the recording has operator commands but no "
+                           f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages")
+    try:
+        arrays = _episode_samples(ep, s)
+    except KeyError as exc:
+        raise DatasetError(f"{p}: the recording lacks a field the dataset needs ({exc.args[0]})") from None
+    if arrays is None:
+        return {"skipped": "no operator command in the recording", "log": f"{p}: skipped (no operator command)"}
+    non_position = int(arrays.pop("_non_position"))
+    for name, arr in arrays.items():
+        np.save(parts / f"{i:06d}.{name}.npy", arr)
+    n = len(arrays["time"])
+    counts = np.bincount(arrays["modality"], minlength=len(EXPERTS))
+    meta, result = ep.meta, ep.result or {}
+    tag = "" if ep.closed_cleanly else " (recovered)"
+    return {
+        "names": list(arrays), "log": f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, "
+                                      f"success {ep.success}{tag}",
+        "episode": {
+            "file": str(p.resolve()), "name": p.stem,
             "task": meta.get("task"), "variation": meta.get("variation"), "seed": meta.get("seed"),
             "source": meta.get("source"), "operator": meta.get("operator"),
             "robot_sha256": meta.get("robot_sha256"), "software_version": meta.get("software_version"),
             "recording_schema_version": meta.get("schema_version"),
             "success": ep.success, "stages": result.get("stages", {}),
             "closed_cleanly": ep.closed_cleanly, "position_only": s.position_only,
-            "start": total, "end": total + n, "length": n,
-            "t_start": float(arrays["time"][0]), "t_end": float(arrays["time"][-1]), "duration": ep.duration,
-            "images": int(arrays["image_valid"].sum()),
+            "length": n, "t_start": float(arrays["time"][0]), "t_end": float(arrays["time"][-1]),
+            "duration": ep.duration, "images": int(arrays["image_valid"].sum()),
             "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
             "non_position_samples": non_position,
-        })
-        lengths.append(n)
+        },
+    }
+
+
+def _read_parts(jobs: list, workers: int):
+    """`_read_part` of each job, in job order: in this process, or in `workers` processes
+    (each recording is independent; reading the MCAP is most of a build's time)."""
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_read_part, jobs)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))
+    try:
+        yield from pool.map(_read_part, jobs)
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
+def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str], None], workers: int = 1) -> None:
+    parts = tmp / "parts"
+    parts.mkdir()
+    stats = _Stats()
+    episodes: list[dict[str, Any]] = []
+    part_of: list[int] = []  # the recording index of each episode's parts
+    skipped: list[dict[str, str]] = []
+    total = 0
+    jobs = [(i, p, s, parts) for i, p in enumerate(files)]
+    for (i, p, _, _), r in zip(jobs, _read_parts(jobs, workers)):
+        log(r["log"])
+        if "skipped" in r:
+            skipped.append({"file": str(p), "reason": r["skipped"]})
+            continue
+        e = len(episodes)
+        arrays = {name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]}
+        n = r["episode"]["length"]
+        arrays["episode_index"] = np.full(n, e, dtype=np.int32)
+        np.save(parts / f"{i:06d}.episode_index.npy", arrays["episode_index"])
+        stats.add(arrays)
+        episodes.append({"index": e, **r["episode"], "start": total, "end": total + n})
+        part_of.append(i)
         total += n
-        tag = "" if ep.closed_cleanly else " (recovered)"
-        log(f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, success {ep.success}{tag}")
     if total == 0:
         raise DatasetError("no samples: none of the recordings holds an operator command")
 
@@ -568,7 +600,7 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
         shapes[name] = shape
         mm = np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.dtype(dtype), shape=shape)
         for e, ep_meta in enumerate(episodes):
-            part = parts / f"{e:06d}.{name}.npy"
+            part = parts / f"{part_of[e]:06d}.{name}.npy"
             mm[ep_meta["start"]:ep_meta["end"]] = np.load(part, mmap_mode="r")
             part.unlink()
         mm.flush()

@@ -74,6 +74,9 @@ def _build_options(p: argparse.ArgumentParser, *, defaults: bool) -> None:
                    help=f"use the complete chunks of recordings that were not closed cleanly (default: refuse them){note}")
     p.add_argument("--successful-only", action="store_true", default=d(False),
                    help=f"skip episodes whose recorded result is not a success (listed as skipped){note}")
+    p.add_argument("--workers", type=int, default=d(1), metavar="K",
+                   help=f"processes reading the recordings in parallel (default 1; the result does not depend "
+                        f"on it){note}")
 
 
 def cmd_data_build(args: argparse.Namespace) -> int:
@@ -83,7 +86,8 @@ def cmd_data_build(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     out = build_dataset(args.recordings, args.out, rate=args.rate, image_size=args.image_size, chunk=args.chunk,
                         position_only=args.position_only, recover=args.recover, router_tau=args.router_tau,
-                        overwrite=args.overwrite, successful_only=args.successful_only, log=log)
+                        overwrite=args.overwrite, successful_only=args.successful_only, workers=args.workers,
+                        log=log)
     ds = load_dataset(out)
     size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
     skipped = len(ds.meta["skipped"])
@@ -101,7 +105,8 @@ def cmd_data_export_lerobot(args: argparse.Namespace) -> int:
     if not args.inputs:
         raise DatasetError("no input given: name a dataset directory (from `hmc data build`) or recordings")
     names = {"rate": "rate", "image_size": "image_size", "chunk": "chunk", "router_tau": "router_tau",
-             "position_only": "position_only", "recover": "recover", "successful_only": "successful_only"}
+             "position_only": "position_only", "recover": "recover", "successful_only": "successful_only",
+             "workers": "workers"}
     options = {k: getattr(args, a) for a, k in names.items() if getattr(args, a) not in (None, False)}
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     out = export_lerobot(args.inputs, args.out, overwrite=args.overwrite, build_options=options, log=log)
