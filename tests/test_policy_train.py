@@ -68,6 +68,24 @@ def test_finetuning_from_pretraining_lowers_the_loss_and_resumes(dataset, tmp_pa
     assert json.loads((run / "last" / "meta.json").read_text())["step"] == 70
 
 
+def test_a_cosine_schedule_takes_every_group_from_its_lr_down_to_one_percent(dataset, tmp_path):
+    from hmc_app.policy.train import COSINE_FLOOR
+
+    pre = train(_cfg(dataset, tmp_path / "pre", stage="pretrain", steps=3), model_config("tiny"))
+    run = train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=20, lr_schedule="cosine",
+                     trunk_lr_scale=0.1), model_config("tiny"))
+    lrs = [json.loads(line)["lr"] for line in (run / "log.jsonl").read_text().splitlines()]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-3 * COSINE_FLOOR)
+    assert all(b <= a for a, b in zip(lrs, lrs[1:])) and lrs[10] == pytest.approx(1e-3 * (1 + COSINE_FLOOR) / 2, rel=0.1)
+    groups = json.loads((run / "last" / "train_state.json").read_text())["param_groups"]
+    # what the optimizer last stepped with: the heads at the floor, the trunk at a tenth of it
+    assert sorted(g["lr"] for g in groups) == pytest.approx([1e-3 * COSINE_FLOOR * 0.1, 1e-3 * COSINE_FLOOR])
+    constant = train(_cfg(dataset, tmp_path / "c", stage="scratch", steps=3), model_config("tiny"))
+    assert {json.loads(line)["lr"] for line in (constant / "log.jsonl").read_text().splitlines()} == {1e-3}
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        _cfg(dataset, tmp_path / "x", lr_schedule="linear")
+
+
 def test_two_process_ddp_training_runs_on_cpu(dataset, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "0" if False else "29517",

@@ -54,6 +54,9 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--proprio-noise", type=float, default=0.0, metavar="S",
                     help="observation-noise augmentation: add Gaussian noise of S standard deviations to each "
                          "training sample's proprioception (not to the time; 0: none, the default)")
+    tp.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"),
+                    help="learning rate over the run: constant (the default), or cosine: from --lr down to 1 %% of it "
+                         "at the last step (each parameter group keeps its factor)")
     tp.add_argument("--val-every", type=int, default=200, help="steps between validation passes")
     tp.add_argument("--save-every", type=int, default=500, help="steps between checkpoints")
     tp.add_argument("--seed", type=int, default=0, help="random seed")
@@ -129,7 +132,8 @@ def _train(args: argparse.Namespace) -> int:
                       batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
                       val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
                       resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router,
-                      augment_shift=args.augment_shift, proprio_noise=args.proprio_noise)
+                      augment_shift=args.augment_shift, proprio_noise=args.proprio_noise,
+                      lr_schedule=args.lr_schedule)
     if args.time_input and (args.init is not None or args.resume):
         from hmc_app.errors import ConfigError
 

@@ -20,6 +20,7 @@ samples per second) a user can plot; checkpoints (`last/`, `best/`) are safetens
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -35,7 +36,24 @@ from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
 __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
+           "LR_SCHEDULES", "COSINE_FLOOR", "lr_factor",
            "episode_time", "shift_images"]
+
+
+#: Learning-rate schedules (`TrainConfig.lr_schedule`).
+LR_SCHEDULES = ("constant", "cosine")
+#: The cosine schedule's last learning rate, as a fraction of the first.
+COSINE_FLOOR = 0.01
+
+
+def lr_factor(schedule: str, step: int, steps: int) -> float:
+    """The learning-rate factor of step `step` (1..steps) of a run of `steps` (see
+    `TrainConfig.lr_schedule`): 1 throughout for "constant"; for "cosine", 1 at the first
+    step and `COSINE_FLOOR` at the last."""
+    if schedule == "constant" or steps <= 1:
+        return 1.0
+    progress = min(max((step - 1) / (steps - 1), 0.0), 1.0)
+    return COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 @dataclass(frozen=True)
@@ -55,7 +73,10 @@ class TrainConfig:
     training sample's proprioception (the episode time excepted; 0: none): a policy
     trained on exact demonstration states learns to read the next target off the current
     joint velocities and palm wrenches, and in closed loop a deviation of a few standard
-    deviations there sends it off the demonstrations within 2-3 s (the wipe)."""
+    deviations there sends it off the demonstrations within 2-3 s (the wipe); lr_schedule:
+    "constant", or "cosine", lr(s) = lr (f + (1 - f) (1 + cos(pi (s - 1) / (steps - 1))) / 2)
+    at step s = 1..steps with f = `COSINE_FLOOR` (each group's lr scaled alike; see
+    `lr_factor`)."""
 
     dataset: str
     out: str
@@ -77,8 +98,11 @@ class TrainConfig:
     lambda_router: float | None = None
     augment_shift: int = 0
     proprio_noise: float = 0.0
+    lr_schedule: str = "constant"
 
     def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not (isinstance(self.proprio_noise, (int, float)) and 0 <= self.proprio_noise <= 5):
             raise ConfigError(f"proprio_noise must be a number of standard deviations in [0, 5], got {self.proprio_noise!r}")
         if not (isinstance(self.augment_shift, int) and 0 <= self.augment_shift <= 16):
@@ -250,9 +274,13 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     groups = _freeze_for(model, cfg.stage)
     trunk_scale = cfg.trunk_lr_scale if cfg.stage == "finetune" else 1.0
     groups[0]["lr"], groups[1]["lr"] = cfg.lr, cfg.lr * trunk_scale
+    for g in groups:
+        g["base_lr"] = g["lr"]  # the schedule scales this
     opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     if cfg.resume and (out / "last").is_dir():
         load_train_state(out / "last", opt)
+        for g in opt.param_groups:  # a run saved before schedules existed ran at its lr
+            g.setdefault("base_lr", g["lr"])
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     exclude = ds.layout.group_mask("router") | ds.layout.group_mask("whole_body")
     train_idx, val_idx = _split(ds, cfg.val_fraction, cfg.seed)
@@ -280,6 +308,9 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude,
                            time_input=model.config.time_input, shift=cfg.augment_shift, noise=noise, rng=rng)
         loss, info = net(batch, stage=cfg.stage)
+        factor = lr_factor(cfg.lr_schedule, step, cfg.steps)
+        for g in opt.param_groups:
+            g["lr"] = g["base_lr"] * factor
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -290,7 +321,8 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{info['loss']:.3f}")
-        record = {"step": step, **info, "samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
+        record = {"step": step, **info, "lr": opt.param_groups[0]["lr"],
+                  "samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
         if step % cfg.val_every == 0 or step == cfg.steps:
             record["val_loss"] = _validate(model, ds, val_idx, cfg, exclude)
             if record["val_loss"] < best:

@@ -255,6 +255,7 @@ def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, r
     app.start()
     print(f"hmc teleop: {task} ({variation}, seed {seed}) at {app.url}  (Ctrl-C stops)", flush=True)
     next_report = 1.0
+    last_actions: tuple[object, int] | None = None  # (policy, its action count) at the last report
     try:
         while duration is None or app.engine.sim.time < duration:
             time.sleep(0.05)
@@ -267,8 +268,13 @@ def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, r
                 st = app._last_task
                 if st is not None:
                     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in st.stages.items())
+                    op = app.engine.policy
+                    rate = ""
+                    if op is not None and last_actions is not None and last_actions[0] is op:
+                        rate = f"  policy={op.actions - last_actions[1]} actions/s"  # per simulated second
+                    last_actions = None if op is None else (op, op.actions)
                     print(f"t={next_report:5.1f} s  success={'yes' if st.success else 'no'}  "
-                          f"failure={st.failure or '-'}  {stages}", flush=True)
+                          f"failure={st.failure or '-'}  {stages}{rate}", flush=True)
                 next_report += 1.0
     except KeyboardInterrupt:
         pass
