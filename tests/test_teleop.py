@@ -155,6 +155,54 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
     assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
 
 
+def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(tmp_path):
+    """With temporal ensembling the page's policy predicts a chunk at every action, each
+    from a frame of its own, and the played action averages overlapping predictions."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    engine.advance(0.1)
+    with pytest.raises(ConfigError, match="--ensemble"):
+        engine.start_policy(str(ckpt), ensemble=-1.0)
+    assert engine.policy is None  # nothing changed
+    assert "ensembling" in engine.start_policy(str(ckpt), ensemble=0.01)
+    engine.advance(0.5)
+    op = engine.policy
+    assert op.ensemble == 0.01 and op.actions >= 10
+    assert len(op.image_ages) == op.actions  # a prediction at every action
+    assert max(op.image_ages) <= op.ticks_per_action  # from a frame at most one action old
+    assert len(op.policy._chunks) > 1  # overlapping chunks are averaged
+    np.testing.assert_allclose(engine.session.last.command.weights.sum(), 1.0, atol=1e-6)
+    engine.stop_policy()
+
+
+def test_the_simulation_thread_closes_the_head_camera_renderer_it_rendered_with():
+    """The renderer's OpenGL context is current on the thread that rendered; closing it
+    from another (the garbage collector after a scene reset) fails with EGL_BAD_ACCESS."""
+    import threading
+    import time
+
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    threads = set()
+    engine.session.listeners.append(lambda rec: rec.state.rgb is not None and threads.add(threading.get_ident()))
+    engine.session.request_camera("test", 10)
+    engine.runner.start()
+    end = time.monotonic() + 30
+    while not threads and time.monotonic() < end:
+        time.sleep(0.01)
+    engine.runner.stop()
+    assert threads and threading.get_ident() not in threads  # the frames came from the loop's thread
+    assert engine.session.robot._renderer is None  # which closed its renderer when it ended
+    engine.advance(0.02)  # rendering again on this thread opens a new one
+    assert engine.session.robot._renderer is not None
+
+
 def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_path):
     from hmc_app.record import read_episode
     from hmc_app.teleop.recording import RECORD_CAMERA_EVERY, RecordingControl

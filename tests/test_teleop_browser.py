@@ -189,3 +189,29 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
     # (a page already busy when asked to pause freezes only at its next script statement)
     print(f"frozen page: commands stopped {t_stop:.1f} s after the pause request, damping after {t_damped:.1f} s "
           f"(paused {paused_at - t0:.1f} s after the request)")
+
+
+def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, page):
+    """The Policy tab: the ensembling checkbox and "Run policy" start a checkpoint from
+    models/ driving the robot from its own head-camera frames; "Stop policy" hands back to
+    the gizmos. Clicks are DOM events (see the weight-slider test)."""
+    e = app.engine
+    page.get_by_role("tab", name="Policy").click()
+    box = page.get_by_label("Temporal ensembling (ACT, m = 0.01)")
+    box.wait_for(timeout=30_000)
+    box.dispatch_event("click")
+    assert _wait_for(lambda: box.is_checked(), 10)
+    page.get_by_role("button", name="Run policy").dispatch_event("click")
+    assert _wait_for(lambda: e.policy is not None, 60), "the policy did not start"
+    op = e.policy
+    assert op.ensemble == 0.01
+    assert _wait_for(lambda: op.actions >= 25, 60), op.actions  # about a second of policy actions
+    with e.lock:  # the operator thread acts under it
+        assert len(op.image_ages) == op.actions  # a prediction, from a frame, at every action
+    # the policy's command is the one in force (the simulation applies it at its next tick)
+    assert _wait_for(lambda: e.session.last.command is e.last_command, 10)
+    assert _wait_for(lambda: "Policy running" in page.content() and "ensembling" in page.content(), 30)
+    page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
+    assert _wait_for(lambda: e.policy is None, 30)
+    assert _wait_for(lambda: e.last_command is not None and e.last_command is not op and
+                     e.session.last.command.modality == e.operator.modality, 10)

@@ -118,3 +118,8 @@ class RobotInterface(ABC):
     def write(self, command: MotorCommand) -> None:
         """Send a command. A rejected command raises `CommandError` and the last valid
         command stays in force."""
+
+    def close(self) -> None:
+        """Release what reading the robot holds (the simulator's head-camera renderer); call
+        it from the thread that read the camera, which owns the OpenGL context. Reading
+        again afterwards opens them anew."""

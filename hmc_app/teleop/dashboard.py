@@ -34,6 +34,8 @@ __all__ = ["Dashboard", "MODE_LABELS", "TASKS", "FOLLOW_HOLD"]
 
 #: Seconds after a tab moved a slider during which `Dashboard.follow` leaves it alone.
 FOLLOW_HOLD = 0.5
+#: The Policy tab's temporal-ensembling coefficient (ACT's m, as `hmc rollout --ensemble 0.01`).
+ENSEMBLE_COEFFICIENT = 0.01
 
 MODE_LABELS = {"position": "Position", "joint_impedance": "Joint impedance",
                "cartesian_impedance": "Cartesian impedance", "hybrid": "Hybrid force-position"}
@@ -130,6 +132,10 @@ class Dashboard:
             self.policy_fresh = gui.add_checkbox("Start from the scene's initial state", True, disabled=not models,
                                                  hint="reset the scene (same task, variation and seed) first, as "
                                                       "hmc rollout does; off: take over from where the robot is")
+            self.policy_ensemble = gui.add_checkbox("Temporal ensembling (ACT, m = 0.01)", False, disabled=not models,
+                                                    hint="predict a chunk at every action and average what every "
+                                                         "chunk predicted for it (hmc rollout --ensemble 0.01); "
+                                                         "off: play each chunk whole")
             self.policy_run = gui.add_button("Run policy", disabled=not models)
             self.policy_stop = gui.add_button("Stop policy (back to the gizmos)", disabled=True)
             self.policy_status = gui.add_markdown("A policy drives the robot; the plots show its router weights "
@@ -185,7 +191,8 @@ class Dashboard:
             engine = self.app.engine
             self.app.reset_scene(engine.task_name, engine.variation, engine.seed)
         try:
-            text = self.app.engine.start_policy(str(Path("models") / name))
+            text = self.app.engine.start_policy(str(Path("models") / name),
+                                                ensemble=ENSEMBLE_COEFFICIENT if self.policy_ensemble.value else None)
         except Exception as exc:  # a broken checkpoint: say so on the page, keep teleoperating
             self.policy_status.content = f"Could not load {name}: {exc}"
             return

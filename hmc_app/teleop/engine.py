@@ -166,21 +166,25 @@ class TeleopEngine:
         return (pos_w - x_wp) @ r_wp, np.einsum("ji,hjk->hik", r_wp, rot_w)
 
     # -- policy mode ------------------------------------------------------------------------
-    def start_policy(self, checkpoint: str) -> str:
+    def start_policy(self, checkpoint: str, *, ensemble: float | None = None) -> str:
         """Let the policy at `checkpoint` drive the robot (the gizmos stop commanding); the
-        head camera is rendered at the policy's rate. Returns a one-line description."""
+        head camera is rendered at the policy's rate. `ensemble`: ACT's temporal ensembling
+        coefficient (a chunk predicted at every action, as `hmc rollout --ensemble`; None:
+        each chunk is played whole). Returns a one-line description."""
         from hmc_app.policy.checkpoint import load_policy, read_meta
-        from hmc_app.policy.rollout import PolicyOperator
+        from hmc_app.policy.rollout import PolicyOperator, ensemble_coefficient
 
+        m = ensemble_coefficient(ensemble, None)  # a bad coefficient fails before the policy loads
         policy = load_policy(checkpoint)
         with self.lock:
             self.stop_policy(snap=False)
             # The simulation thread renders (it owns EGL); the operator thread acts a few
             # ticks late, so a frame every action keeps the frames fresh.
-            self.policy = PolicyOperator(policy, self.session, camera_owner=POLICY_CAMERA_OWNER,
+            self.policy = PolicyOperator(policy, self.session, ensemble=m, camera_owner=POLICY_CAMERA_OWNER,
                                          frame_every_action=True)
         meta = read_meta(checkpoint)
-        return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}"
+        playing = "whole chunks" if m is None else f"temporal ensembling m={m:g}"
+        return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}, {playing}"
 
     def stop_policy(self, *, snap: bool = True) -> None:
         """Back to the gizmos, from where the robot is now."""

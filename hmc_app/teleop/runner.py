@@ -145,6 +145,12 @@ class SimRunner:
         self._thread = None
 
     def _loop(self) -> None:
+        try:
+            self._run()
+        finally:  # this thread rendered the head camera: its renderer is closed here, not by
+            self.session.robot.close()  # the garbage collector on another thread (EGL_BAD_ACCESS)
+
+    def _run(self) -> None:
         dt = self.session.sim.control_dt
         wall0 = time.perf_counter()
         sim0 = self.session.sim.time
