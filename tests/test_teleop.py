@@ -148,6 +148,7 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
     assert engine.policy._image.std() > 0  # the policy saw the head camera
     # 25 Hz in simulated time (paced by the simulation's ticks, not the operator thread's)
     assert abs(engine.policy.actions - 0.5 / (engine.policy.ticks_per_action * engine.sim.control_dt)) <= 1
+    assert set(engine.policy.image_ages) == {0}  # every chunk from a frame of its own tick, as in a rollout
     np.testing.assert_allclose(rec.command.weights.sum(), 1.0)
     engine.stop_policy()
     assert engine.policy is None and engine.session.camera_every == 0
@@ -176,7 +177,7 @@ def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(tmp_path)
     op = engine.policy
     assert op.ensemble == 0.01 and op.actions >= 10
     assert len(op.image_ages) == op.actions  # a prediction at every action
-    assert max(op.image_ages) <= op.ticks_per_action  # from a frame at most one action old
+    assert set(op.image_ages) == {0}  # each from a frame of its own tick
     assert len(op.policy._chunks) > 1  # overlapping chunks are averaged
     np.testing.assert_allclose(engine.session.last.command.weights.sum(), 1.0, atol=1e-6)
     engine.stop_policy()
@@ -201,6 +202,65 @@ def test_the_simulation_thread_closes_the_head_camera_renderer_it_rendered_with(
     assert engine.session.robot._renderer is None  # which closed its renderer when it ended
     engine.advance(0.02)  # rendering again on this thread opens a new one
     assert engine.session.robot._renderer is not None
+
+
+def test_policy_mode_keeps_its_rate_in_simulated_time_however_late_the_operator_thread_runs(tmp_path):
+    """The simulation loop runs on its own thread, flat out, while this (operator) thread
+    ticks only every 50 ms of wall time: the policy still acts 25 times per simulated
+    second, each time from a frame of its own tick, as `hmc rollout` plays it."""
+    import time
+
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    engine.advance(0.1)
+    engine.start_policy(str(ckpt))
+    op = engine.policy
+    t0 = engine.sim.time
+    engine.runner.start()
+    try:
+        end = time.monotonic() + 120
+        while engine.sim.time < t0 + 1.0 and time.monotonic() < end:
+            engine.page_tick(True)
+            time.sleep(0.05)
+    finally:
+        engine.runner.stop()
+    elapsed = engine.sim.time - t0
+    assert elapsed >= 1.0
+    expected = elapsed / (op.ticks_per_action * engine.sim.control_dt)
+    assert abs(op.actions - expected) <= 2, (op.actions, expected)
+    assert set(op.image_ages) == {0}
+
+
+def test_a_stalled_page_stops_the_policy_too_and_it_resumes_when_the_page_answers(tmp_path):
+    """Policy mode acts on the simulation thread, but only while the page drives: a tab that
+    stops answering stops the policy's commands, and the watchdog damps the arms."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    engine.advance(0.1)
+    engine.start_policy(str(ckpt))
+    op = engine.policy
+    t0 = engine.sim.time
+    engine.advance(1.0, drive=lambda t: t < t0 + 0.2)  # the tab stalls after 0.2 s
+    assert 3 <= op.actions <= 6  # 25 Hz for 0.2 s, then none
+    assert engine.session.controller.status.mode == "damping: watchdog"
+    stalled = op.actions
+    engine.advance(0.4, drive=lambda t: True)  # it answers again
+    assert op.actions >= stalled + 8
+    assert engine.session.controller.status.mode == "active"
 
 
 def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_path):

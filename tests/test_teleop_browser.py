@@ -206,8 +206,9 @@ def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, pa
     op = e.policy
     assert op.ensemble == 0.01
     assert _wait_for(lambda: op.actions >= 25, 60), op.actions  # about a second of policy actions
-    with e.lock:  # the operator thread acts under it
-        assert len(op.image_ages) == op.actions  # a prediction, from a frame, at every action
+    with e._policy_lock:  # the simulation thread acts under it
+        assert len(op.image_ages) == op.actions  # a prediction at every action ...
+        assert set(op.image_ages) == {0}  # ... from a frame of its own tick
     # the policy's command is the one in force (the simulation applies it at its next tick)
     assert _wait_for(lambda: e.session.last.command is e.last_command, 10)
     assert _wait_for(lambda: "Policy running" in page.content() and "ensembling" in page.content(), 30)

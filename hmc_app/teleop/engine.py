@@ -20,6 +20,12 @@ The page calls `page_tick(drive)` instead: an operator tick only while a tab dri
 `hmc_app.teleop.heartbeat`), and a snap of the targets to the hands before the first tick
 after a pause, so control resumes from the current state without a jump.
 
+Policy mode (`start_policy`): the policy acts on the 500 Hz loop's thread, before the tick
+it is due (`PolicyOperator.due`, 25 Hz of simulated time), from that tick's state and a
+head-camera frame rendered on it, exactly as `hmc rollout` plays it, however late the
+operator thread runs on a busy machine; it acts only while the page drives (a stalled tab
+stops it as it stops the gizmos).
+
 The 500 Hz loop runs in `SimRunner`'s thread; nothing here writes MjData. The IK also keeps
 the hands out of the static furniture: every static box of the scene becomes an IK obstacle,
 placed in the pelvis frame each tick.
@@ -87,6 +93,8 @@ class TeleopEngine:
         self.on_rebuild: list = []  # callbacks after a new scene is built
         self.policy = None  # a PolicyOperator while policy mode is on
         self._paused = True  # no page tick has sent a command since the last pause
+        self._driving = False  # an operator tick came after the last page tick that did not drive
+        self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self._build(task, variation, seed)
 
     # -- scene -----------------------------------------------------------------------------
@@ -95,6 +103,7 @@ class TeleopEngine:
         self.sim = Simulation(task, variation=variation, seed=int(seed), robot_xml=self.robot_xml)
         self.session = ControlSession(self.sim)
         self.runner = SimRunner(self.session, realtime=self.realtime)
+        self.runner.before_tick.append(self._policy_tick)
         self._gravity_model = RobotModel(self.sim.model)  # the operator thread's own copy
         self._pelvis_body = self.sim.model.body("pelvis").id
         boxes = _static_boxes(self.sim.model, self.sim.data)
@@ -123,7 +132,8 @@ class TeleopEngine:
 
     def rebuild(self, task: str | None = None, variation: str | None = None, seed: int | None = None) -> None:
         """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
-        self.policy = None  # policy mode ends with its scene
+        with self._policy_lock:
+            self.policy = None  # policy mode ends with its scene
         with self.lock:
             was_running = self.runner.running
             self.runner.stop()
@@ -178,10 +188,12 @@ class TeleopEngine:
         policy = load_policy(checkpoint)
         with self.lock:
             self.stop_policy(snap=False)
-            # The simulation thread renders (it owns EGL); the operator thread acts a few
-            # ticks late, so a frame every action keeps the frames fresh.
-            self.policy = PolicyOperator(policy, self.session, ensemble=m, camera_owner=POLICY_CAMERA_OWNER,
-                                         frame_every_action=True)
+            # The simulation thread renders (it owns EGL) a frame every action's period; the
+            # first action waits for a tick with a frame, so every action has one of its own.
+            op = PolicyOperator(policy, self.session, ensemble=m, camera_owner=POLICY_CAMERA_OWNER,
+                                frame_every_action=True)
+            with self._policy_lock:
+                self.policy = op
         meta = read_meta(checkpoint)
         playing = "whole chunks" if m is None else f"temporal ensembling m={m:g}"
         return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}, {playing}"
@@ -192,25 +204,18 @@ class TeleopEngine:
             op = getattr(self, "policy", None)
             if op is None:
                 return
-            self.policy = None
+            with self._policy_lock:  # no policy action after this
+                self.policy = None
             op.close()  # its camera request only: a recording keeps its images
             if snap:
                 self.snap_to_hands()
 
     def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
         """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session
-        (in policy mode: the policy's command, at its own rate)."""
-        op_policy = getattr(self, "policy", None)
-        if op_policy is not None:
-            with self.lock:
-                rec = self.session.last
-                if op_policy.has_image and rec is not None and op_policy.due(rec):
-                    self.last_command = op_policy.act(rec)
-                if self.last_command is None:  # no command yet and no frame yet: nothing to send
-                    return None
-                self.session.command(self.last_command)
-                self.command_rate.tick()
-                return self.last_command
+        (in policy mode nothing: the policy commands from the loop thread, `_policy_tick`)."""
+        self._driving = True
+        if self.policy is not None:
+            return self.last_command
         with self.lock:
             snap = self.runner.snapshot()
             op = self.operator
@@ -244,11 +249,32 @@ class TeleopEngine:
         (`snap_to_hands`), so control resumes from the current state without a jump."""
         if not drive:
             self._paused = True
+            self._driving = False
             return None
         if self._paused:
             self.snap_to_hands()
             self._paused = False
         return self.operator_tick(dt)
+
+    def _policy_tick(self) -> None:
+        """Before each loop tick: the policy's action when one is due (on the loop thread).
+        The first waits for a tick that carries a head-camera frame (the camera renders on
+        ticks that are multiples of its period, which the actions then share), so, as in a
+        rollout, every chunk is predicted from a frame of its own tick; none while the page
+        does not drive."""
+        with self._policy_lock:
+            op = self.policy
+            if op is None or not self._driving:
+                return
+            rec = self.session.last
+            if rec is None or not op.has_image or not op.due(rec):
+                return
+            if op.actions == 0 and rec.state.rgb is None:
+                return
+            cmd = op.act(rec)
+            self.last_command = cmd
+            self.session.command(cmd)
+            self.command_rate.tick()
 
     @property
     def paused(self) -> bool:

@@ -68,9 +68,11 @@ class RateMeter:
 class SimRunner:
     """Steps `session` on a background thread (`start`) or synchronously (`advance`).
 
-    realtime: pace to the wall clock (False: as fast as possible). `on_ticks`: called on the
-    loop thread every `hook_every` ticks with the tick number (used by the headless lockstep
-    mode to interleave operator ticks; keep it cheap).
+    realtime: pace to the wall clock (False: as fast as possible). `hooks`: called on the
+    loop thread every `hook_every` ticks with the tick number, after the tick (used by the
+    headless lockstep mode to interleave operator ticks; keep it cheap). `before_tick`:
+    called on the loop thread before every tick (the page's policy mode acts there, on the
+    tick it is due, as a rollout does).
     """
 
     def __init__(self, session: ControlSession, *, realtime: bool = True) -> None:
@@ -90,6 +92,7 @@ class SimRunner:
         self._rate_t0 = time.perf_counter()
         self.sim_rate = 0.0
         self.hooks: list[Callable[[int], None]] = []
+        self.before_tick: list[Callable[[], None]] = []
         self.hook_every = 10
         self._take_snapshot(-1)
 
@@ -108,6 +111,8 @@ class SimRunner:
 
     # -- stepping ----------------------------------------------------------------------------
     def _one_tick(self) -> None:
+        for hook in self.before_tick:
+            hook()
         rec = self.session.step()
         self._take_snapshot(rec.tick)
         self._tick_count += 1
