@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,6 +97,7 @@ def test_two_process_ddp_training_runs_on_cpu(dataset, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     meta = json.loads((tmp_path / "ddp" / "last" / "meta.json").read_text())
     assert meta["world_size"] == 2 and meta["step"] == 6
+    assert result.stdout.count("trained:") == 1  # rank 0 reports, once
     load_policy(tmp_path / "ddp" / "last")
 
 
@@ -397,11 +399,29 @@ def test_proprio_noise_perturbs_the_proprioception_but_not_the_clock_or_the_labe
     assert result.returncode == 2 and "--time-frequencies must be" in result.stderr and "Traceback" not in result.stderr
 
 
-def test_the_cli_refuses_time_input_when_fine_tuning(dataset, tmp_path):
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
-                             str(tmp_path / "r"), "--stage", "finetune", "--init", str(tmp_path / "pre"), "--time-input"],
-                            capture_output=True, text=True)
-    assert result.returncode == 2 and "--time-input is for a new" in result.stderr and "Traceback" not in result.stderr
+def test_the_cli_takes_a_repeated_time_input_on_resume_and_refuses_one_that_differs(dataset, tmp_path):
+    """finetune and --resume keep the checkpoint's time input: the run's own flags may be
+    given again (a user re-running the command with --resume), other ones are refused."""
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--quiet",
+                               "--size", "tiny", "--val-every", "2", "--save-every", "2", *args],
+                              capture_output=True, text=True, timeout=300)
+
+    run = tmp_path / "run"
+    first = cli("--out", str(run), "--stage", "scratch", "--steps", "2", "--time-input")
+    assert first.returncode == 0, first.stderr
+    again = cli("--out", str(run), "--stage", "scratch", "--steps", "4", "--time-input", "--resume")
+    assert again.returncode == 0, again.stderr
+    assert json.loads((run / "last" / "meta.json").read_text())["step"] == 4
+    assert load_policy(run / "last").config.time_token == 8
+    other = cli("--out", str(run), "--stage", "scratch", "--steps", "6", "--time-input", "--time-frequencies", "4",
+                "--resume")
+    assert other.returncode == 2 and "time token of 8 frequencies" in other.stderr and "Traceback" not in other.stderr
+    plain = train(_cfg(dataset, tmp_path / "plain", stage="pretrain", steps=2), model_config("tiny"))
+    ft = cli("--out", str(tmp_path / "ft"), "--stage", "finetune", "--init", str(plain / "last"), "--steps", "2",
+             "--time-input")
+    assert ft.returncode == 2 and "trained without the time input" in ft.stderr and "Traceback" not in ft.stderr
+    assert not (tmp_path / "ft").exists()
 
 
 def test_a_rollout_starts_with_one_held_tick_so_the_first_observation_has_the_force_estimate(dataset, tmp_path):
@@ -455,6 +475,19 @@ def test_the_cli_refuses_ensembling_with_execute_in_one_line(tmp_path):
                              "--ensemble", "0.01", "--execute", "4"], capture_output=True, text=True)
     assert result.returncode == 2 and "does not combine with --execute" in result.stderr
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_rollout_max_seconds_caps_the_episode_and_refuses_a_bad_cap():
+    """`hmc rollout --max-seconds`: the shipped bottle policy, stopped after 1 s of simulated
+    time, has not lifted the bottle yet (the task's own limit would let it succeed)."""
+    base = [sys.executable, "-m", "hmc_app.cli", "rollout", "--checkpoint",
+            str(Path(__file__).resolve().parent.parent / "models" / "hmc_lift_bottle"), "--task",
+            "lift_bottle", "--seed", "5"]
+    result = subprocess.run([*base, "--max-seconds", "1"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "success=no" in result.stdout and "lifted=no" in result.stdout and "after 1.0 s" in result.stdout
+    bad = subprocess.run([*base, "--max-seconds", "-2"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--max-seconds must be" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_table_one_gives_the_wipes_mean_erased_fraction():

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 
 __all__ = ["register"]
 
@@ -75,6 +77,8 @@ def register(subparsers, bench_subparsers) -> None:
     rp.add_argument("--router", default=None, choices=ROUTER_MODES,
                     help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
+    rp.add_argument("--max-seconds", type=float, default=None,
+                    help="cap the simulated time (default: the task's own time limit)")
     rp.add_argument("--execute", type=int, default=None, metavar="K",
                     help=_EXECUTE_HELP)
     rp.add_argument("--ensemble", type=float, default=None, metavar="M",
@@ -135,10 +139,7 @@ def _train(args: argparse.Namespace) -> int:
                       augment_shift=args.augment_shift, proprio_noise=args.proprio_noise,
                       lr_schedule=args.lr_schedule)
     if args.time_input and (args.init is not None or args.resume):
-        from hmc_app.errors import ConfigError
-
-        raise ConfigError("--time-input is for a new pretrain or scratch run; finetune and --resume keep the "
-                          "checkpoint's own choice")
+        _check_time_input_matches(args)
     if args.stage == "finetune" and args.init is None and not args.resume:
         from hmc_app.errors import ConfigError
 
@@ -150,8 +151,34 @@ def _train(args: argparse.Namespace) -> int:
     time_token = args.time_frequencies if args.time_input else 0
     out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input,
                                                      time_token=time_token))
-    print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
+    if int(os.environ.get("RANK", "0")) == 0:  # once under torchrun
+        print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
     return 0
+
+
+def _check_time_input_matches(args: argparse.Namespace) -> None:
+    """finetune and --resume keep the checkpoint's own time input: `--time-input` (and its
+    `--time-frequencies`) may be repeated when they match it, and are refused otherwise."""
+    from pathlib import Path
+
+    from hmc_app.errors import ConfigError
+    from hmc_app.policy.checkpoint import CheckpointError
+    from hmc_app.policy.config import HMCPolicyConfig
+
+    last = Path(args.out) / "last"
+    ckpt = last if args.resume and last.is_dir() else (Path(args.init) if args.init is not None else None)
+    if ckpt is None:
+        return  # --resume of a run that has not saved yet: it starts anew with these flags
+    try:
+        config = HMCPolicyConfig.from_json((ckpt / "config.json").read_text())
+    except OSError:
+        raise CheckpointError(f"{ckpt}: not a checkpoint (no config.json)") from None
+    if not config.time_input:
+        raise ConfigError(f"--time-input: {ckpt} was trained without the time input, and finetune and --resume "
+                          "keep the checkpoint's own choice (drop --time-input)")
+    if config.time_token != args.time_frequencies:
+        raise ConfigError(f"--time-frequencies {args.time_frequencies}: {ckpt} has a time token of "
+                          f"{config.time_token} frequencies, which finetune and --resume keep")
 
 
 def _rollout(args: argparse.Namespace) -> int:
@@ -161,13 +188,21 @@ def _rollout(args: argparse.Namespace) -> int:
 
     make_task(args.task, variation=args.variation, seed=args.seed)  # names checked before loading torch models
     ensemble_coefficient(args.ensemble, args.execute)
+    _check_max_seconds(args.max_seconds)
     policy = load_policy(args.checkpoint, router=args.router)
     r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record,
-                    execute=args.execute, ensemble=args.ensemble)
+                    execute=args.execute, ensemble=args.ensemble, max_seconds=args.max_seconds)
     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
     print(f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
           f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step")
     return 0
+
+
+def _check_max_seconds(value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        from hmc_app.errors import ConfigError
+
+        raise ConfigError(f"--max-seconds must be a positive number of simulated seconds, got {value}")
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -187,6 +222,7 @@ def _eval(args: argparse.Namespace) -> int:
             raise ConfigError(f"unknown variation {v!r}; valid: {', '.join(VARIATIONS)}")
     if args.trials < 1:
         raise ConfigError("--trials must be at least 1")
+    _check_max_seconds(args.max_seconds)
     variants = [parse_variant(v) for v in args.variants]
     from hmc_app.policy.rollout import ensemble_coefficient
 
