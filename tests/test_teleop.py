@@ -465,3 +465,16 @@ def test_dashboard_sliders_follow_the_blend_and_the_waist_without_feeding_back()
         assert d.waist[2].value == 0.3
     finally:
         app.server.stop()
+
+
+def test_a_rate_meter_reads_zero_once_its_events_stop():
+    """The status line's rates (IK, commands, render): a meter whose events stopped (the IK
+    while a policy drives) reads 0 after its window, not its last rate."""
+    from hmc_app.teleop.runner import RateMeter
+
+    meter = RateMeter(window=1.0)
+    for k in range(26):
+        meter.tick(now=10.0 + 0.02 * k)  # 50 Hz for 0.5 s
+    assert meter.rate_at(10.5) == pytest.approx(50.0)
+    assert meter.rate_at(11.2) == pytest.approx(50.0)  # the events of the last second: 10.2 .. 10.5
+    assert meter.rate_at(11.6) == 0.0

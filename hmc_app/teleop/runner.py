@@ -58,7 +58,13 @@ class RateMeter:
 
     @property
     def rate(self) -> float:
-        times = list(self._times)
+        """The rate now (0 once no event came for a window: an idle meter does not keep
+        showing its last rate, e.g. the IK's while a policy drives)."""
+        return self.rate_at(time.perf_counter())
+
+    def rate_at(self, now: float) -> float:
+        """Events per second over the window that ends at `now` [s, perf_counter's clock]."""
+        times = [t for t in list(self._times) if t >= now - self.window]
         if len(times) < 2:
             return 0.0
         span = times[-1] - times[0]
