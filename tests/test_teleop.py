@@ -10,6 +10,19 @@ from hmc_app.errors import ConfigError
 from hmc_app.teleop.engine import TeleopEngine
 from hmc_app.teleop.operator_state import OperatorState
 
+
+@pytest.fixture
+def random_checkpoint(tmp_path):
+    """A tiny policy checkpoint with random weights (policy mode's plumbing needs no skill)."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    return str(save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0}))
+
 RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (1000 N m/s)
 REACH = np.array([0.06, 0.0, 0.08])  # a 10 cm move, forward and up
 
@@ -127,20 +140,12 @@ def test_rebuild_switches_the_task_and_keeps_operator_settings():
     engine.advance(0.1)
 
 
-def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
+def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(random_checkpoint):
     """A checkpoint (random weights are enough here) takes over the session's commands at
     its own rate with the head camera rendered for it; stopping returns to the gizmos."""
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
-
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
-    assert "policy" in engine.start_policy(str(ckpt))
+    assert "policy" in engine.start_policy(random_checkpoint)
     engine.advance(0.5)
     rec = engine.session.last
     assert rec.command is engine.last_command and rec.mode == "active"
@@ -156,23 +161,15 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(tmp_path):
     assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
 
 
-def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(tmp_path):
+def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(random_checkpoint):
     """With temporal ensembling the page's policy predicts a chunk at every action, each
     from a frame of its own, and the played action averages overlapping predictions."""
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
-
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
     with pytest.raises(ConfigError, match="--ensemble"):
-        engine.start_policy(str(ckpt), ensemble=-1.0)
+        engine.start_policy(random_checkpoint, ensemble=-1.0)
     assert engine.policy is None  # nothing changed
-    assert "ensembling" in engine.start_policy(str(ckpt), ensemble=0.01)
+    assert "ensembling" in engine.start_policy(random_checkpoint, ensemble=0.01)
     engine.advance(0.5)
     op = engine.policy
     assert op.ensemble == 0.01 and op.actions >= 10
@@ -204,23 +201,15 @@ def test_the_simulation_thread_closes_the_head_camera_renderer_it_rendered_with(
     assert engine.session.robot._renderer is not None
 
 
-def test_policy_mode_keeps_its_rate_in_simulated_time_however_late_the_operator_thread_runs(tmp_path):
+def test_policy_mode_keeps_its_rate_in_simulated_time_however_late_the_operator_thread_runs(random_checkpoint):
     """The simulation loop runs on its own thread, flat out, while this (operator) thread
     ticks only every 50 ms of wall time: the policy still acts 25 times per simulated
     second, each time from a frame of its own tick, as `hmc rollout` plays it."""
     import time
 
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
-
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
-    engine.start_policy(str(ckpt))
+    engine.start_policy(random_checkpoint)
     op = engine.policy
     t0 = engine.sim.time
     engine.runner.start()
@@ -238,20 +227,12 @@ def test_policy_mode_keeps_its_rate_in_simulated_time_however_late_the_operator_
     assert set(op.image_ages) == {0}
 
 
-def test_a_stalled_page_stops_the_policy_too_and_it_resumes_when_the_page_answers(tmp_path):
+def test_a_stalled_page_stops_the_policy_too_and_it_resumes_when_the_page_answers(random_checkpoint):
     """Policy mode acts on the simulation thread, but only while the page drives: a tab that
     stops answering stops the policy's commands, and the watchdog damps the arms."""
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
-
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
-    engine.start_policy(str(ckpt))
+    engine.start_policy(random_checkpoint)
     op = engine.policy
     t0 = engine.sim.time
     engine.advance(1.0, drive=lambda t: t < t0 + 0.2)  # the tab stalls after 0.2 s
@@ -281,23 +262,16 @@ def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_pa
     assert len(ep.images) == pytest.approx(0.5 / (RECORD_CAMERA_EVERY * engine.sim.control_dt), abs=1)
 
 
-def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_frames(tmp_path):
+def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_frames(tmp_path, random_checkpoint):
     """Camera-rate requests per owner: policy mode and the recording each ask for head-camera
     images; stopping the policy withdraws only its own request."""
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
     from hmc_app.record import read_episode
     from hmc_app.teleop.recording import RECORD_CAMERA_EVERY, RecordingControl
 
-    torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
     engine = TeleopEngine("lift_bottle", realtime=False)
     rc = RecordingControl(engine, folder=tmp_path)
     rc.start("with_policy")
-    engine.start_policy(str(ckpt))
+    engine.start_policy(random_checkpoint)
     both = min(RECORD_CAMERA_EVERY, engine.policy.ticks_per_action)
     assert engine.session.camera_every == both  # the fastest request
     engine.advance(0.4)
