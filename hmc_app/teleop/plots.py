@@ -45,13 +45,15 @@ class Plots:
         self.t = np.zeros(0)
         self.buffers = {"weights": np.zeros((0, 4)), "forces": np.zeros((0, 4)), "stiffness": np.zeros((0, 4))}
         empty4 = (np.zeros(1),) + tuple(np.zeros(1) for _ in range(4))
+        seconds = {"x": viser.uplot.Scale(time=False)}  # simulated seconds, not uPlot's default dates
         self.weights = server.gui.add_uplot(empty4, _series(EXPERTS, _COLORS), title="blend weights", aspect=1.8,
-                                            scales={"y": viser.uplot.Scale(auto=False, range=(0.0, 1.0))})
+                                            scales={**seconds, "y": viser.uplot.Scale(auto=False, range=(0.0, 1.0))})
         self.forces = server.gui.add_uplot(empty4, _series(("left est [N]", "right est [N]", "left true [N]", "right true [N]"),
                                                            ("#ff7f0e", "#d62728", "#2ca02c", "#17becf"),
-                                                           (False, False, True, True)), title="palm forces", aspect=1.8)
+                                                           (False, False, True, True)), title="palm forces", aspect=1.8,
+                                           scales=seconds)
         self.stiffness = server.gui.add_uplot(empty4, _series(("left Kx [N/m]", "right Kx [N/m]", "left Kq x10", "right Kq x10"),
-                                                              _COLORS), title="stiffness", aspect=1.8)
+                                                              _COLORS), title="stiffness", aspect=1.8, scales=seconds)
 
     def sample(self, rec: TickRecord) -> None:
         t = float(rec.state.time)
