@@ -582,11 +582,8 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
             skipped.append({"file": str(p), "reason": r["skipped"]})
             continue
         e = len(episodes)
-        arrays = {name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]}
+        stats.add({name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]})
         n = r["episode"]["length"]
-        arrays["episode_index"] = np.full(n, e, dtype=np.int32)
-        np.save(parts / f"{i:06d}.episode_index.npy", arrays["episode_index"])
-        stats.add(arrays)
         episodes.append({"index": e, **r["episode"], "start": total, "end": total + n})
         part_of.append(i)
         total += n
@@ -600,6 +597,9 @@ def _build_into(tmp: Path, files: list[Path], s: _Settings, log: Callable[[str],
         shapes[name] = shape
         mm = np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.dtype(dtype), shape=shape)
         for e, ep_meta in enumerate(episodes):
+            if name == "episode_index":  # known without a part of its own
+                mm[ep_meta["start"]:ep_meta["end"]] = e
+                continue
             part = parts / f"{part_of[e]:06d}.{name}.npy"
             mm[ep_meta["start"]:ep_meta["end"]] = np.load(part, mmap_mode="r")
             part.unlink()

@@ -24,7 +24,7 @@ from hmc_app.errors import HmcError
 from hmc_app.policy.config import HMCPolicyConfig
 from hmc_app.policy.hmc_policy import HMCPolicy
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_policy", "load_train_state", "read_meta"]
+__all__ = ["CheckpointError", "save_checkpoint", "load_policy", "load_train_state", "read_meta", "read_config"]
 
 
 class CheckpointError(HmcError):
@@ -74,12 +74,18 @@ def read_meta(path: str | Path) -> dict:
         raise CheckpointError(f"{path}/meta.json is not valid JSON: {exc.msg}") from None
 
 
-def load_policy(path: str | Path, *, router: str | None = None) -> HMCPolicy:
-    """The policy stored at `path` (eval mode); `router` overrides the routing mode."""
+def read_config(path: str | Path) -> HMCPolicyConfig:
+    """The model configuration stored at `path`, without loading the weights."""
     path = Path(path)
     if not path.is_dir():
         raise CheckpointError(f"{path}: no such checkpoint directory")
-    config = HMCPolicyConfig.from_json(_require(path, "config.json").read_text())
+    return HMCPolicyConfig.from_json(_require(path, "config.json").read_text())
+
+
+def load_policy(path: str | Path, *, router: str | None = None) -> HMCPolicy:
+    """The policy stored at `path` (eval mode); `router` overrides the routing mode."""
+    path = Path(path)
+    config = read_config(path)
     if router is not None:
         config = config.replace(router=router)
     model = HMCPolicy(config)

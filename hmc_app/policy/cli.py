@@ -8,7 +8,7 @@ import os
 
 __all__ = ["register"]
 
-from hmc_app.policy.config import MAX_TIME_TOKEN, ROUTER_MODES
+from hmc_app.policy.config import LR_SCHEDULES, MAX_TIME_TOKEN, ROUTER_MODES
 
 SIZES = ("tiny", "cpu", "gpu")
 
@@ -56,7 +56,7 @@ def register(subparsers, bench_subparsers) -> None:
     tp.add_argument("--proprio-noise", type=float, default=0.0, metavar="S",
                     help="observation-noise augmentation: add Gaussian noise of S standard deviations to each "
                          "training sample's proprioception (not to the time; 0: none, the default)")
-    tp.add_argument("--lr-schedule", default="constant", choices=("constant", "cosine"),
+    tp.add_argument("--lr-schedule", default="constant", choices=LR_SCHEDULES,
                     help="learning rate over the run: constant (the default), or cosine: from --lr down to 1 %% of it "
                          "at the last step (each parameter group keeps its factor)")
     tp.add_argument("--val-every", type=int, default=200, help="steps between validation passes")
@@ -162,17 +162,13 @@ def _check_time_input_matches(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from hmc_app.errors import ConfigError
-    from hmc_app.policy.checkpoint import CheckpointError
-    from hmc_app.policy.config import HMCPolicyConfig
+    from hmc_app.policy.checkpoint import read_config
 
     last = Path(args.out) / "last"
     ckpt = last if args.resume and last.is_dir() else (Path(args.init) if args.init is not None else None)
     if ckpt is None:
         return  # --resume of a run that has not saved yet: it starts anew with these flags
-    try:
-        config = HMCPolicyConfig.from_json((ckpt / "config.json").read_text())
-    except OSError:
-        raise CheckpointError(f"{ckpt}: not a checkpoint (no config.json)") from None
+    config = read_config(ckpt)
     if not config.time_input:
         raise ConfigError(f"--time-input: {ckpt} was trained without the time input, and finetune and --resume "
                           "keep the checkpoint's own choice (drop --time-input)")

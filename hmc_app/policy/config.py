@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN"]
+__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN", "LR_SCHEDULES"]
 
 #: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
 #: the router's top expert only (the "HMC w/o soft routing" ablation and ACT meta's hard
@@ -19,6 +19,9 @@ __all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN"]
 #: position-only data, whose router never trained: stage-1 checkpoints, ACT vanilla, the
 #: stiff policy).
 ROUTER_MODES = ("soft", "argmax", "position")
+
+#: Learning-rate schedules of a training run (`TrainConfig.lr_schedule`).
+LR_SCHEDULES = ("constant", "cosine")
 
 #: Most sinusoid frequencies of the time token (periods up to 0.5 s x 2^15, about 4.5 h).
 MAX_TIME_TOKEN = 16

@@ -32,7 +32,7 @@ import torch.distributed as dist
 
 from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
-from hmc_app.policy.config import ROUTER_MODES, HMCPolicyConfig
+from hmc_app.policy.config import LR_SCHEDULES, ROUTER_MODES, HMCPolicyConfig
 from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
 
 __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
@@ -40,8 +40,6 @@ __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_n
            "episode_time", "shift_images"]
 
 
-#: Learning-rate schedules (`TrainConfig.lr_schedule`).
-LR_SCHEDULES = ("constant", "cosine")
 #: The cosine schedule's last learning rate, as a fraction of the first.
 COSINE_FLOOR = 0.01
 

@@ -92,8 +92,7 @@ class TeleopEngine:
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
         self.policy = None  # a PolicyOperator while policy mode is on
-        self._paused = True  # no page tick has sent a command since the last pause
-        self._driving = False  # an operator tick came after the last page tick that did not drive
+        self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self._build(task, variation, seed)
 
@@ -213,7 +212,7 @@ class TeleopEngine:
     def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
         """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session
         (in policy mode nothing: the policy commands from the loop thread, `_policy_tick`)."""
-        self._driving = True
+        self._paused = False
         if self.policy is not None:
             return self.last_command
         with self.lock:
@@ -249,7 +248,6 @@ class TeleopEngine:
         (`snap_to_hands`), so control resumes from the current state without a jump."""
         if not drive:
             self._paused = True
-            self._driving = False
             return None
         if self._paused:
             self.snap_to_hands()
@@ -264,7 +262,7 @@ class TeleopEngine:
         does not drive."""
         with self._policy_lock:
             op = self.policy
-            if op is None or not self._driving:
+            if op is None or self._paused:
                 return
             rec = self.session.last
             if rec is None or not op.has_image or not op.due(rec):
