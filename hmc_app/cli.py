@@ -25,7 +25,7 @@ __all__ = ["main", "build_parser", "add_scene_args", "TASK_NAMES"]
 
 _TASK_NAMES = ("wipe_table", "lift_bottle", "open_drawer")
 #: Modules that add subcommands (see build_parser).
-_PLUGINS = ("hmc_app.record.cli", "hmc_app.data.cli", "hmc_app.data.dataset_cli", "hmc_app.policy.cli")
+_PLUGINS = ("hmc_app.record.cli", "hmc_app.demos.cli", "hmc_app.dataset.cli", "hmc_app.policy.cli")
 TASK_NAMES = _TASK_NAMES
 
 

@@ -10,6 +10,7 @@ __all__ = [
     "CommandError",
     "SimulationInstabilityError",
     "UnknownNameError",
+    "DatasetError",
 ]
 
 
@@ -38,3 +39,7 @@ class UnknownNameError(HmcError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""
+
+
+class DatasetError(HmcError):
+    """A dataset cannot be built or loaded; the message names the path and the problem."""

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from hmc_app.control import CartesianImpedanceProfile, ExpertProfiles, HybridForcePositionProfile
-from hmc_app.data import dataset as D
-from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS, rotation_from_6d, rotation_to_6d
+import hmc_app.dataset as D
+from hmc_app.dataset import build as B
+from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS, rotation_from_6d, rotation_to_6d
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.record import EpisodeMeta, EpisodeRecorder, read_episode
 from hmc_app.session import ControlSession, OperatorCommand
@@ -256,7 +257,7 @@ def test_successful_only_skips_the_episodes_recorded_as_failures(recordings, tmp
 
 
 def test_a_failing_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch):
-    real = D._episode_samples
+    real = B.episode_samples
     calls = []
 
     def flaky(ep, s):
@@ -265,7 +266,7 @@ def test_a_failing_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch
             raise RuntimeError("disk on fire")
         return real(ep, s)
 
-    monkeypatch.setattr(D, "_episode_samples", flaky)
+    monkeypatch.setattr(B, "episode_samples", flaky)
     with pytest.raises(RuntimeError):
         D.build_dataset(recordings, tmp_path / "ds", image_size=16)
     assert list(tmp_path.iterdir()) == []
@@ -291,14 +292,14 @@ def test_a_parallel_build_is_the_serial_build(recordings, tmp_path):
 
 
 def test_a_failing_parallel_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch):
-    real = D._episode_samples
+    real = B.episode_samples
 
     def flaky(ep, s):  # the worker processes are forked: they see this too
         if ep.path.name == Path(recordings[1]).name:
             raise D.DatasetError("disk on fire")
         return real(ep, s)
 
-    monkeypatch.setattr(D, "_episode_samples", flaky)
+    monkeypatch.setattr(B, "episode_samples", flaky)
     with pytest.raises(D.DatasetError, match="disk on fire"):
         D.build_dataset(recordings, tmp_path / "ds", image_size=16, workers=2)
     assert list(tmp_path.iterdir()) == []

@@ -7,8 +7,8 @@ import pytest
 
 from hmc_app.cli import main
 from hmc_app.control import EXPERTS
-from hmc_app.data import make_expert, run_episode
-from hmc_app.data.hand_pushes import HandPushes, PushConfig
+from hmc_app.demos import make_expert, run_episode
+from hmc_app.demos.hand_pushes import HandPushes, PushConfig
 from hmc_app.errors import ConfigError
 from hmc_app.session import ControlSession
 from hmc_app.sim.simulation import Simulation
@@ -39,8 +39,8 @@ def test_the_position_only_kind_runs_the_position_expert_throughout():
 
 
 def test_a_compliant_episode_runs_only_the_cartesian_impedance_expert_to_the_end_of_its_script(tmp_path):
-    from hmc_app.data.demos import recorder_available
-    from hmc_app.data.scripted_expert import COMPLIANT_ROT_STIFFNESS, COMPLIANT_STIFFNESS
+    from hmc_app.demos.demos import recorder_available
+    from hmc_app.demos.scripted_expert import COMPLIANT_ROT_STIFFNESS, COMPLIANT_STIFFNESS
 
     records = []
     result = run_episode("lift_bottle", "compliant", "seen", 0, out=tmp_path, listener=records.append)
@@ -129,7 +129,7 @@ def test_hand_pushes_are_drawn_from_the_seed_and_never_overlap_on_a_hand():
 
 
 def test_a_pushed_demo_keeps_the_experts_labels_until_the_push_and_records_every_push(tmp_path):
-    from hmc_app.data.demos import recorder_available
+    from hmc_app.demos.demos import recorder_available
 
     push = PushConfig(force=20.0, rate=1.0, start=0.5, hands="right")
     runs = {}
@@ -181,7 +181,7 @@ def test_hmc_demos_runs_episodes_in_parallel_and_prints_rates(capsys, tmp_path):
                  "--out", str(tmp_path), "--no-progress", "--camera-every", "0"])
     out = capsys.readouterr().out
     assert code == 0
-    from hmc_app.data.demos import recorder_available
+    from hmc_app.demos.demos import recorder_available
 
     if recorder_available():
         assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [

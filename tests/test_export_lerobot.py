@@ -15,9 +15,9 @@ import pytest
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
-from hmc_app.data import dataset as D  # noqa: E402
-from hmc_app.data import export_lerobot as X  # noqa: E402
-from hmc_app.data.action_layout import ACTION_LAYOUT, EXPERTS  # noqa: E402
+import hmc_app.dataset as D  # noqa: E402
+from hmc_app.dataset import export_lerobot as X  # noqa: E402
+from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS  # noqa: E402
 from hmc_app.errors import HmcError  # noqa: E402
 
 from test_dataset import built, recordings  # noqa: E402,F401  (tests/ is on sys.path under pytest; the fixtures too)

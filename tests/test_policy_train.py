@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from hmc_app.data.dataset import build_dataset, load_dataset
+from hmc_app.dataset import build_dataset, load_dataset
 from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy
 from hmc_app.policy.cli import model_config
@@ -448,7 +448,7 @@ def test_every_rollout_chunk_is_predicted_from_a_camera_frame_of_its_own_tick(da
     """As in a dataset sample (the latest frame at or before its tick, recorded at the policy
     rate), the frame a rollout's policy predicts from is of the tick it predicts at, whether
     it plays whole chunks, part of them or ensembles them; the frame is the scene's."""
-    from hmc_app.data.dataset import resize_image
+    from hmc_app.dataset import resize_image
     from hmc_app.policy.rollout import rollout_operator
     from hmc_app.sim.simulation import Simulation
 

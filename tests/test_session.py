@@ -58,7 +58,7 @@ def test_true_palm_force_is_the_table_reaction_while_pressing():
 
 
 def test_a_push_on_the_hand_moves_the_palm_is_felt_by_the_estimator_and_ends_when_removed():
-    from hmc_app.data.hand_pushes import HandPushes
+    from hmc_app.demos.hand_pushes import HandPushes
 
     def arm():
         session = ControlSession(Simulation(ArmScene(TABLE_POSE)))

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import torch
 
-from hmc_app.data.action_layout import ACTION_LAYOUT
-from hmc_app.data.dataset import PROPRIO_LAYOUT
+from hmc_app.dataset.action_layout import ACTION_LAYOUT
+from hmc_app.dataset.dataset import PROPRIO_LAYOUT
 from hmc_app.policy.hmc_policy import HMCPolicy
 
 __all__ = ["bench_policy", "format_policy_bench"]

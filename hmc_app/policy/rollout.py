@@ -34,8 +34,8 @@ from hmc_app.control import (
     JointImpedanceProfile,
     PositionProfile,
 )
-from hmc_app.data.action_layout import ACTION_LAYOUT, rotation_from_6d
-from hmc_app.data.dataset import resize_image
+from hmc_app.dataset.action_layout import ACTION_LAYOUT, rotation_from_6d
+from hmc_app.dataset.episode_samples import resize_image
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.policy.hmc_policy import HMCPolicy
 from hmc_app.session import ControlSession, OperatorCommand, TickRecord

@@ -236,7 +236,7 @@ def _freeze_for(model: HMCPolicy, stage: str) -> list[dict]:
 
 def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=print) -> Path:
     """Run training; returns the run directory (with `last/`, `best/`, `log.jsonl`)."""
-    from hmc_app.data.dataset import load_dataset
+    from hmc_app.dataset.dataset import load_dataset
 
     rank, world = _distributed()
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // world))

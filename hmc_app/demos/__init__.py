@@ -1,10 +1,9 @@
-"""Demonstration data: scripted experts for the three tasks, the bulk runner behind
-`hmc demos` and its random hand pushes (`hmc_app.data.hand_pushes`); the MCAP-to-dataset
-builder (`hmc_app.data.dataset`) and the unified action layout
-(`hmc_app.data.action_layout`).
+"""Scripted demonstrations: the scripted experts of the three tasks
+(`hmc_app.demos.scripted_expert` and one module per task), the bulk runner behind
+`hmc demos` (`hmc_app.demos.demos`) and its random hand pushes (`hmc_app.demos.hand_pushes`).
 
-Names are imported on first use, so `hmc_app.data.action_layout` (numpy only) does not load
-the simulator."""
+Names are imported on first use, so importing the package loads neither the simulator nor
+the IK."""
 
 from __future__ import annotations
 
@@ -35,5 +34,5 @@ _WHERE = {
 
 def __getattr__(name: str):
     if name in _WHERE:
-        return getattr(importlib.import_module(f"hmc_app.data.{_WHERE[name]}"), name)
-    raise AttributeError(f"module 'hmc_app.data' has no attribute {name!r}")
+        return getattr(importlib.import_module(f"hmc_app.demos.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'hmc_app.demos' has no attribute {name!r}")

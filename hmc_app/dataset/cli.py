@@ -27,7 +27,7 @@ def register(subparsers, bench_subparsers) -> None:
                     "modality id, the router target (the modality one-hot through a first-order low-pass filter, "
                     "time constant --router-tau) and the whole-body command; action chunks are sliced at load time. "
                     "Writes DIR atomically (a failed build leaves nothing) with normalization statistics in "
-                    "DIR/meta.json. See hmc_app/data/dataset.py for the format.")
+                    "DIR/meta.json. See hmc_app/dataset/dataset.py for the format.")
     b.add_argument("recordings", nargs="*", metavar="RECORDING",
                    help="episode files (.mcap) or folders of them (their *.mcap files, not recursive)")
     b.add_argument("--out", required=True, metavar="DIR", help="dataset directory to create")
@@ -45,7 +45,7 @@ def register(subparsers, bench_subparsers) -> None:
                     "(the 186-entry unified action, names from the action layout), and hmc.* features: the action "
                     "mask, the action split per expert group, modality, router target, whole-body command, robot "
                     "time. Writes OUT atomically (a failed export leaves nothing). See "
-                    "hmc_app/data/export_lerobot.py for the layout.")
+                    "hmc_app/dataset/export_lerobot.py for the layout.")
     x.add_argument("inputs", nargs="*", metavar="INPUT", help="a dataset directory, or recordings (.mcap files or folders)")
     x.add_argument("--out", required=True, metavar="DIR", help="LeRobot dataset directory to create")
     _build_options(x, defaults=False)
@@ -80,7 +80,8 @@ def _build_options(p: argparse.ArgumentParser, *, defaults: bool) -> None:
 
 
 def cmd_data_build(args: argparse.Namespace) -> int:
-    from hmc_app.data.dataset import build_dataset, load_dataset
+    from hmc_app.dataset.build import build_dataset
+    from hmc_app.dataset.dataset import load_dataset
 
     t0 = time.perf_counter()
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
@@ -98,8 +99,8 @@ def cmd_data_build(args: argparse.Namespace) -> int:
 
 
 def cmd_data_export_lerobot(args: argparse.Namespace) -> int:
-    from hmc_app.data.dataset import DatasetError
-    from hmc_app.data.export_lerobot import export_lerobot
+    from hmc_app.errors import DatasetError
+    from hmc_app.dataset.export_lerobot import export_lerobot
 
     t0 = time.perf_counter()
     if not args.inputs:

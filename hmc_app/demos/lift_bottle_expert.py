@@ -27,7 +27,7 @@ import numpy as np
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
 from hmc_app.control.cartesian_impedance import default_cartesian_damping
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 
 __all__ = ["LiftBottleExpert", "GAP", "SQUEEZE_STIFFNESS", "SQUEEZE_DEPTH_MULTI", "SQUEEZE_DEPTH_POSITION",

@@ -40,7 +40,7 @@ import pinocchio as pin
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles, JointImpedanceProfile
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
 

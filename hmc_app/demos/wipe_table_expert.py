@@ -36,7 +36,7 @@ from hmc_app.control import (
     ExpertProfiles,
     HybridForcePositionProfile,
 )
-from hmc_app.data.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS
 

@@ -12,7 +12,7 @@ __all__ = ["register", "cmd_demos"]
 
 
 def register(subparsers, bench_subparsers) -> None:
-    from hmc_app.data.scripted_expert import COMPLIANT_STIFFNESS, KINDS
+    from hmc_app.demos.scripted_expert import COMPLIANT_STIFFNESS, KINDS
     from hmc_app.sim.tasks import TASKS, VARIATIONS
 
     p = subparsers.add_parser(
@@ -44,8 +44,8 @@ def register(subparsers, bench_subparsers) -> None:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
-    from hmc_app.data.demos import _check, format_rates, recorder_available, run_demos
-    from hmc_app.data.hand_pushes import PushConfig
+    from hmc_app.demos.demos import _check, format_rates, recorder_available, run_demos
+    from hmc_app.demos.hand_pushes import PushConfig
 
     _check(args.task, args.experts, args.variation)
     if args.episodes < 1:

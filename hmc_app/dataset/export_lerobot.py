@@ -78,9 +78,10 @@ from typing import Any
 
 import numpy as np
 
-from hmc_app.data.action_layout import EXPERTS, GROUPS, WHOLE_BODY_FIELDS, ActionField
-from hmc_app.data.dataset import DatasetError, HmcDataset, is_dataset, load_dataset
-from hmc_app.data.output_folder import check_out, move_into_place, staging_folder
+from hmc_app.dataset.action_layout import EXPERTS, GROUPS, WHOLE_BODY_FIELDS, ActionField
+from hmc_app.dataset.dataset import HmcDataset, is_dataset, load_dataset
+from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
+from hmc_app.errors import DatasetError
 
 __all__ = [
     "CODEBASE_VERSION",
@@ -402,7 +403,7 @@ def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *
             raise DatasetError(f"{dataset_dir}: is a built dataset; build options ({', '.join(sorted(build_options))}) "
                                "apply to recordings only")
     else:
-        from hmc_app.data.dataset import collect_recordings
+        from hmc_app.dataset.build import collect_recordings
 
         for s in sources:
             p = Path(s)
@@ -423,7 +424,7 @@ def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *
     tmp = staging_folder(out)
     try:
         if dataset_dir is None:
-            from hmc_app.data.dataset import build_dataset
+            from hmc_app.dataset.build import build_dataset
 
             dataset_dir = build_dataset(sources, tmp / "_hmc_dataset", log=log, **(build_options or {}))
         ds = load_dataset(dataset_dir)

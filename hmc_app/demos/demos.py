@@ -3,7 +3,7 @@
 `run_episode` runs one scripted episode through a `ControlSession` (the same loop as
 teleoperation) and returns an `EpisodeResult`; when an output directory is given and the
 recorder (`hmc_app.record.EpisodeRecorder`) is installed, the episode is written there as
-MCAP through it. With a `PushConfig` (`hmc_app.data.hand_pushes`), random pushes on the
+MCAP through it. With a `PushConfig` (`hmc_app.demos.hand_pushes`), random pushes on the
 hands disturb the episode while the expert's labels stay its own (DART-style data).
 `run_demos` runs many episodes, episode i with seed `seed + i`, in `workers` processes
 with a tqdm progress bar, and `format_rates` prints the success rate and, per stage flag,
@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from hmc_app.control import EXPERTS
-from hmc_app.data.hand_pushes import HandPushes, PushConfig
-from hmc_app.data.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
+from hmc_app.demos.hand_pushes import HandPushes, PushConfig
+from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.sim.tasks import TASKS, VARIATIONS
 
@@ -34,9 +34,9 @@ __all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run
 
 #: Task name -> "module:Class" of its scripted expert.
 EXPERT_CLASSES: dict[str, str] = {
-    "wipe_table": "hmc_app.data.wipe_table_expert:WipeTableExpert",
-    "lift_bottle": "hmc_app.data.lift_bottle_expert:LiftBottleExpert",
-    "open_drawer": "hmc_app.data.open_drawer_expert:OpenDrawerExpert",
+    "wipe_table": "hmc_app.demos.wipe_table_expert:WipeTableExpert",
+    "lift_bottle": "hmc_app.demos.lift_bottle_expert:LiftBottleExpert",
+    "open_drawer": "hmc_app.demos.open_drawer_expert:OpenDrawerExpert",
 }
 #: Seconds the script keeps holding after its last segment before the episode is cut.
 _TAIL = 4.0
@@ -120,7 +120,7 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
     recorder = None
     path = None
     if out is not None and recorder_available():
-        from hmc_app.data.scripted_expert import PERCEPTION_NOISE
+        from hmc_app.demos.scripted_expert import PERCEPTION_NOISE
         from hmc_app.record import EpisodeMeta, EpisodeRecorder
 
         Path(out).mkdir(parents=True, exist_ok=True)

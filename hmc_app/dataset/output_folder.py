@@ -13,14 +13,14 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from hmc_app.errors import DatasetError
+
 __all__ = ["check_out", "staging_folder", "move_into_place"]
 
 
 def check_out(out: Path, overwrite: bool, *, holds: Callable[[Path], bool], kind: str, other: str) -> None:
     """Refuse `out` unless it is absent, empty, or (with `overwrite`) holds an output of this
     kind (`holds(out)`); `kind`/`other` name it in the messages ("a dataset", "an hmc dataset")."""
-    from hmc_app.data.dataset import DatasetError  # (dataset.py imports this module)
-
     if out.exists() or out.is_symlink():
         if not out.is_dir():
             raise DatasetError(f"{out}: exists and is not a directory; choose another --out")

@@ -1,0 +1,258 @@
+"""`build_dataset` (``hmc data build``): episode recordings to a dataset directory, written
+atomically (the format is in `hmc_app.dataset.dataset`)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS, WHOLE_BODY_FIELDS
+from hmc_app.dataset.dataset import (
+    ARRAYS,
+    DATASET_FORMAT,
+    DATASET_SCHEMA_VERSION,
+    PROPRIO_LAYOUT,
+    is_dataset,
+    proprio_slices,
+)
+from hmc_app.dataset.episode_samples import SampleSettings, episode_samples
+from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
+from hmc_app.dataset.statistics import DatasetStats
+from hmc_app.errors import ConfigError, DatasetError
+
+__all__ = ["build_dataset", "collect_recordings"]
+
+
+def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
+    """The episode files named by `paths`: files as given, directories expanded to their
+    ``*.mcap`` files (sorted, not recursive). Raises `DatasetError` for an empty list, a
+    missing path, a directory without recordings, or a file named twice."""
+    if not paths:
+        raise DatasetError("no recordings given: name one or more MCAP files or folders of them")
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.mcap") if q.is_file())
+            if not found:
+                raise DatasetError(f"{p}: folder holds no .mcap recordings")
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise DatasetError(f"{p}: no such file or folder")
+    seen: dict[Path, Path] = {}
+    for p in out:
+        key = p.resolve()
+        if key in seen:
+            raise DatasetError(f"{p}: recording given twice (would duplicate its samples)")
+        seen[key] = p
+    return out
+
+
+def _check_inputs(files: list[Path], recover: bool) -> None:
+    """Fail on the first unusable file before any building starts."""
+    from hmc_app.record import check_recording
+
+    for p in files:
+        report = check_recording(p)  # RecordingError (an HmcError) for missing / not MCAP / foreign files
+        if not report.closed_cleanly and not recover:
+            raise DatasetError(f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
+                               f"pass --recover (recover=True) to use its {report.chunks} complete chunks, "
+                               f"or leave it out")
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    check_out(out, overwrite, holds=is_dataset, kind="a dataset", other="an hmc dataset")
+
+
+def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: float = 25.0, image_size: int = 96,
+                  chunk: int = 16, position_only: bool = False, recover: bool = False, router_tau: float = 0.2,
+                  overwrite: bool = False, successful_only: bool = False, workers: int = 1,
+                  log: Callable[[str], None] | None = None) -> Path:
+    """Build a dataset from episode recordings into the directory `out` (see the module
+    docstring for what it holds) and return its path.
+
+    rate: policy rate [Hz] (0 < rate <= the control rate); image_size: side of the stored
+    square image [px]; chunk: default action-chunk length K of the loader; position_only:
+    build as position-only pretraining data; recover: use the complete chunks of
+    recordings that were not closed cleanly (otherwise they are an error); router_tau:
+    time constant of the router target's low-pass filter [s]; overwrite: replace an
+    existing dataset at `out`; successful_only: skip episodes whose recorded result is not
+    a success (listed under ``skipped`` in meta.json); workers: processes reading the
+    recordings in parallel (the dataset is the same for any number); log: called with one
+    line per episode, in the recordings' order.
+
+    Raises `DatasetError` / `RecordingError` (both `HmcError`) for bad inputs before
+    anything is written; a build that fails later leaves nothing at `out`.
+    """
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and 0 < rate <= 500):
+        raise ConfigError(f"--rate must be in (0, 500] Hz (the control rate is 500 Hz), got {rate}")
+    if not (isinstance(image_size, int) and 8 <= image_size <= 1024):
+        raise ConfigError(f"--image-size must be an integer in [8, 1024] px, got {image_size}")
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ConfigError(f"--chunk must be an integer >= 1, got {chunk}")
+    if not (math.isfinite(router_tau) and router_tau >= 0):
+        raise ConfigError(f"--router-tau must be >= 0 s, got {router_tau}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ConfigError(f"--workers must be an integer >= 1, got {workers}")
+    files = collect_recordings(recordings)
+    out = Path(out)
+    _check_out(out, overwrite)
+    _check_inputs(files, recover)
+    settings = SampleSettings(float(rate), int(image_size), int(chunk), bool(position_only), bool(recover), float(router_tau),
+                         bool(successful_only))
+    log = log or (lambda line: None)
+
+    tmp = staging_folder(out)
+    try:
+        _build_into(tmp, files, settings, log, workers)
+        move_into_place(tmp, out, holds=is_dataset)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
+    """Read recording `i` and save its arrays as parts/<i>.<name>.npy (one worker's job);
+    returns what the builder needs to know of it, or why it is skipped."""
+    from hmc_app.record import read_episode
+
+    i, p, s, parts = job
+    ep = read_episode(p, recover=s.recover)
+    if s.successful_only and not (ep.result or {}).get("success"):
+        return {"skipped": "not a successful episode", "log": f"{p}: skipped (not successful)"}
+    if len(ep.command) and (len(ep.profiles) == 0 or len(ep.whole_body) == 0):
+        raise DatasetError(f"{p}: the recording has operator commands but no "
+                           f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages")
+    try:
+        arrays = episode_samples(ep, s)
+    except KeyError as exc:
+        raise DatasetError(f"{p}: the recording lacks a field the dataset needs ({exc.args[0]})") from None
+    if arrays is None:
+        return {"skipped": "no operator command in the recording", "log": f"{p}: skipped (no operator command)"}
+    non_position = int(arrays.pop("_non_position"))
+    for name, arr in arrays.items():
+        np.save(parts / f"{i:06d}.{name}.npy", arr)
+    n = len(arrays["time"])
+    counts = np.bincount(arrays["modality"], minlength=len(EXPERTS))
+    meta, result = ep.meta, ep.result or {}
+    tag = "" if ep.closed_cleanly else " (recovered)"
+    return {
+        "names": list(arrays), "log": f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, "
+                                      f"success {ep.success}{tag}",
+        "episode": {
+            "file": str(p.resolve()), "name": p.stem,
+            "task": meta.get("task"), "variation": meta.get("variation"), "seed": meta.get("seed"),
+            "source": meta.get("source"), "operator": meta.get("operator"),
+            "robot_sha256": meta.get("robot_sha256"), "software_version": meta.get("software_version"),
+            "recording_schema_version": meta.get("schema_version"),
+            "success": ep.success, "stages": result.get("stages", {}),
+            "closed_cleanly": ep.closed_cleanly, "position_only": s.position_only,
+            "length": n, "t_start": float(arrays["time"][0]), "t_end": float(arrays["time"][-1]),
+            "duration": ep.duration, "images": int(arrays["image_valid"].sum()),
+            "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
+            "non_position_samples": non_position,
+        },
+    }
+
+
+def _read_parts(jobs: list, workers: int):
+    """`_read_part` of each job, in job order: in this process, or in `workers` processes
+    (each recording is independent; reading the MCAP is most of a build's time)."""
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_read_part, jobs)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))
+    try:
+        yield from pool.map(_read_part, jobs)
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
+def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[str], None], workers: int = 1) -> None:
+    parts = tmp / "parts"
+    parts.mkdir()
+    stats = DatasetStats()
+    episodes: list[dict[str, Any]] = []
+    part_of: list[int] = []  # the recording index of each episode's parts
+    skipped: list[dict[str, str]] = []
+    total = 0
+    jobs = [(i, p, s, parts) for i, p in enumerate(files)]
+    for (i, p, _, _), r in zip(jobs, _read_parts(jobs, workers)):
+        log(r["log"])
+        if "skipped" in r:
+            skipped.append({"file": str(p), "reason": r["skipped"]})
+            continue
+        e = len(episodes)
+        stats.add({name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]})
+        n = r["episode"]["length"]
+        episodes.append({"index": e, **r["episode"], "start": total, "end": total + n})
+        part_of.append(i)
+        total += n
+    if total == 0:
+        raise DatasetError("no samples: none of the recordings holds an operator command")
+
+    shapes: dict[str, tuple[int, ...]] = {}
+    for name, (dtype, per, _) in ARRAYS.items():
+        per = (s.image_size, s.image_size, 3) if name == "image" else per
+        shape = (total,) + tuple(per)
+        shapes[name] = shape
+        mm = np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.dtype(dtype), shape=shape)
+        for e, ep_meta in enumerate(episodes):
+            if name == "episode_index":  # known without a part of its own
+                mm[ep_meta["start"]:ep_meta["end"]] = e
+                continue
+            part = parts / f"{part_of[e]:06d}.{name}.npy"
+            mm[ep_meta["start"]:ep_meta["end"]] = np.load(part, mmap_mode="r")
+            part.unlink()
+        mm.flush()
+        del mm
+    shutil.rmtree(parts)
+
+    from hmc_app import __version__
+
+    meta_out = {
+        "format": DATASET_FORMAT,
+        "schema_version": DATASET_SCHEMA_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "software_version": __version__,
+        "rate_hz": s.rate,
+        "image_size": s.image_size,
+        "chunk_size": s.chunk,
+        "position_only": s.position_only,
+        "recover": s.recover,
+        "router_filter": {
+            "kind": "first-order low-pass of the modality one-hot, run forward at the control rate",
+            "time_constant_s": s.router_tau,
+            "update": "g_i = g_{i-1} + (1 - exp(-(t_i - t_{i-1}) / tau)) * (onehot(m_i) - g_{i-1}), g_0 = onehot(m_0)",
+        },
+        "num_samples": total,
+        "num_episodes": len(episodes),
+        "experts": list(EXPERTS),
+        "whole_body_fields": list(WHOLE_BODY_FIELDS),
+        "arrays": {name: {"dtype": dtype, "shape": list(shapes[name]), "description": desc}
+                   for name, (dtype, _, desc) in ARRAYS.items()},
+        "action_layout": ACTION_LAYOUT.to_json(),
+        "proprio_layout": [{"name": nm, "offset": sl.start, "size": sl.stop - sl.start, "unit": u, "source": src}
+                           for (nm, _, u, src), sl in zip(PROPRIO_LAYOUT, proprio_slices().values())],
+        "episodes": episodes,
+        "skipped": skipped,
+        "stats": stats.to_json(),
+    }
+    with open(tmp / "meta.json.part", "w") as f:
+        json.dump(meta_out, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp / "meta.json.part", tmp / "meta.json")
