@@ -17,7 +17,7 @@ import torch
 from hmc_app.dataset import build_dataset, load_dataset
 from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy
-from hmc_app.policy.cli import model_config
+from hmc_app.policy.config import model_config
 from hmc_app.policy.train import TrainConfig, train
 from tests.test_dataset import _position, _record, _switching
 

@@ -10,13 +10,13 @@ import torch
 
 from hmc_app.dataset.action_layout import ACTION_LAYOUT
 from hmc_app.dataset.dataset import PROPRIO_LAYOUT
+from hmc_app.policy.config import model_config
 from hmc_app.policy.hmc_policy import HMCPolicy
 
 __all__ = ["bench_policy", "format_policy_bench"]
 
 
 def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
-    from hmc_app.policy.cli import model_config
 
     masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in ("position", "joint_impedance",
                                                                               "cartesian_impedance", "hybrid"))

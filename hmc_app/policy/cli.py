@@ -8,9 +8,7 @@ import os
 
 __all__ = ["register"]
 
-from hmc_app.policy.config import LR_SCHEDULES, MAX_TIME_TOKEN, ROUTER_MODES
-
-SIZES = ("tiny", "cpu", "gpu")
+from hmc_app.policy.config import LR_SCHEDULES, MAX_TIME_TOKEN, ROUTER_MODES, SIZES, model_config
 
 
 _EXECUTE_HELP = "chunk steps played before the policy predicts again (default: the whole chunk)"
@@ -118,15 +116,6 @@ def register(subparsers, bench_subparsers) -> None:
                     help="time input with a Fourier time token of N frequencies, as the shipped drawer and wipe "
                          "models have (default 0: no time input, as the shipped bottle model)")
     bp.set_defaults(func=_bench)
-
-
-def model_config(size: str):
-    from hmc_app.policy.config import HMCPolicyConfig
-
-    base = HMCPolicyConfig(action_dim=1, expert_masks=((1,),) * 4)
-    if size == "tiny":
-        return base.replace(vis_grid=2, d_model=32, n_layers=1, n_heads=2, ff_dim=64, head_hidden=64, dropout=0.0)
-    return base.gpu() if size == "gpu" else base
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN", "LR_SCHEDULES"]
+__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN", "LR_SCHEDULES", "SIZES", "model_config"]
 
 #: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
 #: the router's top expert only (the "HMC w/o soft routing" ablation and ACT meta's hard
@@ -22,6 +22,10 @@ ROUTER_MODES = ("soft", "argmax", "position")
 
 #: Learning-rate schedules of a training run (`TrainConfig.lr_schedule`).
 LR_SCHEDULES = ("constant", "cosine")
+
+#: Model sizes of `model_config`: "tiny" (tests and quick checks), "cpu" (two CPU cores),
+#: "gpu" (`HMCPolicyConfig.gpu()`).
+SIZES = ("tiny", "cpu", "gpu")
 
 #: Most sinusoid frequencies of the time token (periods up to 0.5 s x 2^15, about 4.5 h).
 MAX_TIME_TOKEN = 16
@@ -130,3 +134,14 @@ class HMCPolicyConfig:
     def gpu(self) -> "HMCPolicyConfig":
         """A larger model for a GPU."""
         return self.replace(d_model=256, n_layers=6, n_heads=8, ff_dim=1024, head_hidden=512)
+
+
+def model_config(size: str) -> HMCPolicyConfig:
+    """The model configuration of a named size (one of `SIZES`), before the dataset's action
+    layout and proprioception size are filled in (`policy_config_for` in training)."""
+    if size not in SIZES:
+        raise ConfigError(f"size must be one of {', '.join(SIZES)}, got {size!r}")
+    base = HMCPolicyConfig(action_dim=1, expert_masks=((1,),) * 4)
+    if size == "tiny":
+        return base.replace(vis_grid=2, d_model=32, n_layers=1, n_heads=2, ff_dim=64, head_hidden=64, dropout=0.0)
+    return base.gpu() if size == "gpu" else base

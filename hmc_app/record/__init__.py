@@ -21,13 +21,13 @@ _EXPORTS = {
     "robot_description_hash": "episode_meta",
     "DEFAULT_RECORDINGS_DIR": "episode_meta",
     "read_episode": "episode_reader",
-    "check_recording": "episode_reader",
-    "format_check": "episode_reader",
+    "check_recording": "check",
     "Episode": "episode_reader",
     "Series": "episode_reader",
     "ImageSequence": "episode_reader",
     "OperatorEvent": "episode_reader",
-    "CheckReport": "episode_reader",
+    "CheckReport": "check",
+    "ChannelInfo": "check",
     "CHANNELS": "schema",
     "REQUIRED_CHANNELS": "schema",
     "SCHEMA_VERSION": "schema",
@@ -37,8 +37,9 @@ __all__ = list(_EXPORTS)
 if TYPE_CHECKING:
     from hmc_app.record.episode_meta import (  # noqa: F401
         DEFAULT_RECORDINGS_DIR, EpisodeMeta, RecordingError, default_episode_name, recording_path, robot_description_hash)
+    from hmc_app.record.check import ChannelInfo, CheckReport, check_recording  # noqa: F401
     from hmc_app.record.episode_reader import (  # noqa: F401
-        CheckReport, Episode, ImageSequence, OperatorEvent, Series, check_recording, format_check, read_episode)
+        Episode, ImageSequence, OperatorEvent, Series, read_episode)
     from hmc_app.record.episode_recorder import EpisodeRecorder  # noqa: F401
     from hmc_app.record.schema import CHANNELS, REQUIRED_CHANNELS, SCHEMA_VERSION  # noqa: F401
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from typing import TYPE_CHECKING
 
-__all__ = ["register"]
+if TYPE_CHECKING:
+    from hmc_app.record.check import CheckReport
 
-
+__all__ = ["register", "format_check"]
 
 def register(subparsers, bench_subparsers) -> None:
     rp = subparsers.add_parser("record", help="inspect episode recordings (MCAP)",
@@ -40,7 +43,7 @@ def register(subparsers, bench_subparsers) -> None:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from hmc_app.record.episode_meta import RecordingError
-    from hmc_app.record.episode_reader import check_recording, format_check
+    from hmc_app.record.check import check_recording
 
     status = 0
     for i, name in enumerate(args.files):
@@ -67,3 +70,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                                            camera_every=args.camera_every, command_every=args.command_every,
                                            realtime_seconds=args.realtime_seconds)))
     return 0
+
+
+def format_check(r: CheckReport) -> str:
+    """The human-readable report of one file."""
+    m = r.meta
+    lines = [f"{r.path}: {'closed cleanly' if r.closed_cleanly else 'NOT closed cleanly (recording was interrupted)'}"]
+    lines.append(f"  episode: task {m.get('task') or '?'} ({m.get('variation') or '?'}, seed {m.get('seed', '?')}), "
+                 f"source {m.get('source', '?')}, software {m.get('software_version', '?')}, schema version "
+                 f"{m.get('schema_version')}, robot sha256 {m.get('robot_sha256', '')[:12] or '?'}")
+    if r.result is not None:
+        stages = json.loads(r.result.get("stages", "{}") or "{}")
+        st = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in stages.items()) or "-"
+        lines.append(f"  result: success {r.result.get('success')}, stages {st}")
+    else:
+        lines.append("  result: none (no hmc.result record)")
+    lines.append(f"  duration {r.duration:.3f} s, {r.messages} messages in {r.chunks} chunks, {r.size / 1e6:.2f} MB")
+    if not r.closed_cleanly:
+        lost = f"; {r.bad_chunks} corrupt chunk(s) skipped" if r.bad_chunks else ""
+        lines.append(f"  recovered: {r.chunks} complete chunks ({r.duration:.3f} s of robot time, {r.messages} messages)"
+                     f"; lost: what was not yet in a finished chunk ({r.problem or 'no footer'}){lost}")
+    width = max([len(c.topic) for c in r.channels] + [7])
+    lines.append(f"  {'channel':{width}s}  {'schema':26s} {'messages':>8s}  {'rate':>9s}")
+    for c in r.channels:
+        span = c.last - c.first
+        rate = f"{(c.messages - 1) / span:7.1f} Hz" if c.messages > 1 and span > 0 else "        -"
+        lines.append(f"  {c.topic:{width}s}  {c.schema:26s} {c.messages:8d}  {rate}")
+    return "\n".join(lines)

@@ -1,12 +1,12 @@
-"""Reading and checking episode files.
+"""Reading episode files.
 
 `read_episode(path)` returns an `Episode` with one `Series` of numpy arrays per channel
 (values exactly as recorded; the palm rotation targets, stored as quaternions on
 ``/operator/palm_targets``, come back as rotation matrices) and the metadata. Files of
 every version in `schema.READABLE_VERSIONS` read into the same `Episode`. A file that was not closed cleanly (the
 recording process died) raises `RecordingError` unless `recover=True`, which returns what
-its complete chunks hold. `check_recording(path)` is the cheap look `hmc record check`
-prints: channels, message counts, duration, clean close, what was recovered.
+its complete chunks hold. `hmc_app.record.check.check_recording` is the cheap look that
+`hmc record check` prints.
 
 Every problem with a file (missing, empty, not MCAP, truncated without `recover`, not an
 hmc episode, unknown schema version, missing required channel, undecodable message) is one
@@ -18,215 +18,22 @@ from __future__ import annotations
 import base64
 import io
 import json
-import struct
-import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Message
 
 from hmc_app.record import schema as S
 from hmc_app.record.schema import EXPERTS
 from hmc_app.record.episode_meta import RecordingError
+from hmc_app.record.mcap_scan import scan_file, validate_scan
 
-__all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "ChannelInfo", "CheckReport",
-           "read_episode", "check_recording", "format_check"]
-
-_MAGIC = b"\x89MCAP0\r\n"
-_READABLE = tuple(str(v) for v in S.READABLE_VERSIONS)
-_READABLE_TEXT = " and ".join(_READABLE)
-_READ_ERRORS = (McapError, struct.error, ValueError, OverflowError, EOFError, MemoryError, zlib.error, UnicodeDecodeError)
+__all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "read_episode"]
 
 
-# -- low level: one pass over the file, tolerant of a cut-off tail ----------------------------
-@dataclass
-class _Scan:
-    path: Path
-    size: int
-    profile: str = ""
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: dict[int, list[Message]] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    chunks: int = 0
-    footer: bool = False
-    data_end: bool = False
-    truncated: bool = False
-    bad_chunks: int = 0
-    problem: str = ""
-    good_bytes: int = 0
-
-
-def _scan(path: str | Path) -> _Scan:
-    p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{p}: no such file")
-    if not p.is_file():
-        raise RecordingError(f"{p}: not a file")
-    size = p.stat().st_size
-    if size == 0:
-        raise RecordingError(f"{p}: empty file, not an MCAP recording")
-    out = _Scan(p, size)
-    try:
-        f = open(p, "rb")
-    except OSError as exc:
-        raise RecordingError(f"{p}: cannot open: {exc.strerror or exc}") from None
-    with f:
-        if f.read(8) != _MAGIC:
-            raise RecordingError(f"{p}: not an MCAP file (it does not start with the MCAP magic bytes)")
-        f.seek(0)
-        records: Iterator = StreamReader(f, emit_chunks=True, record_size_limit=size).records
-        while True:
-            try:
-                rec = next(records)
-            except StopIteration:
-                break
-            except _READ_ERRORS as exc:
-                out.truncated = True
-                out.problem = f"the file ends inside a record after byte {out.good_bytes} of {size} ({type(exc).__name__})"
-                break
-            out.good_bytes = f.tell()
-            if isinstance(rec, Header):
-                out.profile = rec.profile
-            elif isinstance(rec, Chunk):
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except _READ_ERRORS:
-                    out.bad_chunks += 1
-                    continue
-                out.chunks += 1
-                for r in inner:
-                    _take(out, r)
-            elif isinstance(rec, Metadata):
-                out.metadata[rec.name] = dict(rec.metadata)
-            elif isinstance(rec, DataEnd):
-                out.data_end = True
-            elif isinstance(rec, Footer):
-                out.footer = True
-            else:
-                _take(out, rec)
-    if not out.footer and not out.truncated:
-        out.truncated = True
-        out.problem = "the file ends without the MCAP footer"
-    return out
-
-
-def _take(out: _Scan, r) -> None:
-    if isinstance(r, Schema):
-        out.schemas[r.id] = r
-    elif isinstance(r, Channel):
-        out.channels[r.id] = r
-        out.messages.setdefault(r.id, [])
-    elif isinstance(r, Message):
-        out.messages.setdefault(r.channel_id, []).append(r)
-
-
-def _validate(scan: _Scan) -> dict[str, str]:
-    p = scan.path
-    meta = scan.metadata.get(S.EPISODE_METADATA)
-    if meta is None:
-        raise RecordingError(f"{p}: not an hmc episode recording (no {S.EPISODE_METADATA!r} metadata record)")
-    version = meta.get("schema_version", "")
-    if version not in _READABLE:
-        raise RecordingError(f"{p}: unknown schema version {version!r} (this hmc_app reads versions {_READABLE_TEXT})")
-    for ch in scan.channels.values():
-        v = ch.metadata.get("schema_version")
-        if ch.topic in S.CHANNELS and v is not None and v != version:
-            raise RecordingError(f"{p}: channel {ch.topic} has schema version {v!r}, the episode {version!r} "
-                                 f"(this hmc_app reads versions {_READABLE_TEXT})")
-    if scan.chunks == 0 and not scan.channels:
-        why = f": {scan.problem}" if scan.problem else ""
-        raise RecordingError(f"{p}: no complete chunk could be recovered, the recording holds no data{why}")
-    topics = {ch.topic for ch in scan.channels.values()}
-    missing = [t for t in S.REQUIRED_CHANNELS if t not in topics]
-    if missing:
-        raise RecordingError(f"{p}: missing required channel{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
-    return meta
-
-
-# -- check ----------------------------------------------------------------------------------
-class ChannelInfo(NamedTuple):
-    topic: str
-    schema: str
-    messages: int
-    first: float  # [s] robot time of the first message (log time relative to the start)
-    last: float
-
-
-@dataclass
-class CheckReport:
-    """What `hmc record check` prints for one file."""
-
-    path: Path
-    size: int
-    closed_cleanly: bool
-    chunks: int
-    bad_chunks: int
-    problem: str
-    meta: dict[str, str]
-    result: dict[str, str] | None
-    channels: list[ChannelInfo]
-    duration: float
-
-    @property
-    def messages(self) -> int:
-        return sum(c.messages for c in self.channels)
-
-
-def check_recording(path: str | Path) -> CheckReport:
-    """Scan a file and say what is in it. Raises `RecordingError` for a file that is not
-    an hmc episode (or cannot be read at all); a file that was not closed cleanly is
-    reported with what its complete chunks hold."""
-    scan = _scan(path)
-    meta = _validate(scan)
-    start = int(meta.get("start_time_ns", "0") or 0)
-    infos = []
-    for cid, ch in sorted(scan.channels.items()):
-        msgs = scan.messages.get(cid, [])
-        schema = scan.schemas.get(ch.schema_id)
-        first = (msgs[0].log_time - start) / 1e9 if msgs else float("nan")
-        last = (msgs[-1].log_time - start) / 1e9 if msgs else float("nan")
-        infos.append(ChannelInfo(ch.topic, schema.name if schema else "?", len(msgs), first, last))
-    state = next((i for i in infos if i.topic == S.STATE), None)
-    duration = (state.last - state.first) if state and state.messages else 0.0
-    result = scan.metadata.get(S.RESULT_METADATA)
-    return CheckReport(scan.path, scan.size, scan.footer and result is not None, scan.chunks, scan.bad_chunks,
-                       scan.problem, meta, result, infos, duration)
-
-
-def format_check(r: CheckReport) -> str:
-    """The human-readable report of one file."""
-    m = r.meta
-    lines = [f"{r.path}: {'closed cleanly' if r.closed_cleanly else 'NOT closed cleanly (recording was interrupted)'}"]
-    lines.append(f"  episode: task {m.get('task') or '?'} ({m.get('variation') or '?'}, seed {m.get('seed', '?')}), "
-                 f"source {m.get('source', '?')}, software {m.get('software_version', '?')}, schema version "
-                 f"{m.get('schema_version')}, robot sha256 {m.get('robot_sha256', '')[:12] or '?'}")
-    if r.result is not None:
-        stages = json.loads(r.result.get("stages", "{}") or "{}")
-        st = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in stages.items()) or "-"
-        lines.append(f"  result: success {r.result.get('success')}, stages {st}")
-    else:
-        lines.append("  result: none (no hmc.result record)")
-    lines.append(f"  duration {r.duration:.3f} s, {r.messages} messages in {r.chunks} chunks, {r.size / 1e6:.2f} MB")
-    if not r.closed_cleanly:
-        lost = f"; {r.bad_chunks} corrupt chunk(s) skipped" if r.bad_chunks else ""
-        lines.append(f"  recovered: {r.chunks} complete chunks ({r.duration:.3f} s of robot time, {r.messages} messages)"
-                     f"; lost: what was not yet in a finished chunk ({r.problem or 'no footer'}){lost}")
-    width = max([len(c.topic) for c in r.channels] + [7])
-    lines.append(f"  {'channel':{width}s}  {'schema':26s} {'messages':>8s}  {'rate':>9s}")
-    for c in r.channels:
-        span = c.last - c.first
-        rate = f"{(c.messages - 1) / span:7.1f} Hz" if c.messages > 1 and span > 0 else "        -"
-        lines.append(f"  {c.topic:{width}s}  {c.schema:26s} {c.messages:8d}  {rate}")
-    return "\n".join(lines)
-
-
-# -- episodes -------------------------------------------------------------------------------
 class OperatorEvent(NamedTuple):
     time: float
     kind: str
@@ -472,8 +279,8 @@ def _typed_result(result: dict[str, str] | None) -> dict[str, Any] | None:
 def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
     """Read an episode file. A file not closed cleanly raises `RecordingError` unless
     `recover=True` (then the complete chunks are returned and `closed_cleanly` is False)."""
-    scan = _scan(path)
-    meta = _validate(scan)
+    scan = scan_file(path)
+    meta = validate_scan(scan)
     result = scan.metadata.get(S.RESULT_METADATA)
     clean = scan.footer and result is not None
     p = scan.path
