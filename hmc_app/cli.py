@@ -1,9 +1,16 @@
-"""The `hmc` command.
+"""The `hmc` command: one entry point with a subcommand per job.
 
-    hmc teleop   run the G1 in a task scene (the web UI arrives with the teleop issue;
-                 until then it runs the simulation headless in real time)
-    hmc bench    benchmarks (`hmc bench sim`, `hmc bench control`)
-    hmc info     describe the robot model and the task scenes
+    hmc teleop         the teleoperation page (viser) with the simulation in real time
+    hmc demos          scripted-expert demonstrations in bulk (`hmc_app.demos.cli`)
+    hmc data           datasets from recordings, LeRobot export (`hmc_app.dataset.cli`)
+    hmc record check   what a recording holds (`hmc_app.record.cli`)
+    hmc train, rollout, eval   policies (`hmc_app.policy.cli`)
+    hmc bench          benchmarks: sim, control, teleop, record, policy
+    hmc info           the robot model and the task scenes
+
+Subcommand modules register themselves (`_PLUGINS`) and import their heavy modules inside
+their handlers, so `hmc --help` loads neither MuJoCo nor torch. A user's mistake (an
+`HmcError`) is one line `hmc: error: ...` and exit status 2.
 """
 
 from __future__ import annotations
@@ -15,23 +22,22 @@ import sys
 
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.teleop.heartbeat import STALE_AFTER
+from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 # Headless rendering (the head camera) needs an OpenGL back-end chosen before MuJoCo loads:
 # EGL on a Linux machine without a display, unless the user picked one.
 if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-__all__ = ["main", "build_parser", "add_scene_args", "TASK_NAMES"]
+__all__ = ["main", "build_parser", "add_scene_args"]
 
-_TASK_NAMES = ("wipe_table", "lift_bottle", "open_drawer")
 #: Modules that add subcommands (see build_parser).
 _PLUGINS = ("hmc_app.record.cli", "hmc_app.demos.cli", "hmc_app.dataset.cli", "hmc_app.policy.cli")
-TASK_NAMES = _TASK_NAMES
 
 
 def add_scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default="wipe_table", help="task scene: wipe_table, lift_bottle or open_drawer (default wipe_table)")
-    p.add_argument("--variation", default="seen", help="variation set: seen or unseen (default seen)")
+    p.add_argument("--task", default="wipe_table", help=f"task scene: {', '.join(TASK_NAMES)} (default %(default)s)")
+    p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default 0)")
     p.add_argument("--robot-xml", default=None, metavar="PATH",
                    help="a G1 29-DoF MJCF to use instead of the built-in description (same joint names)")
@@ -60,14 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = bp.add_subparsers(dest="bench", metavar="WHAT")
     bsub.required = True
     bs = bsub.add_parser("sim", help="simulation cost per task scene", description="Simulation cost per task scene, on one core.")
-    bs.add_argument("--tasks", default=",".join(_TASK_NAMES), help="comma-separated task names (default: all)")
+    bs.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
     bs.add_argument("--ticks", type=int, default=2000, help="control ticks per timing block (default 2000)")
     bs.add_argument("--robot-xml", default=None, metavar="PATH", help="benchmark a user G1 MJCF instead")
 
     bc = bsub.add_parser("control", help="HMC-Controller tick cost beside mj_step",
                          description="Cost of one full meta-controller tick (robot model, force estimator, all four "
                                      "experts, blend, filter, safety) beside mj_step of the same scene, as a ratio.")
-    bc.add_argument("--tasks", default=",".join(_TASK_NAMES), help="comma-separated task names (default: all)")
+    bc.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
     bc.add_argument("--ticks", type=int, default=2000, help="ticks per timing block (default 2000)")
 
     bt = bsub.add_parser("teleop", help="teleop page: IK cost, scene rate, gizmo latency",
@@ -108,7 +114,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from hmc_app.sim.tasks import task_class
 
     if args.bench == "teleop":
-        from hmc_app.teleop.bench import bench_teleop, format_teleop_bench
+        from hmc_app.bench.teleop_bench import bench_teleop, format_teleop_bench
 
         task_class(args.task)
         print(format_teleop_bench(bench_teleop(task=args.task)))

@@ -70,9 +70,9 @@ def test_recorded_episode_matches_the_ticks_of_the_same_run(recorded):
     stack = lambda f: np.array([f(r) for r in ticks])  # noqa: E731
     assert np.array_equal(ep.state.time, stack(lambda r: r.state.time))
     for name in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"):
-        assert np.array_equal(ep.state[name], stack(lambda r: getattr(r.state, name))), name
+        assert np.array_equal(ep.state[name], stack(lambda r, name=name: getattr(r.state, name))), name
     for name in ("q_d", "dq_d", "kp", "kd", "tau_ff"):
-        assert np.array_equal(ep.motor[name], stack(lambda r: getattr(r.motor, name))), name
+        assert np.array_equal(ep.motor[name], stack(lambda r, name=name: getattr(r.motor, name))), name
     assert np.array_equal(ep.weights, stack(lambda r: r.weights))
     assert list(ep.status.mode) == [r.mode for r in ticks]
     assert np.array_equal(ep.modality, stack(lambda r: r.command.modality))
@@ -291,7 +291,7 @@ def test_a_plain_name_lands_in_the_folder_and_discard_deletes_it(tmp_path):
 
 
 def test_record_bench_measures_the_loop_with_and_without_a_recorder():
-    from hmc_app.record.bench import bench_record, format_record_bench
+    from hmc_app.bench.record_bench import bench_record, format_record_bench
 
     r = bench_record("lift_bottle", seconds=0.1, repeats=2, camera_every=0, realtime_seconds=0.5)
     assert r.ticks_per_s_without > 0 and r.ticks_per_s_with > 0 and r.bytes_per_s > 0
@@ -409,7 +409,7 @@ def test_recorded_messages_validate_against_the_published_foxglove_schemas(recor
         for msg in messages[:60]:
             assert _structural_errors(msg, stored) == [], topic
     jsonschema = pytest.importorskip("jsonschema")
-    for topic, (schema_name, stored, messages) in raw.items():
+    for schema_name, stored, messages in raw.values():
         checks = [jsonschema.Draft202012Validator(stored)]
         if schema_name in PUBLISHED:
             checks.append(jsonschema.Draft202012Validator(PUBLISHED[schema_name]))

@@ -35,23 +35,24 @@ class ControlBenchResult:
 
 
 def bench_control(tasks: list[str], *, ticks: int = 2000) -> list[ControlBenchResult]:
-    out = []
-    for name in tasks:
-        sim = Simulation(name)
-        robot = SimRobot(sim)
-        for _ in range(100):
-            sim.step()
-        state = robot.read()
-        mc = MetaController(RobotModel(sim.model))
-        mc.step(state)
-        targets = ControlTargets(state.q, np.zeros_like(state.q), mc.hands.position.copy(), mc.hands.rotation.copy())
-        mc.set_command(targets, ExpertProfiles(), np.full(len(EXPERTS), 1.0 / len(EXPERTS)))
-        tick_us = time_per_call(lambda: mc.step(state), ticks)
-        scratch = mujoco.MjData(sim.model)
-        scratch.qpos[:] = sim.data.qpos
-        step_us = time_per_call(lambda: mujoco.mj_step(sim.model, scratch), ticks)
-        out.append(ControlBenchResult(name, tick_us, step_us, tick_us / step_us))
-    return out
+    return [_bench_control_task(name, ticks) for name in tasks]
+
+
+def _bench_control_task(name: str, ticks: int) -> ControlBenchResult:
+    sim = Simulation(name)
+    robot = SimRobot(sim)
+    for _ in range(100):
+        sim.step()
+    state = robot.read()
+    mc = MetaController(RobotModel(sim.model))
+    mc.step(state)
+    targets = ControlTargets(state.q, np.zeros_like(state.q), mc.hands.position.copy(), mc.hands.rotation.copy())
+    mc.set_command(targets, ExpertProfiles(), np.full(len(EXPERTS), 1.0 / len(EXPERTS)))
+    tick_us = time_per_call(lambda: mc.step(state), ticks)
+    scratch = mujoco.MjData(sim.model)
+    scratch.qpos[:] = sim.data.qpos
+    step_us = time_per_call(lambda: mujoco.mj_step(sim.model, scratch), ticks)
+    return ControlBenchResult(name, tick_us, step_us, tick_us / step_us)
 
 
 def format_control_bench(results: list[ControlBenchResult]) -> str:

@@ -44,26 +44,27 @@ def time_per_call(fn, n: int) -> float:
 
 
 def bench_sim(tasks: list[str] | None = None, *, ticks: int = 2000, robot_xml: str | None = None) -> list[SimBenchResult]:
-    results = []
-    for name in tasks or list(TASKS):
-        sim = Simulation(name, robot_xml=robot_xml)
-        model, data = sim.model, sim.data
-        scratch = mujoco.MjData(model)
-        scratch.qpos[:] = data.qpos
-        scratch.ctrl[:] = data.ctrl
-        step_us = time_per_call(lambda: mujoco.mj_step(model, scratch), ticks)
+    return [_bench_sim_task(name, ticks, robot_xml) for name in tasks or list(TASKS)]
 
-        robot = SimRobot(sim)
-        hold = MotorCommand.hold(robot.read().q, kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD)
 
-        def tick() -> None:  # what a PD-hold loop on the robot does each 2 ms
-            robot.read()
-            robot.write(hold)
-            robot.step()
+def _bench_sim_task(name: str, ticks: int, robot_xml: str | None) -> SimBenchResult:
+    sim = Simulation(name, robot_xml=robot_xml)
+    model, data = sim.model, sim.data
+    scratch = mujoco.MjData(model)
+    scratch.qpos[:] = data.qpos
+    scratch.ctrl[:] = data.ctrl
+    step_us = time_per_call(lambda: mujoco.mj_step(model, scratch), ticks)
 
-        tick_us = time_per_call(tick, ticks)
-        results.append(SimBenchResult(name, step_us, tick_us, sim.control_dt * 1e6 / tick_us))
-    return results
+    robot = SimRobot(sim)
+    hold = MotorCommand.hold(robot.read().q, kp=DEFAULT_HOLD_KP, kd=DEFAULT_HOLD_KD)
+
+    def tick() -> None:  # what a PD-hold loop on the robot does each 2 ms
+        robot.read()
+        robot.write(hold)
+        robot.step()
+
+    tick_us = time_per_call(tick, ticks)
+    return SimBenchResult(name, step_us, tick_us, sim.control_dt * 1e6 / tick_us)
 
 
 def format_sim_bench(results: list[SimBenchResult]) -> str:

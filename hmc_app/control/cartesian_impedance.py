@@ -60,7 +60,7 @@ class CartesianImpedanceProfile:
             object.__setattr__(self, name, non_negative("CartesianImpedanceProfile", name, getattr(self, name), shape))
 
     @classmethod
-    def uniform(cls, translational: float, rotational: float = 10.0, **kw) -> "CartesianImpedanceProfile":
+    def uniform(cls, translational: float, rotational: float = 10.0, **kw) -> CartesianImpedanceProfile:
         """Same stiffness on all axes of both hands, damping near-critical."""
         k = np.array([translational] * 3 + [rotational] * 3)
         return cls(stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1)), **kw)

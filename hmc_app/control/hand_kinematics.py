@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from hmc_app.vocabulary import PALM_SITES
 from hmc_app.robot.g1_constants import LEFT_ARM_JOINTS, RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS
 from hmc_app.robot.robot_model import RobotModel
 
@@ -44,7 +45,6 @@ assert all((np.diff(row) == 1).all() for row in ARM_INDEX)
 ARM_START = np.array([int(row[0]) for row in ARM_INDEX])
 LAMBDA2_ESTIMATOR = 1e-4 * np.eye(6)
 LAMBDA2_NULLSPACE = 1e-6 * np.eye(6)
-_PALMS = ("left_palm", "right_palm")
 #: Size of `hand_terms_one`'s scratch array.
 HAND_WORK = 129
 
@@ -205,7 +205,7 @@ class HandKinematics:
 
     def read_model(self, model: RobotModel) -> None:
         """Copy palm poses and Jacobians from the (already updated) robot model."""
-        for h, palm in enumerate(_PALMS):
+        for h, palm in enumerate(PALM_SITES):
             p, r = model.frame_pose_view(palm)
             self.position[h] = p
             self.rotation[h] = r

@@ -78,7 +78,7 @@ class HybridForcePositionProfile:
                 raise ConfigError(f"{owner}.{name} must be a non-negative number")
 
     @classmethod
-    def pressing(cls, hand: str, axis, force: float, **kw) -> "HybridForcePositionProfile":
+    def pressing(cls, hand: str, axis, force: float, **kw) -> HybridForcePositionProfile:
         """Push with `force` [N] along the unit `axis` (pelvis frame) with one hand; the
         other hand and the remaining axes hold position."""
         axis = np.asarray(axis, dtype=float)

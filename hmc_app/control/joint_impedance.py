@@ -35,7 +35,7 @@ class JointImpedanceProfile:
 
     @classmethod
     def from_joints(cls, stiffness: dict[str, float] | None = None,
-                    damping: dict[str, float] | None = None) -> "JointImpedanceProfile":
+                    damping: dict[str, float] | None = None) -> JointImpedanceProfile:
         return cls(per_joint("JointImpedanceProfile", "stiffness", stiffness or {}, UPPER_BODY_JOINTS, COMPLIANT_STIFFNESS),
                    per_joint("JointImpedanceProfile", "damping", damping or {}, UPPER_BODY_JOINTS, COMPLIANT_DAMPING))
 

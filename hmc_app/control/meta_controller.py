@@ -54,6 +54,7 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
+from hmc_app.vocabulary import EXPERTS, PALM_SITES
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
 from hmc_app.control.force_estimator import MomentumObserver, observer_step, palm_wrenches_into
 from hmc_app.control.hand_kinematics import (ARM_INDEX, ARM_START, HAND_WORK, LAMBDA2_ESTIMATOR, LAMBDA2_NULLSPACE,
@@ -71,11 +72,8 @@ from hmc_app.robot.robot_interface import MotorCommand, RobotState
 __all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController", "ControllerStatus", "check_weights",
            "apply_safety"]
 
-#: Expert order of the weight vector g.
-EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
 _N = len(UPPER_BODY_JOINTS)
 _SIMPLEX_TOL = 1e-3
-_PALMS = ("left_palm", "right_palm")
 
 
 def check_weights(weights) -> np.ndarray:
@@ -441,7 +439,7 @@ class MetaController:
         self.reset()
 
     def _bind(self) -> _TickState:
-        tree = self.model.kinematic_tree(_PALMS)
+        tree = self.model.kinematic_tree(PALM_SITES)
         rb = RigidBodyTerms(tree)
         h, obs = self.hands, self.observer
         v = self._gains.views

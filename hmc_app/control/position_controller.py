@@ -36,7 +36,7 @@ class PositionProfile:
         object.__setattr__(self, "kd", non_negative("PositionProfile", "kd", self.kd, (_N,)))
 
     @classmethod
-    def from_joints(cls, kp: dict[str, float] | None = None, kd: dict[str, float] | None = None) -> "PositionProfile":
+    def from_joints(cls, kp: dict[str, float] | None = None, kd: dict[str, float] | None = None) -> PositionProfile:
         """Defaults with some joints overridden by name; unknown names raise `ConfigError`."""
         return cls(per_joint("PositionProfile", "kp", kp or {}, UPPER_BODY_JOINTS, STIFF_KP),
                    per_joint("PositionProfile", "kd", kd or {}, UPPER_BODY_JOINTS, STIFF_KD))

@@ -10,12 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hmc_app.vocabulary import HANDS
 from hmc_app.control.validation import as_vector
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 
 __all__ = ["ControlTargets", "HANDS"]
 
-HANDS: tuple[str, str] = ("left", "right")
 _N = len(UPPER_BODY_JOINTS)
 
 

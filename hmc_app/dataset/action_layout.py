@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmc_app.vocabulary import EXPERTS
+
 __all__ = [
     "EXPERTS",
     "GROUPS",
@@ -46,8 +48,6 @@ __all__ = [
     "rotation_from_6d",
 ]
 
-#: Expert order (same as `hmc_app.control.EXPERTS`; repeated so this module stays numpy-only).
-EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
 GROUPS: tuple[str, ...] = ("shared",) + EXPERTS + ("router", "whole_body")
 #: The whole-body command, in this order (`hmc_app.sim.whole_body.WholeBodyCommand`).
 WHOLE_BODY_FIELDS: tuple[str, ...] = ("vx", "vy", "yaw_rate", "base_height", "waist_roll", "waist_pitch", "waist_yaw")

@@ -11,6 +11,7 @@ import torch
 from hmc_app.dataset.action_layout import ACTION_LAYOUT
 from hmc_app.dataset.dataset import PROPRIO_LAYOUT
 from hmc_app.policy.config import model_config
+from hmc_app.vocabulary import EXPERTS
 from hmc_app.policy.hmc_policy import HMCPolicy
 
 __all__ = ["bench_policy", "format_policy_bench"]
@@ -18,8 +19,7 @@ __all__ = ["bench_policy", "format_policy_bench"]
 
 def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
 
-    masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in ("position", "joint_impedance",
-                                                                              "cartesian_impedance", "hybrid"))
+    masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in EXPERTS)
     proprio = sum(s for _, s, _, _ in PROPRIO_LAYOUT) + (1 if time_token else 0)  # the time entry
     return model_config(size).replace(action_dim=ACTION_LAYOUT.size, expert_masks=masks, proprio_dim=proprio,
                                       chunk=chunk, image_size=image_size, time_input=bool(time_token),

@@ -10,6 +10,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 
 from hmc_app.errors import ConfigError
+from hmc_app.vocabulary import EXPERTS
 
 __all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN", "LR_SCHEDULES", "SIZES", "model_config"]
 
@@ -69,7 +70,7 @@ class HMCPolicyConfig:
     router: str = "soft"
     lambda_action: float = 1.0
     lambda_router: float = 0.1
-    experts: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
+    experts: tuple[str, ...] = EXPERTS
     single_head: bool = False
     time_input: bool = False
     time_token: int = 0

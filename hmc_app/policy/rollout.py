@@ -122,7 +122,7 @@ class PolicyOperator:
     threads: torch threads for this process (None: leave them). One by default: a single
     observation gains nothing from more, and OpenMP threads that spin against the simulation
     (and anything else on a small machine) slowed each prediction of `hmc rollout
-    --ensemble` from 7 to 58 ms on the 2-core development VM.
+    --ensemble` from 7 to 58 ms on a 2-core CPU.
 
     Head camera: the operator owns its images. It asks the session for a frame every
     prediction (`ControlSession.request_camera` as `camera_owner`; every action with

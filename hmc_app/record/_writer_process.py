@@ -197,7 +197,7 @@ class _EpisodeWriter:
         self.file.close()
 
 
-def _frames(stream) -> "Iterator":
+def _frames(stream) -> Iterator:
     """Length-prefixed pickles from the recorder, until the pipe closes."""
     while True:
         head = stream.read(8)

@@ -62,7 +62,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from hmc_app.record.bench import bench_record, format_record_bench
+    from hmc_app.bench.record_bench import bench_record, format_record_bench
     from hmc_app.sim.tasks import task_class
 
     task_class(args.task)  # an unknown name fails before any timing

@@ -121,7 +121,7 @@ class EpisodeMeta:
         self.extra = {str(k): str(v) for k, v in self.extra.items()}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "EpisodeMeta":
+    def from_dict(cls, data: dict[str, Any]) -> EpisodeMeta:
         """Known keys become fields, the others go to `extra`."""
         known = {f for f in cls.__dataclass_fields__ if f != "extra"}
         extra = dict(data.get("extra", {}))
@@ -134,7 +134,7 @@ class EpisodeMeta:
         return cls(**kw, extra=extra)
 
     @classmethod
-    def from_session(cls, session, **kw) -> "EpisodeMeta":
+    def from_session(cls, session, **kw) -> EpisodeMeta:
         """Metadata of a `ControlSession`'s scene (task, variation, seed, hashes, rates)."""
         sim = session.sim
         base = dict(task=sim.task.name, variation=getattr(sim.task, "variation", ""), seed=getattr(sim.task, "seed", 0),

@@ -160,7 +160,7 @@ class EpisodeRecorder:
         self.images = 0
 
     # -- loop side --------------------------------------------------------------------
-    def attach(self, session) -> "EpisodeRecorder":
+    def attach(self, session) -> EpisodeRecorder:
         """Add `on_tick` to `session.listeners`; `close()` and `discard()` remove it."""
         session.listeners.append(self.on_tick)
         self._session = session
@@ -389,7 +389,7 @@ class EpisodeRecorder:
         if self._error is not None or reply is None:
             raise RecordingError(f"{self.path}: recording failed: {self._error or 'the writer process ended unexpectedly'}")
 
-    def __enter__(self) -> "EpisodeRecorder":
+    def __enter__(self) -> EpisodeRecorder:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

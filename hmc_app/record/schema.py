@@ -67,11 +67,14 @@ import json
 import math
 from typing import Any
 
+from hmc_app.vocabulary import EXPERTS, HANDS
+
 __all__ = [
     "SCHEMA_VERSION",
     "READABLE_VERSIONS",
     "TF_EVERY",
     "EXPERTS",
+    "HANDS",
     "PROFILE",
     "CHANNELS",
     "REQUIRED_CHANNELS",
@@ -93,11 +96,6 @@ TF_EVERY = 10
 #: Frame ids of the pose channels.
 PELVIS_FRAME = "pelvis"
 WORLD_FRAME = "world"
-#: Hand order of per-hand arrays and of the poses in ``/operator/palm_targets``.
-HANDS: tuple[str, ...] = ("left", "right")
-#: Expert order of weight vectors (same as `hmc_app.control.EXPERTS`; repeated here so the
-#: writer process need not import the controller).
-EXPERTS: tuple[str, ...] = ("position", "joint_impedance", "cartesian_impedance", "hybrid")
 #: MCAP header profile of episode files.
 PROFILE = "hmc"
 EPISODE_METADATA = "hmc.episode"
@@ -157,8 +155,8 @@ MOTOR_COMMAND = _obj("hmc.MotorCommand", "What was sent to the motors this tick;
 _WEIGHTS = {
     "type": "object",
     "description": "blend weights g per expert (on the simplex)",
-    "properties": {e: _NUM for e in ("position", "joint_impedance", "cartesian_impedance", "hybrid")},
-    "required": ["position", "joint_impedance", "cartesian_impedance", "hybrid"],
+    "properties": {e: _NUM for e in EXPERTS},
+    "required": list(EXPERTS),
 }
 
 CONTROL_STATUS = _obj("hmc.ControlStatus", "The HMC-Controller this tick.", {
@@ -200,7 +198,7 @@ EXPERT_PROFILES = _obj("hmc.ExpertProfiles", "Every expert's profile (ExpertProf
                        "from gain name to a number or nested array (see the control package for units).", {
     "time": _TIME,
     **{e: {"type": "object", "additionalProperties": True}
-       for e in ("position", "joint_impedance", "cartesian_impedance", "hybrid")},
+       for e in EXPERTS},
 })
 
 WHOLE_BODY_COMMAND = _obj("hmc.WholeBodyCommand", "Lower-body command in force.", {

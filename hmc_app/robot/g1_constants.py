@@ -1,8 +1,9 @@
 """Unitree G1 (29-DoF, rev 1.0) constants: joint order and groups, motor limits, postures.
 
 Motor figures are Unitree's published motor specifications (torque limit in [N m],
-velocity limit in [rad/s], rotor inertia reflected through the gearbox in [kg m^2]),
-as collected in shared/reference/unitree_g1/FACTS.md.
+velocity limit in [rad/s], rotor inertia reflected through the gearbox in [kg m^2]), for
+the motor type each joint uses (`MOTORS`: 5020, 4010, 7520-14, 7520-22 and the paired 5020s
+of the ankles).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
+
+from hmc_app.vocabulary import PALM_SITES
 
 __all__ = [
     "MotorSpec",
@@ -137,7 +140,6 @@ KNEES_BENT_QPOS = MappingProxyType(
     }
 )
 
-PALM_SITES: tuple[str, str] = ("left_palm", "right_palm")
 HEAD_CAMERA = "head_camera"
 
 

@@ -1,7 +1,8 @@
 """The G1 29-DoF (rev 1.0) robot description, built in code with `mujoco.MjSpec`.
 
 Kinematics (link offsets, joint axes and ranges), link inertias and the capsule collision
-set are the numbers of the public G1 model (shared/reference/unitree_g1/), entered here as
+set are the numbers of Unitree's public G1 29-DoF rev 1.0 model (its MJCF in
+unitree_ros/unitree_mujoco, `g1_29dof_rev_1_0.xml`), entered here as
 a table of the left side and the centre line; the right side is its mirror image in the
 sagittal (x-z) plane. Mirroring maps a position (x, y, z) to (x, -y, z), a frame rotation
 quaternion (w, x, y, z) to (w, -x, y, -z), an inertia tensor I to M I M with

@@ -77,14 +77,14 @@ class MotorCommand:
 
     @classmethod
     def hold(cls, q_d: np.ndarray, *, kp: np.ndarray | float, kd: np.ndarray | float,
-             joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> "MotorCommand":
+             joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> MotorCommand:
         """A PD hold at `q_d` with zero velocity target and no feed-forward."""
         n = len(joints)
         return cls(np.asarray(q_d, dtype=float), np.zeros(n), np.broadcast_to(kp, (n,)).astype(float),
                    np.broadcast_to(kd, (n,)).astype(float), np.zeros(n), joints)
 
     @classmethod
-    def torque(cls, tau_ff: np.ndarray, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> "MotorCommand":
+    def torque(cls, tau_ff: np.ndarray, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> MotorCommand:
         """A pure feed-forward torque command (kp = kd = 0)."""
         tau = np.asarray(tau_ff, dtype=float)
         n = len(joints)

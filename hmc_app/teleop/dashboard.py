@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from hmc_app.control import EXPERTS
+from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 from hmc_app.teleop.operator_state import FORCE_AXES
@@ -39,8 +39,7 @@ ENSEMBLE_COEFFICIENT = 0.01
 
 MODE_LABELS = {"position": "Position", "joint_impedance": "Joint impedance",
                "cartesian_impedance": "Cartesian impedance", "hybrid": "Hybrid force-position"}
-TASKS = ("wipe_table", "lift_bottle", "open_drawer")
-_HANDS = ("left", "right")
+TASKS = TASK_NAMES
 
 
 class Dashboard:
@@ -80,7 +79,7 @@ class Dashboard:
             self.mode_text = gui.add_markdown("")
         with tabs.add_tab("Gains"):
             self.gain_sliders = {}
-            for h, side in enumerate(_HANDS):
+            for h, side in enumerate(HANDS):
                 with gui.add_folder(f"{side.capitalize()} hand"):
                     ks = gui.add_slider(f"{side} Cartesian stiffness [N/m]", 0.0, 2000.0, 10.0, float(op.cartesian_stiffness[h]))
                     kd = gui.add_slider(f"{side} Cartesian damping [N s/m]", 0.0, 150.0, 1.0, float(op.cartesian_damping[h]))
@@ -95,7 +94,7 @@ class Dashboard:
             gui.add_markdown("Hybrid force-position: force set-point along a pelvis-frame axis, per hand "
                              "(0 N: the hybrid expert holds position on every axis).")
             self.force_widgets = {}
-            for h, side in enumerate(_HANDS):
+            for h, side in enumerate(HANDS):
                 f = gui.add_slider(f"{side} force [N]", 0.0, 40.0, 0.5, float(op.force[h]))
                 a = gui.add_dropdown(f"{side} force axis", tuple(FORCE_AXES), initial_value=op.force_axis[h])
                 self._on_update(f, lambda h=h, s=f: app.engine.operator.set_force(h, force=s.value))
@@ -118,7 +117,7 @@ class Dashboard:
             gui.add_markdown("The head gizmo steers the waist too.")
         with tabs.add_tab("Scene"):
             self.task = gui.add_dropdown("Task", TASKS, initial_value=engine.task_name if engine.task_name in TASKS else TASKS[0])
-            self.variation = gui.add_dropdown("Variation", ("seen", "unseen"), initial_value=engine.variation)
+            self.variation = gui.add_dropdown("Variation", VARIATIONS, initial_value=engine.variation)
             self.seed = gui.add_number("Seed", engine.seed, min=0, max=10**6, step=1)
             self.reset = gui.add_button("Reset scene")
             self._on_click(self.reset, lambda: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value)))

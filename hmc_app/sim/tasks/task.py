@@ -14,12 +14,12 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from hmc_app.vocabulary import VARIATIONS
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.whole_body import WholeBodyCommand
 
 __all__ = ["Task", "TaskStatus", "TaskContext", "JointValues", "VARIATIONS"]
 
-VARIATIONS: tuple[str, ...] = ("seen", "unseen")
 
 
 class JointValues(Mapping):

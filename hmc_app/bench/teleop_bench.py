@@ -7,7 +7,7 @@
 * Latency: a 5 cm step of a hand target, as a gizmo callback sets it, to (a) the first
   control tick whose command carries it, (b) the palm having moved 1 mm toward it (the
   robot state reflecting it) and (c) 5 mm (most of it is the arm accelerating).
-Goals (issue 4): IK under 1 ms, 30 Hz or more, under 50 ms.
+Goals: IK under 1 ms, a scene rate of 30 Hz or more, a latency under 50 ms.
 """
 
 from __future__ import annotations

@@ -1,0 +1,45 @@
+"""The names every layer shares: experts, tasks, variations, hands and palm sites.
+
+One list each, in the order every vector and table uses (the blend weights g, the
+per-hand arrays, the task tables). This module imports nothing but the standard library,
+so the recorder's writer process, the CLI's argument parser and the numpy-only dataset
+layout can all use it without loading MuJoCo, the controller or torch. Adding an expert or
+a task starts here; the `Literal` types let the type checker hold every other use to it.
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal, get_args
+
+__all__ = [
+    "ExpertName",
+    "EXPERTS",
+    "TaskName",
+    "TASK_NAMES",
+    "Variation",
+    "VARIATIONS",
+    "Hand",
+    "HANDS",
+    "PALM_SITES",
+]
+
+#: An expert controller of the HMC-Controller (the paper's four modalities).
+ExpertName = Literal["position", "joint_impedance", "cartesian_impedance", "hybrid"]
+#: Expert order of the weight vector g, the router's output and the modality ids.
+EXPERTS: Final[tuple[ExpertName, ...]] = get_args(ExpertName)
+
+#: A task scene of the paper's experiments.
+TaskName = Literal["wipe_table", "lift_bottle", "open_drawer"]
+#: Task order of the tables and the default task lists.
+TASK_NAMES: Final[tuple[TaskName, ...]] = get_args(TaskName)
+
+#: A set of task variations: "seen" (the training distribution) or "unseen" (held out).
+Variation = Literal["seen", "unseen"]
+VARIATIONS: Final[tuple[Variation, ...]] = get_args(Variation)
+
+#: A hand of the robot.
+Hand = Literal["left", "right"]
+#: Hand order of every per-hand array (targets, wrenches, forces, poses).
+HANDS: Final[tuple[Hand, ...]] = get_args(Hand)
+#: The MuJoCo / pinocchio site at each palm's contact centre, in `HANDS` order.
+PALM_SITES: Final[tuple[str, str]] = ("left_palm", "right_palm")
