@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
+from hmc_app.geometry import matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
 from hmc_app.control import EXPERTS
 from hmc_app.record import (
     EpisodeMeta,
@@ -432,7 +433,7 @@ def test_palm_targets_are_the_commanded_poses_and_tf_the_imu_orientation(recorde
             assert [p["x"], p["y"], p["z"]] == list(cmd.targets.palm_position[h])
             quat = np.array([q["x"], q["y"], q["z"], q["w"]])
             assert abs(np.linalg.norm(quat) - 1) < 1e-12 and quat[3] >= 0
-            np.testing.assert_allclose(S.quaternion_to_rotation(quat), cmd.targets.palm_rotation[h], atol=1e-12)
+            np.testing.assert_allclose(quaternion_xyzw_to_matrix(quat), cmd.targets.palm_rotation[h], atol=1e-12)
         ns = msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"]
         assert ns == start_ns + round(msg["time"] * 1e9)  # the MCAP log time, as for images
     _, _, tfs = raw[S.TF]
@@ -452,9 +453,9 @@ def test_quaternion_conversion_round_trips_every_branch():
         q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         mats.append(q * np.sign(np.linalg.det(q)))
     for r in mats:
-        quat = np.array(S.rotation_to_quaternion(r))
+        quat = np.array(matrix_to_quaternion_xyzw(r))
         assert quat[3] >= 0 and abs(np.linalg.norm(quat) - 1) < 1e-12
-        np.testing.assert_allclose(S.quaternion_to_rotation(quat), r, atol=1e-12)
+        np.testing.assert_allclose(quaternion_xyzw_to_matrix(quat), r, atol=1e-12)
 
 
 def _write_v1_episode(path: Path, palm_position, palm_rotation) -> Path:

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from hmc_app.control.validation import non_negative
+from hmc_app.robot.g1_constants import ARM_JOINT_DAMPING
 
 __all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "arm_torque_into", "default_cartesian_damping",
            "JOINT_DAMPING"]
@@ -34,10 +35,8 @@ def default_cartesian_damping(stiffness: np.ndarray) -> np.ndarray:
 
 
 _DEFAULT_K = np.array([300.0, 300.0, 300.0, 10.0, 10.0, 10.0])
-#: Light joint damping on the arms [N m s/rad] (shoulder p/r/y, elbow, wrist r/p/y): where the
-#: palm Jacobian is weak (reaching along the forearm) Cartesian damping barely reaches the
-#: joints, and this keeps those motions from ringing.
-JOINT_DAMPING = np.array([0.15, 0.15, 0.1, 0.1, 0.02, 0.01, 0.01])
+#: Light joint damping of each arm (`g1_constants.ARM_JOINT_DAMPING`).
+JOINT_DAMPING = ARM_JOINT_DAMPING
 
 
 @dataclass(frozen=True)

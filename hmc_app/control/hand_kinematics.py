@@ -59,14 +59,19 @@ def log3_into(r, out):
     if theta < 1e-6:
         out[0], out[1], out[2] = 0.5 * w0, 0.5 * w1, 0.5 * w2
     elif np.pi - theta < 1e-4:
-        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
+        # Near pi the antisymmetric part vanishes: the axis is the largest column of the
+        # symmetric part (R + R^T) / 2 - cos(theta) I = (1 - cos theta) a a^T, signed by w
+        # (as hmc_app.geometry.so3_log).
         k = 0
         for i in range(1, 3):
             if r[i, i] > r[k, k]:
                 k = i
         for i in range(3):
             out[i] = 0.5 * (r[i, k] + r[k, i])
-        out[k] = np.sqrt(max(0.0, 0.5 * (r[k, k] + 1.0)))
+        out[k] = r[k, k] - c
+        if out[0] * w0 + out[1] * w1 + out[2] * w2 < 0.0:
+            for i in range(3):
+                out[i] = -out[i]
         n = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
         for i in range(3):
             out[i] = theta * out[i] / n if n > 0 else 0.0

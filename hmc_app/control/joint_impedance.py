@@ -13,13 +13,11 @@ import numpy as np
 from numba import njit
 
 from hmc_app.control.validation import non_negative, per_joint
-from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.robot.g1_constants import COMPLIANT_DAMPING, COMPLIANT_STIFFNESS, UPPER_BODY_JOINTS
 
 __all__ = ["JointImpedanceProfile", "joint_impedance_torque", "COMPLIANT_STIFFNESS", "COMPLIANT_DAMPING"]
 
 _N = len(UPPER_BODY_JOINTS)
-COMPLIANT_STIFFNESS = np.array([200.0, 200.0, 200.0] + [20.0, 20.0, 15.0, 15.0, 5.0, 3.0, 3.0] * 2)
-COMPLIANT_DAMPING = np.array([5.0, 5.0, 5.0] + [1.5, 1.5, 1.0, 1.0, 0.3, 0.15, 0.15] * 2)
 
 
 @dataclass(frozen=True)

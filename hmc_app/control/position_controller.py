@@ -14,14 +14,11 @@ import numpy as np
 from numba import njit
 
 from hmc_app.control.validation import non_negative, per_joint
-from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.robot.g1_constants import STIFF_KD, STIFF_KP, UPPER_BODY_JOINTS
 
 __all__ = ["PositionProfile", "position_torque", "STIFF_KP", "STIFF_KD"]
 
 _N = len(UPPER_BODY_JOINTS)
-#: Stiff default gains (waist, then each arm: shoulder p/r/y, elbow, wrist r/p/y).
-STIFF_KP = np.array([300.0, 300.0, 300.0] + [100.0, 100.0, 60.0, 80.0, 25.0, 15.0, 15.0] * 2)
-STIFF_KD = np.array([6.0, 6.0, 6.0] + [3.0, 3.0, 2.0, 2.0, 0.6, 0.3, 0.3] * 2)
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmc_app.geometry import rotation_from_6d, rotation_to_6d
 from hmc_app.vocabulary import EXPERTS
 
 __all__ = [
@@ -220,21 +221,3 @@ ACTION_LAYOUT = ActionLayout([
     ("whole_body", "whole_body", (7,), "m/s, m/s, rad/s, m, rad, rad, rad", "/operator/whole_body",
      "vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw"),
 ])
-
-
-def rotation_to_6d(rotation: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 6): the first two columns, concatenated."""
-    r = np.asarray(rotation)
-    return np.concatenate([r[..., :, 0], r[..., :, 1]], axis=-1)
-
-
-def rotation_from_6d(d6: np.ndarray) -> np.ndarray:
-    """(..., 6) -> (..., 3, 3) rotation matrices by Gram-Schmidt (inverse of
-    `rotation_to_6d` for a rotation; the nearest rotation of that kind for a prediction)."""
-    d = np.asarray(d6, dtype=float)
-    a, b = d[..., :3], d[..., 3:]
-    x = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
-    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
-    y = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=-1)

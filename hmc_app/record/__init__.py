@@ -32,16 +32,41 @@ _EXPORTS = {
     "REQUIRED_CHANNELS": "schema",
     "SCHEMA_VERSION": "schema",
 }
-__all__ = list(_EXPORTS)
+# Spelled out (not list(_EXPORTS)) so that type checkers read it; tests/test_tooling.py checks the two agree.
+__all__ = [
+    "EpisodeRecorder",
+    "EpisodeMeta",
+    "RecordingError",
+    "recording_path",
+    "default_episode_name",
+    "robot_description_hash",
+    "DEFAULT_RECORDINGS_DIR",
+    "read_episode",
+    "check_recording",
+    "Episode",
+    "Series",
+    "ImageSequence",
+    "OperatorEvent",
+    "CheckReport",
+    "ChannelInfo",
+    "CHANNELS",
+    "REQUIRED_CHANNELS",
+    "SCHEMA_VERSION",
+]
 
 if TYPE_CHECKING:
-    from hmc_app.record.episode_meta import (  # noqa: F401
-        DEFAULT_RECORDINGS_DIR, EpisodeMeta, RecordingError, default_episode_name, recording_path, robot_description_hash)
-    from hmc_app.record.check import ChannelInfo, CheckReport, check_recording  # noqa: F401
-    from hmc_app.record.episode_reader import (  # noqa: F401
-        Episode, ImageSequence, OperatorEvent, Series, read_episode)
-    from hmc_app.record.episode_recorder import EpisodeRecorder  # noqa: F401
-    from hmc_app.record.schema import CHANNELS, REQUIRED_CHANNELS, SCHEMA_VERSION  # noqa: F401
+    from hmc_app.record.check import ChannelInfo, CheckReport, check_recording
+    from hmc_app.record.episode_meta import (
+        DEFAULT_RECORDINGS_DIR,
+        EpisodeMeta,
+        RecordingError,
+        default_episode_name,
+        recording_path,
+        robot_description_hash,
+    )
+    from hmc_app.record.episode_reader import Episode, ImageSequence, OperatorEvent, Series, read_episode
+    from hmc_app.record.episode_recorder import EpisodeRecorder
+    from hmc_app.record.schema import CHANNELS, REQUIRED_CHANNELS, SCHEMA_VERSION
 
 
 def __getattr__(name: str):

@@ -32,6 +32,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+
+from hmc_app.geometry import matrix_to_quaternion_xyzw
 import orjson
 from mcap.writer import CompressionType, Writer
 
@@ -53,7 +55,7 @@ def _stamp(ns: int) -> dict[str, int]:
 
 
 def _pose(position, rotation) -> dict:
-    x, y, z, w = S.rotation_to_quaternion(rotation)
+    x, y, z, w = matrix_to_quaternion_xyzw(rotation)
     px, py, pz = (float(v) for v in position)
     return {"position": {"x": px, "y": py, "z": pz}, "orientation": {"x": x, "y": y, "z": z, "w": w}}
 

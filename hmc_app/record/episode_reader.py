@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from mcap.records import Message
 
+from hmc_app.geometry import quaternion_xyzw_to_matrix
 from hmc_app.record import schema as S
 from hmc_app.record.schema import EXPERTS
 from hmc_app.record.episode_meta import RecordingError
@@ -352,5 +353,5 @@ def _with_palm_targets(path: Path, command: Series, payloads: list[bytes], clean
         raise RecordingError(f"{path}: the messages on {S.PALM_TARGETS} are not at the times of those on {S.COMMAND}")
     fields = dict(command.fields)
     fields["palm_position"] = pos
-    fields["palm_rotation"] = S.quaternion_to_rotation(quat) if n else np.zeros((0, 2, 3, 3))
+    fields["palm_rotation"] = quaternion_xyzw_to_matrix(quat) if n else np.zeros((0, 2, 3, 3))
     return Series(command.topic, fields)

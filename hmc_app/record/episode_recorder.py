@@ -203,9 +203,10 @@ class EpisodeRecorder:
                                     "metrics": {str(k): float(v) for k, v in s.metrics.items()}}))
         if st.rgb is not None:
             self._pending.append(("image", t, st.rgb))
-        if self._block is None:
-            self._start_layout(rec)
-        row = self._block[self._n]
+        block = self._block
+        if block is None:
+            block = self._block = self._start_layout(rec)
+        row = block[self._n]
         row[0] = t
         row[1] = rec.tick
         row[2] = -1 if cmd is None else cmd.modality
@@ -218,7 +219,7 @@ class EpisodeRecorder:
         if self._n == self.block_ticks:
             self._hand_over()
 
-    def _start_layout(self, rec) -> None:
+    def _start_layout(self, rec) -> np.ndarray:
         st = rec.state
         nj = len(st.q)
         sizes = [("time", 1), ("tick", 1), ("modality", 1), ("q", nj), ("dq", nj), ("tau", nj), ("imu_quat", 4),
@@ -226,8 +227,9 @@ class EpisodeRecorder:
                  ("q_d", nj), ("dq_d", nj), ("kp", nj), ("kd", nj), ("tau_ff", nj),
                  ("weights", len(rec.weights)), ("wrench", 12), ("force_truth", 6)]
         # on_tick fills rows in this order; q_d .. tau_ff are MotorCommand.packed's rows.
-        self._block = np.empty((self.block_ticks, sum(size for _, size in sizes)))
+        block = np.empty((self.block_ticks, sum(size for _, size in sizes)))
         self._pending.append(("layout", sizes))
+        return block
 
     def _take_events(self) -> None:
         """Move the events other threads queued into this block's items, in order."""
@@ -237,6 +239,7 @@ class EpisodeRecorder:
     def _flush_block(self) -> None:
         """Close the rows so far into a "ticks" item (keeping ticks and other items in order)."""
         if self._n:
+            assert self._block is not None  # rows are counted only once on_tick made the block
             self._pending.append(("ticks", self._block[:self._n].copy(), self._modes))
             self._modes = []
             self._n = 0
@@ -295,6 +298,7 @@ class EpisodeRecorder:
     def _feed(self) -> None:
         """Feeder thread: pickle and pipe items to the writer (the pipe write releases the GIL)."""
         pipe = self._proc.stdin
+        assert pipe is not None  # Popen(stdin=PIPE)
         try:
             while True:
                 item = self._queue.get()
@@ -316,6 +320,7 @@ class EpisodeRecorder:
                 pass
 
     def _read_replies(self) -> None:
+        assert self._proc.stdout is not None  # Popen(stdout=PIPE)
         for raw in self._proc.stdout:
             line = raw.decode(errors="replace").rstrip("\n")
             if line.startswith("error "):

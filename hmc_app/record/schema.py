@@ -64,7 +64,6 @@ and had neither ``/operator/palm_targets`` nor ``/tf``; version 2 moved them to
 from __future__ import annotations
 
 import json
-import math
 from typing import Any
 
 from hmc_app.vocabulary import EXPERTS, HANDS
@@ -83,8 +82,6 @@ __all__ = [
     "RESULT_METADATA",
     "ChannelSpec",
     "schema_bytes",
-    "rotation_to_quaternion",
-    "quaternion_to_rotation",
 ]
 
 #: Version of the message layouts below; stored in ``hmc.episode`` and in each channel's metadata.
@@ -310,43 +307,6 @@ FRAME_TRANSFORMS = {
     },
     "required": ["transforms"],
 }
-
-
-def rotation_to_quaternion(r) -> tuple[float, float, float, float]:
-    """A 3x3 rotation matrix (nested sequences or an array) -> unit quaternion (x, y, z, w)
-    with w >= 0 (Shepperd's method: the largest of the four squares is taken first)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = ((float(v) for v in row) for row in r)
-    tr = r00 + r11 + r22
-    if tr >= max(r00, r11, r22):
-        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
-        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif r00 >= r11 and r00 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
-        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif r11 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
-        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
-        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0:
-        n = -n
-    return x / n, y / n, z / n, w / n
-
-
-def quaternion_to_rotation(q):
-    """Quaternions (..., 4) as (x, y, z, w) -> rotation matrices (..., 3, 3) (normalized first)."""
-    import numpy as np
-
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
 
 
 class ChannelSpec:

@@ -35,6 +35,13 @@ __all__ = [
     "torque_limits",
     "armatures",
     "posture",
+    "STIFF_KP",
+    "STIFF_KD",
+    "COMPLIANT_STIFFNESS",
+    "COMPLIANT_DAMPING",
+    "DEFAULT_HOLD_KP",
+    "DEFAULT_HOLD_KD",
+    "ARM_JOINT_DAMPING",
 ]
 
 
@@ -156,3 +163,23 @@ def armatures(joints: tuple[str, ...] = ALL_JOINTS) -> np.ndarray:
 def posture(table: MappingProxyType = HOME_QPOS, joints: tuple[str, ...] = ALL_JOINTS) -> np.ndarray:
     """Joint angles in [rad] of a named posture table, in the order of `joints`."""
     return np.array([table.get(j, 0.0) for j in joints])
+
+
+# -- upper-body gains ---------------------------------------------------------------------------
+# Per joint of UPPER_BODY_JOINTS (waist yaw/roll/pitch, then each arm: shoulder pitch/roll/yaw,
+# elbow, wrist roll/pitch/yaw): stiffness [N m/rad], damping [N m s/rad].
+
+#: The position expert's stiff default gains.
+STIFF_KP = np.array([300.0, 300.0, 300.0] + [100.0, 100.0, 60.0, 80.0, 25.0, 15.0, 15.0] * 2)
+STIFF_KD = np.array([6.0, 6.0, 6.0] + [3.0, 3.0, 2.0, 2.0, 0.6, 0.3, 0.3] * 2)
+#: The joint-impedance expert's compliant default gains.
+COMPLIANT_STIFFNESS = np.array([200.0, 200.0, 200.0] + [20.0, 20.0, 15.0, 15.0, 5.0, 3.0, 3.0] * 2)
+COMPLIANT_DAMPING = np.array([5.0, 5.0, 5.0] + [1.5, 1.5, 1.0, 1.0, 0.3, 0.15, 0.15] * 2)
+#: The simulator's position hold before any command: firm enough to hold the arms, soft
+#: enough for 2 ms steps.
+DEFAULT_HOLD_KP = np.array([200.0, 200.0, 200.0] + [80.0, 80.0, 60.0, 60.0, 20.0, 10.0, 10.0] * 2)
+DEFAULT_HOLD_KD = np.array([5.0, 5.0, 5.0] + [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.3] * 2)
+#: Light joint damping of one arm [N m s/rad] (shoulder p/r/y, elbow, wrist r/p/y) under the
+#: Cartesian experts: where the palm Jacobian is weak (reaching along the forearm) Cartesian
+#: damping barely reaches the joints, and this keeps those motions from ringing.
+ARM_JOINT_DAMPING = np.array([0.15, 0.15, 0.1, 0.1, 0.02, 0.01, 0.01])

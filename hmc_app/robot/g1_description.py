@@ -22,10 +22,12 @@ implicit integrator treat kd implicitly, which keeps a 2 ms step stable on the l
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TypeVar, cast
 
 import mujoco
 import numpy as np
 
+from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.robot.g1_constants import (
     ALL_JOINTS,
     HEAD_CAMERA,
@@ -43,6 +45,8 @@ HEAD_CAMERA_RESOLUTION = (848, 480)
 #: Head camera pitched down toward the workspace in front of the robot, [rad].
 HEAD_CAMERA_PITCH = 0.75
 
+_Vec = TypeVar("_Vec", bound=tuple[float, ...])
+
 _DARK = (0.2, 0.2, 0.22, 1.0)
 _SILVER = (0.72, 0.72, 0.75, 1.0)
 _ACCENT = (0.15, 0.35, 0.75, 1.0)
@@ -58,15 +62,15 @@ class _Capsule:
 
 @dataclass(frozen=True)
 class _Link:
-    """One body: placement in its parent [m], its joint, and its inertia."""
+    """One body: placement in its parent [m], its hinge joint (every link has one), and its inertia."""
 
     name: str
     parent: str
     pos: tuple[float, float, float]
     quat: tuple[float, float, float, float] | None
-    joint: str | None
-    axis: tuple[float, float, float] | None
-    range: tuple[float, float] | None
+    joint: str
+    axis: tuple[float, float, float]
+    range: tuple[float, float]
     mass: float
     com: tuple[float, float, float]
     inertia_quat: tuple[float, float, float, float]
@@ -171,7 +175,17 @@ _LINKS_LEFT_AND_CENTRE: tuple[_Link, ...] = (
           capsules=(_Capsule("left_hand_collision", 0.035, (0.07, 0, 0, 0.15, -0.02, 0), _DARK),)),
 )
 
-_PELVIS = dict(
+@dataclass(frozen=True)
+class _Inertial:
+    """A body's mass [kg], COM in the body frame [m] and inertia (principal axes, moments [kg m^2])."""
+
+    mass: float
+    com: tuple[float, float, float]
+    inertia_quat: tuple[float, float, float, float]
+    principal_inertia: tuple[float, float, float]
+
+
+_PELVIS = _Inertial(
     mass=3.813,
     com=(0, 0, -0.07605),
     inertia_quat=(1, 0, -0.000399148, 0),
@@ -198,14 +212,8 @@ _CONTACT_EXCLUDES = (
 )
 
 
-def _quat_to_mat(q) -> np.ndarray:
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float) / np.linalg.norm(q))
-    return m.reshape(3, 3)
-
-
 def _full_inertia(quat, principal) -> np.ndarray:
-    r = _quat_to_mat(quat)
+    r = quaternion_wxyz_to_matrix(quat)
     return r @ np.diag(principal) @ r.T
 
 
@@ -216,11 +224,12 @@ def _mirror_name(name: str) -> str:
     return name.replace("left_", "right_") if name.startswith("left_") else name
 
 
-def _mirror_vec(v) -> tuple[float, ...]:
+def _mirror_vec(v: _Vec) -> _Vec:
+    """v (one or more 3-vectors, concatenated) mirrored through the sagittal plane: y negated."""
     out = list(v)
     for i in range(0, len(out), 3):
         out[i + 1] = -out[i + 1]
-    return tuple(out)
+    return cast(_Vec, tuple(out))  # same length as v
 
 
 def _mirror_quat(q):
@@ -242,9 +251,9 @@ def _mirror(link: _Link) -> _Link:
         parent=_mirror_name(link.parent),
         pos=_mirror_vec(link.pos),
         quat=_mirror_quat(link.quat),
-        joint=_mirror_name(link.joint) if link.joint else None,
+        joint=_mirror_name(link.joint),
         axis=link.axis,
-        range=_mirror_range(link.axis, link.range) if link.range else None,
+        range=_mirror_range(link.axis, link.range),
         mass=link.mass,
         com=_mirror_vec(link.com),
         inertia_quat=link.inertia_quat,  # replaced by the mirrored full inertia below
@@ -326,8 +335,7 @@ def build_g1_spec() -> mujoco.MjSpec:
     pelvis = spec.worldbody.add_body()
     pelvis.name = "pelvis"
     pelvis.pos = [0, 0, HOME_PELVIS_HEIGHT]
-    _set_inertia(pelvis, _PELVIS["mass"], _PELVIS["com"],
-                 _full_inertia(_PELVIS["inertia_quat"], _PELVIS["principal_inertia"]))
+    _set_inertia(pelvis, _PELVIS.mass, _PELVIS.com, _full_inertia(_PELVIS.inertia_quat, _PELVIS.principal_inertia))
     fj = pelvis.add_freejoint()
     fj.name = "floating_base_joint"
     g = pelvis.add_geom()

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.errors import RobotDescriptionError
 from hmc_app.robot.g1_constants import PALM_SITES, UPPER_BODY_JOINTS
 
@@ -32,14 +33,8 @@ __all__ = ["RobotModel", "KinematicTree", "GRAVITY"]
 GRAVITY = 9.81
 
 
-def _quat_wxyz_to_rot(q: np.ndarray) -> np.ndarray:
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float))
-    return m.reshape(3, 3)
-
-
 def _body_se3(model: mujoco.MjModel, body: int) -> pin.SE3:
-    return pin.SE3(_quat_wxyz_to_rot(model.body_quat[body]), model.body_pos[body].copy())
+    return pin.SE3(quaternion_wxyz_to_matrix(model.body_quat[body]), model.body_pos[body].copy())
 
 
 @dataclass(frozen=True)
@@ -130,8 +125,8 @@ class RobotModel:
             elif mj.body_jntnum[body] > 0:
                 continue  # a leg or another joint we do not model: its subtree is left out
             inertia = pin.Inertia(float(mj.body_mass[body]), mj.body_ipos[body].copy(),
-                                  _quat_wxyz_to_rot(mj.body_iquat[body]) @ np.diag(mj.body_inertia[body])
-                                  @ _quat_wxyz_to_rot(mj.body_iquat[body]).T)
+                                  quaternion_wxyz_to_matrix(mj.body_iquat[body]) @ np.diag(mj.body_inertia[body])
+                                  @ quaternion_wxyz_to_matrix(mj.body_iquat[body]).T)
             model.appendBodyToJoint(pj, inertia, body_in_joint)
             model.addFrame(pin.Frame(mj.body(body).name, pj, 0, body_in_joint, pin.FrameType.BODY))
             where[body] = (pj, body_in_joint)
@@ -143,7 +138,7 @@ class RobotModel:
             if body not in where:
                 raise RobotDescriptionError(f"site {name!r} is not on the upper body")
             pj, body_in_joint = where[body]
-            site = pin.SE3(_quat_wxyz_to_rot(mj.site_quat[sid]), mj.site_pos[sid].copy())
+            site = pin.SE3(quaternion_wxyz_to_matrix(mj.site_quat[sid]), mj.site_pos[sid].copy())
             model.addFrame(pin.Frame(name, pj, 0, body_in_joint * site, pin.FrameType.OP_FRAME))
         order = [model.names[i] for i in range(1, model.njoints)]
         if order != list(self.joints):
@@ -185,7 +180,12 @@ class RobotModel:
         (w, x, y, z) from the IMU, which sets the direction of gravity in the pelvis frame."""
         self._q = np.asarray(q, dtype=float)
         self._dq = np.asarray(dq, dtype=float)
-        r = np.eye(3) if imu_quat is None else _quat_wxyz_to_rot(imu_quat)
+        r = np.eye(3)
+        if imu_quat is not None:
+            # MuJoCo's own conversion, unnormalized as the compiled tick's gravity_in_pelvis.
+            m = np.zeros(9)
+            mujoco.mju_quat2Mat(m, np.asarray(imu_quat, dtype=float))
+            r = m.reshape(3, 3)
         self.model.gravity.linear = r.T @ np.array([0.0, 0.0, -GRAVITY])
         # Kinematics and joint Jacobians, the mass matrix and gravity now; Coriolis on demand
         # (computeAllTerms would add centroidal terms too).

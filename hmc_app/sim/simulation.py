@@ -15,6 +15,8 @@ import numpy as np
 
 from hmc_app.errors import CommandError, SimulationInstabilityError
 from hmc_app.robot.g1_constants import (
+    DEFAULT_HOLD_KD,
+    DEFAULT_HOLD_KP,
     ALL_JOINTS,
     HOME_QPOS,
     LEG_JOINTS,
@@ -34,12 +36,6 @@ __all__ = ["Simulation", "DEFAULT_HOLD_KP", "DEFAULT_HOLD_KD", "CONTROL_DT"]
 
 CONTROL_DT = 0.002
 
-#: Position-hold gains for the 17 upper-body joints (waist, left arm, right arm):
-#: [N m/rad] and [N m s/rad]. Firm enough to hold the arms, soft enough for 2 ms steps.
-_ARM_KP = [80.0, 80.0, 60.0, 60.0, 20.0, 10.0, 10.0]
-_ARM_KD = [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.3]
-DEFAULT_HOLD_KP = np.array([200.0, 200.0, 200.0] + _ARM_KP * 2)
-DEFAULT_HOLD_KD = np.array([5.0, 5.0, 5.0] + _ARM_KD * 2)
 
 _WARNINGS = (
     (mujoco.mjtWarning.mjWARN_BADQACC, "bad acceleration (physics diverged)"),

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from hmc_app.geometry import yaw_quaternion_wxyz
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import LEG_JOINTS
 
@@ -78,10 +79,6 @@ class WholeBodyCommand:
 def waist_joint_targets(cmd: WholeBodyCommand) -> np.ndarray:
     """Waist joint targets [rad] in `WAIST_JOINTS` order (yaw, roll, pitch)."""
     return np.array([cmd.waist_yaw, cmd.waist_roll, cmd.waist_pitch])
-
-
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 class WholeBodyStandIn:
@@ -189,7 +186,7 @@ class WholeBodyStandIn:
 
     def pelvis_target(self) -> tuple[np.ndarray, np.ndarray]:
         """Target pelvis position [m] and orientation (w, x, y, z) in the world."""
-        return np.array([self.xy[0], self.xy[1], self.height]), _yaw_quat(self.yaw)
+        return np.array([self.xy[0], self.xy[1], self.height]), yaw_quaternion_wxyz(self.yaw)
 
     def leg_targets(self) -> np.ndarray:
         """Leg joint position targets [rad] for the current pelvis height."""

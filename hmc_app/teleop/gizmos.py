@@ -14,6 +14,7 @@ import numpy as np
 import viser
 import viser.transforms as vtf
 
+from hmc_app.geometry import rotation_x, rotation_y, rotation_z
 from hmc_app.teleop.engine import TeleopEngine
 
 __all__ = ["Gizmos", "waist_rpy_from_rotation", "rotation_from_waist_rpy"]
@@ -21,24 +22,9 @@ __all__ = ["Gizmos", "waist_rpy_from_rotation", "rotation_from_waist_rpy"]
 _HEAD_ABOVE_PELVIS = 0.55  # [m], in the pelvis frame (the G1's head sits about here)
 
 
-def _rx(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _ry(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def rotation_from_waist_rpy(rpy) -> np.ndarray:
     roll, pitch, yaw = rpy
-    return _rz(yaw) @ _rx(roll) @ _ry(pitch)
+    return rotation_z(yaw) @ rotation_x(roll) @ rotation_y(pitch)
 
 
 def waist_rpy_from_rotation(r: np.ndarray) -> np.ndarray:
