@@ -209,28 +209,18 @@ structref.define_proxy(_TickState, _TickStateType, _TICK_FIELDS)
 
 
 @njit(cache=True)
-def _make_tick_state(parent, joint_rotation, joint_translation, axis, mass, lever, inertia, armature,
-                     frame_joint, frame_rotation, frame_translation, arm_index, support,
-                     rb_rotation, rb_origin, rb_axis, rb_velocity, rb_momentum, rb_mass_moment, rb_subtree_mass,
-                     gravity, momentum_gen, coriolis_t_dq, gravity_vector,
-                     position, rotation, jacobian, twist, jt_pinv, nullspace, error, lam_est, lam_ns,
-                     residual, obs_integral, p0, primed, palm_wrench, palm_force, beta,
-                     q_d, dq_d, palm_position, palm_rotation, palm_velocity,
-                     gains, gains_target, pos_gains, ji_gains, ca_gains, hy_gains,
-                     weights, weights_target, weights_used, expert_torques, filtered_tau, last_tau, limits,
-                     hy_integral, arm_start, params,
-                     tau_out, flags, work, hand_work):
-    return _TickState(parent, joint_rotation, joint_translation, axis, mass, lever, inertia, armature,
-                      frame_joint, frame_rotation, frame_translation, arm_index, support,
-                      rb_rotation, rb_origin, rb_axis, rb_velocity, rb_momentum, rb_mass_moment, rb_subtree_mass,
-                      gravity, momentum_gen, coriolis_t_dq, gravity_vector,
-                      position, rotation, jacobian, twist, jt_pinv, nullspace, error, lam_est, lam_ns,
-                      residual, obs_integral, p0, primed, palm_wrench, palm_force, beta,
-                      q_d, dq_d, palm_position, palm_rotation, palm_velocity,
-                      gains, gains_target, pos_gains, ji_gains, ca_gains, hy_gains,
-                      weights, weights_target, weights_used, expert_torques, filtered_tau, last_tau, limits,
-                      hy_integral, arm_start, params,
-                      tau_out, flags, work, hand_work)
+def _make_tick_state(*fields):
+    """A `_TickState` of the arrays `fields`, in `_TICK_FIELDS` order (compiled and cached,
+    unlike the proxy's own constructor)."""
+    return _TickState(*fields)
+
+
+def _tick_state(**arrays) -> _TickState:
+    """A `_TickState` of the arrays named by `_TICK_FIELDS` (each exactly once)."""
+    if set(arrays) != set(_TICK_FIELDS):
+        missing, extra = set(_TICK_FIELDS) - set(arrays), set(arrays) - set(_TICK_FIELDS)
+        raise TypeError(f"tick state fields: missing {sorted(missing)}, unknown {sorted(extra)}")
+    return _make_tick_state(*(arrays[name] for name in _TICK_FIELDS))
 
 
 @njit(cache=True)
@@ -449,26 +439,32 @@ class MetaController:
         params[[_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP]] = (
             self.dt, obs.gain, self._alpha_tau, self._alpha_param, self._max_step)
         params[_P_HARD_SWITCH] = 1.0 if self.config.hard_switch else 0.0
-        return _make_tick_state(
-            tree.parent, tree.joint_rotation, tree.joint_translation, tree.axis, tree.mass, tree.lever, tree.inertia,
-            tree.armature, tree.frame_joint, tree.frame_rotation, tree.frame_translation, ARM_INDEX,
-            frame_support(tree, ARM_INDEX),
-            rb.rotation, rb.origin, rb.world_axis, rb.velocity, rb.momentum, rb.mass_moment, rb.subtree_mass,
-            rb.gravity, rb.momentum_gen, rb.coriolis_t_dq, rb.gravity_vector,
-            h.position, h.rotation, h.jacobian, h.twist, h.jt_pinv, h.nullspace, h.error,
-            LAMBDA2_ESTIMATOR.copy(), LAMBDA2_NULLSPACE.copy(),
-            obs.residual, obs._integral, obs._p0, obs._primed, self.palm_wrench, np.zeros((2, 3)), np.zeros(_N),
-            placeholder.q_d, placeholder.dq_d, placeholder.palm_position, placeholder.palm_rotation,
-            placeholder.palm_velocity,
-            self._gains.values, self._gains.target, (pos["kp"], pos["kd"]), (ji["stiffness"], ji["damping"]),
-            (ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
-             ca["waist_stiffness"], ca["waist_damping"]),
-            (hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"], hy["scalars"],
-             hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"], hy["nullspace_damping"],
-             hy["joint_damping"]),
-            self._weights, self._weights_target, self._weights_used, self.expert_torques, self._filtered_tau,
-            self._last_tau, self._limits, self.hybrid_state.integral, ARM_START, params,
-            self._tau_out, self._flags, np.zeros((7, 7)), np.zeros(HAND_WORK))
+        return _tick_state(
+            parent=tree.parent, joint_rotation=tree.joint_rotation, joint_translation=tree.joint_translation,
+            axis=tree.axis, mass=tree.mass, lever=tree.lever, inertia=tree.inertia, armature=tree.armature,
+            frame_joint=tree.frame_joint, frame_rotation=tree.frame_rotation, frame_translation=tree.frame_translation,
+            arm_index=ARM_INDEX, support=frame_support(tree, ARM_INDEX),
+            rb_rotation=rb.rotation, rb_origin=rb.origin, rb_axis=rb.world_axis, rb_velocity=rb.velocity,
+            rb_momentum=rb.momentum, rb_mass_moment=rb.mass_moment, rb_subtree_mass=rb.subtree_mass,
+            gravity=rb.gravity, momentum_gen=rb.momentum_gen, coriolis_t_dq=rb.coriolis_t_dq,
+            gravity_vector=rb.gravity_vector,
+            position=h.position, rotation=h.rotation, jacobian=h.jacobian, twist=h.twist, jt_pinv=h.jt_pinv,
+            nullspace=h.nullspace, error=h.error, lam_est=LAMBDA2_ESTIMATOR.copy(), lam_ns=LAMBDA2_NULLSPACE.copy(),
+            residual=obs.residual, obs_integral=obs._integral, p0=obs._p0, primed=obs._primed,
+            palm_wrench=self.palm_wrench, palm_force=np.zeros((2, 3)), beta=np.zeros(_N),
+            q_d=placeholder.q_d, dq_d=placeholder.dq_d, palm_position=placeholder.palm_position,
+            palm_rotation=placeholder.palm_rotation, palm_velocity=placeholder.palm_velocity,
+            gains=self._gains.values, gains_target=self._gains.target,
+            pos_gains=(pos["kp"], pos["kd"]), ji_gains=(ji["stiffness"], ji["damping"]),
+            ca_gains=(ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"],
+                      ca["joint_damping"], ca["waist_stiffness"], ca["waist_damping"]),
+            hy_gains=(hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"],
+                      hy["scalars"], hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"],
+                      hy["nullspace_damping"], hy["joint_damping"]),
+            weights=self._weights, weights_target=self._weights_target, weights_used=self._weights_used,
+            expert_torques=self.expert_torques, filtered_tau=self._filtered_tau, last_tau=self._last_tau,
+            limits=self._limits, hy_integral=self.hybrid_state.integral, arm_start=ARM_START, params=params,
+            tau_out=self._tau_out, flags=self._flags, work=np.zeros((7, 7)), hand_work=np.zeros(HAND_WORK))
 
     # -- commands ------------------------------------------------------------------------
     def reset(self) -> None:
