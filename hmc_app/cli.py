@@ -20,6 +20,9 @@ import importlib
 import os
 import sys
 
+from hmc_app.bench import TICKS
+from hmc_app.bench.teleop_bench import bench_teleop
+from hmc_app.cli_options import default_of
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.teleop.heartbeat import STALE_AFTER
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
@@ -38,7 +41,7 @@ _PLUGINS = ("hmc_app.record.cli", "hmc_app.demos.cli", "hmc_app.dataset.cli", "h
 def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe_table", help=f"task scene: {', '.join(TASK_NAMES)} (default %(default)s)")
     p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default %(default)s)")
     p.add_argument("--robot-xml", default=None, metavar="PATH",
                    help="a G1 29-DoF MJCF to use instead of the built-in description (same joint names)")
 
@@ -54,8 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "second operator's dashboard (modes and blend, gains, force, whole body, e-stop, "
                                     "scene, recording, live plots). Prints the task status once a simulated second.")
     add_scene_args(tp)
-    tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
-    tp.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
+    tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default %(default)s, this machine only)")
+    tp.add_argument("--port", type=int, default=8080, help="port to serve on (default %(default)s)")
     tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
     tp.add_argument("--stale-after", type=float, default=STALE_AFTER, metavar="S",
                     help="seconds without an answer from the controlling tab before its commands stop and the arms "
@@ -67,20 +70,20 @@ def build_parser() -> argparse.ArgumentParser:
     bsub.required = True
     bs = bsub.add_parser("sim", help="simulation cost per task scene", description="Simulation cost per task scene, on one core.")
     bs.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
-    bs.add_argument("--ticks", type=int, default=2000, help="control ticks per timing block (default 2000)")
+    bs.add_argument("--ticks", type=int, default=TICKS, help="control ticks per timing block (default %(default)s)")
     bs.add_argument("--robot-xml", default=None, metavar="PATH", help="benchmark a user G1 MJCF instead")
 
     bc = bsub.add_parser("control", help="HMC-Controller tick cost beside mj_step",
                          description="Cost of one full meta-controller tick (robot model, force estimator, all four "
                                      "experts, blend, filter, safety) beside mj_step of the same scene, as a ratio.")
     bc.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
-    bc.add_argument("--ticks", type=int, default=2000, help="ticks per timing block (default 2000)")
+    bc.add_argument("--ticks", type=int, default=TICKS, help="ticks per timing block (default %(default)s)")
 
     bt = bsub.add_parser("teleop", help="teleop page: IK cost, scene rate, gizmo latency",
                          description="IK solve time per 50 Hz tick, the scene update rate while the simulation runs "
                                      "in real time with the page serving, and the latency from a gizmo update to the "
                                      "command and to the robot state reflecting it.")
-    bt.add_argument("--task", default="wipe_table", help="task scene (default wipe_table)")
+    bt.add_argument("--task", default=default_of(bench_teleop, "task"), help="task scene (default %(default)s)")
 
     ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
                         "masses and motor limits, and each task's variation ranges for a seed.")
@@ -114,7 +117,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from hmc_app.sim.tasks import task_class
 
     if args.bench == "teleop":
-        from hmc_app.bench.teleop_bench import bench_teleop, format_teleop_bench
+        from hmc_app.bench.teleop_bench import format_teleop_bench
 
         task_class(args.task)
         print(format_teleop_bench(bench_teleop(task=args.task)))

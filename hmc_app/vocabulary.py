@@ -21,6 +21,8 @@ __all__ = [
     "Hand",
     "HANDS",
     "PALM_SITES",
+    "ExpertKind",
+    "EXPERT_KINDS",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -43,3 +45,8 @@ Hand = Literal["left", "right"]
 HANDS: Final[tuple[Hand, ...]] = get_args(Hand)
 #: The MuJoCo / pinocchio site at each palm's contact centre, in `HANDS` order.
 PALM_SITES: Final[tuple[str, str]] = ("left_palm", "right_palm")
+
+#: What a scripted demonstration uses: "position" (the position expert throughout), "multi"
+#: (experts switched by phase) or "compliant" (one soft Cartesian impedance throughout).
+ExpertKind = Literal["position", "multi", "compliant"]
+EXPERT_KINDS: Final[tuple[ExpertKind, ...]] = get_args(ExpertKind)

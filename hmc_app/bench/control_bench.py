@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from hmc_app.bench import TICKS
 from hmc_app.bench.sim_bench import time_per_call
 from hmc_app.control import EXPERTS, ControlTargets, ExpertProfiles, MetaController
 from hmc_app.robot.robot_model import RobotModel
@@ -34,7 +35,7 @@ class ControlBenchResult:
     ratio: float
 
 
-def bench_control(tasks: list[str], *, ticks: int = 2000) -> list[ControlBenchResult]:
+def bench_control(tasks: list[str], *, ticks: int = TICKS) -> list[ControlBenchResult]:
     return [_bench_control_task(name, ticks) for name in tasks]
 
 

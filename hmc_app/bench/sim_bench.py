@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from hmc_app.bench import TICKS
 from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
@@ -43,7 +44,7 @@ def time_per_call(fn, n: int) -> float:
     return best * 1e6
 
 
-def bench_sim(tasks: list[str] | None = None, *, ticks: int = 2000, robot_xml: str | None = None) -> list[SimBenchResult]:
+def bench_sim(tasks: list[str] | None = None, *, ticks: int = TICKS, robot_xml: str | None = None) -> list[SimBenchResult]:
     return [_bench_sim_task(name, ticks, robot_xml) for name in tasks or list(TASKS)]
 
 

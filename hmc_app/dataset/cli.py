@@ -56,26 +56,34 @@ def register(subparsers, bench_subparsers) -> None:
 
 def _build_options(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     """The options of a dataset build; with defaults=False they default to None (unset)."""
-    def d(value):
-        return value if defaults else None
+    from hmc_app.cli_options import default_of
+    from hmc_app.dataset.build import build_dataset
+
+    def d(name: str):
+        return default_of(build_dataset, name) if defaults else None
+
+    def shown(name: str) -> str:  # the default, also where the option defaults to "unset"
+        return str(default_of(build_dataset, name))
 
     note = "" if defaults else " (recordings only)"
-    p.add_argument("--rate", type=float, default=d(25.0), metavar="HZ", help=f"policy rate [Hz] (default 25){note}")
-    p.add_argument("--image-size", type=int, default=d(96), metavar="PX",
-                   help=f"side of the square policy image [px] (default 96){note}")
-    p.add_argument("--chunk", type=int, default=d(16), metavar="K",
-                   help=f"action-chunk length the loader gives by default (default 16){note}")
-    p.add_argument("--router-tau", type=float, default=d(0.2), metavar="S",
-                   help=f"time constant of the router target's low-pass filter [s] (default 0.2; 0: raw one-hot){note}")
-    p.add_argument("--position-only", action="store_true", default=d(False),
+    p.add_argument("--rate", type=float, default=d("rate"), metavar="HZ",
+                   help=f"policy rate [Hz] (default {shown('rate')}){note}")
+    p.add_argument("--image-size", type=int, default=d("image_size"), metavar="PX",
+                   help=f"side of the square policy image [px] (default {shown('image_size')}){note}")
+    p.add_argument("--chunk", type=int, default=d("chunk"), metavar="K",
+                   help=f"action-chunk length the loader gives by default (default {shown('chunk')}){note}")
+    p.add_argument("--router-tau", type=float, default=d("router_tau"), metavar="S",
+                   help=f"time constant of the router target's low-pass filter [s] (default {shown('router_tau')}; "
+                        f"0: raw one-hot){note}")
+    p.add_argument("--position-only", action="store_true", default=d("position_only"),
                    help="mark every episode as position-only pretraining data: non-position experts' fields and "
                         f"the blend weights are zeroed and masked out, the router target is not a training target{note}")
-    p.add_argument("--recover", action="store_true", default=d(False),
+    p.add_argument("--recover", action="store_true", default=d("recover"),
                    help=f"use the complete chunks of recordings that were not closed cleanly (default: refuse them){note}")
-    p.add_argument("--successful-only", action="store_true", default=d(False),
+    p.add_argument("--successful-only", action="store_true", default=d("successful_only"),
                    help=f"skip episodes whose recorded result is not a success (listed as skipped){note}")
-    p.add_argument("--workers", type=int, default=d(1), metavar="K",
-                   help=f"processes reading the recordings in parallel (default 1; the result does not depend "
+    p.add_argument("--workers", type=int, default=d("workers"), metavar="K",
+                   help=f"processes reading the recordings in parallel (default {shown('workers')}; the result does not depend "
                         f"on it){note}")
 
 

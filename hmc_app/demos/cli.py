@@ -10,40 +10,47 @@ from hmc_app.errors import ConfigError
 
 __all__ = ["register", "cmd_demos"]
 
+_PUSH_HELP = {
+    "force": "peak force of random pushes on the hands [N] during each episode, DART-style data: the expert's labels "
+             "stay its own while the pushed robot visits states off its trajectory (default %(default)s: none)",
+    "rate": "mean pushes per second (default %(default)s)",
+    "duration": "length of one half-sine push [s] (default %(default)s)",
+    "hands": "which hands are pushed: left, right, both (default %(default)s)",
+}
+
 
 def register(subparsers, bench_subparsers) -> None:
-    from hmc_app.demos.scripted_expert import COMPLIANT_STIFFNESS, KINDS
-    from hmc_app.sim.tasks import TASKS, VARIATIONS
+    from hmc_app.cli_options import add_dataclass_options
+    from hmc_app.demos.hand_pushes import PushConfig
+    from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_STIFFNESS
+    from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
 
     p = subparsers.add_parser(
         "demos", help="scripted demonstrations in bulk (position-only, multi-expert or compliant-only)",
         description="Run scripted-expert episodes of a task in parallel processes through the same control "
                     "session as teleoperation, record each to --out as MCAP (when the recorder is installed), "
                     "and print success rates and per-stage rates. Episode i uses seed --seed + i.")
-    p.add_argument("--task", required=True, help=f"task: {', '.join(TASKS)}")
-    p.add_argument("--experts", required=True, help=f"expert kind: {', '.join(KINDS)} (position: the position "
+    p.add_argument("--task", required=True, help=f"task: {', '.join(TASK_NAMES)}")
+    p.add_argument("--experts", required=True, help=f"expert kind: {', '.join(EXPERT_KINDS)} (position: the position "
                    "expert throughout; multi: experts switched by phase; compliant: the Cartesian-impedance expert "
-                   f"throughout at one fixed {COMPLIANT_STIFFNESS:.0f} N/m stiffness, contact made by commanding the palm into the surface)")
-    p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default seen)")
+                   f"throughout at one fixed {COMPLIANT_CARTESIAN_STIFFNESS:.0f} N/m stiffness, contact made by "
+                   "commanding the palm into the surface)")
+    p.add_argument("--variation", default="seen",
+                   help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)")
     p.add_argument("--episodes", type=int, required=True, help="number of episodes")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the recordings")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default %(default)s)")
     p.add_argument("--camera-every", type=int, default=50, metavar="TICKS",
-                   help="control ticks between recorded head-camera images (default 50: 10 Hz; 0: none)")
-    p.add_argument("--push-force", type=float, default=0.0, metavar="N",
-                   help="peak force of random pushes on the hands [N] during each episode, DART-style data: the "
-                        "expert's labels stay its own while the pushed robot visits states off its trajectory "
-                        "(default 0: none)")
-    p.add_argument("--push-rate", type=float, default=0.5, metavar="HZ", help="mean pushes per second (default 0.5)")
-    p.add_argument("--push-duration", type=float, default=0.3, metavar="S",
-                   help="length of one half-sine push [s] (default 0.3)")
-    p.add_argument("--push-hands", default="both", help="which hands are pushed: left, right, both (default both)")
+                   help="control ticks between recorded head-camera images (default %(default)s: 10 Hz; 0: none)")
+    add_dataclass_options(p, PushConfig, _PUSH_HELP, prefix="push_", exclude=("start",),
+                          metavars={"force": "N", "rate": "HZ", "duration": "S"})
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
+    from hmc_app.cli_options import parse_dataclass
     from hmc_app.demos.demos import _check, format_rates, recorder_available, run_demos
     from hmc_app.demos.hand_pushes import PushConfig
 
@@ -56,8 +63,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
         raise ConfigError(f"--camera-every must be >= 0, got {args.camera_every}")
     if args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
-    push = PushConfig(force=args.push_force, rate=args.push_rate, duration=args.push_duration,
-                      hands=args.push_hands)
+    push = parse_dataclass(PushConfig, args, prefix="push_", exclude=("start",))
     if not recorder_available():
         print("hmc demos: the MCAP recorder (hmc_app.record) is not installed; running without recording",
               file=sys.stderr)

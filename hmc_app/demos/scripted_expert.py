@@ -58,6 +58,8 @@ import pinocchio as pin
 
 from hmc_app.control import EXPERTS, CartesianImpedanceProfile, ControlTargets, ExpertProfiles, PositionProfile
 from hmc_app.errors import ConfigError
+from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_ROT_STIFFNESS, COMPLIANT_CARTESIAN_STIFFNESS
+from hmc_app.vocabulary import EXPERT_KINDS
 from hmc_app.robot.ik import ArmWaistIK
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.whole_body import WholeBodyCommand, waist_joint_targets
@@ -80,7 +82,7 @@ __all__ = [
     "pelvis_pose",
 ]
 
-KINDS: tuple[str, ...] = ("position", "multi", "compliant")
+KINDS = EXPERT_KINDS
 #: Perception noise: standard deviation [m] per axis, and its clip [m].
 PERCEPTION_NOISE = 0.015
 PERCEPTION_NOISE_CLIP = 0.03
@@ -95,8 +97,8 @@ CORRECTION_TIMECONST = 0.4
 CORRECTION_LIMIT = 0.04
 #: The compliant kind's one Cartesian stiffness: translational [N/m] (all axes, both hands)
 #: and rotational [N m/rad].
-COMPLIANT_STIFFNESS = 400.0
-COMPLIANT_ROT_STIFFNESS = 10.0
+COMPLIANT_STIFFNESS = COMPLIANT_CARTESIAN_STIFFNESS
+COMPLIANT_ROT_STIFFNESS = COMPLIANT_CARTESIAN_ROT_STIFFNESS
 #: The compliant kind's profiles, the same for every segment of every episode.
 COMPLIANT_PROFILE = ExpertProfiles(
     cartesian_impedance=CartesianImpedanceProfile.uniform(COMPLIANT_STIFFNESS, COMPLIANT_ROT_STIFFNESS))

@@ -7,10 +7,16 @@ configuration (`hmc_app.policy.config`) load without torch and `hmc --help` stay
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
 __all__ = ["HMCPolicy", "HMCPolicyConfig", "STAGES"]
 
-_WHERE = {"HMCPolicy": "hmc_policy", "STAGES": "hmc_policy", "HMCPolicyConfig": "config"}
+if TYPE_CHECKING:
+    from hmc_app.policy.config import HMCPolicyConfig
+    from hmc_app.policy.config import STAGES
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+_WHERE = {"HMCPolicy": "hmc_policy", "STAGES": "config", "HMCPolicyConfig": "config"}
 
 
 def __getattr__(name: str):

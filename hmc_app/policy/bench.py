@@ -6,13 +6,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from hmc_app.dataset.action_layout import ACTION_LAYOUT
 from hmc_app.dataset.dataset import PROPRIO_LAYOUT
 from hmc_app.policy.config import model_config
 from hmc_app.vocabulary import EXPERTS
-from hmc_app.policy.hmc_policy import HMCPolicy
 
 __all__ = ["bench_policy", "format_policy_bench"]
 
@@ -28,7 +26,12 @@ def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
 
 def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, calls: int = 200, batch_size: int = 32,
                  train_steps: int = 20, threads: int = 0, time_token: int = 0) -> dict:
-    """time_token: time input with a Fourier time token of that many frequencies (0: none)."""
+    """time_token: time input with a Fourier time token of that many frequencies (0: none).
+    torch loads here, so reading this signature (the command line's defaults) does not."""
+    import torch
+
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
     if threads:
         torch.set_num_threads(threads)
     cfg = _config(size, image_size, chunk, time_token)

@@ -8,7 +8,50 @@ import os
 
 __all__ = ["register"]
 
-from hmc_app.policy.config import LR_SCHEDULES, MAX_TIME_TOKEN, ROUTER_MODES, SIZES, model_config
+from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass
+from hmc_app.policy.bench import bench_policy
+from hmc_app.policy.evaluate import evaluate
+from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
+from hmc_app.policy.config import (
+    LR_SCHEDULES,
+    MAX_TIME_TOKEN,
+    ROUTER_MODES,
+    SIZES,
+    STAGES,
+    TIME_FREQUENCIES,
+    HMCPolicyConfig,
+    TrainConfig,
+    model_config,
+)
+
+_TRAIN_HELP = {
+    "dataset": "a dataset built by `hmc data build`",
+    "out": "run directory",
+    "stage": "training stage (default %(default)s)",
+    "init": "checkpoint to start from (the pretrained one, for finetune)",
+    "steps": "optimizer steps (default %(default)s)",
+    "batch_size": "samples per step and process (default %(default)s)",
+    "lr": "learning rate (default %(default)s)",
+    "trunk_lr_scale": "trunk learning-rate factor in finetune (default %(default)s)",
+    "weight_decay": "AdamW weight decay (default %(default)s)",
+    "val_fraction": "share of the episodes held out for validation (default %(default)s)",
+    "val_every": "steps between validation passes (default %(default)s)",
+    "save_every": "steps between checkpoints (default %(default)s)",
+    "seed": "random seed (default %(default)s)",
+    "threads": "torch threads per process (0: cores / processes; default %(default)s)",
+    "resume": "continue from RUN/last",
+    "quiet": "no progress bar",
+    "router": "inference routing stored in the checkpoint (default: position after pretrain, soft otherwise; "
+              "argmax for ACT meta's hard switch)",
+    "lambda_router": "weight of the router's KL term in finetune/scratch (default "
+                     f"{default_of(HMCPolicyConfig, 'lambda_router')}, or the --init checkpoint's)",
+    "augment_shift": "random-shift image augmentation: translate each training image by up to PX pixels "
+                     "(edges repeated; 0: none; default %(default)s)",
+    "proprio_noise": "observation-noise augmentation: add Gaussian noise of S standard deviations to each "
+                     "training sample's proprioception (not to the time; 0: none; default %(default)s)",
+    "lr_schedule": "learning rate over the run: constant, or cosine: from --lr down to 1 %% of it at the last "
+                   "step (each parameter group keeps its factor; default %(default)s)",
+}
 
 
 _EXECUTE_HELP = "chunk steps played before the policy predicts again (default: the whole chunk)"
@@ -25,53 +68,29 @@ def register(subparsers, bench_subparsers) -> None:
                     "(the fine-tuning objective from random weights). Writes RUN/last and RUN/best checkpoints "
                     "(safetensors + JSON) and RUN/log.jsonl. Runs under `torchrun --nproc_per_node N -m hmc_app.cli "
                     "train ...` with DistributedDataParallel unchanged.")
-    tp.add_argument("--dataset", required=True, help="a dataset built by `hmc data build`")
-    tp.add_argument("--out", required=True, help="run directory")
-    tp.add_argument("--stage", default="finetune", choices=("pretrain", "finetune", "scratch"), help="training stage")
-    tp.add_argument("--init", default=None, help="checkpoint to start from (the pretrained one, for finetune)")
-    tp.add_argument("--size", default="cpu", choices=SIZES, help="model size (default cpu; gpu is larger)")
+    add_dataclass_options(tp, TrainConfig, _TRAIN_HELP, required=("dataset", "out"), choices={
+        "stage": STAGES, "router": ROUTER_MODES, "lr_schedule": LR_SCHEDULES},
+        metavars={"dataset": "DIR", "out": "RUN", "init": "CKPT", "lambda_router": "L", "augment_shift": "PX",
+                  "proprio_noise": "S"})
+    tp.add_argument("--size", default="cpu", choices=SIZES, help="model size (default %(default)s; gpu is larger)")
     tp.add_argument("--model", default="hmc", choices=("hmc", "act"),
                     help="hmc: one head per expert and a soft router; act: one head for every field of the unified "
                          "action, the router only names the mode (the ACT baselines)")
-    tp.add_argument("--router", default=None, choices=ROUTER_MODES,
-                    help="inference routing stored in the checkpoint (default: position after pretrain, soft "
-                         "otherwise; argmax for ACT meta's hard switch)")
     tp.add_argument("--time-input", action="store_true",
                     help="the policy also observes the time since the episode started (pretrain and scratch; "
                          "finetune keeps its --init checkpoint's choice)")
-    tp.add_argument("--time-frequencies", type=int, default=8, metavar="N",
+    tp.add_argument("--time-frequencies", type=int, default=TIME_FREQUENCIES, metavar="N",
                     help="with --time-input: sinusoid frequencies of the time token (periods 0.5 s x 2^k, "
-                         "k < N; default 8; 0: the time is only a proprioception entry)")
-    tp.add_argument("--steps", type=int, default=2000, help="optimizer steps (default 2000)")
-    tp.add_argument("--lambda-router", type=float, default=None, metavar="L",
-                    help="weight of the router's KL term in finetune/scratch (default 0.1, or the --init checkpoint's)")
-    tp.add_argument("--batch-size", type=int, default=32, help="samples per step and process (default 32)")
-    tp.add_argument("--lr", type=float, default=3e-4, help="learning rate (default 3e-4)")
-    tp.add_argument("--trunk-lr-scale", type=float, default=0.1, help="trunk learning-rate factor in finetune")
-    tp.add_argument("--augment-shift", type=int, default=0, metavar="PX",
-                    help="random-shift image augmentation: translate each training image by up to PX pixels "
-                         "(edges repeated; 0: none, the default)")
-    tp.add_argument("--proprio-noise", type=float, default=0.0, metavar="S",
-                    help="observation-noise augmentation: add Gaussian noise of S standard deviations to each "
-                         "training sample's proprioception (not to the time; 0: none, the default)")
-    tp.add_argument("--lr-schedule", default="constant", choices=LR_SCHEDULES,
-                    help="learning rate over the run: constant (the default), or cosine: from --lr down to 1 %% of it "
-                         "at the last step (each parameter group keeps its factor)")
-    tp.add_argument("--val-every", type=int, default=200, help="steps between validation passes")
-    tp.add_argument("--save-every", type=int, default=500, help="steps between checkpoints")
-    tp.add_argument("--seed", type=int, default=0, help="random seed")
-    tp.add_argument("--threads", type=int, default=0, help="torch threads per process (0: cores / processes)")
-    tp.add_argument("--resume", action="store_true", help="continue from RUN/last")
-    tp.add_argument("--quiet", action="store_true", help="no progress bar")
+                         "k < N; default %(default)s; 0: the time is only a proprioception entry)")
     tp.set_defaults(func=_train)
 
     rp = subparsers.add_parser("rollout", help="run a trained policy on a task scene",
                                description="Run a policy checkpoint through the HMC-Controller on a task scene until "
                                            "success, failure or the time limit; prints the result and can record it.")
     rp.add_argument("--checkpoint", required=True, help="checkpoint directory (RUN/best)")
-    rp.add_argument("--task", default="lift_bottle", help="task scene")
-    rp.add_argument("--variation", default="seen", help="seen or unseen")
-    rp.add_argument("--seed", type=int, default=0, help="scene seed")
+    rp.add_argument("--task", default="lift_bottle", help="task scene (default %(default)s)")
+    rp.add_argument("--variation", default="seen", help=f"{' or '.join(VARIATIONS)} (default %(default)s)")
+    rp.add_argument("--seed", type=int, default=0, help="scene seed (default %(default)s)")
     rp.add_argument("--router", default=None, choices=ROUTER_MODES,
                     help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
@@ -90,11 +109,15 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument("--variants", required=True, nargs="+", metavar="NAME=CKPT[:ROUTER]",
                     help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':position' "
                          "with the position expert only, ':soft' with soft routing (default: the checkpoint's own)")
-    ep.add_argument("--tasks", default="wipe_table,lift_bottle,open_drawer", help="comma-separated tasks")
-    ep.add_argument("--variation", default="seen,unseen", help="comma-separated variation sets")
-    ep.add_argument("--trials", type=int, default=15, help="trials per variant, task and variation (default 15)")
-    ep.add_argument("--seed0", type=int, default=1000, help="first trial seed")
-    ep.add_argument("--workers", type=int, default=1, help="worker processes")
+    ep.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default %(default)s)")
+    ep.add_argument("--variation", default=",".join(VARIATIONS),
+                    help="comma-separated variation sets (default %(default)s)")
+    ep.add_argument("--trials", type=int, default=default_of(evaluate, "trials"),
+                    help="trials per variant, task and variation (default %(default)s)")
+    ep.add_argument("--seed0", type=int, default=default_of(evaluate, "seed0"),
+                    help="first trial seed (default %(default)s)")
+    ep.add_argument("--workers", type=int, default=default_of(evaluate, "workers"),
+                    help="worker processes (default %(default)s)")
     ep.add_argument("--out", default="eval_results",
                     help="folder for the tables; its trials.csv keeps the trials already there that this run does not redo")
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
@@ -110,23 +133,21 @@ def register(subparsers, bench_subparsers) -> None:
     bp = bench_subparsers.add_parser("policy", help="policy inference latency and training throughput (CPU)",
                                      description="Inference latency p50/p95 for one observation and training samples "
                                                  "per second, with the dataset's action and proprioception sizes.")
-    bp.add_argument("--size", default="cpu", choices=SIZES, help="policy size (default cpu)")
-    bp.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    bp.add_argument("--time-frequencies", type=int, default=0, metavar="N",
+    bp.add_argument("--size", default=default_of(bench_policy, "size"), choices=SIZES,
+                    help="policy size (default %(default)s)")
+    bp.add_argument("--threads", type=int, default=default_of(bench_policy, "threads"),
+                    help="torch threads (0: torch's default; default %(default)s)")
+    bp.add_argument("--time-frequencies", type=int, default=default_of(bench_policy, "time_token"), metavar="N",
                     help="time input with a Fourier time token of N frequencies, as the shipped drawer and wipe "
-                         "models have (default 0: no time input, as the shipped bottle model)")
+                         f"models have ({TIME_FREQUENCIES}; default %(default)s: no time input, as the shipped "
+                         "bottle model)")
     bp.set_defaults(func=_bench)
 
 
 def _train(args: argparse.Namespace) -> int:
-    from hmc_app.policy.train import TrainConfig, train
+    from hmc_app.policy.train import train
 
-    cfg = TrainConfig(dataset=args.dataset, out=args.out, stage=args.stage, init=args.init, steps=args.steps,
-                      batch_size=args.batch_size, lr=args.lr, trunk_lr_scale=args.trunk_lr_scale,
-                      val_every=args.val_every, save_every=args.save_every, seed=args.seed, threads=args.threads,
-                      resume=args.resume, quiet=args.quiet, router=args.router, lambda_router=args.lambda_router,
-                      augment_shift=args.augment_shift, proprio_noise=args.proprio_noise,
-                      lr_schedule=args.lr_schedule)
+    cfg = parse_dataclass(TrainConfig, args)
     if args.time_input and (args.init is not None or args.resume):
         _check_time_input_matches(args)
     if args.stage == "finetune" and args.init is None and not args.resume:
@@ -194,7 +215,7 @@ def _eval(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from hmc_app.errors import ConfigError
-    from hmc_app.policy.evaluate import evaluate, parse_variant, read_trials, write_tables
+    from hmc_app.policy.evaluate import parse_variant, read_trials, write_tables
     from hmc_app.sim.tasks import TASKS, VARIATIONS
 
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
@@ -225,7 +246,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hmc_app.policy.bench import bench_policy, format_policy_bench
+    from hmc_app.policy.bench import format_policy_bench
 
     from hmc_app.errors import ConfigError
     from hmc_app.policy.config import MAX_TIME_TOKEN

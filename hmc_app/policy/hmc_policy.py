@@ -27,15 +27,16 @@ The interface follows lerobot's: `forward(batch) -> (loss, info)`, `select_actio
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hmc_app.policy.config import HMCPolicyConfig
+from hmc_app.policy.config import STAGES, HMCPolicyConfig
 
 __all__ = ["HMCPolicy", "STAGES", "TIME_BASE_PERIOD", "time_features"]
 
-STAGES = ("pretrain", "finetune", "scratch")
 
 #: Shortest period of the time encoding [s]; frequency k has period TIME_BASE_PERIOD * 2^k.
 TIME_BASE_PERIOD = 0.5
@@ -76,6 +77,18 @@ class VisualTokenizer(nn.Module):
 
 class HMCPolicy(nn.Module):
     """The HMC-Policy (or, with `single_head`, the ACT-style baselines)."""
+
+    # Buffers (`register_buffer` in __init__), declared for the type checker: nn.Module's
+    # __getattr__ is typed Tensor | Module.
+    expert_masks: torch.Tensor
+    position_mask: torch.Tensor
+    proprio_mean: torch.Tensor
+    proprio_std: torch.Tensor
+    action_mean: torch.Tensor
+    action_std: torch.Tensor
+    wbc_mean: torch.Tensor
+    wbc_std: torch.Tensor
+    action_stats_valid: torch.Tensor
 
     def __init__(self, config: HMCPolicyConfig) -> None:
         super().__init__()
@@ -257,7 +270,8 @@ class HMCPolicy(nn.Module):
         w = torch.exp(-m * torch.arange(len(steps), dtype=torch.float32))
         w = w / w.sum()
         self._step += 1
-        return {key: sum(wi * st[key] for wi, st in zip(w, steps)) for key in steps[0]}
+        # a sum over at least one chunk: a Tensor, never the int 0 that `sum` starts from
+        return {key: cast(torch.Tensor, sum(wi * st[key] for wi, st in zip(w, steps))) for key in steps[0]}
 
     # -- stage bookkeeping --------------------------------------------------------------------
     def stage_parameters(self, stage: str) -> tuple[list[nn.Parameter], list[nn.Parameter]]:

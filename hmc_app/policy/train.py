@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +32,8 @@ import torch.distributed as dist
 
 from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
-from hmc_app.policy.config import LR_SCHEDULES, ROUTER_MODES, HMCPolicyConfig
-from hmc_app.policy.hmc_policy import STAGES, HMCPolicy
+from hmc_app.policy.config import LR_SCHEDULES, HMCPolicyConfig, TrainConfig
+from hmc_app.policy.hmc_policy import HMCPolicy
 
 __all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
            "LR_SCHEDULES", "COSINE_FLOOR", "lr_factor",
@@ -52,72 +52,6 @@ def lr_factor(schedule: str, step: int, steps: int) -> float:
         return 1.0
     progress = min(max((step - 1) / (steps - 1), 0.0), 1.0)
     return COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """dataset: dataset directory; out: run directory; stage: pretrain|finetune|scratch;
-    init: checkpoint to start from (finetune); steps, batch_size; lr [1/step units of
-    AdamW]; trunk_lr_scale: trunk learning-rate factor in finetune; weight_decay;
-    val_fraction: share of episodes held out; val_every, save_every: steps; seed;
-    threads: torch threads per process (0: cores / processes); resume: continue from
-    out/last; quiet: no progress bar; router: the inference routing the checkpoint carries
-    (`ROUTER_MODES`; default "position" after pretraining, whose router never trained,
-    else "soft"); lambda_router: the weight of the router's KL term (default: the model
-    configuration's, 0.1 for a new model, the checkpoint's for `init`); augment_shift:
-    random-shift image augmentation for training batches, up to this many pixels each way
-    (0: none; see `shift_images`); proprio_noise: observation-noise augmentation, Gaussian
-    noise of this many of the model's proprioception standard deviations added to each
-    training sample's proprioception (the episode time excepted; 0: none): a policy
-    trained on exact demonstration states learns to read the next target off the current
-    joint velocities and palm wrenches, and in closed loop a deviation of a few standard
-    deviations there sends it off the demonstrations within 2-3 s (the wipe); lr_schedule:
-    "constant", or "cosine", lr(s) = lr (f + (1 - f) (1 + cos(pi (s - 1) / (steps - 1))) / 2)
-    at step s = 1..steps with f = `COSINE_FLOOR` (each group's lr scaled alike; see
-    `lr_factor`)."""
-
-    dataset: str
-    out: str
-    stage: str = "finetune"
-    init: str | None = None
-    steps: int = 2000
-    batch_size: int = 32
-    lr: float = 3e-4
-    trunk_lr_scale: float = 0.1
-    weight_decay: float = 1e-4
-    val_fraction: float = 0.1
-    val_every: int = 200
-    save_every: int = 500
-    seed: int = 0
-    threads: int = 0
-    resume: bool = False
-    quiet: bool = False
-    router: str | None = None
-    lambda_router: float | None = None
-    augment_shift: int = 0
-    proprio_noise: float = 0.0
-    lr_schedule: str = "constant"
-
-    def __post_init__(self) -> None:
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
-        if not (isinstance(self.proprio_noise, (int, float)) and 0 <= self.proprio_noise <= 5):
-            raise ConfigError(f"proprio_noise must be a number of standard deviations in [0, 5], got {self.proprio_noise!r}")
-        if not (isinstance(self.augment_shift, int) and 0 <= self.augment_shift <= 16):
-            raise ConfigError(f"augment_shift must be a whole number of pixels in [0, 16], got {self.augment_shift!r}")
-        if self.lambda_router is not None and not self.lambda_router >= 0:
-            raise ConfigError(f"lambda_router must be >= 0, got {self.lambda_router}")
-        if self.router is not None and self.router not in ROUTER_MODES:
-            raise ConfigError(f"router must be one of {', '.join(ROUTER_MODES)}, got {self.router!r}")
-        if self.stage not in STAGES:
-            raise ConfigError(f"stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
-        for name in ("steps", "batch_size", "val_every", "save_every"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"{name} must be at least 1")
-        if not (self.lr > 0 and self.trunk_lr_scale > 0):
-            raise ConfigError("lr and trunk_lr_scale must be positive")
-        if not 0 <= self.val_fraction < 1:
-            raise ConfigError("val_fraction must lie in [0, 1)")
 
 
 # -- data --------------------------------------------------------------------------------------
@@ -326,6 +260,7 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
             if record["val_loss"] < best:
                 best = record["val_loss"]
                 save_checkpoint(out / "best", model, meta={**meta_base, "step": step, "val_loss": best})
+        assert log_file is not None  # opened on rank 0, the only rank past the `continue` above
         log_file.write(json.dumps(record) + "\n")
         log_file.flush()
         if step % cfg.save_every == 0 or step == cfg.steps:

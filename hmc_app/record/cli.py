@@ -29,15 +29,22 @@ def register(subparsers, bench_subparsers) -> None:
                                                  "ticks per second without and with it in interleaved pairs of short blocks "
                                                  "(overhead in % of the rate); in real time, paced at 500 Hz, the extra work "
                                                  "per tick in % of the 2 ms period and the ticks that overran it.")
-    bp.add_argument("--task", default="lift_bottle", help="task scene (default lift_bottle)")
-    bp.add_argument("--seconds", type=float, default=0.5, help="robot time per flat-out block [s] (default 0.5)")
-    bp.add_argument("--repeats", type=int, default=15, help="flat-out pairs of blocks (default 15)")
-    bp.add_argument("--realtime-seconds", type=float, default=4.0,
-                    help="robot time paced at 500 Hz, each way (default 4; 0 skips the real-time part)")
-    bp.add_argument("--camera-every", type=int, default=25,
-                    help="ticks between head-camera images, 0 for none (default 25: 20 Hz)")
-    bp.add_argument("--command-every", type=int, default=10,
-                    help="ticks between streamed operator commands (default 10: 50 Hz)")
+    from hmc_app.bench.record_bench import bench_record
+    from hmc_app.cli_options import default_of
+
+    def d(name: str):
+        return default_of(bench_record, name)
+
+    bp.add_argument("--task", default=d("task"), help="task scene (default %(default)s)")
+    bp.add_argument("--seconds", type=float, default=d("seconds"),
+                    help="robot time per flat-out block [s] (default %(default)s)")
+    bp.add_argument("--repeats", type=int, default=d("repeats"), help="flat-out pairs of blocks (default %(default)s)")
+    bp.add_argument("--realtime-seconds", type=float, default=d("realtime_seconds"),
+                    help="robot time paced at 500 Hz, each way (default %(default)s; 0 skips the real-time part)")
+    bp.add_argument("--camera-every", type=int, default=d("camera_every"),
+                    help="ticks between head-camera images, 0 for none (default %(default)s: 20 Hz)")
+    bp.add_argument("--command-every", type=int, default=d("command_every"),
+                    help="ticks between streamed operator commands (default %(default)s: 50 Hz)")
     bp.set_defaults(func=_cmd_bench)
 
 

@@ -42,6 +42,8 @@ __all__ = [
     "DEFAULT_HOLD_KP",
     "DEFAULT_HOLD_KD",
     "ARM_JOINT_DAMPING",
+    "COMPLIANT_CARTESIAN_STIFFNESS",
+    "COMPLIANT_CARTESIAN_ROT_STIFFNESS",
 ]
 
 
@@ -183,3 +185,7 @@ DEFAULT_HOLD_KD = np.array([5.0, 5.0, 5.0] + [2.0, 2.0, 1.5, 1.5, 0.5, 0.3, 0.3]
 #: Cartesian experts: where the palm Jacobian is weak (reaching along the forearm) Cartesian
 #: damping barely reaches the joints, and this keeps those motions from ringing.
 ARM_JOINT_DAMPING = np.array([0.15, 0.15, 0.1, 0.1, 0.02, 0.01, 0.01])
+#: The compliant-policy baseline's one Cartesian impedance of each palm: translational
+#: [N/m] and rotational [N m/rad] stiffness on every axis.
+COMPLIANT_CARTESIAN_STIFFNESS = 400.0
+COMPLIANT_CARTESIAN_ROT_STIFFNESS = 10.0

@@ -1,0 +1,78 @@
+"""Where the command line takes its defaults: from the library, where each is written once.
+
+A flag's default is the default of the configuration field or function parameter it sets
+(`default_of(TrainConfig, "steps")`, `default_of(build_dataset, "rate")`), and its help text
+shows it through argparse's ``%(default)s``, so neither the flag nor its help repeats the
+number. Only light modules are read here (no torch, no MuJoCo), so `hmc --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["default_of", "add_dataclass_options", "parse_dataclass"]
+
+
+def default_of(source: type | Callable[..., Any], name: str) -> Any:
+    """The default of field `name` of the dataclass `source`, or of parameter `name` of the
+    function `source`. Raises `TypeError` if it has none (a programming error, not a
+    user's)."""
+    if dataclasses.is_dataclass(source) and isinstance(source, type):
+        for f in dataclasses.fields(source):
+            if f.name == name:
+                if f.default is not dataclasses.MISSING:
+                    return f.default
+                if f.default_factory is not dataclasses.MISSING:
+                    return f.default_factory()
+                break
+        raise TypeError(f"{source.__name__}.{name} has no default")
+    param = inspect.signature(source).parameters.get(name)
+    if param is None or param.default is inspect.Parameter.empty:
+        raise TypeError(f"{getattr(source, '__name__', source)}() has no default for {name!r}")
+    return param.default
+
+
+_TYPES: dict[str, type] = {"int": int, "float": float, "str": str}
+
+
+def add_dataclass_options(parser, config: type, helps: dict[str, str], *, choices: dict[str, Any] | None = None,
+                          metavars: dict[str, str] | None = None, required: tuple[str, ...] = (),
+                          exclude: tuple[str, ...] = (), prefix: str = "") -> None:
+    """One ``--<prefix><field-name>`` option per field of the dataclass `config` (but those
+    in `exclude`): its type and default are the field's (a bool is a switch), its help is
+    ``helps[name]``, where ``%(default)s`` shows the default. `required` fields have no
+    default. `parse_dataclass` reads the options back."""
+    choices, metavars = choices or {}, metavars or {}
+    for f in dataclasses.fields(config):
+        if f.name in exclude:
+            continue
+        flag = "--" + (prefix + f.name).replace("_", "-")
+        if f.name not in helps:
+            raise TypeError(f"{config.__name__}.{f.name}: no help text for {flag}")
+        kind = str(f.type).replace(" | None", "").replace("None | ", "")
+        kw: dict[str, Any] = {"help": helps[f.name], "dest": prefix + f.name}
+        if f.name in required:
+            kw["required"] = True
+        else:
+            kw["default"] = default_of(config, f.name)
+        if kind == "bool":
+            parser.add_argument(flag, action="store_true", **kw)
+            continue
+        if kind not in _TYPES:
+            raise TypeError(f"{config.__name__}.{f.name}: type {f.type!r} has no command-line form")
+        kw["type"] = _TYPES[kind]
+        if f.name in choices:
+            kw["choices"] = choices[f.name]
+        if f.name in metavars:
+            kw["metavar"] = metavars[f.name]
+        parser.add_argument(flag, **kw)
+
+
+def parse_dataclass(config: type, args, *, exclude: tuple[str, ...] = (), prefix: str = "") -> Any:
+    """The `config` dataclass of the options `add_dataclass_options` added (its validation
+    runs as for any other construction; excluded fields keep their defaults)."""
+    return config(**{f.name: getattr(args, prefix + f.name) for f in dataclasses.fields(config)
+                     if f.name not in exclude})
