@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
 from hmc_app.bench import TICKS
@@ -27,10 +26,9 @@ from hmc_app.errors import ConfigError, HmcError
 from hmc_app.teleop.heartbeat import STALE_AFTER
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
-# Headless rendering (the head camera) needs an OpenGL back-end chosen before MuJoCo loads:
-# EGL on a Linux machine without a display, unless the user picked one.
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
+from hmc_app.headless import use_egl_without_display
+
+use_egl_without_display()
 
 __all__ = ["main", "build_parser", "add_scene_args"]
 

@@ -9,6 +9,14 @@ neither the recorder nor the simulator."""
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hmc_app.dataset.action_layout import ACTION_LAYOUT
+    from hmc_app.dataset.build import build_dataset, collect_recordings
+    from hmc_app.dataset.dataset import DATASET_SCHEMA_VERSION, HmcDataset, is_dataset, load_dataset
+    from hmc_app.dataset.episode_samples import resize_image, router_target
+    from hmc_app.errors import DatasetError
 
 __all__ = [
     "ACTION_LAYOUT",

@@ -8,6 +8,12 @@ the IK."""
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hmc_app.demos.demos import EXPERT_CLASSES, EpisodeResult, make_expert, run_demos, run_episode
+    from hmc_app.demos.hand_pushes import HandPushes, PushConfig
+    from hmc_app.demos.scripted_expert import KINDS, PERCEPTION_NOISE, ScriptedExpert, Segment
 
 __all__ = [
     "EXPERT_CLASSES",
@@ -18,14 +24,13 @@ __all__ = [
     "PushConfig",
     "ScriptedExpert",
     "Segment",
-    "format_rates",
     "make_expert",
     "run_demos",
     "run_episode",
 ]
 
 _WHERE = {
-    "EXPERT_CLASSES": "demos", "EpisodeResult": "demos", "format_rates": "demos", "make_expert": "demos",
+    "EXPERT_CLASSES": "demos", "EpisodeResult": "demos", "make_expert": "demos",
     "run_demos": "demos", "run_episode": "demos",
     "KINDS": "scripted_expert", "PERCEPTION_NOISE": "scripted_expert", "ScriptedExpert": "scripted_expert",
     "Segment": "scripted_expert", "HandPushes": "hand_pushes", "PushConfig": "hand_pushes",

@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["register", "cmd_demos"]
+if TYPE_CHECKING:
+    from hmc_app.demos.demos import EpisodeResult
+
+__all__ = ["register", "cmd_demos", "format_rates"]
 
 _PUSH_HELP = {
     "force": "peak force of random pushes on the hands [N] during each episode, DART-style data: the expert's labels "
@@ -51,7 +55,7 @@ def register(subparsers, bench_subparsers) -> None:
 
 def cmd_demos(args: argparse.Namespace) -> int:
     from hmc_app.cli_options import parse_dataclass
-    from hmc_app.demos.demos import _check, format_rates, recorder_available, run_demos
+    from hmc_app.demos.demos import _check, recorder_available, run_demos
     from hmc_app.demos.hand_pushes import PushConfig
 
     _check(args.task, args.experts, args.variation)
@@ -74,3 +78,32 @@ def cmd_demos(args: argparse.Namespace) -> int:
     print(format_rates(results))
     print(f"  wall time {time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0
+
+
+def format_rates(results: list[EpisodeResult]) -> str:
+    """Success rate, per-stage rates and failure reasons of a batch, as text."""
+    if not results:
+        return "no episodes"
+    r0 = results[0]
+    n = len(results)
+    ok = sum(r.success for r in results)
+    lines = [f"{r0.task} {r0.kind} {r0.variation}: success {ok}/{n} = {100.0 * ok / n:.0f} %"]
+    stages: dict[str, int] = {}
+    for r in results:
+        for k, v in r.stages.items():
+            stages[k] = stages.get(k, 0) + int(bool(v))
+    if stages:
+        lines.append("  stages: " + ", ".join(f"{k} {100.0 * v / n:.0f} %" for k, v in stages.items()))
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.success:
+            key = (r.failure or "?").split(":")[0]
+            reasons[key] = reasons.get(key, 0) + 1
+    if reasons:
+        lines.append("  failures: " + ", ".join(f"{k} x{v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])))
+    n_push = sum(r.pushes for r in results)
+    if n_push:
+        lines.append(f"  pushes: {n_push} on the hands, {n_push / n:.1f} per episode")
+    wall = sum(r.wall for r in results)
+    lines.append(f"  {wall:.0f} s of worker time, {sum(r.duration for r in results):.0f} s simulated")
+    return "\n".join(lines)

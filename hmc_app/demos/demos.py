@@ -29,7 +29,7 @@ from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.sim.tasks import TASKS, VARIATIONS
 
-__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos", "format_rates",
+__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos",
            "recorder_available"]
 
 #: Task name -> "module:Class" of its scripted expert.
@@ -256,32 +256,3 @@ def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str |
     finally:
         bar.close()
     return sorted(results, key=lambda r: r.seed)
-
-
-def format_rates(results: list[EpisodeResult]) -> str:
-    """Success rate, per-stage rates and failure reasons of a batch, as text."""
-    if not results:
-        return "no episodes"
-    r0 = results[0]
-    n = len(results)
-    ok = sum(r.success for r in results)
-    lines = [f"{r0.task} {r0.kind} {r0.variation}: success {ok}/{n} = {100.0 * ok / n:.0f} %"]
-    stages: dict[str, int] = {}
-    for r in results:
-        for k, v in r.stages.items():
-            stages[k] = stages.get(k, 0) + int(bool(v))
-    if stages:
-        lines.append("  stages: " + ", ".join(f"{k} {100.0 * v / n:.0f} %" for k, v in stages.items()))
-    reasons: dict[str, int] = {}
-    for r in results:
-        if not r.success:
-            key = (r.failure or "?").split(":")[0]
-            reasons[key] = reasons.get(key, 0) + 1
-    if reasons:
-        lines.append("  failures: " + ", ".join(f"{k} x{v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])))
-    n_push = sum(r.pushes for r in results)
-    if n_push:
-        lines.append(f"  pushes: {n_push} on the hands, {n_push / n:.1f} per episode")
-    wall = sum(r.wall for r in results)
-    lines.append(f"  {wall:.0f} s of worker time, {sum(r.duration for r in results):.0f} s simulated")
-    return "\n".join(lines)
