@@ -11,6 +11,7 @@ __all__ = [
     "SimulationInstabilityError",
     "UnknownNameError",
     "DatasetError",
+    "WebAssetError",
 ]
 
 
@@ -43,3 +44,8 @@ class UnknownNameError(HmcError, KeyError):
 
 class DatasetError(HmcError):
     """A dataset cannot be built or loaded; the message names the path and the problem."""
+
+
+class WebAssetError(ConfigError):
+    """The page's assets folder (`web_assets/`) is missing, or a file in it is missing or
+    malformed; the message names the file (and the field)."""

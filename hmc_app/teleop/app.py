@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import viser
@@ -37,10 +38,11 @@ from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
 from hmc_app.teleop.gizmos import Gizmos
-from hmc_app.teleop.heartbeat import STALE_AFTER, ControlLink, run_heartbeat
+from hmc_app.teleop.heartbeat import STALE_AFTER, ControlLink, page_script_config, run_heartbeat
 from hmc_app.teleop.recording import RecordingControl
 from hmc_app.teleop.runner import RateMeter
 from hmc_app.teleop.scene_view import SceneView
+from hmc_app.teleop.web_assets import apply_web_assets, load_web_assets, run_page_script, script_call
 
 __all__ = ["TeleopApp", "RENDER_RATE"]
 
@@ -51,20 +53,21 @@ class TeleopApp:
     """The page. host, port: where to serve; the scene arguments as `TeleopEngine` takes them.
     `drive_without_client`: send operator commands even with no tab open (benchmarks);
     `stale_after`: seconds without a heartbeat answer after which the controlling tab
-    counts as stalled and commands stop."""
+    counts as stalled and commands stop; `web_assets`: the page's assets folder (theme,
+    logo, favicon, page scripts; default `hmc_app.teleop.web_assets.web_assets_dir()`),
+    checked before anything starts (`WebAssetError`)."""
 
     def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
                  robot_xml: str | None = None, host: str = "127.0.0.1", port: int = 8080,
                  recordings: str = "recordings", drive_without_client: bool = False,
-                 stale_after: float = STALE_AFTER) -> None:
+                 stale_after: float = STALE_AFTER, web_assets: str | Path | None = None) -> None:
+        self.assets = load_web_assets(web_assets)
         self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
         self.recording = RecordingControl(self.engine, recordings)
         self.drive_without_client = drive_without_client
-        self.server = viser.ViserServer(host=host, port=port, label="HMC teleop (G1)", verbose=False)
-        self.server.gui.configure_theme(control_width="large", dark_mode=False)
+        self.server = viser.ViserServer(host=host, port=port, label=self.assets.theme.panel_label, verbose=False)
+        apply_web_assets(self.server, self.assets)
         self.render_rate = RateMeter()
-        self.gizmos: Gizmos | None = None
-        self.scene_view: SceneView | None = None
         self._last_task = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -125,6 +128,7 @@ class TeleopApp:
         client.camera.look_at = (0.3, 0.0, 0.7)
         self.link.connect(client.client_id)
         cid = client.client_id
+        run_page_script(client, script_call(self.assets.heartbeat_js, page_script_config(cid)))
         t = threading.Thread(target=run_heartbeat, name=f"hmc-heartbeat-{cid}", daemon=True,
                              args=(client, self.link, self._stop, lambda: cid in self.server.get_clients()))
         t.start()
