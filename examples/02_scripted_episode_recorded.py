@@ -26,7 +26,7 @@ from hmc_app.headless import use_egl_without_display
 
 use_egl_without_display()
 
-from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS  # noqa: E402
+from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
 
 from hmc_app.demos import run_episode
 from hmc_app.record import check_recording

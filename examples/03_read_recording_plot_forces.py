@@ -80,6 +80,8 @@ def main() -> None:
         from hmc_app.demos import run_episode
 
         recording = run_episode("lift_bottle", "multi", "seen", 0, out=out, max_time=args.max_seconds).path
+        if recording is None:  # run_episode records only where the recorder is installed
+            raise SystemExit("no recorder here to record an episode with: pass --recording FILE.mcap")
         print(f"recorded: {recording}")
 
     episode = read_episode(recording)

@@ -27,7 +27,7 @@ from hmc_app.headless import use_egl_without_display
 
 use_egl_without_display()
 
-from hmc_app.vocabulary import TASK_NAMES, VARIATIONS  # noqa: E402
+from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 from hmc_app.policy import load_policy, run_rollout
 

@@ -20,7 +20,7 @@ def default_of(source: type | Callable[..., Any], name: str) -> Any:
     """The default of field `name` of the dataclass `source`, or of parameter `name` of the
     function `source`. Raises `TypeError` if it has none (a programming error, not a
     user's)."""
-    if dataclasses.is_dataclass(source) and isinstance(source, type):
+    if isinstance(source, type) and dataclasses.is_dataclass(source):
         for f in dataclasses.fields(source):
             if f.name == name:
                 if f.default is not dataclasses.MISSING:

@@ -94,7 +94,7 @@ class ControlSession:
         self.model = RobotModel(sim.model)
         self.controller = MetaController(self.model, config, control_dt=sim.control_dt)
         self.status_every = max(1, int(status_every))
-        self.listeners: list[Callable[[TickRecord], None]] = []
+        self.listeners: list[Callable[[TickRecord], object]] = []  # return values are ignored
         self._lock = threading.Lock()
         self._camera_requests: dict[str, int] = {}
         self._camera_every = 0

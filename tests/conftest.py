@@ -6,11 +6,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
+import pytest
 
-from hmc_app.sim.simulation import Simulation  # noqa: E402
-from hmc_app.sim.tasks.task import Task, TaskStatus  # noqa: E402
-from hmc_app.sim.whole_body import WholeBodyCommand  # noqa: E402
+from hmc_app.sim.simulation import Simulation
+from hmc_app.sim.tasks.task import Task, TaskStatus
+from hmc_app.sim.whole_body import WholeBodyCommand
 
 
 class EmptyScene(Task):

@@ -79,6 +79,7 @@ class Rig:
         self.sent: list[np.ndarray] = []
         state = self.robot.read()
         self.robot.write(self.mc.step(state))
+        assert self.mc._targets is not None  # the first step set them
         self.start = self.mc._targets  # the bumpless-start targets: the current posture and palm poses
         self.robot.step()
 
@@ -465,6 +466,7 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
     for k in range(300):
         state = rig.robot.read()
         if k > 0:
+            assert mc._targets is not None
             mc.set_command(mc._targets, ExpertProfiles(), weights)
         if k == 100:
             push(rig.sim)
@@ -472,6 +474,7 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
         rig.robot.write(cmd)
         rig.robot.step()
         t = mc._targets
+        assert t is not None
         ref_model.update(state.q, state.dq, state.imu_quat)
         ref_hands.update(ref_model, state.dq, t.palm_position, t.palm_rotation)
         ref_obs.update(ref_model, state.dq, state.tau, mc.dt)

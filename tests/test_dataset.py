@@ -195,7 +195,7 @@ def test_images_are_the_latest_head_camera_frame_resized(built, recordings):
     j = np.searchsorted(ep.images.times, times[5] + 1e-9, side="right") - 1
     from PIL import Image
 
-    expect = np.asarray(Image.fromarray(ep.images[j]).resize((32, 32), Image.BILINEAR))
+    expect = np.asarray(Image.fromarray(ep.images[j]).resize((32, 32), Image.Resampling.BILINEAR))
     assert np.array_equal(img[5], expect)
     assert img[5].std() > 1.0  # a real picture, not a blank
 

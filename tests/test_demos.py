@@ -62,6 +62,7 @@ def test_a_compliant_episode_runs_only_the_cartesian_impedance_expert_to_the_end
         return
     from hmc_app.record import read_episode
 
+    assert result.path is not None
     ep = read_episode(result.path)
     assert ep.meta["expert_kind"] == "compliant"
     np.testing.assert_array_equal(ep.command.modality, cart)

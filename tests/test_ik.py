@@ -66,6 +66,7 @@ def test_ik_waist_follows_the_waist_target(ik):
     q = None
     for _ in range(25):
         q = ik.solve(p, r, waist=np.array([0.3, 0.0, 0.1]))
+    assert q is not None
     np.testing.assert_allclose(q[:3], [0.3, 0.0, 0.1], atol=0.03)
 
 

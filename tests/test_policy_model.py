@@ -3,6 +3,8 @@ distribution, the losses do what the paper says."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
@@ -24,7 +26,7 @@ MASKS = (
 
 
 def tiny(**kw) -> HMCPolicyConfig:
-    base = dict(image_size=32, vis_grid=2, proprio_dim=P, n_prop_tokens=2, d_model=32, n_layers=1, n_heads=2,
+    base: dict[str, Any] = dict(image_size=32, vis_grid=2, proprio_dim=P, n_prop_tokens=2, d_model=32, n_layers=1, n_heads=2,
                 ff_dim=64, dropout=0.0, chunk=K, action_dim=A, expert_masks=MASKS, wbc_dim=W, head_hidden=64)
     base.update(kw)
     return HMCPolicyConfig(**base)
@@ -53,6 +55,7 @@ def test_the_policy_overfits_a_single_batch():
         opt.zero_grad()
         loss.backward()
         opt.step()
+    assert first is not None
     assert info["action_l1"] < 0.1 * 1.0 and info["loss"] < 0.2 * first, info
 
 

@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -34,7 +35,7 @@ def dataset(tmp_path_factory):
 
 
 def _cfg(dataset, out, **kw) -> TrainConfig:
-    base = dict(dataset=str(dataset), out=str(out), steps=30, batch_size=8, lr=1e-3, val_every=10, save_every=10,
+    base: dict[str, Any] = dict(dataset=str(dataset), out=str(out), steps=30, batch_size=8, lr=1e-3, val_every=10, save_every=10,
                 threads=1, quiet=True, val_fraction=0.0)
     base.update(kw)
     return TrainConfig(**base)
@@ -179,6 +180,7 @@ def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(d
     op = PolicyOperator(vanilla, session)
     for _ in range(60):
         rec = op.step()
+    assert rec.command is not None
     assert np.allclose(op.last_weights, [1, 0, 0, 0]) and np.allclose(rec.command.weights, [1, 0, 0, 0])
     assert np.isfinite(rec.motor.tau_ff).all()
 
@@ -456,8 +458,13 @@ def test_every_rollout_chunk_is_predicted_from_a_camera_frame_of_its_own_tick(da
     op = rollout_operator(policy, Simulation("lift_bottle", seed=2), **playing)
     seen = []
     predict = policy.predict_chunk
-    policy.predict_chunk = lambda image, proprio: (seen.append((op.session.last.tick, image[0].numpy().copy())),
-                                                   predict(image, proprio))[1]
+
+    def noting_predict(image, proprio):
+        assert op.session.last is not None
+        seen.append((op.session.last.tick, image[0].numpy().copy()))
+        return predict(image, proprio)
+
+    policy.predict_chunk = noting_predict
     frames = {}
     op.session.listeners.append(lambda rec: rec.state.rgb is not None and frames.setdefault(rec.tick, rec.state.rgb))
     acts = 3 * policy.config.chunk + 1

@@ -12,6 +12,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -117,6 +118,7 @@ def test_events_and_metadata_round_trip(recorded):
     assert (m["task"], m["variation"], m["seed"], m["operator"]) == ("lift_bottle", "seen", 0, "test")
     assert m["schema_version"] == S.SCHEMA_VERSION and m["software_version"] == "0.1.0"
     assert len(m["robot_sha256"]) == 64 and m["experts"] == list(EXPERTS) and len(m["joints"]) == 17
+    assert ep.result is not None
     assert ep.success is False and ep.result["stages"] == {"grasped": False} and ep.result["ticks"] == 500
     assert S.EXPERTS == EXPERTS
 
@@ -175,6 +177,7 @@ _CRASHER = textwrap.dedent("""
 def _start_crasher(path: Path) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-c", _CRASHER, str(path)], stdout=subprocess.PIPE, text=True, cwd=ROOT,
                             start_new_session=True)
+    assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "recording"
     time.sleep(1.0)  # a little more robot time, part of it in a chunk that never finishes
     return proc
@@ -390,6 +393,7 @@ def _raw_messages(path: Path) -> dict[str, tuple[str, dict, list[dict]]]:
     out: dict[str, tuple[str, dict, list[dict]]] = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
+            assert schema is not None  # every channel of a recording has its JSON schema
             entry = out.setdefault(channel.topic, (schema.name, json.loads(schema.data), []))
             entry[2].append(json.loads(message.data))
     return out
@@ -467,7 +471,7 @@ def _write_v1_episode(path: Path, palm_position, palm_rotation) -> Path:
             spec = S.CHANNELS[topic]
             sid = w.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec))
             cid = w.register_channel(topic, "json", sid, {"schema_version": "1"})
-            msg = {"time": 0.0}
+            msg: dict[str, Any] = {"time": 0.0}
             if topic == S.COMMAND:
                 msg.update(modality=0, modality_name="position", weights=dict(zip(EXPERTS, [1.0, 0, 0, 0])),
                            q_d=[0.0] * 17, dq_d=[0.0] * 17, palm_position=palm_position, palm_rotation=palm_rotation,

@@ -119,6 +119,7 @@ def test_head_camera_renders_the_scene_in_front(empty_sim):
         rgb = robot.read(camera=True).rgb
     except mujoco.FatalError as exc:  # pragma: no cover - machines without EGL
         pytest.skip(f"no OpenGL context: {exc}")
+    assert rgb is not None
     assert rgb.shape == (60, 106, 3) and rgb.dtype == np.uint8
     assert rgb.std() > 3  # floor and the robot's own arms, not a blank frame
     robot.close()

@@ -25,6 +25,7 @@ def test_the_watchdog_stops_a_session_whose_operator_went_quiet():
     session = ControlSession(Simulation(ArmScene(TABLE_POSE)))
     session.command(session.hold_command())
     session.run(0.6)
+    assert session.last is not None
     assert session.last.mode == "damping: watchdog"
 
 
@@ -34,7 +35,7 @@ def test_an_operator_command_moves_the_palm_and_is_recorded():
     target = hold.targets.palm_position.copy()
     target[1, 2] += 0.05
     cmd = OperatorCommand(ControlTargets(hold.targets.q_d, palm_position=target, palm_rotation=hold.targets.palm_rotation),
-                          ExpertProfiles(), [0, 0, 1, 0], modality=2)
+                          ExpertProfiles(), np.array([0, 0, 1, 0]), modality=2)
     seen = []
     session.listeners.append(seen.append)
     _stream(session, cmd, 1.5)
@@ -51,7 +52,8 @@ def test_true_palm_force_is_the_table_reaction_while_pressing():
     session = ControlSession(rig.sim)
     hold = session.hold_command()
     profiles = ExpertProfiles(hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 15.0))
-    _stream(session, OperatorCommand(hold.targets, profiles, [0, 0, 0, 1], modality=3), 1.5)
+    _stream(session, OperatorCommand(hold.targets, profiles, np.array([0, 0, 0, 1]), modality=3), 1.5)
+    assert session.last is not None
     truth = session.last.palm_force_truth
     assert truth[1, 2] > 13.0 and np.linalg.norm(truth[0]) < 0.5  # the table pushes the right hand up
     np.testing.assert_allclose(session.last.palm_wrench_estimate[1, 2], truth[1, 2], rtol=0.1)
@@ -63,7 +65,7 @@ def test_a_push_on_the_hand_moves_the_palm_is_felt_by_the_estimator_and_ends_whe
     def arm():
         session = ControlSession(Simulation(ArmScene(TABLE_POSE)))
         hold = session.hold_command()
-        return session, OperatorCommand(hold.targets, ExpertProfiles(), [0, 0, 1, 0], modality=2)
+        return session, OperatorCommand(hold.targets, ExpertProfiles(), np.array([0, 0, 1, 0]), modality=2)
 
     pushed, cmd = arm()
     ref, ref_cmd = arm()
@@ -79,6 +81,7 @@ def test_a_push_on_the_hand_moves_the_palm_is_felt_by_the_estimator_and_ends_whe
     for s, c in ((pushed, cmd), (ref, ref_cmd)):
         _stream(s, c, 0.6)
     moved = palm_offset()
+    assert pushed.last is not None
     assert moved[1] > 0.03 and abs(moved[0]) < 0.01 and abs(moved[2]) < 0.01, moved  # along the push
     assert np.allclose(pushed.last.palm_force_truth, 0.0)  # no contact: the push is not a contact force
     np.testing.assert_allclose(pushed.last.palm_wrench_estimate[1, :3], [0.0, 20.0, 0.0], atol=1.5)
@@ -143,6 +146,7 @@ def test_the_base_stops_walking_when_the_watchdog_damps_and_walks_again_on_a_new
     _stream(session, walk, 0.5)
     walked = pelvis()[0] - a[0]
     session.run(0.8)  # the operator goes quiet: the watchdog damps after 0.5 s
+    assert session.last is not None
     assert session.last.mode == "damping: watchdog"
     b = pelvis()
     session.run(0.5)

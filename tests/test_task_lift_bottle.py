@@ -64,7 +64,7 @@ def test_same_seed_same_params_different_seed_different_params():
     assert LiftBottle(seed=7, variation="unseen").params == LiftBottle(seed=7, variation="unseen").params
     assert LiftBottle(seed=7).params != LiftBottle(seed=8).params
     assert isinstance(LiftBottle(seed=1).params, LiftBottleParams)
-    with pytest.raises(Exception):  # frozen
+    with pytest.raises(Exception):  # noqa: B017  (frozen: any error on assignment passes)
         LiftBottle(seed=1).params.mass = 1.0  # type: ignore[misc]
 
 
@@ -193,7 +193,7 @@ def test_raised_then_released_bottle_is_dropped():
 
 def test_bottle_knocked_over_is_dropped():
     sim = _sim(seed=6)
-    m, d = sim.model, sim.data
+    d = sim.data
     body, _, _ = _bottle(sim)
     for k in range(1000):
         # a push near the top: a horizontal force and its moment about the centre

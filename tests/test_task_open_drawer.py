@@ -92,6 +92,7 @@ def _slot_centre(sim: Simulation) -> np.ndarray:
 
 def _robot_task_contacts(sim: Simulation) -> list[tuple[str, str, float]]:
     m, d, t = sim.model, sim.data, sim.task
+    assert isinstance(t, OpenDrawer)
     out = []
     for i in range(d.ncon):
         c = d.contact[i]
@@ -182,6 +183,7 @@ def test_the_outcome_latches_the_first_failure_decides_the_episode():
     assert not sim.task_status().done
     _pose_palm(sim, [front[0] - 0.005, front[1], 0.60])  # rammed into the drawer front
     rammed = sim.task_status()
+    assert rammed.failure is not None
     assert not rammed.success and rammed.failure.startswith("excessive_contact_force")
     sim.data.qpos[:] = start  # the hand back where it was, and then the drawer opened
     _set_opening(sim, 0.22)

@@ -8,6 +8,8 @@ pushes down with a set force while a stiff horizontal spring drags it along a pa
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 import pytest
@@ -37,6 +39,12 @@ from hmc_app.sim.tasks.wipe_table import (
 
 N_CELLS = MARKER_ROWS * MARKER_COLS
 HAND_BODY = "right_wrist_yaw_link"
+
+
+def _wipe(sim: Simulation) -> WipeTable:
+    """The scene's task, as the `WipeTable` it is."""
+    assert isinstance(sim.task, WipeTable)
+    return sim.task
 
 
 # -- parameters ------------------------------------------------------------------------
@@ -80,7 +88,7 @@ def test_unknown_variation_raises():
 def test_registry_builds_wipe_table_and_markers_are_visual_only_cells_on_the_top():
     assert isinstance(make_task("wipe_table"), WipeTable)
     sim = Simulation("wipe_table", seed=3)
-    m, d, task = sim.model, sim.data, sim.task
+    m, d, task = sim.model, sim.data, _wipe(sim)
     assert task.erased.shape == (N_CELLS,) and not task.erased.any()
     table = m.geom("table")
     assert table.friction[0] == pytest.approx(TABLE_FRICTION[0])
@@ -98,7 +106,7 @@ def test_registry_builds_wipe_table_and_markers_are_visual_only_cells_on_the_top
 @pytest.mark.parametrize("variation, seed", [("seen", 0), ("unseen", 2), ("unseen", 1)])
 def test_holding_still_for_one_second_is_quiet(variation, seed):
     sim = Simulation("wipe_table", variation=variation, seed=seed)
-    m, d, task = sim.model, sim.data, sim.task
+    m, d, task = sim.model, sim.data, _wipe(sim)
     palm_start = d.site_xpos[m.site("right_palm").id].copy()
     for _ in range(500):
         sim.step()
@@ -134,7 +142,7 @@ class _HandDriver:
         self.xy0 = sim.data.xipos[self.body, :2].copy()
         self.contacts: list[tuple[np.ndarray, float]] = []  # (contact point, normal force) while in band
 
-    def run(self, seconds: float, down, xy_of_t) -> None:
+    def run(self, seconds: float, down: float | Callable[[float], float], xy_of_t) -> None:
         sim, d, b = self.sim, self.sim.data, self.body
         n = int(round(seconds / sim.control_dt))
         for k in range(n):
@@ -148,7 +156,7 @@ class _HandDriver:
             f_down = down(t) if callable(down) else down
             d.xfrc_applied[b, :3] = [300 * e[0] - 20 * vel[3], 300 * e[1] - 20 * vel[4], -f_down]
             sim.step()
-            for g, pos, f in sim.task.table_contacts(sim.model, d):
+            for g, pos, f in _wipe(sim).table_contacts(sim.model, d):
                 if g == sim.model.geom("right_hand_collision").id:
                     self.contacts.append((pos[:2].copy(), float(f[0])))
 
@@ -164,11 +172,11 @@ def test_pressing_about_15_N_while_sliding_erases_the_cells_under_the_path():
     x0, y0 = hand.xy0
     # Land and settle at 15 N, then drag the hand 8 cm along -y at 5 cm/s.
     hand.run(1.0, _ramp(15.0), lambda t: np.array([x0, y0]))
-    settled = sim.task.erased.copy()
+    settled = _wipe(sim).erased.copy()
     hand.contacts.clear()
     hand.run(2.0, 15.0, lambda t: np.array([x0, y0 - min(0.08, 0.05 * t)]))
     s = sim.task_status()
-    task = sim.task
+    task = _wipe(sim)
     assert ERASE_FORCE_BAND[0] <= s.metrics["normal_force"] <= ERASE_FORCE_BAND[1]
     assert s.stages["contact"] and s.stages["wiping_force"] and s.stages["first_erased"]
     assert s.failure is None
@@ -203,14 +211,14 @@ def test_light_touch_while_sliding_erases_nothing():
     speeds = []
     for k in range(6):
         hand.run(0.25, 2.5, lambda t, k=k: np.array([x0, y0 - min(0.06, 0.05 * (t + 0.25 * k))]))
-        speeds.append(sim.task.slide_speed)
+        speeds.append(_wipe(sim).slide_speed)
     s = sim.task_status()
     forces = [fn for _, fn in hand.contacts]
     assert s.stages["contact"]
     assert 0.0 < max(forces[-500:]) < 2.0  # about 1 N, far under the band
     assert max(speeds) > 0.02  # it did slide
     assert abs(sim.data.xipos[hand.body, 1] - y0) > 0.03
-    assert not sim.task.erased.any() and not s.stages["wiping_force"]
+    assert not _wipe(sim).erased.any() and not s.stages["wiping_force"]
 
 
 def test_pressing_in_band_without_sliding_erases_nothing():
@@ -224,7 +232,7 @@ def test_pressing_in_band_without_sliding_erases_nothing():
     s = sim.task_status()
     assert s.stages["wiping_force"]
     assert ERASE_FORCE_BAND[0] <= s.metrics["normal_force"] <= ERASE_FORCE_BAND[1]
-    assert not sim.task.erased.any()
+    assert not _wipe(sim).erased.any()
 
 
 def test_very_large_push_fails_with_excessive_force():
@@ -264,7 +272,7 @@ def test_hot_arm_motor_fails_with_motor_overheated():
 
 def test_success_at_ninety_percent_erased():
     sim = Simulation("wipe_table", seed=0)
-    task = sim.task
+    task = _wipe(sim)
     need = int(np.ceil(0.9 * N_CELLS))
     task.erased[: need - 1] = True
     s = sim.task_status()
@@ -274,4 +282,4 @@ def test_success_at_ninety_percent_erased():
     assert s.success and s.done and s.failure is None
     assert s.metrics["erased_fraction"] >= 0.9
     sim.reset()
-    assert not sim.task.erased.any() and not sim.task_status().success
+    assert not _wipe(sim).erased.any() and not sim.task_status().success

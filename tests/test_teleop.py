@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, cast
+
 import numpy as np
 import pytest
 
 from hmc_app.control import EXPERTS
 from hmc_app.errors import ConfigError
+from hmc_app.session import OperatorCommand
 from hmc_app.teleop.engine import TeleopEngine
 from hmc_app.teleop.operator_state import OperatorState
+
+if TYPE_CHECKING:
+    from hmc_app.policy.rollout import PolicyOperator
 
 
 @pytest.fixture
@@ -25,6 +31,19 @@ def random_checkpoint(tmp_path):
 
 RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (1000 N m/s)
 REACH = np.array([0.06, 0.0, 0.08])  # a 10 cm move, forward and up
+
+
+def _tick(engine: TeleopEngine) -> OperatorCommand:
+    """One operator tick's command (outside policy mode there always is one)."""
+    cmd = engine.operator_tick()
+    assert cmd is not None
+    return cmd
+
+
+def _policy(engine: TeleopEngine) -> PolicyOperator:
+    """The operator of the policy that drives (policy mode is on)."""
+    assert engine.policy is not None
+    return engine.policy
 
 
 def _engine(mode: str) -> TeleopEngine:
@@ -105,7 +124,7 @@ def test_without_commands_the_watchdog_damps_and_a_snap_resumes_without_a_jump()
     engine.snap_to_hands()  # what a reconnecting page does
     palm_before = engine.snapshot().palm_pos.copy()
     p_local, _ = engine.pelvis_frame_targets()
-    cmd = engine.operator_tick()
+    cmd = _tick(engine)
     np.testing.assert_allclose(cmd.targets.palm_position, p_local)
     taus = []
     engine.session.listeners.append(lambda rec: taus.append(rec.motor.tau_ff.copy()))
@@ -119,13 +138,14 @@ def test_a_snap_keeps_a_tracked_waist_command_and_resets_a_far_one():
     """A stall/resume of a slow page snaps the targets to the robot: the whole-body command
     stays as it was while the waist tracks it, and goes to the measured waist when not."""
     engine = _engine("position")
-    before = engine.operator_tick().whole_body
+    before = _tick(engine).whole_body
     engine.snap_to_hands()
-    assert engine.operator_tick().whole_body == before  # no churn
+    assert _tick(engine).whole_body == before  # no churn
     engine.operator.set_whole_body(waist_rpy=(0.0, 0.0, 0.3))  # a command the waist has not followed yet
     engine.snap_to_hands()
+    assert engine.session.last is not None
     yaw, roll, pitch = engine.session.last.state.q[:3]
-    after = engine.operator_tick().whole_body
+    after = _tick(engine).whole_body
     assert (after.waist_roll, after.waist_pitch, after.waist_yaw) == pytest.approx((roll, pitch, yaw))
     assert abs(after.waist_yaw - 0.3) > 0.2
 
@@ -148,6 +168,7 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(random_checkp
     assert "policy" in engine.start_policy(random_checkpoint)
     engine.advance(0.5)
     rec = engine.session.last
+    assert rec is not None and rec.command is not None and engine.policy is not None
     assert rec.command is engine.last_command and rec.mode == "active"
     assert engine.session.camera_every == engine.policy.ticks_per_action
     assert engine.policy._image.std() > 0  # the policy saw the head camera
@@ -158,6 +179,7 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(random_checkp
     engine.stop_policy()
     assert engine.policy is None and engine.session.camera_every == 0
     engine.advance(0.1)
+    assert engine.session.last is not None and engine.last_command is not None
     assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
 
 
@@ -171,11 +193,12 @@ def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(random_ch
     assert engine.policy is None  # nothing changed
     assert "ensembling" in engine.start_policy(random_checkpoint, ensemble=0.01)
     engine.advance(0.5)
-    op = engine.policy
+    op = _policy(engine)
     assert op.ensemble == 0.01 and op.actions >= 10
     assert len(op.image_ages) == op.actions  # a prediction at every action
     assert set(op.image_ages) == {0}  # each from a frame of its own tick
     assert len(op.policy._chunks) > 1  # overlapping chunks are averaged
+    assert engine.session.last is not None and engine.session.last.command is not None
     np.testing.assert_allclose(engine.session.last.command.weights.sum(), 1.0, atol=1e-6)
     engine.stop_policy()
 
@@ -210,7 +233,7 @@ def test_policy_mode_keeps_its_rate_in_simulated_time_however_late_the_operator_
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
     engine.start_policy(random_checkpoint)
-    op = engine.policy
+    op = _policy(engine)
     t0 = engine.sim.time
     engine.runner.start()
     try:
@@ -233,7 +256,7 @@ def test_a_stalled_page_stops_the_policy_too_and_it_resumes_when_the_page_answer
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
     engine.start_policy(random_checkpoint)
-    op = engine.policy
+    op = _policy(engine)
     t0 = engine.sim.time
     engine.advance(1.0, drive=lambda t: t < t0 + 0.2)  # the tab stalls after 0.2 s
     assert 3 <= op.actions <= 6  # 25 Hz for 0.2 s, then none
@@ -257,7 +280,9 @@ def test_recording_from_the_page_writes_an_episode_with_camera_and_hashes(tmp_pa
     rc.mark(True)
     saved = rc.stop()
     assert engine.session.camera_every == 0
+    assert saved is not None
     ep = read_episode(saved)
+    assert ep.result is not None
     assert ep.meta["source"] == "teleop" and ep.meta["robot_sha256"] and ep.result["success"] is True
     assert len(ep.images) == pytest.approx(0.5 / (RECORD_CAMERA_EVERY * engine.sim.control_dt), abs=1)
 
@@ -272,7 +297,7 @@ def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_fram
     rc = RecordingControl(engine, folder=tmp_path)
     rc.start("with_policy")
     engine.start_policy(random_checkpoint)
-    both = min(RECORD_CAMERA_EVERY, engine.policy.ticks_per_action)
+    both = min(RECORD_CAMERA_EVERY, _policy(engine).ticks_per_action)
     assert engine.session.camera_every == both  # the fastest request
     engine.advance(0.4)
     engine.stop_policy()
@@ -280,6 +305,7 @@ def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_fram
     engine.advance(0.6)
     saved = rc.stop()
     assert engine.session.camera_every == 0 and engine.session.camera_requests == {}
+    assert saved is not None
     ep = read_episode(saved)
     expected = 0.4 / (both * engine.sim.control_dt) + 0.6 / (RECORD_CAMERA_EVERY * engine.sim.control_dt)
     assert len(ep.images) == pytest.approx(expected, abs=2)
@@ -300,7 +326,7 @@ def test_control_link_drives_only_while_the_controlling_tab_answers():
     assert link.driving(0.6) and link.driving(1.6)
     assert not link.driving(1.61)  # silent for more than 1 s: stalled
     st = link.status(2.0)
-    assert st.controller == 1 and st.silent_for == pytest.approx(1.4) and "has not answered" in st.warning(1.0)
+    assert st.controller == 1 and st.silent_for == pytest.approx(1.4) and "has not answered" in (st.warning(1.0) or "")
     link.answered(1, rtt=0.03, now=2.1)
     assert link.driving(2.1)  # answers again: drives again
 
@@ -317,7 +343,7 @@ def test_control_link_drives_only_while_the_controlling_tab_answers():
     link.answered(1, now=3.3)
     link.disconnect(2)
     assert link.controller is None and not link.driving(3.3)
-    assert "no tab in control" in link.status(3.3).warning(1.0)
+    assert "no tab in control" in (link.status(3.3).warning(1.0) or "")
     link.input(1)
     assert link.controller == 1 and link.driving(3.4)
     # a tab that connects while the controlling one is silent takes control
@@ -335,11 +361,12 @@ def test_a_stalled_page_stops_the_commands_the_watchdog_damps_and_its_answer_res
     engine = _engine("cartesian_impedance")
     link = ControlLink(stale_after=1.0, clock=lambda: engine.sim.time)
     link.connect(7)
-    silent = [None, None]  # [from, until) simulated time without answers
+    silent: list[float | None] = [None, None]  # [from, until) simulated time without answers
     last = [-1.0]
 
     def drive(t: float) -> bool:
-        quiet = silent[0] is not None and silent[0] <= t < silent[1]
+        start, until = silent
+        quiet = start is not None and until is not None and start <= t < until
         if not quiet and t - last[0] >= HEARTBEAT_PERIOD - 1e-9:
             link.answered(7, rtt=0.02)
             last[0] = t
@@ -361,13 +388,14 @@ def test_a_stalled_page_stops_the_commands_the_watchdog_damps_and_its_answer_res
     # 0.5 s after the last command the watchdog damps
     assert 1.0 + 0.5 - HEARTBEAT_PERIOD - 0.05 <= damped - t_stall <= 1.0 + 0.5 + 0.05
     assert all(m == "damping: watchdog" for t, m in modes if t > damped)
-    assert engine.paused and "has not answered" in link.status().warning(1.0)
+    assert engine.paused and "has not answered" in (link.status().warning(1.0) or "")
     # the page answers again: the next operator tick snaps to the hands and drives
     palm_back = engine.snapshot().palm_pos.copy()
     n = len(log)
     engine.advance(0.06, drive)
     assert not engine.paused and engine.session.controller.status.mode == "active"
     p_local, _ = engine.pelvis_frame_targets()
+    assert engine.last_command is not None
     np.testing.assert_allclose(engine.last_command.targets.palm_position, p_local, atol=1e-3)
     np.testing.assert_allclose(engine.operator.hand_targets()[0], palm_back, atol=0.01)  # the targets are where the hands were
     engine.advance(1.0, drive)
@@ -432,7 +460,7 @@ def test_dashboard_sliders_follow_the_blend_and_the_waist_without_feeding_back()
         app.link.connect(5)
         d.waist[2]._impl.value = 0.3
         for cb in d.waist[2]._impl.update_cb:
-            cb(_TabEvent(d.waist[2], 5))
+            cb(cast(Any, _TabEvent(d.waist[2], 5)))  # a stand-in for viser's GuiEvent
         np.testing.assert_allclose(op.waist_rpy, (0.1, -0.2, 0.3), atol=1e-6)
         assert app.link.controller == 5
         d.follow()  # right after, the slider the tab moved is left alone

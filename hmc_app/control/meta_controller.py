@@ -545,6 +545,7 @@ class MetaController:
             self._bumpless_start(state)
         damping = False
         if self._started:
+            assert self._last_command_time is not None  # _bumpless_start set it
             damping = self._estop or self._time - self._last_command_time > self.config.watchdog_timeout
             if damping:
                 action = _DAMP

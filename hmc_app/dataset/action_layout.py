@@ -173,7 +173,7 @@ class ActionLayout:
         return [f.as_dict() for f in self.fields]
 
     @classmethod
-    def from_json(cls, fields: list[dict]) -> "ActionLayout":
+    def from_json(cls, fields: list[dict]) -> ActionLayout:
         layout = cls([(f["name"], f["group"], tuple(f["shape"]), f["unit"], f["source"], f["description"]) for f in fields])
         for f, d in zip(layout.fields, fields):
             if f.offset != d["offset"] or f.size != d["size"]:

@@ -226,7 +226,7 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
     meta_out = {
         "format": DATASET_FORMAT,
         "schema_version": DATASET_SCHEMA_VERSION,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "software_version": __version__,
         "rate_hz": s.rate,
         "image_size": s.image_size,

@@ -57,7 +57,7 @@ def resize_image(img: np.ndarray, size: int) -> np.ndarray:
 
     if img.shape[0] == size and img.shape[1] == size:
         return img
-    return np.asarray(Image.fromarray(img).resize((size, size), Image.BILINEAR))
+    return np.asarray(Image.fromarray(img).resize((size, size), Image.Resampling.BILINEAR))
 
 
 def episode_samples(ep, s: SampleSettings) -> dict[str, np.ndarray] | None:

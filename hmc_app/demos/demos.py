@@ -160,11 +160,11 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
                     if force[h].any() or pushed[h].any():
                         sim.apply_external_force(push_bodies[h], force[h])
                 pushed = force
-                for t0, hand, peak in pushes.started_between(t - sim.control_dt, t):
+                for _t0, hand, peak in pushes.started_between(t - sim.control_dt, t):
                     n_pushes += 1
                     if recorder is not None:
                         recorder.event("push", hand=("left", "right")[hand], peak_force_n=peak,
-                                       duration_s=push.duration)
+                                       duration_s=pushes.config.duration)
             rec = session.step()
             tick += 1
             if rec.task is not None:

@@ -49,20 +49,20 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from hmc_app.control import EXPERTS, CartesianImpedanceProfile, ControlTargets, ExpertProfiles, PositionProfile
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_ROT_STIFFNESS, COMPLIANT_CARTESIAN_STIFFNESS
-from hmc_app.vocabulary import EXPERT_KINDS
 from hmc_app.robot.ik import ArmWaistIK
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.whole_body import WholeBodyCommand, waist_joint_targets
+from hmc_app.vocabulary import EXPERT_KINDS
 
 __all__ = [
     "KINDS",
@@ -190,7 +190,7 @@ class ScriptedExpert(ABC):
         #: Names of the segments entered so far, in order (every one, even one ended early).
         self.phases: list[str] = []
         self.finished = False
-        self.estimate: dict[str, np.ndarray | float] = {}
+        self.estimate: dict[str, Any] = {}  # per task: arrays [m] (pelvis frame) and scalars, by name
 
     # -- noise ---------------------------------------------------------------------------
     def noise(self, size: int = 3) -> np.ndarray:
@@ -203,7 +203,7 @@ class ScriptedExpert(ABC):
 
     # -- what a task script provides ----------------------------------------------------------
     @abstractmethod
-    def perceive(self, session: ControlSession) -> dict[str, np.ndarray | float]:
+    def perceive(self, session: ControlSession) -> dict[str, Any]:
         """The noisy estimate of the task's objects, pelvis frame where spatial."""
 
     @abstractmethod
@@ -226,7 +226,8 @@ class ScriptedExpert(ABC):
         self._seg_start = self._t0
         self._from_pos = hold.targets.palm_position.copy()
         self._from_rot = hold.targets.palm_rotation.copy()
-        self._weights_from = hold.weights.copy() if self.kind == "multi" else _one_hot(self._single_expert())
+        single = self._single_expert()  # None exactly for the multi kind
+        self._weights_from = hold.weights.copy() if single is None else _one_hot(single)
         self._weights_to = self._weights_from.copy()
         self._correction = np.zeros((2, 3))
         self.finished = False
@@ -312,6 +313,6 @@ class ScriptedExpert(ABC):
 
     # -- helpers for scripts -------------------------------------------------------------------
     @staticmethod
-    def world_to_pelvis(session: ControlSession, point: Sequence[float]) -> np.ndarray:
+    def world_to_pelvis(session: ControlSession, point: ArrayLike) -> np.ndarray:
         p, r = pelvis_pose(session)
         return r.T @ (np.asarray(point, dtype=float) - p)

@@ -118,7 +118,7 @@ class HMCPolicyConfig:
         return json.dumps(asdict(self), indent=1)
 
     @classmethod
-    def from_json(cls, text: str) -> "HMCPolicyConfig":
+    def from_json(cls, text: str) -> HMCPolicyConfig:
         try:
             raw = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -135,12 +135,12 @@ class HMCPolicyConfig:
                 raw[key] = tuple(raw[key])
         return cls(**raw)
 
-    def replace(self, **changes) -> "HMCPolicyConfig":
+    def replace(self, **changes) -> HMCPolicyConfig:
         data = asdict(self)
         data.update(changes)
         return HMCPolicyConfig(**data)
 
-    def gpu(self) -> "HMCPolicyConfig":
+    def gpu(self) -> HMCPolicyConfig:
         """A larger model for a GPU."""
         return self.replace(d_model=256, n_layers=6, n_heads=8, ff_dim=1024, head_hidden=512)
 

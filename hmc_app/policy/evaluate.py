@@ -140,7 +140,7 @@ def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *
     if bar:
         bar.close()
     fresh = iter(results)
-    return [found[i] if found[i] is not None else next(fresh) for i in range(len(planned))]
+    return [row if row is not None else next(fresh) for row in found.values()]  # found: planned order
 
 
 def _rate(rows: list[dict], key=lambda r: r["success"]) -> str:

@@ -12,21 +12,22 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from hmc_app.errors import CommandError, SimulationInstabilityError
 from hmc_app.robot.g1_constants import (
+    ALL_JOINTS,
     DEFAULT_HOLD_KD,
     DEFAULT_HOLD_KP,
-    ALL_JOINTS,
     HOME_QPOS,
     LEG_JOINTS,
     UPPER_BODY_JOINTS,
     torque_limits,
 )
-from hmc_app.robot.robot_xml import load_robot_spec
-from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.robot.robot_interface import MotorCommand
+from hmc_app.robot.robot_xml import load_robot_spec
 from hmc_app.sim.contacts import contacts_between
+from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.sim.scene import PELVIS_TARGET, build_scene
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.task import JointValues, Task, TaskContext, TaskStatus
@@ -157,7 +158,7 @@ class Simulation:
     def set_whole_body(self, command: WholeBodyCommand) -> None:
         self.whole_body.set_command(command)
 
-    def apply_external_force(self, body: str, force: np.ndarray) -> None:
+    def apply_external_force(self, body: str, force: ArrayLike) -> None:
         """Push `body` with a force [N] (world frame, through its centre of mass), held on
         every step until changed; zeros remove it and `reset()` clears every push. A
         disturbance of the world, not a command: a real robot's joint torques would feel it

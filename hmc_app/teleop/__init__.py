@@ -8,8 +8,13 @@ who controls what when several tabs are open.
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
 __all__ = ["TeleopEngine", "OperatorState", "OPERATOR_RATE", "FORCE_AXES", "MODES"]
+
+if TYPE_CHECKING:
+    from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
+    from hmc_app.teleop.operator_state import FORCE_AXES, MODES, OperatorState
 
 # Names are imported on first use, so that a light submodule (`hmc_app.teleop.heartbeat`,
 # which `hmc --help` reads its default from) does not load mink, viser and the simulator.

@@ -37,18 +37,22 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from hmc_app.control import EXPERTS, ControlTargets
-from hmc_app.robot.robot_model import RobotModel
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
+from hmc_app.robot.robot_model import RobotModel
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import waist_joint_targets
 from hmc_app.teleop.operator_state import OperatorState
 from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
+
+if TYPE_CHECKING:  # torch loads only when policy mode starts
+    from hmc_app.policy.rollout import PolicyOperator
 
 __all__ = ["TeleopEngine", "OPERATOR_RATE"]
 
@@ -84,20 +88,21 @@ class TeleopEngine:
         self.robot_xml = robot_xml
         self.realtime = realtime
         self.lock = threading.RLock()  # held while the scene is rebuilt
-        self.operator: OperatorState | None = None
         self.ik_time = RateMeter()
         self.command_rate = RateMeter()
         self.ik_seconds = 0.0  # last IK solve [s]
         self.last_command: OperatorCommand | None = None
+        self.last_error: str | None = None  # the page's last operator-tick or render failure (shown in its status)
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
-        self.policy = None  # a PolicyOperator while policy mode is on
+        self.policy: PolicyOperator | None = None  # while policy mode is on
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
-        self._build(task, variation, seed)
+        self._build(task, variation, seed, previous=None)
 
     # -- scene -----------------------------------------------------------------------------
-    def _build(self, task: str, variation: str, seed: int) -> None:
+    def _build(self, task: str, variation: str, seed: int, *, previous: OperatorState | None) -> None:
+        """previous: the operator state before a rebuild, whose settings carry over (None at the start)."""
         self.task_name, self.variation, self.seed = task, variation, int(seed)
         self.sim = Simulation(task, variation=variation, seed=int(seed), robot_xml=self.robot_xml)
         self.session = ControlSession(self.sim)
@@ -114,9 +119,10 @@ class TeleopEngine:
         else:
             spec = None
         self.ik = ArmWaistIK(spec, dt=1.0 / OPERATOR_RATE,
-                             obstacles=tuple(IKObstacle(n, tuple(float(x) for x in size)) for n, size, _, _ in boxes))
+                             obstacles=tuple(IKObstacle(n, (float(size[0]), float(size[1]), float(size[2])))
+                                             for n, size, _, _ in boxes))
         wb = self.sim.whole_body.command if hasattr(self.sim.whole_body, "command") else None
-        old = self.operator
+        old = previous
         self.operator = OperatorState(self.sim.task.initial_whole_body() if wb is None else wb)
         if old is not None:  # keep the operator's settings (not the targets) across a reset
             for name in ("transition_time", "joint_stiffness_scale", "joint_damping_scale", "cartesian_stiffness",
@@ -136,7 +142,8 @@ class TeleopEngine:
         with self.lock:
             was_running = self.runner.running
             self.runner.stop()
-            self._build(task or self.task_name, variation or self.variation, self.seed if seed is None else seed)
+            self._build(task or self.task_name, variation or self.variation, self.seed if seed is None else seed,
+                        previous=self.operator)
             if was_running:
                 self.runner.start()
         for cb in self.on_rebuild:
@@ -287,10 +294,13 @@ class TeleopEngine:
         [s] deciding each tick, as the page's loop does (`page_tick`)."""
         every = int(round(1.0 / (OPERATOR_RATE * self.sim.control_dt)))
         self.runner.hook_every = every
-        if drive is None:
-            hook = lambda tick: self.operator_tick()  # noqa: E731
-        else:
-            hook = lambda tick: self.page_tick(drive(self.sim.time))  # noqa: E731
+
+        def hook(tick: int) -> None:
+            if drive is None:
+                self.operator_tick()
+            else:
+                self.page_tick(drive(self.sim.time))
+
         self.runner.hooks.append(hook)
         try:
             self.runner.advance(seconds)

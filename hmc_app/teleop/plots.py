@@ -30,7 +30,7 @@ def _series(labels: tuple[str, ...], colors: tuple[str, ...], dash: tuple[bool, 
     for i, (lab, col) in enumerate(zip(labels, colors)):
         s = viser.uplot.Series(label=lab, stroke=col, width=2)
         if dash is not None and dash[i]:
-            s["dash"] = [6, 4]
+            s["dash"] = (6, 4)
         out.append(s)
     return tuple(out)
 

@@ -88,7 +88,6 @@ class SimRunner:
         self._palm_sites = np.array([m.site(s).id for s in PALM_SITES])
         self._pelvis = m.body("pelvis").id
         self._lock = threading.Lock()
-        self._snapshot: SceneSnapshot | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.paused = threading.Event()
@@ -100,14 +99,17 @@ class SimRunner:
         self.hooks: list[Callable[[int], None]] = []
         self.before_tick: list[Callable[[], None]] = []
         self.hook_every = 10
-        self._take_snapshot(-1)
+        self._snapshot: SceneSnapshot = self._read_snapshot(-1)
 
     # -- snapshots ---------------------------------------------------------------------------
-    def _take_snapshot(self, tick: int) -> None:
+    def _read_snapshot(self, tick: int) -> SceneSnapshot:
         d = self.session.sim.data
-        snap = SceneSnapshot(tick, float(d.time), d.xpos.copy(), d.xquat.copy(), d.site_xpos[self._palm_sites].copy(),
+        return SceneSnapshot(tick, float(d.time), d.xpos.copy(), d.xquat.copy(), d.site_xpos[self._palm_sites].copy(),
                              d.site_xmat[self._palm_sites].reshape(2, 3, 3).copy(), d.xpos[self._pelvis].copy(),
                              d.xmat[self._pelvis].reshape(3, 3).copy())
+
+    def _take_snapshot(self, tick: int) -> None:
+        snap = self._read_snapshot(tick)
         with self._lock:
             self._snapshot = snap
 

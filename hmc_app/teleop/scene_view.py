@@ -54,7 +54,8 @@ def cylinder_mesh(radius: float, half_length: float) -> tuple[np.ndarray, np.nda
 
 
 def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
-    return tuple(int(round(255 * float(np.clip(c, 0, 1)))) for c in rgba[:3])
+    r, g, b = (int(round(255 * float(np.clip(c, 0, 1)))) for c in rgba[:3])
+    return r, g, b
 
 
 class SceneView:
@@ -67,7 +68,7 @@ class SceneView:
         self.root = root
         self.frames: dict[int, viser.FrameHandle] = {}
         self.dynamic: list[int] = []
-        self.geom_handles: dict[int, object] = {}
+        self.geom_handles: dict[int, viser.BoxHandle | viser.IcosphereHandle | viser.MeshHandle] = {}
         self._extra: list = []
         self._marker_geoms = np.asarray(marker_geoms) if marker_geoms is not None else np.zeros(0, int)
         self._marker_state = np.zeros(len(self._marker_geoms), bool)
@@ -104,7 +105,7 @@ class SceneView:
             elif t == mujoco.mjtGeom.mjGEOM_SPHERE:
                 h = s.add_icosphere(name, float(size[0]), rgb, opacity=opacity, **pose)
             elif t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-                h = s.add_icosphere(name, 1.0, rgb, scale=tuple(float(x) for x in size[:3]), opacity=opacity, **pose)
+                h = s.add_icosphere(name, 1.0, rgb, scale=(float(size[0]), float(size[1]), float(size[2])), opacity=opacity, **pose)
             elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
                 v, f = capsule_mesh(float(size[0]), float(size[1]))
                 h = s.add_mesh_simple(name, v, f, color=rgb, opacity=opacity, **pose)
