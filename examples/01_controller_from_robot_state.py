@@ -48,21 +48,37 @@ from hmc_app.robot import (
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ticks", type=int, default=200, help="control ticks (2 ms each) after the first")
-    parser.add_argument("--weights", type=float, nargs=4, default=[0.4, 0.2, 0.2, 0.2],
-                        metavar=("POS", "JOINT", "CART", "HYBRID"), help="blend weights g (on the simplex)")
+    parser.add_argument(
+        "--weights",
+        type=float,
+        nargs=4,
+        default=[0.4, 0.2, 0.2, 0.2],
+        metavar=("POS", "JOINT", "CART", "HYBRID"),
+        help="blend weights g (on the simplex)",
+    )
     args = parser.parse_args()
 
     model = RobotModel(build_g1_spec().compile())  # the upper body in the pelvis frame
     n = len(UPPER_BODY_JOINTS)
     q, dq, imu_quat = posture(HOME_QPOS, UPPER_BODY_JOINTS), np.zeros(n), np.array([1.0, 0.0, 0.0, 0.0])
     model.update(q, dq, imu_quat)
-    state = RobotState(time=0.0, joints=UPPER_BODY_JOINTS, q=q, dq=dq, tau=model.gravity_torques().copy(),
-                       imu_quat=imu_quat, imu_gyro=np.zeros(3), motor_temperature=np.full(n, 35.0))
+    state = RobotState(
+        time=0.0,
+        joints=UPPER_BODY_JOINTS,
+        q=q,
+        dq=dq,
+        tau=model.gravity_torques().copy(),
+        imu_quat=imu_quat,
+        imu_gyro=np.zeros(3),
+        motor_temperature=np.full(n, 35.0),
+    )
 
     controller = MetaController(model)
     first = controller.step(state)  # bumpless start: hold what the motors are applying
-    print(f"tick 0 ({controller.status.mode}): |tau_ff - tau_measured| max "
-          f"{np.abs(first.tau_ff - state.tau).max():.2e} N m")
+    print(
+        f"tick 0 ({controller.status.mode}): |tau_ff - tau_measured| max "
+        f"{np.abs(first.tau_ff - state.tau).max():.2e} N m"
+    )
 
     # The targets: the right shoulder 0.5 rad forward, the right palm 5 cm forward and 3 cm
     # down; the hybrid expert presses 10 N down with the right palm.
@@ -71,8 +87,10 @@ def main() -> None:
     palms = [model.frame_pose(site) for site in PALM_SITES]
     palm_position = np.array([p for p, _ in palms]) + [[0.0, 0.0, 0.0], [0.05, 0.0, -0.03]]
     targets = ControlTargets(q_d, palm_position=palm_position, palm_rotation=np.array([r for _, r in palms]))
-    profiles = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(300.0),
-                              hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 10.0))
+    profiles = ExpertProfiles(
+        cartesian_impedance=CartesianImpedanceProfile.uniform(300.0),
+        hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 10.0),
+    )
     controller.set_command(targets, profiles, args.weights)
 
     for k in range(1, args.ticks + 1):
@@ -80,18 +98,28 @@ def main() -> None:
     status = controller.status
     limits = torque_limits(UPPER_BODY_JOINTS)
     blend = status.weights @ controller.expert_torques
-    print(f"after {args.ticks} ticks ({status.mode}), weights g = "
-          + ", ".join(f"{e} {w:.3f}" for e, w in zip(EXPERTS, status.weights)))
-    print(f"{'joint':28s} {'limit':>6s} " + " ".join(f"{e[:10]:>10s}" for e in EXPERTS)
-          + f" {'blend':>8s} {'sent':>8s}  [N m]")
+    print(
+        f"after {args.ticks} ticks ({status.mode}), weights g = "
+        + ", ".join(f"{e} {w:.3f}" for e, w in zip(EXPERTS, status.weights))
+    )
+    print(
+        f"{'joint':28s} {'limit':>6s} "
+        + " ".join(f"{e[:10]:>10s}" for e in EXPERTS)
+        + f" {'blend':>8s} {'sent':>8s}  [N m]"
+    )
     for i, joint in enumerate(UPPER_BODY_JOINTS):
         flag = " saturated" if status.saturated[i] else (" rate-limited" if status.rate_limited[i] else "")
-        print(f"{joint:28s} {limits[i]:6.1f} " + " ".join(f"{t:10.2f}" for t in controller.expert_torques[:, i])
-              + f" {blend[i]:8.2f} {command.tau_ff[i]:8.2f}{flag}")
+        print(
+            f"{joint:28s} {limits[i]:6.1f} "
+            + " ".join(f"{t:10.2f}" for t in controller.expert_torques[:, i])
+            + f" {blend[i]:8.2f} {command.tau_ff[i]:8.2f}{flag}"
+        )
     ratio = np.abs(command.tau_ff) / limits
     within = bool((ratio <= 1.0 + 1e-12).all())
-    print(f"sent torque within motor limits: {within} (largest |tau| / limit = {ratio.max():.3f} "
-          f"at {UPPER_BODY_JOINTS[int(ratio.argmax())]})")
+    print(
+        f"sent torque within motor limits: {within} (largest |tau| / limit = {ratio.max():.3f} "
+        f"at {UPPER_BODY_JOINTS[int(ratio.argmax())]})"
+    )
     if not within:
         raise SystemExit("a sent torque exceeds its motor limit")
 

@@ -26,10 +26,9 @@ from hmc_app.headless import use_egl_without_display
 
 use_egl_without_display()
 
-from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
-
 from hmc_app.demos import run_episode
 from hmc_app.record import check_recording
+from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
 
 
 def main() -> None:
@@ -38,28 +37,47 @@ def main() -> None:
     parser.add_argument("--kind", default="multi", choices=EXPERT_KINDS)
     parser.add_argument("--variation", default="seen", choices=VARIATIONS)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-seconds", type=float, default=None,
-                        help="cut the episode after this much simulated time [s] (default: until it ends)")
-    parser.add_argument("--camera-every", type=int, default=50,
-                        help="control ticks between recorded head-camera images (0: none; 50: 10 Hz)")
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=None,
+        help="cut the episode after this much simulated time [s] (default: until it ends)",
+    )
+    parser.add_argument(
+        "--camera-every",
+        type=int,
+        default=50,
+        help="control ticks between recorded head-camera images (0: none; 50: 10 Hz)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="folder for the recording (default: a new temp dir)")
     args = parser.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="hmc_example_02_"))
 
-    result = run_episode(args.task, args.kind, args.variation, args.seed, out=out, max_time=args.max_seconds,
-                         camera_every=args.camera_every)
+    result = run_episode(
+        args.task,
+        args.kind,
+        args.variation,
+        args.seed,
+        out=out,
+        max_time=args.max_seconds,
+        camera_every=args.camera_every,
+    )
     outcome = "success" if result.success else f"no success ({result.failure})"
-    print(f"{result.task} / {result.kind} / {result.variation} seed {result.seed}: {outcome} after "
-          f"{result.duration:.2f} s simulated ({result.wall:.1f} s wall)")
+    print(
+        f"{result.task} / {result.kind} / {result.variation} seed {result.seed}: {outcome} after "
+        f"{result.duration:.2f} s simulated ({result.wall:.1f} s wall)"
+    )
     print("  phases: " + " -> ".join(result.phases))
     print("  stages: " + ", ".join(f"{k}={'yes' if v else 'no'}" for k, v in result.stages.items()))
     print("  metrics: " + ", ".join(f"{k}={v:.3g}" for k, v in result.metrics.items()))
     if result.path is None:
         raise SystemExit("the MCAP recorder is not installed: nothing was recorded")
     report = check_recording(result.path)
-    print(f"recording: {report.path} ({report.size / 1e6:.2f} MB, "
-          f"{'closed cleanly' if report.closed_cleanly else 'NOT closed cleanly'}, {report.duration:.2f} s, "
-          f"{report.messages} messages)")
+    print(
+        f"recording: {report.path} ({report.size / 1e6:.2f} MB, "
+        f"{'closed cleanly' if report.closed_cleanly else 'NOT closed cleanly'}, {report.duration:.2f} s, "
+        f"{report.messages} messages)"
+    )
     for channel in report.channels:
         print(f"  {channel.topic:32s} {channel.schema:26s} {channel.messages:6d} messages")
 

@@ -70,8 +70,12 @@ def main() -> None:
     parser.add_argument("recording", nargs="?", type=Path, help="an episode .mcap (default: record one first)")
     parser.add_argument("--out", type=Path, default=None, help="folder for the PNG (default: a new temp dir)")
     parser.add_argument("--every", type=float, default=0.5, help="table row spacing [s]")
-    parser.add_argument("--max-seconds", type=float, default=None,
-                        help="without a recording: cut the one recorded after this much simulated time [s]")
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=None,
+        help="without a recording: cut the one recorded after this much simulated time [s]",
+    )
     args = parser.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="hmc_example_03_"))
     out.mkdir(parents=True, exist_ok=True)
@@ -87,15 +91,20 @@ def main() -> None:
     episode = read_episode(recording)
     estimate, truth = episode.wrench_estimate, episode.force_truth
     t = estimate.time
-    curves = {hand: {"estimated": np.linalg.norm(estimate[hand][:, :3], axis=1),
-                     "true": np.linalg.norm(truth[hand], axis=1)} for hand in ("left", "right")}
+    curves = {
+        hand: {"estimated": np.linalg.norm(estimate[hand][:, :3], axis=1), "true": np.linalg.norm(truth[hand], axis=1)}
+        for hand in ("left", "right")
+    }
     png = out / f"{Path(recording).stem}_palm_forces.png"
     plot(t, curves, png)
 
     print(f"{episode.meta['task']} seed {episode.meta['seed']}, {episode.duration:.2f} s, success {episode.success}")
     print(f"{'t [s]':>7s} {'left est':>9s} {'left true':>9s} {'right est':>9s} {'right true':>10s}  [N]")
     for i in np.searchsorted(t, np.arange(t[0], t[-1], args.every)):
-        print(f"{t[i]:7.2f} " + " ".join(f"{curves[h][k][i]:9.2f}" for h in ("left", "right") for k in ("estimated", "true")))
+        print(
+            f"{t[i]:7.2f} "
+            + " ".join(f"{curves[h][k][i]:9.2f}" for h in ("left", "right") for k in ("estimated", "true"))
+        )
     for hand, c in curves.items():
         contact = c["true"] > 1.0  # [N]
         error = np.abs(c["estimated"] - c["true"])[contact]

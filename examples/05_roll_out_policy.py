@@ -27,9 +27,8 @@ from hmc_app.headless import use_egl_without_display
 
 use_egl_without_display()
 
-from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
-
 from hmc_app.policy import load_policy, run_rollout
+from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "hmc_lift_bottle"
 
@@ -40,24 +39,40 @@ def main() -> None:
     parser.add_argument("--task", default="lift_bottle", choices=TASK_NAMES)
     parser.add_argument("--variation", default="seen", choices=VARIATIONS)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-seconds", type=float, default=None,
-                        help="cut the episode after this much simulated time [s] (default: the task's limit)")
-    parser.add_argument("--out", type=Path, default=None, help="folder for the rollout recording (default: a new temp dir)")
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=None,
+        help="cut the episode after this much simulated time [s] (default: the task's limit)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for the rollout recording (default: a new temp dir)"
+    )
     args = parser.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="hmc_example_05_"))
     out.mkdir(parents=True, exist_ok=True)
 
     policy = load_policy(args.checkpoint)
     meta = json.loads((args.checkpoint / "meta.json").read_text())
-    print(f"policy {args.checkpoint}: stage {meta.get('stage')}, step {meta.get('step')}, "
-          f"{sum(p.numel() for p in policy.parameters()) / 1e3:.0f} k parameters, router {policy.config.router}")
+    print(
+        f"policy {args.checkpoint}: stage {meta.get('stage')}, step {meta.get('step')}, "
+        f"{sum(p.numel() for p in policy.parameters()) / 1e3:.0f} k parameters, router {policy.config.router}"
+    )
     recording = out / f"rollout_{args.task}_{args.variation}_{args.seed:05d}.mcap"
     recording.unlink(missing_ok=True)  # a rerun into the same --out replaces its recording
-    result = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, max_seconds=args.max_seconds,
-                         record_to=str(recording))
+    result = run_rollout(
+        policy,
+        args.task,
+        variation=args.variation,
+        seed=args.seed,
+        max_seconds=args.max_seconds,
+        record_to=str(recording),
+    )
     outcome = "success" if result.success else f"no success ({result.failure or 'time up'})"
-    print(f"{result.task} / {result.variation} seed {result.seed}: {outcome} after {result.duration:.2f} s simulated, "
-          f"{result.inference_ms:.1f} ms per policy call")
+    print(
+        f"{result.task} / {result.variation} seed {result.seed}: {outcome} after {result.duration:.2f} s simulated, "
+        f"{result.inference_ms:.1f} ms per policy call"
+    )
     print("  stages: " + ", ".join(f"{k}={'yes' if v else 'no'}" for k, v in result.stages.items()))
     print("  metrics: " + ", ".join(f"{k}={v:.3g}" for k, v in result.metrics.items()))
     print(f"recording: {recording}")

@@ -23,10 +23,9 @@ from hmc_app.bench import TICKS
 from hmc_app.bench.teleop_bench import bench_teleop
 from hmc_app.cli_options import default_of
 from hmc_app.errors import ConfigError, HmcError
+from hmc_app.headless import use_egl_without_display
 from hmc_app.teleop.heartbeat import STALE_AFTER
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
-
-from hmc_app.headless import use_egl_without_display
 
 use_egl_without_display()
 
@@ -38,53 +37,90 @@ _PLUGINS = ("hmc_app.record.cli", "hmc_app.demos.cli", "hmc_app.dataset.cli", "h
 
 def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="wipe_table", help=f"task scene: {', '.join(TASK_NAMES)} (default %(default)s)")
-    p.add_argument("--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)")
+    p.add_argument(
+        "--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the task randomizer (default %(default)s)")
-    p.add_argument("--robot-xml", default=None, metavar="PATH",
-                   help="a G1 29-DoF MJCF to use instead of the built-in description (same joint names)")
+    p.add_argument(
+        "--robot-xml",
+        default=None,
+        metavar="PATH",
+        help="a G1 29-DoF MJCF to use instead of the built-in description (same joint names)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hmc", description="HMC teleoperation, control and learning for a simulated Unitree G1.")
+    parser = argparse.ArgumentParser(
+        prog="hmc", description="HMC teleoperation, control and learning for a simulated Unitree G1."
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    tp = sub.add_parser("teleop", help="teleoperate the G1 in a task scene from the browser (http://HOST:PORT)",
-                        description="Serve the teleoperation page (viser) at http://HOST:PORT: the simulated G1 in a task "
-                                    "scene in real time, hand and head gizmos (mink IK), contact-force arrows, and the "
-                                    "second operator's dashboard (modes and blend, gains, force, whole body, e-stop, "
-                                    "scene, recording, live plots). Prints the task status once a simulated second.")
+    tp = sub.add_parser(
+        "teleop",
+        help="teleoperate the G1 in a task scene from the browser (http://HOST:PORT)",
+        description="Serve the teleoperation page (viser) at http://HOST:PORT: the simulated G1 in a task "
+        "scene in real time, hand and head gizmos (mink IK), contact-force arrows, and the "
+        "second operator's dashboard (modes and blend, gains, force, whole body, e-stop, "
+        "scene, recording, live plots). Prints the task status once a simulated second.",
+    )
     add_scene_args(tp)
     tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default %(default)s, this machine only)")
     tp.add_argument("--port", type=int, default=8080, help="port to serve on (default %(default)s)")
-    tp.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds (default: run until Ctrl-C)")
-    tp.add_argument("--stale-after", type=float, default=STALE_AFTER, metavar="S",
-                    help="seconds without an answer from the controlling tab before its commands stop and the arms "
-                         f"damp (default {STALE_AFTER:g}; raise it for a page that renders slowly, e.g. software WebGL)")
+    tp.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many simulated seconds (default: run until Ctrl-C)",
+    )
+    tp.add_argument(
+        "--stale-after",
+        type=float,
+        default=STALE_AFTER,
+        metavar="S",
+        help="seconds without an answer from the controlling tab before its commands stop and the arms "
+        f"damp (default {STALE_AFTER:g}; raise it for a page that renders slowly, e.g. software WebGL)",
+    )
 
-    bp = sub.add_parser("bench", help="benchmarks", description="Measure speed. `hmc bench sim`: per task scene, mj_step time, "
-                        "one 500 Hz control tick with a PD hold through RobotInterface, and the real-time factor, on one core.")
+    bp = sub.add_parser(
+        "bench",
+        help="benchmarks",
+        description="Measure speed. `hmc bench sim`: per task scene, mj_step time, "
+        "one 500 Hz control tick with a PD hold through RobotInterface, and the real-time factor, on one core.",
+    )
     bsub = bp.add_subparsers(dest="bench", metavar="WHAT")
     bsub.required = True
-    bs = bsub.add_parser("sim", help="simulation cost per task scene", description="Simulation cost per task scene, on one core.")
+    bs = bsub.add_parser(
+        "sim", help="simulation cost per task scene", description="Simulation cost per task scene, on one core."
+    )
     bs.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
     bs.add_argument("--ticks", type=int, default=TICKS, help="control ticks per timing block (default %(default)s)")
     bs.add_argument("--robot-xml", default=None, metavar="PATH", help="benchmark a user G1 MJCF instead")
 
-    bc = bsub.add_parser("control", help="HMC-Controller tick cost beside mj_step",
-                         description="Cost of one full meta-controller tick (robot model, force estimator, all four "
-                                     "experts, blend, filter, safety) beside mj_step of the same scene, as a ratio.")
+    bc = bsub.add_parser(
+        "control",
+        help="HMC-Controller tick cost beside mj_step",
+        description="Cost of one full meta-controller tick (robot model, force estimator, all four "
+        "experts, blend, filter, safety) beside mj_step of the same scene, as a ratio.",
+    )
     bc.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
     bc.add_argument("--ticks", type=int, default=TICKS, help="ticks per timing block (default %(default)s)")
 
-    bt = bsub.add_parser("teleop", help="teleop page: IK cost, scene rate, gizmo latency",
-                         description="IK solve time per 50 Hz tick, the scene update rate while the simulation runs "
-                                     "in real time with the page serving, and the latency from a gizmo update to the "
-                                     "command and to the robot state reflecting it.")
+    bt = bsub.add_parser(
+        "teleop",
+        help="teleop page: IK cost, scene rate, gizmo latency",
+        description="IK solve time per 50 Hz tick, the scene update rate while the simulation runs "
+        "in real time with the page serving, and the latency from a gizmo update to the "
+        "command and to the robot state reflecting it.",
+    )
     bt.add_argument("--task", default=default_of(bench_teleop, "task"), help="task scene (default %(default)s)")
 
-    ip = sub.add_parser("info", help="describe the robot and the task scenes", description="Print the robot model's joints, "
-                        "masses and motor limits, and each task's variation ranges for a seed.")
+    ip = sub.add_parser(
+        "info",
+        help="describe the robot and the task scenes",
+        description="Print the robot model's joints, "
+        "masses and motor limits, and each task's variation ranges for a seed.",
+    )
     add_scene_args(ip)
 
     # Subsystems that bring their own subcommands: each module has
@@ -104,11 +140,22 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     from hmc_app.teleop.app import serve
 
     if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot", file=sys.stderr)
+        print(
+            f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot",
+            file=sys.stderr,
+        )
     if not (args.stale_after > 0 and args.stale_after <= 60):
         raise ConfigError(f"--stale-after must lie in (0, 60] seconds, got {args.stale_after:g}")
-    return serve(args.task, variation=args.variation, seed=args.seed, robot_xml=args.robot_xml,
-                 host=args.host, port=args.port, duration=args.duration, stale_after=args.stale_after)
+    return serve(
+        args.task,
+        variation=args.variation,
+        seed=args.seed,
+        robot_xml=args.robot_xml,
+        host=args.host,
+        port=args.port,
+        duration=args.duration,
+        stale_after=args.stale_after,
+    )
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -146,8 +193,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"robot: {m.njnt - 1} joints in the scene model, robot mass {robot_mass:.3f} kg, timestep {m.opt.timestep} s")
     for j in ALL_JOINTS:
         lo, hi = m.joint(j).range
-        print(f"  {j:28s} range [{lo:+.3f}, {hi:+.3f}] rad  torque limit {JOINT_MOTOR[j].torque_limit:5.1f} N m  "
-              f"armature {m.dof_armature[m.joint(j).dofadr[0]]:.6f}")
+        print(
+            f"  {j:28s} range [{lo:+.3f}, {hi:+.3f}] rad  torque limit {JOINT_MOTOR[j].torque_limit:5.1f} N m  "
+            f"armature {m.dof_armature[m.joint(j).dofadr[0]]:.6f}"
+        )
     print(f"task {sim.task.name} ({args.variation}, seed {args.seed}): time limit {sim.task.time_limit} s")
     print(f"  parameters: {sim.task.params}")
     return 0

@@ -38,9 +38,17 @@ def default_of(source: type | Callable[..., Any], name: str) -> Any:
 _TYPES: dict[str, type] = {"int": int, "float": float, "str": str}
 
 
-def add_dataclass_options(parser, config: type, helps: dict[str, str], *, choices: dict[str, Any] | None = None,
-                          metavars: dict[str, str] | None = None, required: tuple[str, ...] = (),
-                          exclude: tuple[str, ...] = (), prefix: str = "") -> None:
+def add_dataclass_options(
+    parser,
+    config: type,
+    helps: dict[str, str],
+    *,
+    choices: dict[str, Any] | None = None,
+    metavars: dict[str, str] | None = None,
+    required: tuple[str, ...] = (),
+    exclude: tuple[str, ...] = (),
+    prefix: str = "",
+) -> None:
     """One ``--<prefix><field-name>`` option per field of the dataclass `config` (but those
     in `exclude`): its type and default are the field's (a bool is a switch), its help is
     ``helps[name]``, where ``%(default)s`` shows the default. `required` fields have no
@@ -74,5 +82,6 @@ def add_dataclass_options(parser, config: type, helps: dict[str, str], *, choice
 def parse_dataclass(config: type, args, *, exclude: tuple[str, ...] = (), prefix: str = "") -> Any:
     """The `config` dataclass of the options `add_dataclass_options` added (its validation
     runs as for any other construction; excluded fields keep their defaults)."""
-    return config(**{f.name: getattr(args, prefix + f.name) for f in dataclasses.fields(config)
-                     if f.name not in exclude})
+    return config(
+        **{f.name: getattr(args, prefix + f.name) for f in dataclasses.fields(config) if f.name not in exclude}
+    )

@@ -23,8 +23,8 @@ import numpy as np
 
 from hmc_app.control import EXPERTS, ControlTargets, ExpertProfiles, MetaController, MetaControllerConfig, check_weights
 from hmc_app.errors import ConfigError
-from hmc_app.robot.robot_model import RobotModel
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
+from hmc_app.robot.robot_model import RobotModel
 from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.tasks.task import TaskStatus
@@ -87,8 +87,14 @@ class ControlSession:
     (the smallest `every`), so every owner gets an image at least as often as it asked, and
     one owner's release never stops another's images. Thread-safe."""
 
-    def __init__(self, sim: Simulation, *, config: MetaControllerConfig = MetaControllerConfig(),
-                 status_every: int = 10, camera_every: int = 0) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        *,
+        config: MetaControllerConfig = MetaControllerConfig(),
+        status_every: int = 10,
+        camera_every: int = 0,
+    ) -> None:
         self.sim = sim
         self.robot = SimRobot(sim)
         self.model = RobotModel(sim.model)
@@ -199,8 +205,17 @@ class ControlSession:
         self.robot.write(motor)
         self.robot.step()
         task = self.sim.task_status() if self._tick % self.status_every == 0 else None
-        rec = TickRecord(self._tick, state, motor, self._command, self.controller.weights.copy(),
-                         self.controller.palm_wrench.copy(), self.sim.true_palm_forces(), self.controller.status.mode, task)
+        rec = TickRecord(
+            self._tick,
+            state,
+            motor,
+            self._command,
+            self.controller.weights.copy(),
+            self.controller.palm_wrench.copy(),
+            self.sim.true_palm_forces(),
+            self.controller.status.mode,
+            task,
+        )
         self._tick += 1
         self.last = rec
         for listener in self.listeners:

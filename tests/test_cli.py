@@ -23,13 +23,19 @@ def test_every_command_explains_itself(args, capsys):
     assert "usage: hmc" in out and len(out.splitlines()) > 4
 
 
-@pytest.mark.parametrize("args,message", [
-    (["teleop", "--task", "sweep_floor", "--duration", "0.1"], "unknown task 'sweep_floor'; valid: wipe_table, lift_bottle, open_drawer"),
-    (["teleop", "--variation", "novel", "--duration", "0.1"], "unknown variation 'novel'; valid: seen, unseen"),
-    (["teleop", "--robot-xml", "/nonexistent/g1.xml", "--duration", "0.1"], "no such file"),
-    (["bench", "sim", "--tasks", "sweep_floor"], "unknown task"),
-    (["teleop", "--stale-after", "0", "--duration", "0.1"], "--stale-after must lie in (0, 60] seconds, got 0"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (
+            ["teleop", "--task", "sweep_floor", "--duration", "0.1"],
+            "unknown task 'sweep_floor'; valid: wipe_table, lift_bottle, open_drawer",
+        ),
+        (["teleop", "--variation", "novel", "--duration", "0.1"], "unknown variation 'novel'; valid: seen, unseen"),
+        (["teleop", "--robot-xml", "/nonexistent/g1.xml", "--duration", "0.1"], "no such file"),
+        (["bench", "sim", "--tasks", "sweep_floor"], "unknown task"),
+        (["teleop", "--stale-after", "0", "--duration", "0.1"], "--stale-after must lie in (0, 60] seconds, got 0"),
+    ],
+)
 def test_user_mistakes_get_one_line_errors_not_tracebacks(args, message):
     result = _hmc(*args)
     assert result.returncode == 2

@@ -24,9 +24,9 @@ from hmc_app.control import (
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.g1_description import build_g1_spec
+from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.sim.contacts import contact_force, contacts_between
-from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.sim.sim_robot import SimRobot
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import WholeBodyCommand
@@ -105,8 +105,16 @@ class Rig:
 
         def apply(sim):
             sim.data.qfrc_applied[:] = 0.0
-            mujoco.mj_applyFT(m, sim.data, force, np.zeros(3), sim.data.site(f"{side}_palm").xpos,
-                              m.body(f"{side}_wrist_yaw_link").id, sim.data.qfrc_applied)
+            mujoco.mj_applyFT(
+                m,
+                sim.data,
+                force,
+                np.zeros(3),
+                sim.data.site(f"{side}_palm").xpos,
+                m.body(f"{side}_wrist_yaw_link").id,
+                sim.data.qfrc_applied,
+            )
+
         return apply
 
 
@@ -117,6 +125,7 @@ def _weights(name: str) -> np.ndarray:
 
 
 # -- experts against ground truth ------------------------------------------------------------
+
 
 def test_joint_impedance_with_zero_stiffness_holds_the_arms_still():
     rig = Rig(ArmScene({}))
@@ -193,7 +202,9 @@ def test_hybrid_force_control_presses_the_set_force_while_sliding():
         assert abs(mean - 15.0) < 1.5, f"normal force {mean:.1f} N in {window}"
 
 
-@pytest.mark.parametrize("posture", [REACH, dict(zip(RIGHT_ARM_JOINTS, [-0.43, -0.16, 0.08, -0.45, 1.13, -0.38, -0.95]))])
+@pytest.mark.parametrize(
+    "posture", [REACH, dict(zip(RIGHT_ARM_JOINTS, [-0.43, -0.16, 0.08, -0.45, 1.13, -0.38, -0.95]))]
+)
 def test_estimated_palm_force_matches_a_static_push(posture):
     rig = Rig(ArmScene(posture))
     profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
@@ -215,6 +226,7 @@ def test_estimated_palm_force_matches_a_static_push(posture):
 
 
 # -- blending and switching ---------------------------------------------------------------
+
 
 def _max_step(sent: list[np.ndarray]) -> float:
     return float(np.abs(np.diff(np.array(sent), axis=0)).max())
@@ -248,8 +260,9 @@ def test_sweeping_the_weights_steps_the_torque_far_less_than_a_hard_switch():
 
 def test_a_stiffness_slider_jump_is_filtered_not_passed_through():
     rig = Rig(ArmScene(REACH))
-    targets = ControlTargets(rig.start.q_d, rig.start.dq_d, rig.start.palm_position + [[0, 0, 0], [0.0, 0.0, 0.02]],
-                             rig.start.palm_rotation)
+    targets = ControlTargets(
+        rig.start.q_d, rig.start.dq_d, rig.start.palm_position + [[0, 0, 0], [0.0, 0.0, 0.02]], rig.start.palm_rotation
+    )
     soft = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(100.0))
     stiff = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(1000.0))
     rig.run(1.0, lambda s: (targets, soft, _weights("cartesian_impedance")))
@@ -265,6 +278,7 @@ def test_hard_switch_mode_uses_only_the_argmax_expert():
 
 
 # -- safety ------------------------------------------------------------------------------------
+
 
 def test_bumpless_start_reproduces_the_current_torque():
     sim = Simulation(ArmScene(REACH))
@@ -332,8 +346,12 @@ _values = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64), st
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), bad=_values, where=st.sampled_from(["q_d", "palm", "stiffness", "force", "weights", "state"]),
-       raw_weights=st.lists(st.floats(-2, 2), min_size=4, max_size=4))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    bad=_values,
+    where=st.sampled_from(["q_d", "palm", "stiffness", "force", "weights", "state"]),
+    raw_weights=st.lists(st.floats(-2, 2), min_size=4, max_size=4),
+)
 def test_fuzzed_targets_profiles_and_weights_never_yield_an_unsafe_torque(seed, bad, where, raw_weights):
     rng = np.random.default_rng(seed)
     mc = MetaController(_FUZZ_MODEL)
@@ -375,6 +393,7 @@ _FUZZ_MODEL = RobotModel(build_g1_spec().compile())
 
 # -- validation ------------------------------------------------------------------------------
 
+
 def test_weights_must_lie_on_the_simplex():
     np.testing.assert_allclose(check_weights([0.5, 0.5 + 1e-4, 0, -1e-5]).sum(), 1.0)
     for bad in ([0.5, 0.6, 0, 0], [1.2, -0.2, 0, 0], [1, 0, 0], [np.nan, 1, 0, 0]):
@@ -382,15 +401,18 @@ def test_weights_must_lie_on_the_simplex():
             check_weights(bad)
 
 
-@pytest.mark.parametrize("build,field", [
-    (lambda: JointImpedanceProfile(stiffness=-np.ones(N)), "stiffness"),
-    (lambda: PositionProfile(kd=np.full(N, np.inf)), "kd"),
-    (lambda: CartesianImpedanceProfile(damping=-np.ones((2, 6))), "damping"),
-    (lambda: PositionProfile.from_joints(kp={"left_pinky_joint": 3.0}), "unknown joint 'left_pinky_joint'"),
-    (lambda: HybridForcePositionProfile.pressing("right", [0, 0, 2.0], 10.0), "unit"),
-    (lambda: HybridForcePositionProfile(task_frame=np.tile(np.diag([1, 1, 2.0]), (2, 1, 1))), "task_frame"),
-    (lambda: HybridForcePositionProfile(force_selection=np.full((2, 3), 0.5)), "force_selection"),
-])
+@pytest.mark.parametrize(
+    "build,field",
+    [
+        (lambda: JointImpedanceProfile(stiffness=-np.ones(N)), "stiffness"),
+        (lambda: PositionProfile(kd=np.full(N, np.inf)), "kd"),
+        (lambda: CartesianImpedanceProfile(damping=-np.ones((2, 6))), "damping"),
+        (lambda: PositionProfile.from_joints(kp={"left_pinky_joint": 3.0}), "unknown joint 'left_pinky_joint'"),
+        (lambda: HybridForcePositionProfile.pressing("right", [0, 0, 2.0], 10.0), "unit"),
+        (lambda: HybridForcePositionProfile(task_frame=np.tile(np.diag([1, 1, 2.0]), (2, 1, 1))), "task_frame"),
+        (lambda: HybridForcePositionProfile(force_selection=np.full((2, 3), 0.5)), "force_selection"),
+    ],
+)
 def test_out_of_range_profiles_name_the_bad_field(build, field):
     with pytest.raises(ConfigError, match=field):
         build()
@@ -400,20 +422,28 @@ def test_the_controller_package_does_not_import_the_simulator():
     import subprocess
     import sys
 
-    code = ("import sys, hmc_app.control, hmc_app.robot; "
-            "bad = [m for m in sys.modules if m.startswith('hmc_app.sim')]; print(bad); assert not bad")
+    code = (
+        "import sys, hmc_app.control, hmc_app.robot; "
+        "bad = [m for m in sys.modules if m.startswith('hmc_app.sim')]; print(bad); assert not bad"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
 
 
 # -- the compiled tick against the pinocchio model -------------------------------------------
 
+
 def test_compiled_rigid_body_terms_match_the_pinocchio_model():
     """The tick's own pass over the kinematic tree gives what pinocchio gives: palm poses and
     Jacobians, gravity torque (IMU-rotated gravity), M dq and C^T dq."""
     from hmc_app.control.hand_kinematics import ARM_INDEX
-    from hmc_app.control.rigid_body import (RigidBodyTerms, frame_pose_jacobian, frame_support, gravity_in_pelvis,
-                                            rigid_body_terms)
+    from hmc_app.control.rigid_body import (
+        RigidBodyTerms,
+        frame_pose_jacobian,
+        frame_support,
+        gravity_in_pelvis,
+        rigid_body_terms,
+    )
 
     model = RobotModel(build_g1_spec().compile())
     tree = model.kinematic_tree(("left_palm", "right_palm"))
@@ -426,10 +456,29 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
         quat = np.array([1.0, 0, 0, 0]) if k == 0 else rng.normal(size=4) * (1.0 if k < 5 else 1.3)  # last: not unit
         model.update(q, dq, quat)
         gravity_in_pelvis(quat, w.gravity_vector)
-        rigid_body_terms(tree.parent, tree.joint_rotation, tree.joint_translation, tree.axis, tree.mass, tree.lever,
-                         tree.inertia, tree.armature, q, dq, w.gravity_vector, w.rotation, w.origin, w.world_axis,
-                         w.velocity, w.momentum, w.mass_moment, w.subtree_mass, w.gravity, w.momentum_gen,
-                         w.coriolis_t_dq)
+        rigid_body_terms(
+            tree.parent,
+            tree.joint_rotation,
+            tree.joint_translation,
+            tree.axis,
+            tree.mass,
+            tree.lever,
+            tree.inertia,
+            tree.armature,
+            q,
+            dq,
+            w.gravity_vector,
+            w.rotation,
+            w.origin,
+            w.world_axis,
+            w.velocity,
+            w.momentum,
+            w.mass_moment,
+            w.subtree_mass,
+            w.gravity,
+            w.momentum_gen,
+            w.coriolis_t_dq,
+        )
         np.testing.assert_allclose(w.gravity, model.gravity_torques(), rtol=0, atol=1e-10)
         np.testing.assert_allclose(w.momentum_gen, model.mass_matrix() @ dq, rtol=0, atol=1e-10)
         ctdq = model.coriolis_matrix().T @ dq
@@ -437,8 +486,19 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
         np.testing.assert_allclose(w.coriolis_t_dq, ctdq, rtol=0, atol=1e-10)
         for h, palm in enumerate(("left_palm", "right_palm")):
             p, r, jac = np.zeros(3), np.zeros((3, 3)), np.zeros((6, 7))
-            frame_pose_jacobian(tree.frame_joint[h], tree.frame_rotation[h], tree.frame_translation[h], ARM_INDEX[h],
-                                support[h], w.rotation, w.origin, w.world_axis, p, r, jac)
+            frame_pose_jacobian(
+                tree.frame_joint[h],
+                tree.frame_rotation[h],
+                tree.frame_translation[h],
+                ARM_INDEX[h],
+                support[h],
+                w.rotation,
+                w.origin,
+                w.world_axis,
+                p,
+                r,
+                jac,
+            )
             p_ref, r_ref = model.frame_pose(palm)
             np.testing.assert_allclose(p, p_ref, rtol=0, atol=1e-12)
             np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-12)
@@ -479,19 +539,46 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
         ref_hands.update(ref_model, state.dq, t.palm_position, t.palm_rotation)
         ref_obs.update(ref_model, state.dq, state.tau, mc.dt)
         for name in ("position", "rotation", "jacobian", "twist", "jt_pinv", "nullspace", "error"):
-            np.testing.assert_allclose(getattr(mc.hands, name), getattr(ref_hands, name), rtol=0, atol=1e-9, err_msg=name)
+            np.testing.assert_allclose(
+                getattr(mc.hands, name), getattr(ref_hands, name), rtol=0, atol=1e-9, err_msg=name
+            )
         np.testing.assert_allclose(mc.observer.residual, ref_obs.residual, rtol=0, atol=1e-8)
         np.testing.assert_allclose(mc.palm_wrench, palm_wrenches(ref_obs.residual, ref_hands), rtol=0, atol=1e-7)
         g = mc._gains.views
         tau_g = ref_model.gravity_torques()
         ref = np.zeros((3, N))
         position_torque(ref[0], state.q, state.dq, t.q_d, t.dq_d, g["position"]["kp"], g["position"]["kd"])
-        joint_impedance_torque(ref[1], state.q, state.dq, t.q_d, t.dq_d, tau_g, g["joint_impedance"]["stiffness"],
-                               g["joint_impedance"]["damping"])
+        joint_impedance_torque(
+            ref[1],
+            state.q,
+            state.dq,
+            t.q_d,
+            t.dq_d,
+            tau_g,
+            g["joint_impedance"]["stiffness"],
+            g["joint_impedance"]["damping"],
+        )
         ca = g["cartesian_impedance"]
-        cartesian_impedance_torque(ref[2], state.q, state.dq, t.q_d, t.palm_velocity, tau_g, ref_hands.jacobian,
-                                   ref_hands.twist, ref_hands.nullspace, ref_hands.error, ARM_START, ca["stiffness"],
-                                   ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"], ca["joint_damping"],
-                                   ca["waist_stiffness"], ca["waist_damping"], np.zeros((2, 7)))
+        cartesian_impedance_torque(
+            ref[2],
+            state.q,
+            state.dq,
+            t.q_d,
+            t.palm_velocity,
+            tau_g,
+            ref_hands.jacobian,
+            ref_hands.twist,
+            ref_hands.nullspace,
+            ref_hands.error,
+            ARM_START,
+            ca["stiffness"],
+            ca["damping"],
+            ca["nullspace_stiffness"],
+            ca["nullspace_damping"],
+            ca["joint_damping"],
+            ca["waist_stiffness"],
+            ca["waist_damping"],
+            np.zeros((2, 7)),
+        )
         np.testing.assert_allclose(mc.expert_torques[:3], ref, rtol=0, atol=1e-8)
     assert np.linalg.norm(mc.palm_wrench[1, :3]) > 5.0  # the push was seen

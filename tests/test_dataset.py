@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hmc_app.control import CartesianImpedanceProfile, ExpertProfiles, HybridForcePositionProfile
 import hmc_app.dataset as D
+from hmc_app.control import CartesianImpedanceProfile, ExpertProfiles, HybridForcePositionProfile
 from hmc_app.dataset import build as B
 from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS, rotation_from_6d, rotation_to_6d
 from hmc_app.errors import ConfigError, HmcError
@@ -30,8 +30,9 @@ def _record(folder: Path, name: str, task: str, schedule, *, success: bool = Tru
     (every 10th tick, as an operator at 50 Hz), with joint targets drifting so they change."""
     session = ControlSession(Simulation(task), camera_every=20)
     hold = session.hold_command()
-    rec = EpisodeRecorder(name, folder=folder, meta=EpisodeMeta.from_session(session, operator="test"),
-                          chunk_seconds=0.25).attach(session)
+    rec = EpisodeRecorder(
+        name, folder=folder, meta=EpisodeMeta.from_session(session, operator="test"), chunk_seconds=0.25
+    ).attach(session)
     for i in range(TICKS):
         if i % 10 == 0:
             cmd = schedule(i, hold)
@@ -43,8 +44,10 @@ def _record(folder: Path, name: str, task: str, schedule, *, success: bool = Tru
 
 
 _CART = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(150.0))
-_HYB = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(150.0),
-                      hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 10.0))
+_HYB = ExpertProfiles(
+    cartesian_impedance=CartesianImpedanceProfile.uniform(150.0),
+    hybrid=HybridForcePositionProfile.pressing("right", [0.0, 0.0, -1.0], 10.0),
+)
 
 
 def _switching(i: int, hold: OperatorCommand) -> OperatorCommand:
@@ -65,7 +68,10 @@ def _position(i: int, hold: OperatorCommand) -> OperatorCommand:
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
     folder = tmp_path_factory.mktemp("recordings")
-    return [_record(folder, "switching", "lift_bottle", _switching), _record(folder, "position", "wipe_table", _position)]
+    return [
+        _record(folder, "switching", "lift_bottle", _switching),
+        _record(folder, "position", "wipe_table", _position),
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +115,11 @@ def test_actions_are_the_recorded_command_at_the_sampled_ticks(built, recordings
     assert set(np.unique(held["modality"])) == {0, 2, 3}
     hyb = held["modality"] == 3
     np.testing.assert_allclose(parts["hybrid.force"][hyb], prof["hybrid.force"][hyb], atol=1e-6)
-    np.testing.assert_allclose(parts["cartesian_impedance.stiffness"][held["modality"] == 2],
-                               prof["cartesian_impedance.stiffness"][held["modality"] == 2], atol=1e-5)
+    np.testing.assert_allclose(
+        parts["cartesian_impedance.stiffness"][held["modality"] == 2],
+        prof["cartesian_impedance.stiffness"][held["modality"] == 2],
+        atol=1e-5,
+    )
     wb = built.arrays["whole_body"][sl]
     np.testing.assert_allclose(wb[:, 3], ep.whole_body.at(times)["base_height"], atol=1e-6)
     np.testing.assert_array_equal(parts["whole_body"], wb)
@@ -214,7 +223,8 @@ def test_stats_match_numpy_over_the_valid_entries(built):
             assert st["min"][j] == pytest.approx(v.min()) and st["max"][j] == pytest.approx(v.max())
     # Cartesian stiffness only counts the steps where that expert applied.
     assert built.stats["action"]["cartesian_impedance.stiffness"]["count"][0] == int(
-        (built.arrays["modality"] == 2).sum())
+        (built.arrays["modality"] == 2).sum()
+    )
     pro = built.arrays["proprio"].astype(float)
     np.testing.assert_allclose(built.stats_vector("proprio")["mean"], pro.mean(axis=0), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(built.stats_vector("proprio")["std"], pro.std(axis=0), rtol=1e-4, atol=1e-6)
@@ -238,7 +248,11 @@ def test_position_only_masks_every_other_expert_and_the_router(recordings, tmp_p
     assert ds.meta["position_only"] and all(e["position_only"] for e in ds.episodes)
     assert ds.arrays["position_only"].all() and not ds.arrays["router_valid"].any()
     mask, action = ds.arrays["action_mask"], ds.arrays["action"]
-    keep = ACTION_LAYOUT.group_mask("shared") | ACTION_LAYOUT.group_mask("position") | ACTION_LAYOUT.group_mask("whole_body")
+    keep = (
+        ACTION_LAYOUT.group_mask("shared")
+        | ACTION_LAYOUT.group_mask("position")
+        | ACTION_LAYOUT.group_mask("whole_body")
+    )
     assert mask[:, keep].all() and not mask[:, ~keep].any() and np.all(action[:, ~keep] == 0)
     assert np.allclose(ds.arrays["router_target"], [1, 0, 0, 0])
     # The switching episode did use other experts: counted, so it is visible.
@@ -278,8 +292,14 @@ def test_a_parallel_build_is_the_serial_build(recordings, tmp_path):
     failed = _record(tmp_path, "failed", "lift_bottle", _position, success=False)
     files = [recordings[0], failed, recordings[1]]
     logs = {1: [], 2: []}
-    built = {k: D.load_dataset(D.build_dataset(files, tmp_path / f"w{k}", image_size=16, successful_only=True,
-                                               workers=k, log=logs[k].append)) for k in (1, 2)}
+    built = {
+        k: D.load_dataset(
+            D.build_dataset(
+                files, tmp_path / f"w{k}", image_size=16, successful_only=True, workers=k, log=logs[k].append
+            )
+        )
+        for k in (1, 2)
+    }
     one, two = built[1], built[2]
     assert logs[1] == logs[2] and len(logs[2]) == 3 and "skipped" in logs[2][1]
     assert [e["name"] for e in two.episodes] == ["switching", "position"] and len(two.meta["skipped"]) == 1
@@ -328,9 +348,13 @@ def test_truncated_recordings_need_recover(recordings, tmp_path):
 def test_bad_inputs_give_one_clear_error(case, recordings, tmp_path):
     out = tmp_path / "ds"
     inputs = [str(recordings[0])]
-    expect = {"empty": "no recordings given", "missing": "nope.mcap: no such file",
-              "not-mcap": "notes.mcap: not an MCAP file", "out-not-dataset": "is not an hmc dataset",
-              "empty-folder": "holds no .mcap recordings"}[case]
+    expect = {
+        "empty": "no recordings given",
+        "missing": "nope.mcap: no such file",
+        "not-mcap": "notes.mcap: not an MCAP file",
+        "out-not-dataset": "is not an hmc dataset",
+        "empty-folder": "holds no .mcap recordings",
+    }[case]
     if case == "empty":
         inputs = []
     elif case == "missing":
@@ -366,8 +390,9 @@ def test_rotation_6d_round_trip():
 
 
 def _hmc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=120,
-                          cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
 
 
 def test_cli_builds_a_dataset_and_reports_user_mistakes_in_one_line(recordings, tmp_path):
@@ -376,10 +401,12 @@ def test_cli_builds_a_dataset_and_reports_user_mistakes_in_one_line(recordings, 
     assert r.returncode == 0, r.stderr
     assert "(position-only)" in r.stdout and "from 2 episodes" in r.stdout
     assert D.load_dataset(out).meta["position_only"]
-    for args, msg in ((["--out", str(tmp_path / "x")], "no recordings given"),
-                      ([str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "x")], "no such file"),
-                      ([str(recordings[0]), "--out", str(out)], "already holds a dataset"),
-                      ([str(recordings[0]), "--out", str(tmp_path / "x"), "--rate", "0"], "--rate must be")):
+    for args, msg in (
+        (["--out", str(tmp_path / "x")], "no recordings given"),
+        ([str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "x")], "no such file"),
+        ([str(recordings[0]), "--out", str(out)], "already holds a dataset"),
+        ([str(recordings[0]), "--out", str(tmp_path / "x"), "--rate", "0"], "--rate must be"),
+    ):
         r = _hmc("data", "build", *args)
         assert r.returncode == 2, (args, r.stderr)
         lines = r.stderr.strip().splitlines()

@@ -14,11 +14,14 @@ from hmc_app.session import ControlSession
 from hmc_app.sim.simulation import Simulation
 
 
-@pytest.mark.parametrize("task, stage, modalities", [
-    ("wipe_table", "first_erased", {"cartesian_impedance", "hybrid"}),
-    ("lift_bottle", "lifted", {"cartesian_impedance"}),
-    ("open_drawer", "pulled", {"joint_impedance", "cartesian_impedance"}),
-])
+@pytest.mark.parametrize(
+    "task, stage, modalities",
+    [
+        ("wipe_table", "first_erased", {"cartesian_impedance", "hybrid"}),
+        ("lift_bottle", "lifted", {"cartesian_impedance"}),
+        ("open_drawer", "pulled", {"joint_impedance", "cartesian_impedance"}),
+    ],
+)
 def test_a_multi_expert_episode_reaches_the_task_stage_on_a_seen_seed(task, stage, modalities):
     result = run_episode(task, "multi", "seen", 0, stop_on=stage)
     assert result.stages[stage], result
@@ -136,18 +139,22 @@ def test_a_pushed_demo_keeps_the_experts_labels_until_the_push_and_records_every
     runs = {}
     for name, p in (("pushed", push), ("clean", None)):
         ticks = []
-        result = run_episode("lift_bottle", "multi", "seen", 0, max_time=4.0, push=p, listener=ticks.append,
-                             out=tmp_path / name)
+        result = run_episode(
+            "lift_bottle", "multi", "seen", 0, max_time=4.0, push=p, listener=ticks.append, out=tmp_path / name
+        )
         runs[name] = (result, ticks)
     (pushed, ticks), (clean, ref) = runs["pushed"], runs["clean"]
     assert pushed.pushes >= 1 and clean.pushes == 0
     first = HandPushes(push, 0, 4.0).pushes[0][0]
     before = int(first / 0.002)
     # The same scene, perception error and script: identical commands until the first push.
-    assert all(a.command is b.command or a.command.targets.palm_position.tobytes()
-               == b.command.targets.palm_position.tobytes() for a, b in zip(ticks[:before], ref[:before]))
-    felt = max(np.linalg.norm(a.palm_wrench_estimate[1, :3] - b.palm_wrench_estimate[1, :3])
-               for a, b in zip(ticks, ref))
+    assert all(
+        a.command is b.command or a.command.targets.palm_position.tobytes() == b.command.targets.palm_position.tobytes()
+        for a, b in zip(ticks[:before], ref[:before])
+    )
+    felt = max(
+        np.linalg.norm(a.palm_wrench_estimate[1, :3] - b.palm_wrench_estimate[1, :3]) for a, b in zip(ticks, ref)
+    )
     assert felt > 5.0  # the robot's own estimate feels the push
     if recorder_available():
         from hmc_app.record import read_episode
@@ -159,17 +166,22 @@ def test_a_pushed_demo_keeps_the_experts_labels_until_the_push_and_records_every
         assert ep.meta["push_force_n"] in (20.0, "20.0") and "push_force_n" not in read_episode(clean.path).meta
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--task", "nope", "--experts", "multi", "--episodes", "1"], "unknown task"),
-    (["--task", "wipe_table", "--experts", "stiff", "--episodes", "1"], "unknown expert kind"),
-    (["--task", "wipe_table", "--experts", "multi", "--variation", "odd", "--episodes", "1"], "unknown variation"),
-    (["--task", "wipe_table", "--experts", "multi", "--episodes", "0"], "--episodes"),
-    (["--task", "wipe_table", "--experts", "multi", "--episodes", "2", "--workers", "0"], "--workers"),
-    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "-1"], "--push-force"),
-    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "5", "--push-rate", "0"],
-     "--push-rate"),
-    (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-hands", "feet"], "--push-hands"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--task", "nope", "--experts", "multi", "--episodes", "1"], "unknown task"),
+        (["--task", "wipe_table", "--experts", "stiff", "--episodes", "1"], "unknown expert kind"),
+        (["--task", "wipe_table", "--experts", "multi", "--variation", "odd", "--episodes", "1"], "unknown variation"),
+        (["--task", "wipe_table", "--experts", "multi", "--episodes", "0"], "--episodes"),
+        (["--task", "wipe_table", "--experts", "multi", "--episodes", "2", "--workers", "0"], "--workers"),
+        (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "-1"], "--push-force"),
+        (
+            ["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-force", "5", "--push-rate", "0"],
+            "--push-rate",
+        ),
+        (["--task", "wipe_table", "--experts", "multi", "--episodes", "1", "--push-hands", "feet"], "--push-hands"),
+    ],
+)
 def test_hmc_demos_rejects_bad_arguments_with_one_line(argv, message, capsys, tmp_path):
     assert main(["demos", *argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -178,14 +190,32 @@ def test_hmc_demos_rejects_bad_arguments_with_one_line(argv, message, capsys, tm
 
 
 def test_hmc_demos_runs_episodes_in_parallel_and_prints_rates(capsys, tmp_path):
-    code = main(["demos", "--task", "lift_bottle", "--experts", "multi", "--episodes", "2", "--workers", "2",
-                 "--out", str(tmp_path), "--no-progress", "--camera-every", "0"])
+    code = main(
+        [
+            "demos",
+            "--task",
+            "lift_bottle",
+            "--experts",
+            "multi",
+            "--episodes",
+            "2",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+            "--camera-every",
+            "0",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0
     from hmc_app.demos.demos import recorder_available
 
     if recorder_available():
         assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [
-            "lift_bottle_multi_seen_00000.mcap", "lift_bottle_multi_seen_00001.mcap"]
+            "lift_bottle_multi_seen_00000.mcap",
+            "lift_bottle_multi_seen_00001.mcap",
+        ]
     assert "lift_bottle multi seen: success" in out and "/2 =" in out
     assert "stages:" in out

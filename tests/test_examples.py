@@ -25,9 +25,17 @@ def _run(name: str, *args: str | Path, timeout: float = 240.0) -> str:
     """Run examples/`name` with `args`; its stdout (the test fails with its output otherwise)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.setdefault("MUJOCO_GL", "egl")  # the head camera renders off-screen, as in conftest
-    result = subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], capture_output=True, text=True,
-                            timeout=timeout, env=env, cwd=EXAMPLES.parent)
-    assert result.returncode == 0, f"{name} exited {result.returncode}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    result = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=EXAMPLES.parent,
+    )
+    assert result.returncode == 0, (
+        f"{name} exited {result.returncode}\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    )
     return result.stdout
 
 
@@ -75,8 +83,9 @@ def recording(tmp_path_factory) -> Path:
     """Example 02's recording of a short lift_bottle episode with head-camera images."""
     out = tmp_path_factory.mktemp("ex02")
     stdout = _run("02_scripted_episode_recorded.py", "--max-seconds", "1.2", "--camera-every", "50", "--out", out)
-    assert re.search(r"^lift_bottle / multi / seen seed 0: (success|no success \(\w+\)) after 1\.20 s", stdout,
-                     re.MULTILINE), stdout
+    assert re.search(
+        r"^lift_bottle / multi / seen seed 0: (success|no success \(\w+\)) after 1\.20 s", stdout, re.MULTILINE
+    ), stdout
     path = _path_after("recording", stdout)
     assert path.parent == out and "closed cleanly" in stdout
     return path
@@ -133,8 +142,11 @@ def test_04_trains_a_tiny_policy_to_a_finite_loss_and_a_checkpoint(trained):
 def test_05_rolls_a_checkpoint_out_and_records_it(which, trained, tmp_path):
     args = [] if which == "shipped" else ["--checkpoint", _path_after("checkpoint", trained[1])]
     stdout = _run("05_roll_out_policy.py", *args, "--max-seconds", "0.5", "--out", tmp_path)
-    match = re.search(r"^lift_bottle / seen seed 0: (success|no success \(.+\)) after (\S+) s simulated, (\S+) ms",
-                      stdout, re.MULTILINE)
+    match = re.search(
+        r"^lift_bottle / seen seed 0: (success|no success \(.+\)) after (\S+) s simulated, (\S+) ms",
+        stdout,
+        re.MULTILINE,
+    )
     assert match, stdout
     assert float(match.group(2)) == pytest.approx(0.5, abs=0.01) and float(match.group(3)) > 0
     episode = read_episode(_path_after("recording", stdout))

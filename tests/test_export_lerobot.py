@@ -19,12 +19,9 @@ import hmc_app.dataset as D  # noqa: E402
 from hmc_app.dataset import export_lerobot as X  # noqa: E402
 from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS  # noqa: E402
 from hmc_app.errors import HmcError  # noqa: E402
-
 from test_dataset import built, recordings  # noqa: E402,F401  (tests/ is on sys.path under pytest; the fixtures too)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +66,9 @@ def test_info_json_describes_the_frames_that_are_there(exported, built):
             assert not pa.types.is_list(col.type) and not pa.types.is_fixed_size_list(col.type), name
             assert col.type.to_pandas_dtype() == np.dtype(ft["dtype"]), name
         else:
-            assert col.type.list_size == ft["shape"][0] and col.type.value_type.to_pandas_dtype() == np.dtype(ft["dtype"])
+            assert col.type.list_size == ft["shape"][0] and col.type.value_type.to_pandas_dtype() == np.dtype(
+                ft["dtype"]
+            )
         if ft["names"] is not None and ft["dtype"] != "image":
             assert len(ft["names"]) == ft["shape"][0] and len(set(ft["names"])) == len(ft["names"]), name
     feats = info["features"]
@@ -79,7 +78,10 @@ def test_info_json_describes_the_frames_that_are_there(exported, built):
     assert feats["observation.state"]["shape"] == [53] and feats["observation.state"]["names"][0] == "q.waist_yaw"
     for key in feats:  # only the policy's real inputs and output carry LeRobot's policy prefixes
         assert not key.startswith(("observation", "action")) or key in (
-            "observation.state", "observation.images.head", "action")
+            "observation.state",
+            "observation.images.head",
+            "action",
+        )
 
 
 def test_parquet_rows_equal_the_dataset_arrays(exported, built):
@@ -110,8 +112,10 @@ def test_parquet_rows_equal_the_dataset_arrays(exported, built):
     assert np.array_equal(applies[ep0, 2], a["modality"][ep0] == 2)
     tasks = pq.read_table(exported / "meta" / "tasks.parquet")
     texts = dict(zip(_column(tasks, "task_index").tolist(), tasks.column("task").to_pylist()))
-    assert [texts[i] for i in _column(frames, "task_index")[[0, -1]]] == [X.TASK_TEXT["lift_bottle"],
-                                                                         X.TASK_TEXT["wipe_table"]]
+    assert [texts[i] for i in _column(frames, "task_index")[[0, -1]]] == [
+        X.TASK_TEXT["lift_bottle"],
+        X.TASK_TEXT["wipe_table"],
+    ]
 
 
 def test_images_decode_to_the_source_images(exported, built):
@@ -131,13 +135,18 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
     eps = pq.read_table(exported / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert [e["episode_index"] for e in eps] == [0, 1]
     for e, src in zip(eps, built.episodes):
-        assert (e["dataset_from_index"], e["dataset_to_index"], e["length"]) == (src["start"], src["end"], src["length"])
+        assert (e["dataset_from_index"], e["dataset_to_index"], e["length"]) == (
+            src["start"],
+            src["end"],
+            src["length"],
+        )
         assert (e["data/chunk_index"], e["data/file_index"]) == (0, 0)
         assert e["hmc/name"] == src["name"] and e["hmc/task"] == src["task"] and e["hmc/success"] is src["success"]
         assert e["tasks"] == [X.TASK_TEXT[src["task"]]]
         sl = built.episode_slice(e["episode_index"])
-        np.testing.assert_allclose(e["stats/action/mean"], built.arrays["action"][sl].astype(float).mean(axis=0),
-                                   rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(
+            e["stats/action/mean"], built.arrays["action"][sl].astype(float).mean(axis=0), rtol=1e-6, atol=1e-9
+        )
         assert e["stats/action/count"] == [src["length"]]
         assert np.array(e["stats/observation.images.head/mean"]).shape == (3, 1, 1)
     tasks = pq.read_table(exported / "meta" / "tasks.parquet")
@@ -148,8 +157,10 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
     np.testing.assert_allclose(stats["action"]["mean"], action.mean(axis=0), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(stats["action"]["std"], action.std(axis=0), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(stats["action"]["q50"], np.quantile(action, 0.5, axis=0), atol=1e-9)
-    assert stats["action"]["count"] == [len(built)] and stats["observation.state"]["min"] == \
-        built.arrays["proprio"].astype(float).min(axis=0).tolist()
+    assert (
+        stats["action"]["count"] == [len(built)]
+        and stats["observation.state"]["min"] == built.arrays["proprio"].astype(float).min(axis=0).tolist()
+    )
     px = built.arrays["image"].reshape(-1, 3) / 255.0
     np.testing.assert_allclose(np.array(stats["observation.images.head"]["mean"]).ravel(), px.mean(axis=0), rtol=1e-9)
     assert set(stats) == set(_info(exported)["features"])
@@ -209,8 +220,9 @@ def test_a_dataset_at_a_fractional_rate_is_refused(recordings, tmp_path):
 
 
 def _hmc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=300,
-                          cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
 
 
 def test_cli_exports_and_reports_user_mistakes_in_one_line(built, recordings, tmp_path):

@@ -36,8 +36,11 @@ def test_matrix_to_quaternion_inverts_and_keeps_w_non_negative():
 
 def test_axis_rotations_and_yaw_quaternion_agree_with_mujoco():
     for angle in (-2.5, -0.3, 0.0, 0.7, 3.0):
-        for axis, f in ((np.array([1.0, 0, 0]), G.rotation_x), (np.array([0, 1.0, 0]), G.rotation_y),
-                        (np.array([0, 0, 1.0]), G.rotation_z)):
+        for axis, f in (
+            (np.array([1.0, 0, 0]), G.rotation_x),
+            (np.array([0, 1.0, 0]), G.rotation_y),
+            (np.array([0, 0, 1.0]), G.rotation_z),
+        ):
             q = np.zeros(4)
             mujoco.mju_axisAngle2Quat(q, axis, angle)
             np.testing.assert_allclose(f(angle), G.quaternion_wxyz_to_matrix(q), atol=1e-12)

@@ -53,8 +53,10 @@ def test_ik_keeps_the_hands_out_of_the_torso(ik):
     m, d = ik.model, ik.configuration.data
     mujoco.mj_forward(m, d)
     torso = [m.geom(n).id for n in ("torso_collision", "pelvis_collision")]
-    hands = [m.geom(n).id for n in ("left_hand_collision", "right_hand_collision", "left_wrist_collision",
-                                    "right_wrist_collision")]
+    hands = [
+        m.geom(n).id
+        for n in ("left_hand_collision", "right_hand_collision", "left_wrist_collision", "right_wrist_collision")
+    ]
     fromto = np.zeros(6)
     for a in hands:
         for b in torso:

@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 
 A, K, E, W, P = 10, 4, 4, 7, 12
 MASKS = (
-    (1,) * 4 + (0,) * 6,      # position: joint targets
+    (1,) * 4 + (0,) * 6,  # position: joint targets
     (1,) * 4 + (1, 1) + (0,) * 4,  # joint impedance: joint targets + stiffness
     (0,) * 6 + (1, 1, 1, 0),  # Cartesian: palm targets + stiffness
     (0,) * 6 + (1, 1, 1, 1),  # hybrid: palm targets + force
@@ -26,8 +26,22 @@ MASKS = (
 
 
 def tiny(**kw) -> HMCPolicyConfig:
-    base: dict[str, Any] = dict(image_size=32, vis_grid=2, proprio_dim=P, n_prop_tokens=2, d_model=32, n_layers=1, n_heads=2,
-                ff_dim=64, dropout=0.0, chunk=K, action_dim=A, expert_masks=MASKS, wbc_dim=W, head_hidden=64)
+    base: dict[str, Any] = dict(
+        image_size=32,
+        vis_grid=2,
+        proprio_dim=P,
+        n_prop_tokens=2,
+        d_model=32,
+        n_layers=1,
+        n_heads=2,
+        ff_dim=64,
+        dropout=0.0,
+        chunk=K,
+        action_dim=A,
+        expert_masks=MASKS,
+        wbc_dim=W,
+        head_hidden=64,
+    )
     base.update(kw)
     return HMCPolicyConfig(**base)
 
@@ -37,10 +51,15 @@ def batch(b: int = 8, seed: int = 0) -> dict[str, torch.Tensor]:
     modality = torch.randint(0, E, (b,), generator=g)
     target = torch.nn.functional.one_hot(modality, E).float()[:, None, :].expand(b, K, E).clone()
     mask = torch.tensor(MASKS, dtype=torch.float32)[modality][:, None, :].expand(b, K, A).clone()
-    return {"image": torch.randint(0, 255, (b, 32, 32, 3), generator=g, dtype=torch.uint8),
-            "proprio": torch.randn(b, P, generator=g), "action": torch.randn(b, K, A, generator=g) * mask,
-            "action_mask": mask, "wbc": torch.randn(b, K, W, generator=g), "chunk_mask": torch.ones(b, K),
-            "router_target": target}
+    return {
+        "image": torch.randint(0, 255, (b, 32, 32, 3), generator=g, dtype=torch.uint8),
+        "proprio": torch.randn(b, P, generator=g),
+        "action": torch.randn(b, K, A, generator=g) * mask,
+        "action_mask": mask,
+        "wbc": torch.randn(b, K, W, generator=g),
+        "chunk_mask": torch.ones(b, K),
+        "router_target": target,
+    }
 
 
 def test_the_policy_overfits_a_single_batch():
@@ -123,10 +142,12 @@ def test_temporal_ensembling_averages_the_chunks_that_cover_a_step():
     torch.testing.assert_close(step0["action"], first["action"][0, 0])
     w = torch.tensor([1.0, np.exp(-m)])
     w = w / w.sum()
-    for key, a, c in (("action", first["action"][0, 1], second["action"][0, 0]),
-                      ("weights", first["weights"][0, 1], second["weights"][0, 0]),
-                      ("wbc", first["wbc"][0, 1], second["wbc"][0, 0]),
-                      ("expert_actions", first["expert_actions"][0, :, 1], second["expert_actions"][0, :, 0])):
+    for key, a, c in (
+        ("action", first["action"][0, 1], second["action"][0, 0]),
+        ("weights", first["weights"][0, 1], second["weights"][0, 0]),
+        ("wbc", first["wbc"][0, 1], second["wbc"][0, 0]),
+        ("expert_actions", first["expert_actions"][0, :, 1], second["expert_actions"][0, :, 0]),
+    ):
         torch.testing.assert_close(step1[key], w[0] * a + w[1] * c)
     assert float(step1["weights"].sum()) == pytest.approx(1.0, abs=1e-6) and bool((step1["weights"] >= 0).all())
     for _ in range(tiny().chunk + 3):  # chunks older than the chunk length drop out
@@ -134,7 +155,9 @@ def test_temporal_ensembling_averages_the_chunks_that_cover_a_step():
     assert len(model._chunks) == tiny().chunk
 
 
-@pytest.mark.parametrize("field,value", [("d_model", 31), ("router", "fuzzy"), ("expert_masks", MASKS[:2]), ("chunk", 0)])
+@pytest.mark.parametrize(
+    "field,value", [("d_model", 31), ("router", "fuzzy"), ("expert_masks", MASKS[:2]), ("chunk", 0)]
+)
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ConfigError, match=field if field != "d_model" else "divisible"):
         tiny(**{field: value})
@@ -198,9 +221,14 @@ def _fit_a_raster_in_time(time_token: int, steps: int = 150) -> float:
     action[..., 0], action[..., 1] = (line - 2.5) / 1.7, sweep
     proprio = torch.zeros(len(t), P)
     proprio[:, -1] = t
-    data = {"image": torch.zeros(len(t), 32, 32, 3, dtype=torch.uint8), "proprio": proprio, "action": action,
-            "action_mask": torch.zeros(len(t), K, A).index_fill_(2, torch.tensor([0, 1]), 1.0),
-            "wbc": torch.zeros(len(t), K, W), "chunk_mask": torch.ones(len(t), K)}
+    data = {
+        "image": torch.zeros(len(t), 32, 32, 3, dtype=torch.uint8),
+        "proprio": proprio,
+        "action": action,
+        "action_mask": torch.zeros(len(t), K, A).index_fill_(2, torch.tensor([0, 1]), 1.0),
+        "wbc": torch.zeros(len(t), K, W),
+        "chunk_mask": torch.ones(len(t), K),
+    }
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     for _ in range(steps):
         loss, info = model(data, stage="pretrain")

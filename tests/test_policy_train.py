@@ -28,15 +28,28 @@ torch.set_num_threads(1)
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     folder = tmp_path_factory.mktemp("train_recordings")
-    files = [_record(folder, "switching", "lift_bottle", _switching), _record(folder, "position", "wipe_table", _position)]
+    files = [
+        _record(folder, "switching", "lift_bottle", _switching),
+        _record(folder, "position", "wipe_table", _position),
+    ]
     out = tmp_path_factory.mktemp("train_data") / "ds"
     build_dataset(files, out, rate=25, image_size=32, chunk=4)
     return out
 
 
 def _cfg(dataset, out, **kw) -> TrainConfig:
-    base: dict[str, Any] = dict(dataset=str(dataset), out=str(out), steps=30, batch_size=8, lr=1e-3, val_every=10, save_every=10,
-                threads=1, quiet=True, val_fraction=0.0)
+    base: dict[str, Any] = dict(
+        dataset=str(dataset),
+        out=str(out),
+        steps=30,
+        batch_size=8,
+        lr=1e-3,
+        val_every=10,
+        save_every=10,
+        threads=1,
+        quiet=True,
+        val_fraction=0.0,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -54,17 +67,24 @@ def test_pretraining_changes_only_the_trunk_position_and_wbc_heads(dataset, tmp_
     changed = {n for n, p in trained.named_parameters() if not torch.equal(p, dict(fresh.named_parameters())[n])}
     assert any(n.startswith("trunk.") for n in changed) and any(n.startswith("experts.0.") for n in changed)
     assert any(n.startswith("wbc.") for n in changed)
-    frozen = [n for n in dict(fresh.named_parameters()) if n.startswith(("experts.1.", "experts.2.", "experts.3.", "router."))]
+    frozen = [
+        n for n in dict(fresh.named_parameters()) if n.startswith(("experts.1.", "experts.2.", "experts.3.", "router."))
+    ]
     assert frozen and not (set(frozen) & changed)
 
 
 def test_finetuning_from_pretraining_lowers_the_loss_and_resumes(dataset, tmp_path):
     pre = train(_cfg(dataset, tmp_path / "pre", stage="pretrain", steps=10), model_config("tiny"))
-    run = train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=60), model_config("tiny"))
+    run = train(
+        _cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=60), model_config("tiny")
+    )
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     assert np.mean([r["loss"] for r in log[-10:]]) < np.mean([r["loss"] for r in log[:10]])
     assert {"action_l1", "router_kl", "wbc_l1", "samples_per_s"} <= set(log[0])
-    train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=70, resume=True), model_config("tiny"))
+    train(
+        _cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=70, resume=True),
+        model_config("tiny"),
+    )
     log2 = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log2[-10:]] == list(range(61, 71))
     assert json.loads((run / "last" / "meta.json").read_text())["step"] == 70
@@ -74,11 +94,23 @@ def test_a_cosine_schedule_takes_every_group_from_its_lr_down_to_one_percent(dat
     from hmc_app.policy.train import COSINE_FLOOR
 
     pre = train(_cfg(dataset, tmp_path / "pre", stage="pretrain", steps=3), model_config("tiny"))
-    run = train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(pre / "last"), steps=20, lr_schedule="cosine",
-                     trunk_lr_scale=0.1), model_config("tiny"))
+    run = train(
+        _cfg(
+            dataset,
+            tmp_path / "ft",
+            stage="finetune",
+            init=str(pre / "last"),
+            steps=20,
+            lr_schedule="cosine",
+            trunk_lr_scale=0.1,
+        ),
+        model_config("tiny"),
+    )
     lrs = [json.loads(line)["lr"] for line in (run / "log.jsonl").read_text().splitlines()]
     assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-3 * COSINE_FLOOR)
-    assert all(b <= a for a, b in zip(lrs, lrs[1:])) and lrs[10] == pytest.approx(1e-3 * (1 + COSINE_FLOOR) / 2, rel=0.1)
+    assert all(b <= a for a, b in zip(lrs, lrs[1:])) and lrs[10] == pytest.approx(
+        1e-3 * (1 + COSINE_FLOOR) / 2, rel=0.1
+    )
     groups = json.loads((run / "last" / "train_state.json").read_text())["param_groups"]
     # what the optimizer last stepped with: the heads at the floor, the trunk at a tenth of it
     assert sorted(g["lr"] for g in groups) == pytest.approx([1e-3 * COSINE_FLOOR * 0.1, 1e-3 * COSINE_FLOOR])
@@ -90,10 +122,37 @@ def test_a_cosine_schedule_takes_every_group_from_its_lr_down_to_one_percent(dat
 
 def test_two_process_ddp_training_runs_on_cpu(dataset, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "0" if False else "29517",
-           "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out", str(tmp_path / "ddp"), "--stage", "scratch",
-           "--size", "tiny", "--steps", "6", "--batch-size", "4", "--val-every", "3", "--save-every", "3",
-           "--threads", "1", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        "0" if False else "29517",
+        "-m",
+        "hmc_app.cli",
+        "train",
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(tmp_path / "ddp"),
+        "--stage",
+        "scratch",
+        "--size",
+        "tiny",
+        "--steps",
+        "6",
+        "--batch-size",
+        "4",
+        "--val-every",
+        "3",
+        "--save-every",
+        "3",
+        "--threads",
+        "1",
+        "--quiet",
+    ]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
     meta = json.loads((tmp_path / "ddp" / "last" / "meta.json").read_text())
@@ -103,8 +162,22 @@ def test_two_process_ddp_training_runs_on_cpu(dataset, tmp_path):
 
 
 def test_the_cli_refuses_finetuning_without_a_pretrained_checkpoint(dataset, tmp_path):
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
-                             str(tmp_path / "x"), "--stage", "finetune"], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hmc_app.cli",
+            "train",
+            "--dataset",
+            str(dataset),
+            "--out",
+            str(tmp_path / "x"),
+            "--stage",
+            "finetune",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "needs --init" in result.stderr and "Traceback" not in result.stderr
 
 
@@ -116,8 +189,14 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     policy = load_policy(run / "best")
     r = run_rollout(policy, "lift_bottle", seed=3, max_seconds=0.6)
     assert r.duration >= 0.59 and r.inference_ms > 0 and "contact_both" in r.stages
-    results = evaluate([Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
-                       ["open_drawer"], ["seen"], trials=1, max_seconds=0.3, progress=False)
+    results = evaluate(
+        [Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
+        ["open_drawer"],
+        ["seen"],
+        trials=1,
+        max_seconds=0.3,
+        progress=False,
+    )
     paths = write_tables(results, tmp_path / "tables")
     text = paths["table_seen_unseen"].read_text()
     assert "| tiny |" in text and "| tiny_argmax |" in text and (tmp_path / "tables" / "trials.csv").is_file()
@@ -127,14 +206,30 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
     from hmc_app.policy.evaluate import read_trials
 
     rows = read_trials(tmp_path / "tables" / "trials.csv")
-    assert [(r["variant"], r["seed"], r["stages"]) for r in rows] == [(r["variant"], r["seed"], r["stages"]) for r in results]
+    assert [(r["variant"], r["seed"], r["stages"]) for r in rows] == [
+        (r["variant"], r["seed"], r["stages"]) for r in results
+    ]
     assert [r["metrics"] for r in rows] == [r["metrics"] for r in results] and "opening" in rows[0]["metrics"]
     rows[0]["failure"] = "marked"
-    again = evaluate([Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
-                     ["open_drawer"], ["seen"], trials=1, max_seconds=0.3, progress=False, done=rows)
+    again = evaluate(
+        [Variant("tiny", str(run / "best")), Variant("tiny_argmax", str(run / "best"), "argmax")],
+        ["open_drawer"],
+        ["seen"],
+        trials=1,
+        max_seconds=0.3,
+        progress=False,
+        done=rows,
+    )
     assert again[0]["failure"] == "marked" and again[1] is rows[1]
-    other = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.2,
-                     progress=False, done=rows)
+    other = evaluate(
+        [Variant("tiny", str(run / "best"))],
+        ["open_drawer"],
+        ["seen"],
+        trials=1,
+        max_seconds=0.2,
+        progress=False,
+        done=rows,
+    )
     assert other[0]["failure"] != "marked" and other[0]["duration"] < 0.25
     # Writing one variant's re-run into the folder keeps the other trials in trials.csv; the
     # tables show what was evaluated.
@@ -148,8 +243,15 @@ def test_a_policy_rollout_completes_an_episode_and_eval_writes_the_tables(datase
         train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=6, seed=1), model_config("tiny"))
     shutil.rmtree(tmp_path / "run")
     train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=6, seed=1), model_config("tiny"))
-    fresh = evaluate([Variant("tiny", str(run / "best"))], ["open_drawer"], ["seen"], trials=1, max_seconds=0.3,
-                     progress=False, done=rows)
+    fresh = evaluate(
+        [Variant("tiny", str(run / "best"))],
+        ["open_drawer"],
+        ["seen"],
+        trials=1,
+        max_seconds=0.3,
+        progress=False,
+        done=rows,
+    )
     assert fresh[0]["failure"] != "marked" and fresh[0]["weights_sha256"] != rows[0]["weights_sha256"]
 
 
@@ -163,7 +265,9 @@ def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(d
 
     act = model_config("tiny").replace(single_head=True)
     vanilla = load_policy(train(_cfg(dataset, tmp_path / "act_vanilla", stage="pretrain", steps=5), act) / "last")
-    meta = load_policy(train(_cfg(dataset, tmp_path / "act_meta", stage="scratch", steps=5, router="argmax"), act) / "last")
+    meta = load_policy(
+        train(_cfg(dataset, tmp_path / "act_meta", stage="scratch", steps=5, router="argmax"), act) / "last"
+    )
     assert vanilla.config.single_head and vanilla.config.router == "position" and len(vanilla.experts) == 1
     assert meta.config.router == "argmax"
     ds = load_dataset(dataset)
@@ -174,7 +278,9 @@ def test_the_act_baselines_and_position_routing_train_and_drive_the_controller(d
         w = out["weights"][0].numpy()
         assert np.allclose(w.sum(-1), 1.0) and set(np.unique(w)) <= {0.0, 1.0}
         # the single head's action stands for every expert's profile
-        assert out["expert_actions"].shape[1] == 4 and torch.equal(out["expert_actions"][:, 0], out["expert_actions"][:, 3])
+        assert out["expert_actions"].shape[1] == 4 and torch.equal(
+            out["expert_actions"][:, 0], out["expert_actions"][:, 3]
+        )
     assert np.allclose(vanilla.predict_chunk(image, proprio)["weights"][0].numpy(), [1, 0, 0, 0])
     session = ControlSession(Simulation("lift_bottle", seed=1), camera_every=20)
     op = PolicyOperator(vanilla, session)
@@ -196,9 +302,16 @@ def test_finetuning_gives_the_fields_pretraining_never_saw_the_finetuning_datas_
     files = [_record(folder, "switching", "lift_bottle", _switching)]
     build_dataset(files, tmp_path / "pos", rate=25, image_size=32, chunk=4, position_only=True)
     build_dataset(files, tmp_path / "multi", rate=25, image_size=32, chunk=4)
-    pre = load_policy(train(_cfg(tmp_path / "pos", tmp_path / "pre", stage="pretrain", steps=3), model_config("tiny")) / "last")
-    ft = load_policy(train(_cfg(tmp_path / "multi", tmp_path / "ft", stage="finetune", init=str(tmp_path / "pre" / "last"),
-                               steps=3), model_config("tiny")) / "last")
+    pre = load_policy(
+        train(_cfg(tmp_path / "pos", tmp_path / "pre", stage="pretrain", steps=3), model_config("tiny")) / "last"
+    )
+    ft = load_policy(
+        train(
+            _cfg(tmp_path / "multi", tmp_path / "ft", stage="finetune", init=str(tmp_path / "pre" / "last"), steps=3),
+            model_config("tiny"),
+        )
+        / "last"
+    )
     ds = load_dataset(tmp_path / "multi")
     stiff = ds.layout["cartesian_impedance.stiffness"].slice
     shared = ds.layout["palm_position"].slice
@@ -221,7 +334,9 @@ def test_the_policy_operator_owns_its_camera_frames_and_never_predicts_from_a_bl
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
-    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    policy = load_policy(
+        train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last"
+    )
     session = ControlSession(Simulation("lift_bottle", seed=2), camera_every=0)
     session.request_camera("recording", 50)
     op = PolicyOperator(policy, session)
@@ -251,7 +366,9 @@ def test_an_operator_that_sees_ticks_late_still_acts_at_the_policy_rate(dataset,
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
-    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    policy = load_policy(
+        train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last"
+    )
     session = ControlSession(Simulation("lift_bottle", seed=2))
     op = PolicyOperator(policy, session, frame_every_action=True)
     session.command(session.hold_command())
@@ -315,11 +432,16 @@ def test_a_time_input_policy_observes_the_episode_time(dataset, tmp_path, time_t
     from hmc_app.sim.simulation import Simulation
 
     ds = load_dataset(dataset)
-    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2),
-                               model_config("tiny").replace(time_input=True, time_token=time_token)) / "last")
+    policy = load_policy(
+        train(
+            _cfg(dataset, tmp_path / "run", stage="scratch", steps=2),
+            model_config("tiny").replace(time_input=True, time_token=time_token),
+        )
+        / "last"
+    )
     assert policy.config.time_token == time_token
     assert policy.config.time_input and policy.config.proprio_dim == ds.arrays["proprio"].shape[1] + 1
-    t = np.concatenate([ds.arrays["time"][e["start"]:e["end"]] - ds.arrays["time"][e["start"]] for e in ds.episodes])
+    t = np.concatenate([ds.arrays["time"][e["start"] : e["end"]] - ds.arrays["time"][e["start"]] for e in ds.episodes])
     assert float(policy.proprio_mean[-1]) == pytest.approx(t.mean(), rel=1e-5)
     assert float(policy.proprio_std[-1]) == pytest.approx(t.std(), rel=1e-4)
 
@@ -355,8 +477,12 @@ def test_random_shift_augmentation_translates_each_training_image_within_the_bou
     offsets = set()
     for a, b in zip(plain["image"].numpy(), moved["image"].numpy()):
         padded = np.pad(a, ((k, k), (k, k), (0, 0)), mode="edge")
-        hits = [(dy, dx) for dy in range(2 * k + 1) for dx in range(2 * k + 1)
-                if np.array_equal(padded[dy:dy + h, dx:dx + h], b)]
+        hits = [
+            (dy, dx)
+            for dy in range(2 * k + 1)
+            for dx in range(2 * k + 1)
+            if np.array_equal(padded[dy : dy + h, dx : dx + h], b)
+        ]
         assert hits, "an augmented image is not a shift of its frame"
         offsets.add(hits[0])
     assert len(offsets) > 1 and any(o != (k, k) for o in offsets)
@@ -364,8 +490,24 @@ def test_random_shift_augmentation_translates_each_training_image_within_the_bou
         assert torch.equal(plain[key], moved[key])
     run = train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=3, augment_shift=2), model_config("tiny"))
     assert (run / "last" / "model.safetensors").is_file()
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
-                             str(tmp_path / "r"), "--stage", "scratch", "--augment-shift", "-2"], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hmc_app.cli",
+            "train",
+            "--dataset",
+            str(dataset),
+            "--out",
+            str(tmp_path / "r"),
+            "--stage",
+            "scratch",
+            "--augment-shift",
+            "-2",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "augment_shift must be" in result.stderr and "Traceback" not in result.stderr
 
 
@@ -382,32 +524,85 @@ def test_proprio_noise_perturbs_the_proprioception_but_not_the_clock_or_the_labe
     noise[-1] = 0.0
     plain = make_batch(ds, idx, exclude=exclude, time_input=True)
     noisy = make_batch(ds, idx, exclude=exclude, time_input=True, noise=noise, rng=np.random.default_rng(0))
-    z = ((noisy["proprio"] - plain["proprio"]).numpy())
+    z = (noisy["proprio"] - plain["proprio"]).numpy()
     assert np.array_equal(z[:, -1], np.zeros(len(idx)))
     varied = noise > 0
     assert varied[:-1].sum() > 40 and abs(float((z[:, varied] / noise[varied]).std()) - 1.0) < 0.05
     assert np.array_equal(z[:, ~varied], np.zeros((len(idx), int((~varied).sum()))))
     for key in ("action", "image", "router_target", "wbc"):
         assert torch.equal(plain[key], noisy[key])
-    run = train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=3, proprio_noise=0.5),
-                model_config("tiny").replace(time_input=True))
+    run = train(
+        _cfg(dataset, tmp_path / "run", stage="scratch", steps=3, proprio_noise=0.5),
+        model_config("tiny").replace(time_input=True),
+    )
     assert (run / "last" / "model.safetensors").is_file()
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
-                             str(tmp_path / "r"), "--stage", "scratch", "--proprio-noise", "-1"], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hmc_app.cli",
+            "train",
+            "--dataset",
+            str(dataset),
+            "--out",
+            str(tmp_path / "r"),
+            "--stage",
+            "scratch",
+            "--proprio-noise",
+            "-1",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "proprio_noise must be" in result.stderr and "Traceback" not in result.stderr
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--out",
-                             str(tmp_path / "r"), "--stage", "scratch", "--time-input", "--time-frequencies", "20"],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hmc_app.cli",
+            "train",
+            "--dataset",
+            str(dataset),
+            "--out",
+            str(tmp_path / "r"),
+            "--stage",
+            "scratch",
+            "--time-input",
+            "--time-frequencies",
+            "20",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "--time-frequencies must be" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_the_cli_takes_a_repeated_time_input_on_resume_and_refuses_one_that_differs(dataset, tmp_path):
     """finetune and --resume keep the checkpoint's time input: the run's own flags may be
     given again (a user re-running the command with --resume), other ones are refused."""
+
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "hmc_app.cli", "train", "--dataset", str(dataset), "--quiet",
-                               "--size", "tiny", "--val-every", "2", "--save-every", "2", *args],
-                              capture_output=True, text=True, timeout=300)
+        return subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "hmc_app.cli",
+                "train",
+                "--dataset",
+                str(dataset),
+                "--quiet",
+                "--size",
+                "tiny",
+                "--val-every",
+                "2",
+                "--save-every",
+                "2",
+                *args,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
 
     run = tmp_path / "run"
     first = cli("--out", str(run), "--stage", "scratch", "--steps", "2", "--time-input")
@@ -416,12 +611,22 @@ def test_the_cli_takes_a_repeated_time_input_on_resume_and_refuses_one_that_diff
     assert again.returncode == 0, again.stderr
     assert json.loads((run / "last" / "meta.json").read_text())["step"] == 4
     assert load_policy(run / "last").config.time_token == 8
-    other = cli("--out", str(run), "--stage", "scratch", "--steps", "6", "--time-input", "--time-frequencies", "4",
-                "--resume")
+    other = cli(
+        "--out", str(run), "--stage", "scratch", "--steps", "6", "--time-input", "--time-frequencies", "4", "--resume"
+    )
     assert other.returncode == 2 and "time token of 8 frequencies" in other.stderr and "Traceback" not in other.stderr
     plain = train(_cfg(dataset, tmp_path / "plain", stage="pretrain", steps=2), model_config("tiny"))
-    ft = cli("--out", str(tmp_path / "ft"), "--stage", "finetune", "--init", str(plain / "last"), "--steps", "2",
-             "--time-input")
+    ft = cli(
+        "--out",
+        str(tmp_path / "ft"),
+        "--stage",
+        "finetune",
+        "--init",
+        str(plain / "last"),
+        "--steps",
+        "2",
+        "--time-input",
+    )
     assert ft.returncode == 2 and "trained without the time input" in ft.stderr and "Traceback" not in ft.stderr
     assert not (tmp_path / "ft").exists()
 
@@ -433,7 +638,9 @@ def test_a_rollout_starts_with_one_held_tick_so_the_first_observation_has_the_fo
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
-    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    policy = load_policy(
+        train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last"
+    )
     session = ControlSession(Simulation("wipe_table", seed=2), camera_every=0)
     op = PolicyOperator(policy, session)
     first = op.step()
@@ -454,7 +661,9 @@ def test_every_rollout_chunk_is_predicted_from_a_camera_frame_of_its_own_tick(da
     from hmc_app.policy.rollout import rollout_operator
     from hmc_app.sim.simulation import Simulation
 
-    policy = load_policy(train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last")
+    policy = load_policy(
+        train(_cfg(dataset, tmp_path / "run", stage="scratch", steps=2), model_config("tiny")) / "last"
+    )
     op = rollout_operator(policy, Simulation("lift_bottle", seed=2), **playing)
     seen = []
     predict = policy.predict_chunk
@@ -478,8 +687,22 @@ def test_every_rollout_chunk_is_predicted_from_a_camera_frame_of_its_own_tick(da
 
 
 def test_the_cli_refuses_ensembling_with_execute_in_one_line(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "hmc_app.cli", "rollout", "--checkpoint", str(tmp_path),
-                             "--ensemble", "0.01", "--execute", "4"], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hmc_app.cli",
+            "rollout",
+            "--checkpoint",
+            str(tmp_path),
+            "--ensemble",
+            "0.01",
+            "--execute",
+            "4",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 2 and "does not combine with --execute" in result.stderr
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
@@ -487,9 +710,18 @@ def test_the_cli_refuses_ensembling_with_execute_in_one_line(tmp_path):
 def test_rollout_max_seconds_caps_the_episode_and_refuses_a_bad_cap():
     """`hmc rollout --max-seconds`: the shipped bottle policy, stopped after 1 s of simulated
     time, has not lifted the bottle yet (the task's own limit would let it succeed)."""
-    base = [sys.executable, "-m", "hmc_app.cli", "rollout", "--checkpoint",
-            str(Path(__file__).resolve().parent.parent / "models" / "hmc_lift_bottle"), "--task",
-            "lift_bottle", "--seed", "5"]
+    base = [
+        sys.executable,
+        "-m",
+        "hmc_app.cli",
+        "rollout",
+        "--checkpoint",
+        str(Path(__file__).resolve().parent.parent / "models" / "hmc_lift_bottle"),
+        "--task",
+        "lift_bottle",
+        "--seed",
+        "5",
+    ]
     result = subprocess.run([*base, "--max-seconds", "1"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "success=no" in result.stdout and "lifted=no" in result.stdout and "after 1.0 s" in result.stdout
@@ -500,8 +732,17 @@ def test_rollout_max_seconds_caps_the_episode_and_refuses_a_bad_cap():
 def test_table_one_gives_the_wipes_mean_erased_fraction():
     from hmc_app.policy.evaluate import table_seen_unseen
 
-    rows = [{"variant": "v", "task": "wipe_table", "variation": "seen", "success": k == 0, "stages": {},
-             "metrics": {"erased_fraction": f}} for k, f in enumerate((0.9, 0.3))]
+    rows = [
+        {
+            "variant": "v",
+            "task": "wipe_table",
+            "variation": "seen",
+            "success": k == 0,
+            "stages": {},
+            "metrics": {"erased_fraction": f},
+        }
+        for k, f in enumerate((0.9, 0.3))
+    ]
     table = table_seen_unseen(rows)
     assert table[0] == ["Method", "Wipe Seen", "Wipe Seen Erased", "Wipe Unseen", "Wipe Unseen Erased"]
     assert table[1] == ["v", "50", "60", "-", "-"]

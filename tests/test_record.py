@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from hmc_app.geometry import matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
 from hmc_app.control import EXPERTS
+from hmc_app.geometry import matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
 from hmc_app.record import (
     EpisodeMeta,
     EpisodeRecorder,
@@ -36,8 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _hmc(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "hmc_app.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+    )
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +49,9 @@ def recorded(tmp_path_factory):
     hold = session.hold_command()
     ticks = []
     session.listeners.append(ticks.append)
-    rec = EpisodeRecorder("episode_a", folder=folder, meta=EpisodeMeta.from_session(session, operator="test"),
-                          chunk_seconds=0.25).attach(session)
+    rec = EpisodeRecorder(
+        "episode_a", folder=folder, meta=EpisodeMeta.from_session(session, operator="test"), chunk_seconds=0.25
+    ).attach(session)
     for i in range(500):
         if i % 10 == 0:
             cmd = dataclasses.replace(hold)  # a new command object each time, as an operator streams them
@@ -175,8 +177,9 @@ _CRASHER = textwrap.dedent("""
 
 
 def _start_crasher(path: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", _CRASHER, str(path)], stdout=subprocess.PIPE, text=True, cwd=ROOT,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CRASHER, str(path)], stdout=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True
+    )
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "recording"
     time.sleep(1.0)  # a little more robot time, part of it in a chunk that never finishes
@@ -194,7 +197,9 @@ def test_a_recording_killed_with_sigkill_reads_back_its_complete_chunks(tmp_path
     proc.wait(timeout=30)
     if not kill_writer_too:  # the writer sees its pipe close and finishes the file
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout:
+        while (
+            time.monotonic() < deadline and subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout
+        ):
             time.sleep(0.2)
     with pytest.raises(RecordingError, match=r"crash\.mcap: truncated, the recording was not closed cleanly"):
         read_episode(path)
@@ -238,10 +243,14 @@ def _bad_files(tmp_path: Path, recorded_path: Path) -> dict[str, tuple[Path, str
         "empty": (empty, "empty.mcap: empty file"),
         "missing": (tmp_path / "nowhere.mcap", "nowhere.mcap: no such file"),
         "truncated": (cut, "cut.mcap: truncated"),
-        "missing channel": (_write_mcap(tmp_path / "partial.mcap", episode=ok_meta, topics=S.REQUIRED_CHANNELS[:2]),
-                            "partial.mcap: missing required channels /control/status"),
-        "unknown version": (_write_mcap(tmp_path / "future.mcap", episode={"schema_version": "99"}),
-                            "future.mcap: unknown schema version '99'"),
+        "missing channel": (
+            _write_mcap(tmp_path / "partial.mcap", episode=ok_meta, topics=S.REQUIRED_CHANNELS[:2]),
+            "partial.mcap: missing required channels /control/status",
+        ),
+        "unknown version": (
+            _write_mcap(tmp_path / "future.mcap", episode={"schema_version": "99"}),
+            "future.mcap: unknown schema version '99'",
+        ),
         "foreign": (_write_mcap(tmp_path / "foreign.mcap", episode=None), "foreign.mcap: not an hmc episode recording"),
     }
 
@@ -310,37 +319,67 @@ def test_record_bench_measures_the_loop_with_and_without_a_recorder():
 # Foxglove's published JSON schemas (foxglove-sdk schemas/jsonschema/*.json), the parts the
 # recorder uses; the optional message_id / lineage properties of the newest release are left out.
 def _fox_time() -> dict:
-    return {"type": "object", "title": "time",
-            "properties": {"sec": {"type": "integer", "minimum": 0},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+    return {
+        "type": "object",
+        "title": "time",
+        "properties": {
+            "sec": {"type": "integer", "minimum": 0},
+            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+        },
+    }
 
 
 _FOX_VECTOR3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": ["x", "y", "z"]}
-_FOX_QUATERNION = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"},
-                   "required": ["x", "y", "z", "w"]}
+_FOX_QUATERNION = {
+    "type": "object",
+    "properties": {k: {"type": "number"} for k in "xyzw"},
+    "required": ["x", "y", "z", "w"],
+}
 PUBLISHED = {
     "foxglove.PosesInFrame": {
         "type": "object",
-        "properties": {"timestamp": _fox_time(), "frame_id": {"type": "string"},
-                       "poses": {"type": "array", "items": {
-                           "type": "object", "properties": {"position": _FOX_VECTOR3, "orientation": _FOX_QUATERNION},
-                           "required": ["position", "orientation"]}}},
+        "properties": {
+            "timestamp": _fox_time(),
+            "frame_id": {"type": "string"},
+            "poses": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {"position": _FOX_VECTOR3, "orientation": _FOX_QUATERNION},
+                    "required": ["position", "orientation"],
+                },
+            },
+        },
         "required": ["timestamp", "frame_id", "poses"],
     },
     "foxglove.FrameTransforms": {
         "type": "object",
-        "properties": {"transforms": {"type": "array", "items": {
-            "type": "object",
-            "properties": {"timestamp": _fox_time(), "parent_frame_id": {"type": "string"},
-                           "child_frame_id": {"type": "string"}, "translation": _FOX_VECTOR3,
-                           "rotation": _FOX_QUATERNION},
-            "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]}}},
+        "properties": {
+            "transforms": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "timestamp": _fox_time(),
+                        "parent_frame_id": {"type": "string"},
+                        "child_frame_id": {"type": "string"},
+                        "translation": _FOX_VECTOR3,
+                        "rotation": _FOX_QUATERNION,
+                    },
+                    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+                },
+            }
+        },
         "required": ["transforms"],
     },
     "foxglove.CompressedImage": {
         "type": "object",
-        "properties": {"timestamp": _fox_time(), "frame_id": {"type": "string"}, "data": {"type": "string"},
-                       "format": {"type": "string"}},
+        "properties": {
+            "timestamp": _fox_time(),
+            "frame_id": {"type": "string"},
+            "data": {"type": "string"},
+            "format": {"type": "string"},
+        },
     },
 }
 
@@ -353,10 +392,13 @@ def _structural_errors(value, schema: dict, where: str = "$") -> list[str]:
     types = schema.get("type")
     if types is not None:
         ok = False
-        for t in ([types] if isinstance(types, str) else types):
+        for t in [types] if isinstance(types, str) else types:
             if t in ("number", "integer"):
-                ok |= isinstance(value, (int, float)) and not isinstance(value, bool) and (
-                    t == "number" or float(value).is_integer())
+                ok |= (
+                    isinstance(value, (int, float))
+                    and not isinstance(value, bool)
+                    and (t == "number" or float(value).is_integer())
+                )
             else:
                 ok |= isinstance(value, kinds[t])
         if not ok:
@@ -402,8 +444,11 @@ def _raw_messages(path: Path) -> dict[str, tuple[str, dict, list[dict]]]:
 def test_recorded_messages_validate_against_the_published_foxglove_schemas(recorded):
     path, _, _ = recorded
     raw = _raw_messages(path)
-    for topic, name in ((S.PALM_TARGETS, "foxglove.PosesInFrame"), (S.TF, "foxglove.FrameTransforms"),
-                        (S.IMAGE, "foxglove.CompressedImage")):
+    for topic, name in (
+        (S.PALM_TARGETS, "foxglove.PosesInFrame"),
+        (S.TF, "foxglove.FrameTransforms"),
+        (S.IMAGE, "foxglove.CompressedImage"),
+    ):
         schema_name, stored, messages = raw[topic]
         assert schema_name == name and stored["title"] == name and messages, topic
         for msg in messages:
@@ -473,9 +518,16 @@ def _write_v1_episode(path: Path, palm_position, palm_rotation) -> Path:
             cid = w.register_channel(topic, "json", sid, {"schema_version": "1"})
             msg: dict[str, Any] = {"time": 0.0}
             if topic == S.COMMAND:
-                msg.update(modality=0, modality_name="position", weights=dict(zip(EXPERTS, [1.0, 0, 0, 0])),
-                           q_d=[0.0] * 17, dq_d=[0.0] * 17, palm_position=palm_position, palm_rotation=palm_rotation,
-                           palm_velocity=[[0.0] * 6] * 2)
+                msg.update(
+                    modality=0,
+                    modality_name="position",
+                    weights=dict(zip(EXPERTS, [1.0, 0, 0, 0])),
+                    q_d=[0.0] * 17,
+                    dq_d=[0.0] * 17,
+                    palm_position=palm_position,
+                    palm_rotation=palm_rotation,
+                    palm_velocity=[[0.0] * 6] * 2,
+                )
             w.add_message(cid, 0, json.dumps(msg).encode(), 0)
         w.add_metadata(S.EPISODE_METADATA, {"schema_version": "1", "task": "x"})
         w.add_metadata(S.RESULT_METADATA, {"success": "true", "stages": "{}"})
@@ -499,14 +551,21 @@ def test_a_version_2_file_whose_commands_lack_palm_targets_is_one_clear_error(tm
         w.start(profile="hmc")
         for topic in S.REQUIRED_CHANNELS + (S.COMMAND,):
             spec = S.CHANNELS[topic]
-            cid = w.register_channel(topic, "json", w.register_schema(spec.schema_name, "jsonschema",
-                                                                      S.schema_bytes(spec)), {"schema_version": "2"})
+            cid = w.register_channel(
+                topic,
+                "json",
+                w.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec)),
+                {"schema_version": "2"},
+            )
             w.add_message(cid, 0, json.dumps(src[topic][2][0]).encode(), 0)
         w.add_metadata(S.EPISODE_METADATA, {"schema_version": "2", "task": "x"})
         w.add_metadata(S.RESULT_METADATA, {"success": "true", "stages": "{}"})
         w.finish()
-    with pytest.raises(RecordingError, match=r"nopose\.mcap: 0 messages on /operator/palm_targets for 1 on "
-                                             r"/operator/command") as err:
+    with pytest.raises(
+        RecordingError,
+        match=r"nopose\.mcap: 0 messages on /operator/palm_targets for 1 on "
+        r"/operator/command",
+    ) as err:
         read_episode(path)
     assert "\n" not in str(err.value)
 
@@ -516,6 +575,8 @@ def test_reader_reads_a_null_number_as_nan():
     reader gives NaN back in a float column, not an object column."""
     from hmc_app.record.episode_reader import _series
 
-    s = _series(Path("x.mcap"), "/task/status", [b'{"time":0.0,"metrics":{"d":1.5}}', b'{"time":0.1,"metrics":{"d":null}}'])
+    s = _series(
+        Path("x.mcap"), "/task/status", [b'{"time":0.0,"metrics":{"d":1.5}}', b'{"time":0.1,"metrics":{"d":null}}']
+    )
     d = s.fields["metrics.d"]
     assert d.dtype == float and d[0] == 1.5 and np.isnan(d[1])

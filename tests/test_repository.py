@@ -18,8 +18,13 @@ SUFFIXES = {".py", ".md", ".toml", ".cff", ".json", ".js", ".html", ".css", ".tx
 
 
 def _text_files() -> list[Path]:
-    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout.split("\n")
+    out = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split("\n")
     files = [ROOT / name for name in out if name]
     return [f for f in files if f.suffix in SUFFIXES and f.is_file() and f.name != "test_repository.py"]
 
@@ -48,8 +53,14 @@ def test_no_file_narrates_development_history_or_names_tracker_issues():
 
 
 def test_the_telltale_check_catches_what_it_is_for():
-    for line in ("measured on the earlier VM", "see issue 4", "fixed in commit 8b7e6b8", "as of #12",
-                 "the web UI arrives with the teleop issue", "numbers from this session"):
+    for line in (
+        "measured on the earlier VM",
+        "see issue 4",
+        "fixed in commit 8b7e6b8",
+        "as of #12",
+        "the web UI arrives with the teleop issue",
+        "numbers from this session",
+    ):
         assert TELLTALE.search(line), line
     for line in ("a ControlSession", "the operator's session on the page", "color #ff8800", "`&#8203;`"):
         assert not TELLTALE.search(line), line

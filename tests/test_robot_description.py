@@ -72,10 +72,24 @@ def test_link_inertias_match_reference_in_world_frame():
 
 def test_motors_have_published_torque_limits_and_armature():
     model = build_g1_spec().compile()
-    expected = {"shoulder_pitch": 25, "shoulder_roll": 25, "shoulder_yaw": 25, "elbow": 25, "wrist_roll": 25,
-                "wrist_pitch": 5, "wrist_yaw": 5, "hip_pitch": 88, "hip_yaw": 88, "waist_yaw": 88,
-                "hip_roll": 139, "knee": 139, "waist_roll": 50, "waist_pitch": 50, "ankle_pitch": 50,
-                "ankle_roll": 50}
+    expected = {
+        "shoulder_pitch": 25,
+        "shoulder_roll": 25,
+        "shoulder_yaw": 25,
+        "elbow": 25,
+        "wrist_roll": 25,
+        "wrist_pitch": 5,
+        "wrist_yaw": 5,
+        "hip_pitch": 88,
+        "hip_yaw": 88,
+        "waist_yaw": 88,
+        "hip_roll": 139,
+        "knee": 139,
+        "waist_roll": 50,
+        "waist_pitch": 50,
+        "ankle_pitch": 50,
+        "ankle_roll": 50,
+    }
     for j in ALL_JOINTS:
         kind = next(k for k in expected if k in j)
         lo, hi = model.actuator(j).forcerange
@@ -86,8 +100,11 @@ def test_motors_have_published_torque_limits_and_armature():
 def test_visual_geometry_is_primitive_only():
     model = build_g1_spec().compile()
     assert model.nmesh == 0
-    assert set(model.geom_type) <= {int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_SPHERE),
-                                     int(mujoco.mjtGeom.mjGEOM_BOX)}
+    assert set(model.geom_type) <= {
+        int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+        int(mujoco.mjtGeom.mjGEOM_SPHERE),
+        int(mujoco.mjtGeom.mjGEOM_BOX),
+    }
 
 
 def test_head_camera_has_d435i_field_of_view():

@@ -9,8 +9,8 @@ import pytest
 
 from hmc_app.errors import CommandError, SimulationInstabilityError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
-from hmc_app.robot.robot_model import RobotModel
 from hmc_app.robot.robot_interface import MotorCommand
+from hmc_app.robot.robot_model import RobotModel
 from hmc_app.sim.sim_robot import SimRobot
 from tests.conftest import run
 
@@ -21,16 +21,22 @@ def test_applied_torque_follows_sdk2_law(empty_sim):
     robot = SimRobot(empty_sim)
     s0 = robot.read()
     rng = np.random.default_rng(0)
-    cmd = MotorCommand(s0.q + rng.uniform(-0.05, 0.05, N), rng.uniform(-0.2, 0.2, N), np.full(N, 20.0),
-                       np.full(N, 0.5), rng.uniform(-1, 1, N))
+    cmd = MotorCommand(
+        s0.q + rng.uniform(-0.05, 0.05, N),
+        rng.uniform(-0.2, 0.2, N),
+        np.full(N, 20.0),
+        np.full(N, 0.5),
+        rng.uniform(-1, 1, N),
+    )
     robot.write(cmd)
     robot.step()
     s = robot.read()
     # The actuator force is evaluated on the state at the start of the step; recompute it from
     # the state the step began with (s0) as SDK2 would on the motor driver.
     expected = cmd.kp * (cmd.q_d - s0.q) + cmd.kd * (cmd.dq_d - s0.dq) + cmd.tau_ff
-    np.testing.assert_allclose(s.tau, np.clip(expected, -torque_limits(UPPER_BODY_JOINTS), torque_limits(UPPER_BODY_JOINTS)),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        s.tau, np.clip(expected, -torque_limits(UPPER_BODY_JOINTS), torque_limits(UPPER_BODY_JOINTS)), atol=1e-9
+    )
 
 
 def test_torque_is_clamped_to_motor_limits(empty_sim):

@@ -10,7 +10,7 @@ from hmc_app.control import ControlTargets, ExpertProfiles, HybridForcePositionP
 from hmc_app.errors import CommandError, ConfigError
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
-from tests.test_control import ArmScene, TABLE_POSE, _table_rig
+from tests.test_control import TABLE_POSE, ArmScene, _table_rig
 
 
 def _stream(session: ControlSession, cmd: OperatorCommand, seconds: float, every: int = 10) -> None:
@@ -34,8 +34,12 @@ def test_an_operator_command_moves_the_palm_and_is_recorded():
     hold = session.hold_command()
     target = hold.targets.palm_position.copy()
     target[1, 2] += 0.05
-    cmd = OperatorCommand(ControlTargets(hold.targets.q_d, palm_position=target, palm_rotation=hold.targets.palm_rotation),
-                          ExpertProfiles(), np.array([0, 0, 1, 0]), modality=2)
+    cmd = OperatorCommand(
+        ControlTargets(hold.targets.q_d, palm_position=target, palm_rotation=hold.targets.palm_rotation),
+        ExpertProfiles(),
+        np.array([0, 0, 1, 0]),
+        modality=2,
+    )
     seen = []
     session.listeners.append(seen.append)
     _stream(session, cmd, 1.5)
@@ -92,11 +96,14 @@ def test_a_push_on_the_hand_moves_the_palm_is_felt_by_the_estimator_and_ends_whe
     assert np.linalg.norm(pushed.last.palm_wrench_estimate[1, :3]) < 0.5
 
 
-@pytest.mark.parametrize("body, force, message", [
-    ("no_such_body", [0.0, 0.0, 1.0], "unknown body"),
-    ("right_wrist_yaw_link", [0.0, np.nan, 1.0], "3 finite numbers"),
-    ("right_wrist_yaw_link", [1.0, 2.0], "3 finite numbers"),
-])
+@pytest.mark.parametrize(
+    "body, force, message",
+    [
+        ("no_such_body", [0.0, 0.0, 1.0], "unknown body"),
+        ("right_wrist_yaw_link", [0.0, np.nan, 1.0], "3 finite numbers"),
+        ("right_wrist_yaw_link", [1.0, 2.0], "3 finite numbers"),
+    ],
+)
 def test_a_bad_external_force_is_refused_and_the_previous_push_stays(body, force, message):
     sim = Simulation(ArmScene(TABLE_POSE))
     hand = sim.model.body("right_wrist_yaw_link").id

@@ -13,9 +13,9 @@ from hmc_app.sim.simulation import DEFAULT_HOLD_KD, DEFAULT_HOLD_KP, Simulation
 from hmc_app.sim.tasks import make_task
 from hmc_app.sim.tasks.lift_bottle import (
     BOTTLE_HEIGHT,
+    BOTTLE_XY,
     CRUSH_LIMIT,
     POSITION_NOISE,
-    BOTTLE_XY,
     SEEN_RANGES,
     TABLE_TOP_HEIGHT,
     UNSEEN_RANGES,
@@ -43,8 +43,8 @@ def _hold_bottle_at(sim: Simulation, z_centre: float) -> None:
     body, _, dadr = _bottle(sim)
     mass = m.body_subtreemass[body]
     pos = d.xpos[body]
-    vel = d.qvel[dadr:dadr + 3]
-    omega = d.qvel[dadr + 3:dadr + 6] @ d.xmat[body].reshape(3, 3).T  # body-local -> world
+    vel = d.qvel[dadr : dadr + 3]
+    omega = d.qvel[dadr + 3 : dadr + 6] @ d.xmat[body].reshape(3, 3).T  # body-local -> world
     axis = d.xmat[body].reshape(3, 3)[:, 2]
     target = np.array([sim.task.params.x, sim.task.params.y, z_centre])
     force = mass * (400.0 * (target - pos) - 40.0 * vel) + [0.0, 0.0, mass * G]
@@ -58,6 +58,7 @@ def _rest_centre_z() -> float:
 
 
 # -- parameters ------------------------------------------------------------------------
+
 
 def test_same_seed_same_params_different_seed_different_params():
     assert LiftBottle(seed=7).params == LiftBottle(seed=7).params
@@ -95,6 +96,7 @@ def test_unknown_variation_raises():
 
 # -- scene -----------------------------------------------------------------------------
 
+
 def test_scene_uses_the_sampled_bottle_and_its_contact_model():
     # a low-friction bottle: default max-mixing would give the table's 0.8 instead
     seed = next(s for s in range(100) if LiftBottle(seed=s, variation="unseen").params.friction < 0.6)
@@ -108,7 +110,7 @@ def test_scene_uses_the_sampled_bottle_and_its_contact_model():
     for _ in range(5):
         sim.step()
     table = {m.geom(n).id for n in ("table_top",)}
-    bottle_contacts = [c for c in d.contact[:d.ncon] if g in (c.geom1, c.geom2)]
+    bottle_contacts = [c for c in d.contact[: d.ncon] if g in (c.geom1, c.geom2)]
     assert bottle_contacts and all({c.geom1, c.geom2} - {g} <= table for c in bottle_contacts)
     for c in bottle_contacts:
         assert c.dim == 4  # torsional friction: a squeeze resists spinning
@@ -131,13 +133,13 @@ def test_bottle_rests_upright_and_still_with_the_robot_holding_still():
     for seed, variation in ((0, "seen"), (5, "unseen")):
         sim = _sim(seed=seed, variation=variation)
         body, qadr, dadr = _bottle(sim)
-        start = sim.data.qpos[qadr:qadr + 3].copy()
+        start = sim.data.qpos[qadr : qadr + 3].copy()
         for _ in range(500):  # 1 s; a MuJoCo warning would raise SimulationInstabilityError
             sim.step()
         d = sim.data
         assert all(d.warning[i].number == 0 for i in range(len(d.warning)))
-        assert np.linalg.norm(d.qpos[qadr:qadr + 3] - start) < 1e-3
-        assert np.linalg.norm(d.qvel[dadr:dadr + 6]) < 1e-2
+        assert np.linalg.norm(d.qpos[qadr : qadr + 3] - start) < 1e-3
+        assert np.linalg.norm(d.qvel[dadr : dadr + 6]) < 1e-2
         s = sim.task_status()
         assert s.metrics["tilt"] < 0.01 and abs(s.metrics["bottle_height"]) < 2e-3
         assert s.failure is None and not s.success and not s.stages["lifted"]
@@ -145,6 +147,7 @@ def test_bottle_rests_upright_and_still_with_the_robot_holding_still():
 
 
 # -- outcome detectors -----------------------------------------------------------------
+
 
 def _raise_and_hold(sim: Simulation, duration: float, lift: float = 0.12) -> None:
     """Raise the bottle (bottom `lift` above the table) over 0.3 s, then hold it."""

@@ -196,8 +196,11 @@ def test_pressing_about_15_N_while_sliding_erases_the_cells_under_the_path():
     assert task.erased.sum() < N_CELLS // 2
     # The table's friction is what the hand feels (priority over the robot capsules').
     d = sim.data
-    fr = [d.contact[i].friction[0] for i in range(d.ncon)
-          if sim.model.geom("table").id in (d.contact[i].geom1, d.contact[i].geom2)]
+    fr = [
+        d.contact[i].friction[0]
+        for i in range(d.ncon)
+        if sim.model.geom("table").id in (d.contact[i].geom1, d.contact[i].geom2)
+    ]
     assert fr and np.allclose(fr, TABLE_FRICTION[0])
 
 
@@ -277,7 +280,7 @@ def test_success_at_ninety_percent_erased():
     task.erased[: need - 1] = True
     s = sim.task_status()
     assert not s.success and s.stages["half_erased"]
-    task.erased[: need] = True
+    task.erased[:need] = True
     s = sim.task_status()
     assert s.success and s.done and s.failure is None
     assert s.metrics["erased_fraction"] >= 0.9

@@ -27,7 +27,10 @@ def random_checkpoint(tmp_path):
     from hmc_app.policy.hmc_policy import HMCPolicy
 
     torch.manual_seed(0)
-    return str(save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0}))
+    return str(
+        save_checkpoint(tmp_path / "policy", HMCPolicy(_config("tiny", 32, 4)), meta={"stage": "test", "step": 0})
+    )
+
 
 RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (1000 N m/s)
 REACH = np.array([0.06, 0.0, 0.08])  # a 10 cm move, forward and up
@@ -180,7 +183,9 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(random_checkp
     assert engine.policy is None and engine.session.camera_every == 0
     engine.advance(0.1)
     assert engine.session.last is not None and engine.last_command is not None
-    assert engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
+    assert (
+        engine.session.last.command is engine.last_command and engine.last_command.modality == engine.operator.modality
+    )
 
 
 def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(random_checkpoint):
@@ -315,6 +320,7 @@ def test_stopping_the_policy_during_a_recording_keeps_the_recordings_camera_fram
 
 # -- stalled pages (heartbeat) -------------------------------------------------------------------
 
+
 def test_control_link_drives_only_while_the_controlling_tab_answers():
     from hmc_app.teleop.heartbeat import ControlLink
 
@@ -397,7 +403,9 @@ def test_a_stalled_page_stops_the_commands_the_watchdog_damps_and_its_answer_res
     p_local, _ = engine.pelvis_frame_targets()
     assert engine.last_command is not None
     np.testing.assert_allclose(engine.last_command.targets.palm_position, p_local, atol=1e-3)
-    np.testing.assert_allclose(engine.operator.hand_targets()[0], palm_back, atol=0.01)  # the targets are where the hands were
+    np.testing.assert_allclose(
+        engine.operator.hand_targets()[0], palm_back, atol=0.01
+    )  # the targets are where the hands were
     engine.advance(1.0, drive)
     assert engine.session.controller.status.mode == "active"
     taus = np.array([tau for _, _, tau in log])

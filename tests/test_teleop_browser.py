@@ -24,14 +24,25 @@ import pytest
 
 CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 STALE_AFTER = 3.0  # [s] see the module docstring
 RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (the controller's 1000 N m/s)
 
 if not os.path.exists(CHROMIUM):
-    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+    pytest.skip(
+        f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True
+    )
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
 
 
@@ -103,12 +114,15 @@ def test_mode_button_changes_the_blend_weights(app, page):
 
 def _slider_value(page, label: str) -> float | None:
     """The value the page shows on the slider labelled `label` (its thumb's aria-valuenow)."""
-    return page.evaluate("""(label) => {
+    return page.evaluate(
+        """(label) => {
         const l = [...document.querySelectorAll('label')].find(e => e.textContent.trim() === label);
         const root = l && document.getElementById(l.htmlFor);
         const thumb = root && root.querySelector('[role=slider]');
         return thumb ? Number(thumb.getAttribute('aria-valuenow')) : null;
-    }""", label)
+    }""",
+        label,
+    )
 
 
 def test_weight_sliders_follow_the_mode_buttons_without_becoming_input(app, page):
@@ -187,8 +201,10 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
     assert np.abs(np.diff(taus, axis=0)).max() <= RATE_LIMIT_PER_TICK + 1e-9  # no torque jump
     assert np.linalg.norm(e.snapshot().palm_pos - palm, axis=1).max() < 0.03  # no jump to an old target
     # (a page already busy when asked to pause freezes only at its next script statement)
-    print(f"frozen page: commands stopped {t_stop:.1f} s after the pause request, damping after {t_damped:.1f} s "
-          f"(paused {paused_at - t0:.1f} s after the request)")
+    print(
+        f"frozen page: commands stopped {t_stop:.1f} s after the pause request, damping after {t_damped:.1f} s "
+        f"(paused {paused_at - t0:.1f} s after the request)"
+    )
 
 
 def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, page):
@@ -214,5 +230,11 @@ def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, pa
     assert _wait_for(lambda: "Policy running" in page.content() and "ensembling" in page.content(), 30)
     page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
     assert _wait_for(lambda: e.policy is None, 30)
-    assert _wait_for(lambda: e.last_command is not None and e.last_command is not op and
-                     e.session.last.command.modality == e.operator.modality, 10)
+    assert _wait_for(
+        lambda: (
+            e.last_command is not None
+            and e.last_command is not op
+            and e.session.last.command.modality == e.operator.modality
+        ),
+        10,
+    )

@@ -30,7 +30,9 @@ def test_the_task_scenes_and_the_robot_carry_the_shared_sites():
 
 
 def test_the_vocabulary_imports_nothing_heavy():
-    code = ("import sys, hmc_app.vocabulary; heavy = {'numpy', 'mujoco', 'torch', 'pinocchio', 'viser'} & set(sys.modules);"
-            "print(sorted(heavy))")
+    code = (
+        "import sys, hmc_app.vocabulary; heavy = {'numpy', 'mujoco', 'torch', 'pinocchio', 'viser'} & set(sys.modules);"
+        "print(sorted(heavy))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

@@ -74,7 +74,9 @@ def test_the_checkout_folder_is_found_and_its_theme_loads_as_typed_values():
     assert theme.title == "hmc_app — G1 teleoperation"
     assert theme.brand_color == (0x0E, 0x74, 0x90) and theme.brand_hex == "#0e7490"
     assert theme.control_width == "large" and theme.dark_mode is False and theme.show_share_button is False
-    assert assets.logo_url == "data:image/svg+xml;base64," + base64.b64encode((ASSETS / theme.logo).read_bytes()).decode()
+    assert (
+        assets.logo_url == "data:image/svg+xml;base64," + base64.b64encode((ASSETS / theme.logo).read_bytes()).decode()
+    )
     assert base64.b64decode(assets.favicon_url.split(",", 1)[1]) == (ASSETS / theme.favicon).read_bytes()
     assert assets.page_js == (ASSETS / PAGE_SCRIPT).read_text(encoding="utf-8")
     assert assets.heartbeat_js == (ASSETS / HEARTBEAT_SCRIPT).read_text(encoding="utf-8")
@@ -112,18 +114,21 @@ def test_the_screenshot_shows_the_page_at_readme_size():
 
 
 # -- malformed assets -------------------------------------------------------------------------
-@pytest.mark.parametrize("change, names", [
-    ({"brand_color": "#0e749"}, "brand_color"),
-    ({"brand_color": [300, 0, 0]}, "brand_color"),
-    ({"brand_color": [14, 116]}, "brand_color"),
-    ({"control_width": "huge"}, "control_width"),
-    ({"dark_mode": "no"}, "dark_mode"),
-    ({"title": ""}, "title"),
-    ({"title": None}, "missing title"),
-    ({"colour": "#ffffff"}, "unknown colour"),
-    ({"logo": "../logo.svg"}, "logo"),
-    ({"favicon": "favicon.ico"}, "favicon"),
-])
+@pytest.mark.parametrize(
+    "change, names",
+    [
+        ({"brand_color": "#0e749"}, "brand_color"),
+        ({"brand_color": [300, 0, 0]}, "brand_color"),
+        ({"brand_color": [14, 116]}, "brand_color"),
+        ({"control_width": "huge"}, "control_width"),
+        ({"dark_mode": "no"}, "dark_mode"),
+        ({"title": ""}, "title"),
+        ({"title": None}, "missing title"),
+        ({"colour": "#ffffff"}, "unknown colour"),
+        ({"logo": "../logo.svg"}, "logo"),
+        ({"favicon": "favicon.ico"}, "favicon"),
+    ],
+)
 def test_a_malformed_theme_raises_a_web_asset_error_naming_the_field(tmp_path, change, names):
     folder = _copy_assets(tmp_path, **change)
     with pytest.raises(WebAssetError, match=names) as info:
@@ -131,10 +136,13 @@ def test_a_malformed_theme_raises_a_web_asset_error_naming_the_field(tmp_path, c
     assert isinstance(info.value, HmcError) and str(folder / THEME_FILE) in str(info.value)
 
 
-@pytest.mark.parametrize("text, says", [
-    ("{ not json", "not valid JSON"),
-    ("[1, 2]", "must hold a JSON object"),
-])
+@pytest.mark.parametrize(
+    "text, says",
+    [
+        ("{ not json", "not valid JSON"),
+        ("[1, 2]", "must hold a JSON object"),
+    ],
+)
 def test_a_theme_file_that_is_not_a_json_object_raises_a_web_asset_error(tmp_path, text, says):
     path = tmp_path / THEME_FILE
     path.write_text(text, encoding="utf-8")
@@ -180,8 +188,16 @@ def test_a_script_call_runs_the_function_expression_with_its_json_config():
 # -- the heartbeat's page report --------------------------------------------------------------
 def test_a_page_report_is_parsed_from_the_heartbeat_value_and_junk_is_no_report():
     assert PageReport.parse('{"frames": 12, "visible": false}') == PageReport(12, False)
-    for junk in (None, "", "null", "[1]", '{"frames": -1, "visible": true}', '{"frames": true, "visible": true}',
-                 '{"frames": 3}', '{"frames": 1.5, "visible": true}'):
+    for junk in (
+        None,
+        "",
+        "null",
+        "[1]",
+        '{"frames": -1, "visible": true}',
+        '{"frames": true, "visible": true}',
+        '{"frames": 3}',
+        '{"frames": 1.5, "visible": true}',
+    ):
         assert PageReport.parse(junk) is None, junk
 
 
@@ -213,9 +229,18 @@ def test_each_tab_gets_its_own_heartbeat_key_under_viser_storage_prefix():
 # -- what the app sends -----------------------------------------------------------------------
 #: What a page reports of its camera once it has drawn: viser counts a tab as connected
 #: (and calls the app's connect callback) from that message on.
-_CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [1.0, 1.0, 1.0], "fov": 1.0,
-           "near": 0.01, "far": 100.0, "image_height": 600, "image_width": 800, "look_at": [0.0, 0.0, 0.0],
-           "up_direction": [0.0, 0.0, 1.0]}
+_CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [1.0, 1.0, 1.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 600,
+    "image_width": 800,
+    "look_at": [0.0, 0.0, 0.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
 
 
 def _receive_messages(url: str, wanted, timeout: float = 20.0) -> list[dict]:
@@ -230,8 +255,12 @@ def _receive_messages(url: str, wanted, timeout: float = 20.0) -> list[dict]:
 
     messages: list[dict] = []
     end = time.monotonic() + timeout
-    with connect(url.replace("http", "ws"), subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
-                 max_size=None, open_timeout=timeout) as ws:
+    with connect(
+        url.replace("http", "ws"),
+        subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+        max_size=None,
+        open_timeout=timeout,
+    ) as ws:
         ws.send(msgspec.msgpack.encode(_CAMERA))
         while time.monotonic() < end and not wanted(messages):
             try:
@@ -241,7 +270,7 @@ def _receive_messages(url: str, wanted, timeout: float = 20.0) -> list[dict]:
             assert isinstance(frame, bytes), "viser sends binary frames"
             size = int.from_bytes(frame[:8], "little")
             compressed = int.from_bytes(frame[8:16], "little")
-            inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed], max_output_size=size)
+            inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + compressed], max_output_size=size)
             messages.extend(msgspec.msgpack.decode(inner)["messages"])
     return messages
 
@@ -263,8 +292,11 @@ def test_the_app_sends_the_theme_logo_and_page_scripts_over_viser_websocket(serv
         return [m["source"] for m in ms if m["type"] == "RunJavascriptMessage"]
 
     def wanted(ms):
-        return (len(scripts(ms)) >= 2 and any(m["type"] == "ThemeConfigurationMessage" for m in ms)
-                and any(m["type"] == "SetGuiPanelLabelMessage" for m in ms))
+        return (
+            len(scripts(ms)) >= 2
+            and any(m["type"] == "ThemeConfigurationMessage" for m in ms)
+            and any(m["type"] == "SetGuiPanelLabelMessage" for m in ms)
+        )
 
     messages = _receive_messages(served_app.url, wanted)
     assert wanted(messages), sorted({m["type"] for m in messages})
@@ -274,13 +306,13 @@ def test_the_app_sends_the_theme_logo_and_page_scripts_over_viser_websocket(serv
     assert config["control_width"] == theme.control_width and config["dark_mode"] == theme.dark_mode
     assert config["show_share_button"] is theme.show_share_button
     primary = config["colors"][8]  # viser's shade for the colour it is given
-    assert all(abs(int(primary[1 + 2 * i:3 + 2 * i], 16) - c) <= 2 for i, c in enumerate(theme.brand_color)), primary
+    assert all(abs(int(primary[1 + 2 * i : 3 + 2 * i], 16) - c) <= 2 for i, c in enumerate(theme.brand_color)), primary
     assert [m["label"] for m in messages if m["type"] == "SetGuiPanelLabelMessage"][-1] == theme.panel_label
     sources = scripts(messages)
     assert assets.page_script() in sources
     heartbeat = [s for s in sources if s.startswith("(" + assets.heartbeat_js.strip().removesuffix(";"))]
     assert len(heartbeat) == 1
-    keys = [json.loads(h[h.rindex(")(") + 2:-2])["key"] for h in heartbeat]
+    keys = [json.loads(h[h.rindex(")(") + 2 : -2])["key"] for h in heartbeat]
     assert keys[0].startswith("viser-user:hmc-teleop-heartbeat/")
 
 
@@ -305,12 +337,18 @@ def test_the_page_shows_the_theme_title_favicon_and_titlebar_logo(served_app, br
     browser_page.wait_for_function("(t) => document.title === t", arg=assets.theme.title, timeout=60_000)
     icons = browser_page.evaluate("[...document.querySelectorAll(\"link[rel~='icon']\")].map(l => l.href)")
     assert icons == [assets.favicon_url]
-    assert browser_page.evaluate("document.querySelector(\"meta[name='theme-color']\").content") == assets.theme.brand_hex
+    assert (
+        browser_page.evaluate("document.querySelector(\"meta[name='theme-color']\").content") == assets.theme.brand_hex
+    )
     logo = browser_page.get_by_alt_text(assets.theme.logo_alt)
     logo.wait_for(timeout=60_000)
     assert logo.get_attribute("src") == assets.logo_url
-    assert browser_page.evaluate("(s) => [...document.querySelectorAll('img')].find(i => i.src === s).naturalWidth",
-                                 assets.logo_url) > 0  # the browser decoded the image
+    assert (
+        browser_page.evaluate(
+            "(s) => [...document.querySelectorAll('img')].find(i => i.src === s).naturalWidth", assets.logo_url
+        )
+        > 0
+    )  # the browser decoded the image
 
 
 def test_the_page_script_reports_its_frames_with_the_heartbeat(served_app, browser_page):
@@ -319,6 +357,7 @@ def test_the_page_script_reports_its_frames_with_the_heartbeat(served_app, brows
     st = served_app.link.status()
     assert st.controller is not None and st.page_fps is not None
     assert st.page_fps > 0 and f"page {st.page_fps:.0f} fps" in st.text()
-    stored = PageReport.parse(browser_page.evaluate("(k) => localStorage.getItem(k)",
-                                                    page_script_config(st.controller)["key"]))
+    stored = PageReport.parse(
+        browser_page.evaluate("(k) => localStorage.getItem(k)", page_script_config(st.controller)["key"])
+    )
     assert stored is not None and stored.frames > 0

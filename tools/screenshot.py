@@ -31,9 +31,18 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
 #: The launch flags of the browser test (tests/test_teleop_browser.py): headless, software WebGL.
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 #: Seconds without a heartbeat answer before the page counts as stalled: the page answers
 #: once per drawn frame, about one a second here (see tests/test_teleop_browser.py).
 STALE_AFTER = 3.0
@@ -66,12 +75,21 @@ def _png(image: Image.Image, max_bytes: int) -> bytes:
         return out.getvalue()
     out = io.BytesIO()
     image.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
-        out, format="PNG", optimize=True)
+        out, format="PNG", optimize=True
+    )
     return out.getvalue()
 
 
-def take(out: Path, *, task: str = "wipe_table", width: int = 1280, height: int = 800, settle: float = 8.0,
-         max_bytes: int = 300_000, timeout: float = 240.0) -> int:
+def take(
+    out: Path,
+    *,
+    task: str = "wipe_table",
+    width: int = 1280,
+    height: int = 800,
+    settle: float = 8.0,
+    max_bytes: int = 300_000,
+    timeout: float = 240.0,
+) -> int:
     """Write the page's screenshot to `out`; returns its size [bytes]. `settle`: seconds to let
     the page draw once it shows the scene; `timeout`: the most seconds any one wait may take."""
     from playwright.sync_api import sync_playwright
@@ -88,8 +106,7 @@ def take(out: Path, *, task: str = "wipe_table", width: int = 1280, height: int 
                 page.goto(app.url, wait_until="domcontentloaded", timeout=1e3 * timeout)
                 page.wait_for_selector("canvas", timeout=1e3 * timeout)
                 page.get_by_role("button", name="Cartesian impedance").wait_for(timeout=1e3 * timeout)
-                page.wait_for_function("(t) => document.title === t", arg=app.assets.theme.title,
-                                       timeout=1e3 * timeout)
+                page.wait_for_function("(t) => document.title === t", arg=app.assets.theme.title, timeout=1e3 * timeout)
                 _wait_for(lambda: app.link.status().page_fps is not None, timeout, "the page's frame rate")
                 _say(t0, f"page up at {app.url} ({app.link.status().text()})")
                 # The simulation starts once the page is up, so the picture shows the episode's
@@ -133,20 +150,24 @@ def take(out: Path, *, task: str = "wipe_table", width: int = 1280, height: int 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="Screenshot of the running teleoperation page (web_assets/screenshot.png).")
+    parser = argparse.ArgumentParser(
+        description="Screenshot of the running teleoperation page (web_assets/screenshot.png)."
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "web_assets" / "screenshot.png", help="PNG to write")
     parser.add_argument("--task", default="wipe_table", help="scene to show")
     parser.add_argument("--width", type=int, default=1280, help="viewport width [px]")
     parser.add_argument("--height", type=int, default=800, help="viewport height [px]")
-    parser.add_argument("--settle", type=float, default=8.0,
-                        help="seconds to let the page draw once the scene is up [s]")
+    parser.add_argument(
+        "--settle", type=float, default=8.0, help="seconds to let the page draw once the scene is up [s]"
+    )
     parser.add_argument("--max-kb", type=int, default=300, help="size above which the PNG gets a palette [kB]")
     args = parser.parse_args(argv)
     if not os.path.exists(CHROMIUM):
         print(f"{CHROMIUM} not found: install Debian's chromium package", file=sys.stderr)
         return 1
-    size = take(args.out, task=args.task, width=args.width, height=args.height, settle=args.settle,
-                max_bytes=1000 * args.max_kb)
+    size = take(
+        args.out, task=args.task, width=args.width, height=args.height, settle=args.settle, max_bytes=1000 * args.max_kb
+    )
     print(f"{args.out}: {size / 1e3:.0f} kB")
     return 0
 

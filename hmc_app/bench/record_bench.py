@@ -66,9 +66,16 @@ class RecordBenchResult:
     queue_waits: int
 
 
-def bench_record(task: str = "lift_bottle", *, seconds: float = 0.5, repeats: int = 15, camera_every: int = 25,
-                 command_every: int = 10, realtime_seconds: float = 4.0,
-                 folder: str | Path | None = None) -> RecordBenchResult:
+def bench_record(
+    task: str = "lift_bottle",
+    *,
+    seconds: float = 0.5,
+    repeats: int = 15,
+    camera_every: int = 25,
+    command_every: int = 10,
+    realtime_seconds: float = 4.0,
+    folder: str | Path | None = None,
+) -> RecordBenchResult:
     from hmc_app.errors import ConfigError
     from hmc_app.record.episode_meta import EpisodeMeta
     from hmc_app.record.episode_recorder import EpisodeRecorder
@@ -76,8 +83,10 @@ def bench_record(task: str = "lift_bottle", *, seconds: float = 0.5, repeats: in
     from hmc_app.sim.simulation import Simulation
 
     if seconds <= 0 or repeats < 1 or camera_every < 0 or command_every < 1 or realtime_seconds < 0:
-        raise ConfigError("hmc bench record: --seconds must be > 0, --repeats >= 1, --camera-every >= 0, "
-                          "--command-every >= 1, --realtime-seconds >= 0")
+        raise ConfigError(
+            "hmc bench record: --seconds must be > 0, --repeats >= 1, --camera-every >= 0, "
+            "--command-every >= 1, --realtime-seconds >= 0"
+        )
     if camera_every:
         os.environ.setdefault("MUJOCO_GL", "egl")
     session = ControlSession(Simulation(task), camera_every=camera_every)
@@ -159,11 +168,28 @@ def bench_record(task: str = "lift_bottle", *, seconds: float = 0.5, repeats: in
     a, b = statistics.median(without), statistics.median(with_)
     busy_without, busy_with = 1e6 * busy[False] / n_rt, 1e6 * busy[True] / n_rt
     rt_overhead = 100.0 * (busy_with - busy_without) / (1e6 * dt) if rt_blocks else float("nan")
-    return RecordBenchResult(task, seconds, repeats, camera_every, command_every, a, b,
-                             statistics.median(pair_overheads), statistics.median(pair_extra),
-                             rt_blocks * 0.5, 1e6 * dt, busy_without, busy_with, rt_overhead,
-                             late[False], late[True], close_s, size / t_recorded, rec.images / t_recorded,
-                             rec.queue_waits)
+    return RecordBenchResult(
+        task,
+        seconds,
+        repeats,
+        camera_every,
+        command_every,
+        a,
+        b,
+        statistics.median(pair_overheads),
+        statistics.median(pair_extra),
+        rt_blocks * 0.5,
+        1e6 * dt,
+        busy_without,
+        busy_with,
+        rt_overhead,
+        late[False],
+        late[True],
+        close_s,
+        size / t_recorded,
+        rec.images / t_recorded,
+        rec.queue_waits,
+    )
 
 
 def _drain(rec, timeout: float = 30.0) -> None:
@@ -193,6 +219,8 @@ def format_record_bench(r: RecordBenchResult) -> str:
             f"overhead {r.realtime_overhead_percent:+.1f} % of the {r.period_us:.0f} us period (budget 10 %); "
             f"ticks over the period: {r.late_without} without, {r.late_with} with",
         ]
-    lines.append(f"close(): {r.close_s * 1e3:.0f} ms; file {r.bytes_per_s / 1e3:.0f} kB per second of robot time, "
-                 f"{r.images_per_s:.1f} images/s; loop waited for the writer {r.queue_waits} times")
+    lines.append(
+        f"close(): {r.close_s * 1e3:.0f} ms; file {r.bytes_per_s / 1e3:.0f} kB per second of robot time, "
+        f"{r.images_per_s:.1f} images/s; loop waited for the writer {r.queue_waits} times"
+    )
     return "\n".join(lines)

@@ -44,7 +44,9 @@ def time_per_call(fn, n: int) -> float:
     return best * 1e6
 
 
-def bench_sim(tasks: list[str] | None = None, *, ticks: int = TICKS, robot_xml: str | None = None) -> list[SimBenchResult]:
+def bench_sim(
+    tasks: list[str] | None = None, *, ticks: int = TICKS, robot_xml: str | None = None
+) -> list[SimBenchResult]:
     return [_bench_sim_task(name, ticks, robot_xml) for name in tasks or list(TASKS)]
 
 
@@ -69,8 +71,7 @@ def _bench_sim_task(name: str, ticks: int, robot_xml: str | None) -> SimBenchRes
 
 
 def format_sim_bench(results: list[SimBenchResult]) -> str:
-    lines = ["| task | mj_step (us) | control tick via RobotInterface (us) | real-time factor |",
-             "|---|---|---|---|"]
+    lines = ["| task | mj_step (us) | control tick via RobotInterface (us) | real-time factor |", "|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r.task} | {r.mj_step_us:.1f} | {r.tick_us:.1f} | {r.real_time_factor:.1f}x |")
     return "\n".join(lines)

@@ -38,7 +38,9 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
     for i in range(ik_ticks):
         phase = 2 * np.pi * i / 100
         for h, sign in enumerate((1, -1)):
-            engine.set_hand_target(h, p0[h] + 0.05 * np.array([np.cos(phase) - 1, sign * np.sin(phase), 0.5 * np.sin(phase)]))
+            engine.set_hand_target(
+                h, p0[h] + 0.05 * np.array([np.cos(phase) - 1, sign * np.sin(phase), 0.5 * np.sin(phase)])
+            )
         engine.runner.advance(0.02)
         engine.operator_tick()
         ik_times.append(engine.ik_seconds)
@@ -75,11 +77,16 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
             time.sleep(1.0)
     finally:
         app.stop()
-    return {"task": task, "ik_ms_mean": float(ik.mean()), "ik_ms_p95": float(np.percentile(ik, 95)),
-            "render_hz": float(render_hz), "sim_hz": float(sim_hz),
-            "command_latency_ms": float(np.nanmedian(cmd_lat) * 1e3),
-            "response_latency_ms": float(np.nanmedian(start_lat) * 1e3),
-            "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3)}
+    return {
+        "task": task,
+        "ik_ms_mean": float(ik.mean()),
+        "ik_ms_p95": float(np.percentile(ik, 95)),
+        "render_hz": float(render_hz),
+        "sim_hz": float(sim_hz),
+        "command_latency_ms": float(np.nanmedian(cmd_lat) * 1e3),
+        "response_latency_ms": float(np.nanmedian(start_lat) * 1e3),
+        "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3),
+    }
 
 
 def format_teleop_bench(r: dict) -> str:

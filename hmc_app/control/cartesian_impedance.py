@@ -23,8 +23,13 @@ from numba import njit
 from hmc_app.control.validation import non_negative
 from hmc_app.robot.g1_constants import ARM_JOINT_DAMPING
 
-__all__ = ["CartesianImpedanceProfile", "cartesian_impedance_torque", "arm_torque_into", "default_cartesian_damping",
-           "JOINT_DAMPING"]
+__all__ = [
+    "CartesianImpedanceProfile",
+    "cartesian_impedance_torque",
+    "arm_torque_into",
+    "default_cartesian_damping",
+    "JOINT_DAMPING",
+]
 
 
 def default_cartesian_damping(stiffness: np.ndarray) -> np.ndarray:
@@ -54,8 +59,15 @@ class CartesianImpedanceProfile:
     waist_damping: np.ndarray = field(default_factory=lambda: np.full(3, 5.0))
 
     def __post_init__(self) -> None:
-        for name, shape in (("stiffness", (2, 6)), ("damping", (2, 6)), ("nullspace_stiffness", (7,)),
-                            ("nullspace_damping", (7,)), ("joint_damping", (7,)), ("waist_stiffness", (3,)), ("waist_damping", (3,))):
+        for name, shape in (
+            ("stiffness", (2, 6)),
+            ("damping", (2, 6)),
+            ("nullspace_stiffness", (7,)),
+            ("nullspace_damping", (7,)),
+            ("joint_damping", (7,)),
+            ("waist_stiffness", (3,)),
+            ("waist_damping", (3,)),
+        ):
             object.__setattr__(self, name, non_negative("CartesianImpedanceProfile", name, getattr(self, name), shape))
 
     @classmethod
@@ -65,13 +77,24 @@ class CartesianImpedanceProfile:
         return cls(stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1)), **kw)
 
     def gains(self) -> dict[str, np.ndarray]:
-        return {n: getattr(self, n) for n in ("stiffness", "damping", "nullspace_stiffness", "nullspace_damping", "joint_damping",
-                                              "waist_stiffness", "waist_damping")}
+        return {
+            n: getattr(self, n)
+            for n in (
+                "stiffness",
+                "damping",
+                "nullspace_stiffness",
+                "nullspace_damping",
+                "joint_damping",
+                "waist_stiffness",
+                "waist_damping",
+            )
+        }
 
 
 @njit(cache=True)
-def arm_torque_into(out, c0, q, dq, q_d, jacobian, wrench, nullspace, nullspace_stiffness, nullspace_damping,
-                    joint_damping, posture):
+def arm_torque_into(
+    out, c0, q, dq, q_d, jacobian, wrench, nullspace, nullspace_stiffness, nullspace_damping, joint_damping, posture
+):
     """out[c0:c0 + 7] += J^T wrench + N (Kn (q_d - q) - Dn dq) - Dj dq for one arm
     (posture: (7,) scratch)."""
     for k in range(7):
@@ -87,9 +110,27 @@ def arm_torque_into(out, c0, q, dq, q_d, jacobian, wrench, nullspace, nullspace_
 
 
 @njit(cache=True)
-def cartesian_impedance_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start,
-                               stiffness, damping, nullspace_stiffness, nullspace_damping, joint_damping,
-                               waist_stiffness, waist_damping, work):
+def cartesian_impedance_torque(
+    out,
+    q,
+    dq,
+    q_d,
+    palm_velocity,
+    tau_gravity,
+    jacobian,
+    twist,
+    nullspace,
+    error,
+    arm_start,
+    stiffness,
+    damping,
+    nullspace_stiffness,
+    nullspace_damping,
+    joint_damping,
+    waist_stiffness,
+    waist_damping,
+    work,
+):
     """out = the torque [N m] for the 17 upper-body joints, from this tick's palm terms
     (`HandKinematics`: Jacobian, twist, null-space projector, pose error). work: (2, 7) scratch."""
     for i in range(q.shape[0]):
@@ -100,5 +141,17 @@ def cartesian_impedance_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jaco
     for h in range(2):
         for r in range(6):
             wrench[r] = stiffness[h, r] * error[h, r] + damping[h, r] * (palm_velocity[h, r] - twist[h, r])
-        arm_torque_into(out, arm_start[h], q, dq, q_d, jacobian[h], wrench, nullspace[h], nullspace_stiffness,
-                        nullspace_damping, joint_damping, work[1])
+        arm_torque_into(
+            out,
+            arm_start[h],
+            q,
+            dq,
+            q_d,
+            jacobian[h],
+            wrench,
+            nullspace[h],
+            nullspace_stiffness,
+            nullspace_damping,
+            joint_damping,
+            work[1],
+        )

@@ -68,8 +68,17 @@ class MomentumObserver:
         dq = np.ascontiguousarray(dq, dtype=float)
         p = model.mass_matrix() @ dq
         beta = model.gravity_torques() - model.coriolis_matrix().T @ dq
-        observer_step(p, beta, np.ascontiguousarray(tau, dtype=float), self._p0, self._primed, self._integral,
-                      self.residual, self.gain, dt)
+        observer_step(
+            p,
+            beta,
+            np.ascontiguousarray(tau, dtype=float),
+            self._p0,
+            self._primed,
+            self._integral,
+            self.residual,
+            self.gain,
+            dt,
+        )
         return self.residual
 
 

@@ -27,12 +27,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hmc_app.vocabulary import PALM_SITES
 from hmc_app.robot.g1_constants import LEFT_ARM_JOINTS, RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS
 from hmc_app.robot.robot_model import RobotModel
+from hmc_app.vocabulary import PALM_SITES
 
-__all__ = ["HandKinematics", "ARM_INDEX", "WAIST_COLUMNS", "LAMBDA2_ESTIMATOR", "LAMBDA2_NULLSPACE",
-           "log3", "log3_into", "hand_terms", "hand_terms_one", "HAND_WORK"]
+__all__ = [
+    "HandKinematics",
+    "ARM_INDEX",
+    "WAIST_COLUMNS",
+    "LAMBDA2_ESTIMATOR",
+    "LAMBDA2_NULLSPACE",
+    "log3",
+    "log3_into",
+    "hand_terms",
+    "hand_terms_one",
+    "HAND_WORK",
+]
 
 _IDX = {j: i for i, j in enumerate(UPPER_BODY_JOINTS)}
 #: (2, 7) columns of each arm's joints in the 17-joint vectors (left row, right row).
@@ -109,6 +119,7 @@ def _cholesky(a, lam, low, inv_diag):
 # The loops below run the innermost index over independent sums (the columns of a
 # right-hand side, the entries of a product), so they do not wait on one long chain of
 # dependent additions.
+
 
 @njit(cache=True)
 def _forward_solve(low, inv_diag, b, y):
@@ -191,8 +202,21 @@ def hand_terms(jac, dq, position, rotation, p_d, r_d, arm_start, lam_est, lam_ns
     work = np.empty(HAND_WORK)
     for h in range(2):
         c0 = arm_start[h]
-        hand_terms_one(jac[h], dq[c0:c0 + 7], position[h], rotation[h], p_d[h], r_d[h], lam_est, lam_ns,
-                       twist[h], jt_pinv[h], nullspace[h], error[h], work)
+        hand_terms_one(
+            jac[h],
+            dq[c0 : c0 + 7],
+            position[h],
+            rotation[h],
+            p_d[h],
+            r_d[h],
+            lam_est,
+            lam_ns,
+            twist[h],
+            jt_pinv[h],
+            nullspace[h],
+            error[h],
+            work,
+        )
 
 
 class HandKinematics:
@@ -216,12 +240,28 @@ class HandKinematics:
             self.rotation[h] = r
             self.jacobian[h] = model.frame_jacobian(palm)[:, _ARM_SLICES[h]]
 
-    def update(self, model: RobotModel, dq: np.ndarray, palm_position: np.ndarray | None = None,
-               palm_rotation: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        model: RobotModel,
+        dq: np.ndarray,
+        palm_position: np.ndarray | None = None,
+        palm_rotation: np.ndarray | None = None,
+    ) -> None:
         """Everything above for the current model state; the pose error is to the given
         palm targets (zero error when none are given)."""
         self.read_model(model)
-        hand_terms(self.jacobian, np.ascontiguousarray(dq, dtype=float), self.position, self.rotation,
-                   self.position if palm_position is None else palm_position,
-                   self.rotation if palm_rotation is None else palm_rotation,
-                   ARM_START, LAMBDA2_ESTIMATOR, LAMBDA2_NULLSPACE, self.twist, self.jt_pinv, self.nullspace, self.error)
+        hand_terms(
+            self.jacobian,
+            np.ascontiguousarray(dq, dtype=float),
+            self.position,
+            self.rotation,
+            self.position if palm_position is None else palm_position,
+            self.rotation if palm_rotation is None else palm_rotation,
+            ARM_START,
+            LAMBDA2_ESTIMATOR,
+            LAMBDA2_NULLSPACE,
+            self.twist,
+            self.jt_pinv,
+            self.nullspace,
+            self.error,
+        )

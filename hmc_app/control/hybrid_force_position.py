@@ -62,15 +62,23 @@ class HybridForcePositionProfile:
         frame = as_vector(owner, "task_frame", self.task_frame, (2, 3, 3))
         for h in range(2):
             if np.abs(frame[h] @ frame[h].T - np.eye(3)).max() > 1e-5 or np.linalg.det(frame[h]) < 0:
-                raise ConfigError(f"{owner}.task_frame[{h}] is not a rotation matrix (its axes must be unit and orthogonal)")
+                raise ConfigError(
+                    f"{owner}.task_frame[{h}] is not a rotation matrix (its axes must be unit and orthogonal)"
+                )
         sel = as_vector(owner, "force_selection", self.force_selection, (2, 3))
         if not np.isin(sel, (0.0, 1.0)).all():
             raise ConfigError(f"{owner}.force_selection must hold 0 or 1 per task axis")
         object.__setattr__(self, "task_frame", frame)
         object.__setattr__(self, "force_selection", sel)
         object.__setattr__(self, "force", as_vector(owner, "force", self.force, (2, 3)))
-        for name, shape in (("stiffness", (2, 6)), ("damping", (2, 6)), ("waist_stiffness", (3,)), ("waist_damping", (3,)),
-                            ("nullspace_stiffness", (7,)), ("nullspace_damping", (7,))):
+        for name, shape in (
+            ("stiffness", (2, 6)),
+            ("damping", (2, 6)),
+            ("waist_stiffness", (3,)),
+            ("waist_damping", (3,)),
+            ("nullspace_stiffness", (7,)),
+            ("nullspace_damping", (7,)),
+        ):
             object.__setattr__(self, name, non_negative(owner, name, getattr(self, name), shape))
         for name in ("force_gain", "force_integral_gain", "force_damping", "integral_limit"):
             value = float(getattr(self, name))
@@ -99,11 +107,24 @@ class HybridForcePositionProfile:
         return cls(task_frame=frames, force_selection=sel, force=f, **kw)
 
     def gains(self) -> dict[str, np.ndarray]:
-        out = {n: np.asarray(getattr(self, n), dtype=float) for n in
-               ("task_frame", "force_selection", "force", "stiffness", "damping", "waist_stiffness", "waist_damping",
-                "nullspace_stiffness", "nullspace_damping", "joint_damping")}
-        out["scalars"] = np.array([self.force_gain, self.force_integral_gain, self.force_damping, self.integral_limit],
-                                  dtype=float)
+        out = {
+            n: np.asarray(getattr(self, n), dtype=float)
+            for n in (
+                "task_frame",
+                "force_selection",
+                "force",
+                "stiffness",
+                "damping",
+                "waist_stiffness",
+                "waist_damping",
+                "nullspace_stiffness",
+                "nullspace_damping",
+                "joint_damping",
+            )
+        }
+        out["scalars"] = np.array(
+            [self.force_gain, self.force_integral_gain, self.force_damping, self.integral_limit], dtype=float
+        )
         return out
 
 
@@ -118,9 +139,35 @@ class HybridForceState:
 
 
 @njit(cache=True)
-def hybrid_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, nullspace, error, arm_start, palm_force,
-                  task_frame, force_selection, force, stiffness, damping, scalars, waist_stiffness, waist_damping,
-                  nullspace_stiffness, nullspace_damping, joint_damping, integral, dt, active, work):
+def hybrid_torque(
+    out,
+    q,
+    dq,
+    q_d,
+    palm_velocity,
+    tau_gravity,
+    jacobian,
+    twist,
+    nullspace,
+    error,
+    arm_start,
+    palm_force,
+    task_frame,
+    force_selection,
+    force,
+    stiffness,
+    damping,
+    scalars,
+    waist_stiffness,
+    waist_damping,
+    nullspace_stiffness,
+    nullspace_damping,
+    joint_damping,
+    integral,
+    dt,
+    active,
+    work,
+):
     """out = the torque [N m] for the 17 upper-body joints. palm_force (2, 3): estimated
     force each palm exerts on the environment, pelvis frame [N]. scalars: (force_gain,
     force_integral_gain, force_damping, integral_limit). integral (2, 3) is updated in place
@@ -142,8 +189,11 @@ def hybrid_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, 
         for a in range(3):  # S_f = R diag(s) R^T, f_d = R force
             acc = 0.0
             for b in range(3):
-                s_f[a, b] = frame[a, 0] * force_selection[h, 0] * frame[b, 0] \
-                    + frame[a, 1] * force_selection[h, 1] * frame[b, 1] + frame[a, 2] * force_selection[h, 2] * frame[b, 2]
+                s_f[a, b] = (
+                    frame[a, 0] * force_selection[h, 0] * frame[b, 0]
+                    + frame[a, 1] * force_selection[h, 1] * frame[b, 1]
+                    + frame[a, 2] * force_selection[h, 2] * frame[b, 2]
+                )
                 acc += frame[a, b] * force[h, b]
             f_d[a] = acc
         for a in range(3):
@@ -167,5 +217,17 @@ def hybrid_torque(out, q, dq, q_d, palm_velocity, tau_gravity, jacobian, twist, 
             wrench[a] = acc
         for a in range(3, 6):
             wrench[a] = stiffness[h, a] * error[h, a] + damping[h, a] * (palm_velocity[h, a] - twist[h, a])
-        arm_torque_into(out, arm_start[h], q, dq, q_d, jacobian[h], wrench, nullspace[h], nullspace_stiffness,
-                        nullspace_damping, joint_damping, work[6])
+        arm_torque_into(
+            out,
+            arm_start[h],
+            q,
+            dq,
+            q_d,
+            jacobian[h],
+            wrench,
+            nullspace[h],
+            nullspace_stiffness,
+            nullspace_damping,
+            joint_damping,
+            work[6],
+        )

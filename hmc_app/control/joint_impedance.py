@@ -32,10 +32,13 @@ class JointImpedanceProfile:
         object.__setattr__(self, "damping", non_negative("JointImpedanceProfile", "damping", self.damping, (_N,)))
 
     @classmethod
-    def from_joints(cls, stiffness: dict[str, float] | None = None,
-                    damping: dict[str, float] | None = None) -> JointImpedanceProfile:
-        return cls(per_joint("JointImpedanceProfile", "stiffness", stiffness or {}, UPPER_BODY_JOINTS, COMPLIANT_STIFFNESS),
-                   per_joint("JointImpedanceProfile", "damping", damping or {}, UPPER_BODY_JOINTS, COMPLIANT_DAMPING))
+    def from_joints(
+        cls, stiffness: dict[str, float] | None = None, damping: dict[str, float] | None = None
+    ) -> JointImpedanceProfile:
+        return cls(
+            per_joint("JointImpedanceProfile", "stiffness", stiffness or {}, UPPER_BODY_JOINTS, COMPLIANT_STIFFNESS),
+            per_joint("JointImpedanceProfile", "damping", damping or {}, UPPER_BODY_JOINTS, COMPLIANT_DAMPING),
+        )
 
     def gains(self) -> dict[str, np.ndarray]:
         return {"stiffness": self.stiffness, "damping": self.damping}

@@ -54,23 +54,43 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from hmc_app.vocabulary import EXPERTS, PALM_SITES
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
 from hmc_app.control.force_estimator import MomentumObserver, observer_step, palm_wrenches_into
-from hmc_app.control.hand_kinematics import (ARM_INDEX, ARM_START, HAND_WORK, LAMBDA2_ESTIMATOR, LAMBDA2_NULLSPACE,
-                                             HandKinematics, hand_terms_one)
+from hmc_app.control.hand_kinematics import (
+    ARM_INDEX,
+    ARM_START,
+    HAND_WORK,
+    LAMBDA2_ESTIMATOR,
+    LAMBDA2_NULLSPACE,
+    HandKinematics,
+    hand_terms_one,
+)
 from hmc_app.control.hybrid_force_position import HybridForcePositionProfile, HybridForceState, hybrid_torque
 from hmc_app.control.joint_impedance import JointImpedanceProfile, joint_impedance_torque
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP, PositionProfile, position_torque
-from hmc_app.control.rigid_body import RigidBodyTerms, frame_pose_jacobian, frame_support, gravity_in_pelvis, rigid_body_terms
+from hmc_app.control.rigid_body import (
+    RigidBodyTerms,
+    frame_pose_jacobian,
+    frame_support,
+    gravity_in_pelvis,
+    rigid_body_terms,
+)
 from hmc_app.control.targets import ControlTargets
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
-from hmc_app.robot.robot_model import RobotModel
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
+from hmc_app.robot.robot_model import RobotModel
+from hmc_app.vocabulary import EXPERTS, PALM_SITES
 
-__all__ = ["EXPERTS", "ExpertProfiles", "MetaControllerConfig", "MetaController", "ControllerStatus", "check_weights",
-           "apply_safety"]
+__all__ = [
+    "EXPERTS",
+    "ExpertProfiles",
+    "MetaControllerConfig",
+    "MetaController",
+    "ControllerStatus",
+    "check_weights",
+    "apply_safety",
+]
 
 _N = len(UPPER_BODY_JOINTS)
 _SIMPLEX_TOL = 1e-3
@@ -174,6 +194,7 @@ class _FlatGains:
 # references to the controller's own numpy arrays (and the current targets' arrays), so
 # in-place changes on either side are seen by the other.
 
+
 @structref.register
 class _TickStateType(types.StructRef):
     def preprocess_fields(self, fields):
@@ -186,24 +207,78 @@ class _TickState(structref.StructRefProxy):
 
 _TICK_FIELDS = (
     # the kinematic tree (`KinematicTree`) and the palms' columns
-    "parent", "joint_rotation", "joint_translation", "axis", "mass", "lever", "inertia", "armature",
-    "frame_joint", "frame_rotation", "frame_translation", "arm_index", "support",
+    "parent",
+    "joint_rotation",
+    "joint_translation",
+    "axis",
+    "mass",
+    "lever",
+    "inertia",
+    "armature",
+    "frame_joint",
+    "frame_rotation",
+    "frame_translation",
+    "arm_index",
+    "support",
     # rigid-body work and outputs (`RigidBodyTerms`)
-    "rb_rotation", "rb_origin", "rb_axis", "rb_velocity", "rb_momentum", "rb_mass_moment", "rb_subtree_mass",
-    "gravity", "momentum_gen", "coriolis_t_dq", "gravity_vector",
+    "rb_rotation",
+    "rb_origin",
+    "rb_axis",
+    "rb_velocity",
+    "rb_momentum",
+    "rb_mass_moment",
+    "rb_subtree_mass",
+    "gravity",
+    "momentum_gen",
+    "coriolis_t_dq",
+    "gravity_vector",
     # palm terms (`HandKinematics`) and the damping of the two pseudo-inverses
-    "position", "rotation", "jacobian", "twist", "jt_pinv", "nullspace", "error", "lam_est", "lam_ns",
+    "position",
+    "rotation",
+    "jacobian",
+    "twist",
+    "jt_pinv",
+    "nullspace",
+    "error",
+    "lam_est",
+    "lam_ns",
     # momentum observer and palm wrenches
-    "residual", "obs_integral", "p0", "primed", "palm_wrench", "palm_force", "beta",
+    "residual",
+    "obs_integral",
+    "p0",
+    "primed",
+    "palm_wrench",
+    "palm_force",
+    "beta",
     # targets (the current `ControlTargets`' arrays)
-    "q_d", "dq_d", "palm_position", "palm_rotation", "palm_velocity",
+    "q_d",
+    "dq_d",
+    "palm_position",
+    "palm_rotation",
+    "palm_velocity",
     # filtered profile values (flat) and their targets, and per-expert views of the values
-    "gains", "gains_target", "pos_gains", "ji_gains", "ca_gains", "hy_gains",
+    "gains",
+    "gains_target",
+    "pos_gains",
+    "ji_gains",
+    "ca_gains",
+    "hy_gains",
     # weights, experts, blend, filter, safety
-    "weights", "weights_target", "weights_used", "expert_torques", "filtered_tau", "last_tau", "limits",
-    "hy_integral", "arm_start", "params",
+    "weights",
+    "weights_target",
+    "weights_used",
+    "expert_torques",
+    "filtered_tau",
+    "last_tau",
+    "limits",
+    "hy_integral",
+    "arm_start",
+    "params",
     # outputs: torque to send, (saturated, rate_limited) per joint; scratch
-    "tau_out", "flags", "work", "hand_work",
+    "tau_out",
+    "flags",
+    "work",
+    "hand_work",
 )
 structref.define_proxy(_TickState, _TickStateType, _TICK_FIELDS)
 
@@ -257,18 +332,59 @@ def _all_finite(q, dq, quat):
 def _kinematics(ws, q, dq, quat):
     """Step 1 of the tick: rigid-body terms, palm poses, Jacobians and palm terms."""
     gravity_in_pelvis(quat, ws.gravity_vector)
-    rigid_body_terms(ws.parent, ws.joint_rotation, ws.joint_translation, ws.axis, ws.mass, ws.lever, ws.inertia,
-                     ws.armature, q, dq, ws.gravity_vector, ws.rb_rotation, ws.rb_origin, ws.rb_axis, ws.rb_velocity,
-                     ws.rb_momentum, ws.rb_mass_moment, ws.rb_subtree_mass, ws.gravity, ws.momentum_gen,
-                     ws.coriolis_t_dq)
+    rigid_body_terms(
+        ws.parent,
+        ws.joint_rotation,
+        ws.joint_translation,
+        ws.axis,
+        ws.mass,
+        ws.lever,
+        ws.inertia,
+        ws.armature,
+        q,
+        dq,
+        ws.gravity_vector,
+        ws.rb_rotation,
+        ws.rb_origin,
+        ws.rb_axis,
+        ws.rb_velocity,
+        ws.rb_momentum,
+        ws.rb_mass_moment,
+        ws.rb_subtree_mass,
+        ws.gravity,
+        ws.momentum_gen,
+        ws.coriolis_t_dq,
+    )
     for h in range(2):
-        frame_pose_jacobian(ws.frame_joint[h], ws.frame_rotation[h], ws.frame_translation[h], ws.arm_index[h],
-                            ws.support[h], ws.rb_rotation, ws.rb_origin, ws.rb_axis, ws.position[h], ws.rotation[h],
-                            ws.jacobian[h])
+        frame_pose_jacobian(
+            ws.frame_joint[h],
+            ws.frame_rotation[h],
+            ws.frame_translation[h],
+            ws.arm_index[h],
+            ws.support[h],
+            ws.rb_rotation,
+            ws.rb_origin,
+            ws.rb_axis,
+            ws.position[h],
+            ws.rotation[h],
+            ws.jacobian[h],
+        )
         c0 = ws.arm_start[h]
-        hand_terms_one(ws.jacobian[h], dq[c0:c0 + 7], ws.position[h], ws.rotation[h], ws.palm_position[h],
-                       ws.palm_rotation[h], ws.lam_est, ws.lam_ns, ws.twist[h], ws.jt_pinv[h], ws.nullspace[h],
-                       ws.error[h], ws.hand_work)
+        hand_terms_one(
+            ws.jacobian[h],
+            dq[c0 : c0 + 7],
+            ws.position[h],
+            ws.rotation[h],
+            ws.palm_position[h],
+            ws.palm_rotation[h],
+            ws.lam_est,
+            ws.lam_ns,
+            ws.twist[h],
+            ws.jt_pinv[h],
+            ws.nullspace[h],
+            ws.error[h],
+            ws.hand_work,
+        )
 
 
 @njit(cache=True)
@@ -289,8 +405,17 @@ def _tick(ws, q, dq, tau_measured, quat, action):
     _kinematics(ws, q, dq, quat)
     for i in range(n):
         ws.beta[i] = ws.gravity[i] - ws.coriolis_t_dq[i]
-    observer_step(ws.momentum_gen, ws.beta, tau_measured, ws.p0, ws.primed, ws.obs_integral, ws.residual,
-                  params[_P_OBSERVER_GAIN], dt)
+    observer_step(
+        ws.momentum_gen,
+        ws.beta,
+        tau_measured,
+        ws.p0,
+        ws.primed,
+        ws.obs_integral,
+        ws.residual,
+        params[_P_OBSERVER_GAIN],
+        dt,
+    )
     palm_wrenches_into(ws.residual, ws.jt_pinv, ws.arm_start, ws.palm_wrench)
     if action == _DAMP:
         bad = _safety(ws.gravity, ws.last_tau, ws.limits, max_step, ws.tau_out, ws.flags[0], ws.flags[1])
@@ -326,13 +451,57 @@ def _tick(ws, q, dq, tau_measured, quat, action):
     ji_k, ji_d = ws.ji_gains
     joint_impedance_torque(et[1], q, dq, ws.q_d, ws.dq_d, ws.gravity, ji_k, ji_d)
     ca_k, ca_d, ca_nk, ca_nd, ca_jd, ca_wk, ca_wd = ws.ca_gains
-    cartesian_impedance_torque(et[2], q, dq, ws.q_d, ws.palm_velocity, ws.gravity, ws.jacobian, ws.twist,
-                               ws.nullspace, ws.error, ws.arm_start, ca_k, ca_d, ca_nk, ca_nd, ca_jd, ca_wk, ca_wd,
-                               ws.work)
+    cartesian_impedance_torque(
+        et[2],
+        q,
+        dq,
+        ws.q_d,
+        ws.palm_velocity,
+        ws.gravity,
+        ws.jacobian,
+        ws.twist,
+        ws.nullspace,
+        ws.error,
+        ws.arm_start,
+        ca_k,
+        ca_d,
+        ca_nk,
+        ca_nd,
+        ca_jd,
+        ca_wk,
+        ca_wd,
+        ws.work,
+    )
     hy_frame, hy_sel, hy_force, hy_k, hy_d, hy_scalars, hy_wk, hy_wd, hy_nk, hy_nd, hy_jd = ws.hy_gains
-    hybrid_torque(et[3], q, dq, ws.q_d, ws.palm_velocity, ws.gravity, ws.jacobian, ws.twist, ws.nullspace, ws.error,
-                  ws.arm_start, ws.palm_force, hy_frame, hy_sel, hy_force, hy_k, hy_d, hy_scalars, hy_wk, hy_wd,
-                  hy_nk, hy_nd, hy_jd, ws.hy_integral, dt, w[3] > 1e-3, ws.work)
+    hybrid_torque(
+        et[3],
+        q,
+        dq,
+        ws.q_d,
+        ws.palm_velocity,
+        ws.gravity,
+        ws.jacobian,
+        ws.twist,
+        ws.nullspace,
+        ws.error,
+        ws.arm_start,
+        ws.palm_force,
+        hy_frame,
+        hy_sel,
+        hy_force,
+        hy_k,
+        hy_d,
+        hy_scalars,
+        hy_wk,
+        hy_wd,
+        hy_nk,
+        hy_nd,
+        hy_jd,
+        ws.hy_integral,
+        dt,
+        w[3] > 1e-3,
+        ws.work,
+    )
     # 3. blend, 4. low-pass
     last_tau, filtered = ws.last_tau, ws.filtered_tau
     alpha_tau = params[_P_ALPHA_TAU]
@@ -400,8 +569,9 @@ class MetaController:
     config: `MetaControllerConfig`.
     """
 
-    def __init__(self, model: RobotModel, config: MetaControllerConfig = MetaControllerConfig(), *,
-                 control_dt: float = 0.002) -> None:
+    def __init__(
+        self, model: RobotModel, config: MetaControllerConfig = MetaControllerConfig(), *, control_dt: float = 0.002
+    ) -> None:
         if tuple(model.joints) != UPPER_BODY_JOINTS:
             raise ConfigError("MetaController needs a RobotModel of the upper-body joints in UPPER_BODY_JOINTS order")
         self.model = model
@@ -437,34 +607,100 @@ class MetaController:
         placeholder = ControlTargets(np.zeros(_N))
         params = np.zeros(6)
         params[[_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP]] = (
-            self.dt, obs.gain, self._alpha_tau, self._alpha_param, self._max_step)
+            self.dt,
+            obs.gain,
+            self._alpha_tau,
+            self._alpha_param,
+            self._max_step,
+        )
         params[_P_HARD_SWITCH] = 1.0 if self.config.hard_switch else 0.0
         return _tick_state(
-            parent=tree.parent, joint_rotation=tree.joint_rotation, joint_translation=tree.joint_translation,
-            axis=tree.axis, mass=tree.mass, lever=tree.lever, inertia=tree.inertia, armature=tree.armature,
-            frame_joint=tree.frame_joint, frame_rotation=tree.frame_rotation, frame_translation=tree.frame_translation,
-            arm_index=ARM_INDEX, support=frame_support(tree, ARM_INDEX),
-            rb_rotation=rb.rotation, rb_origin=rb.origin, rb_axis=rb.world_axis, rb_velocity=rb.velocity,
-            rb_momentum=rb.momentum, rb_mass_moment=rb.mass_moment, rb_subtree_mass=rb.subtree_mass,
-            gravity=rb.gravity, momentum_gen=rb.momentum_gen, coriolis_t_dq=rb.coriolis_t_dq,
+            parent=tree.parent,
+            joint_rotation=tree.joint_rotation,
+            joint_translation=tree.joint_translation,
+            axis=tree.axis,
+            mass=tree.mass,
+            lever=tree.lever,
+            inertia=tree.inertia,
+            armature=tree.armature,
+            frame_joint=tree.frame_joint,
+            frame_rotation=tree.frame_rotation,
+            frame_translation=tree.frame_translation,
+            arm_index=ARM_INDEX,
+            support=frame_support(tree, ARM_INDEX),
+            rb_rotation=rb.rotation,
+            rb_origin=rb.origin,
+            rb_axis=rb.world_axis,
+            rb_velocity=rb.velocity,
+            rb_momentum=rb.momentum,
+            rb_mass_moment=rb.mass_moment,
+            rb_subtree_mass=rb.subtree_mass,
+            gravity=rb.gravity,
+            momentum_gen=rb.momentum_gen,
+            coriolis_t_dq=rb.coriolis_t_dq,
             gravity_vector=rb.gravity_vector,
-            position=h.position, rotation=h.rotation, jacobian=h.jacobian, twist=h.twist, jt_pinv=h.jt_pinv,
-            nullspace=h.nullspace, error=h.error, lam_est=LAMBDA2_ESTIMATOR.copy(), lam_ns=LAMBDA2_NULLSPACE.copy(),
-            residual=obs.residual, obs_integral=obs._integral, p0=obs._p0, primed=obs._primed,
-            palm_wrench=self.palm_wrench, palm_force=np.zeros((2, 3)), beta=np.zeros(_N),
-            q_d=placeholder.q_d, dq_d=placeholder.dq_d, palm_position=placeholder.palm_position,
-            palm_rotation=placeholder.palm_rotation, palm_velocity=placeholder.palm_velocity,
-            gains=self._gains.values, gains_target=self._gains.target,
-            pos_gains=(pos["kp"], pos["kd"]), ji_gains=(ji["stiffness"], ji["damping"]),
-            ca_gains=(ca["stiffness"], ca["damping"], ca["nullspace_stiffness"], ca["nullspace_damping"],
-                      ca["joint_damping"], ca["waist_stiffness"], ca["waist_damping"]),
-            hy_gains=(hy["task_frame"], hy["force_selection"], hy["force"], hy["stiffness"], hy["damping"],
-                      hy["scalars"], hy["waist_stiffness"], hy["waist_damping"], hy["nullspace_stiffness"],
-                      hy["nullspace_damping"], hy["joint_damping"]),
-            weights=self._weights, weights_target=self._weights_target, weights_used=self._weights_used,
-            expert_torques=self.expert_torques, filtered_tau=self._filtered_tau, last_tau=self._last_tau,
-            limits=self._limits, hy_integral=self.hybrid_state.integral, arm_start=ARM_START, params=params,
-            tau_out=self._tau_out, flags=self._flags, work=np.zeros((7, 7)), hand_work=np.zeros(HAND_WORK))
+            position=h.position,
+            rotation=h.rotation,
+            jacobian=h.jacobian,
+            twist=h.twist,
+            jt_pinv=h.jt_pinv,
+            nullspace=h.nullspace,
+            error=h.error,
+            lam_est=LAMBDA2_ESTIMATOR.copy(),
+            lam_ns=LAMBDA2_NULLSPACE.copy(),
+            residual=obs.residual,
+            obs_integral=obs._integral,
+            p0=obs._p0,
+            primed=obs._primed,
+            palm_wrench=self.palm_wrench,
+            palm_force=np.zeros((2, 3)),
+            beta=np.zeros(_N),
+            q_d=placeholder.q_d,
+            dq_d=placeholder.dq_d,
+            palm_position=placeholder.palm_position,
+            palm_rotation=placeholder.palm_rotation,
+            palm_velocity=placeholder.palm_velocity,
+            gains=self._gains.values,
+            gains_target=self._gains.target,
+            pos_gains=(pos["kp"], pos["kd"]),
+            ji_gains=(ji["stiffness"], ji["damping"]),
+            ca_gains=(
+                ca["stiffness"],
+                ca["damping"],
+                ca["nullspace_stiffness"],
+                ca["nullspace_damping"],
+                ca["joint_damping"],
+                ca["waist_stiffness"],
+                ca["waist_damping"],
+            ),
+            hy_gains=(
+                hy["task_frame"],
+                hy["force_selection"],
+                hy["force"],
+                hy["stiffness"],
+                hy["damping"],
+                hy["scalars"],
+                hy["waist_stiffness"],
+                hy["waist_damping"],
+                hy["nullspace_stiffness"],
+                hy["nullspace_damping"],
+                hy["joint_damping"],
+            ),
+            weights=self._weights,
+            weights_target=self._weights_target,
+            weights_used=self._weights_used,
+            expert_torques=self.expert_torques,
+            filtered_tau=self._filtered_tau,
+            last_tau=self._last_tau,
+            limits=self._limits,
+            hy_integral=self.hybrid_state.integral,
+            arm_start=ARM_START,
+            params=params,
+            tau_out=self._tau_out,
+            flags=self._flags,
+            work=np.zeros((7, 7)),
+            hand_work=np.zeros(HAND_WORK),
+        )
 
     # -- commands ------------------------------------------------------------------------
     def reset(self) -> None:
@@ -502,9 +738,14 @@ class MetaController:
     def _use_targets(self, targets: ControlTargets) -> None:
         self._targets = targets
         c = np.ascontiguousarray  # the arrays themselves (ControlTargets makes them contiguous floats)
-        _set_targets(self._ws, c(targets.q_d, dtype=float), c(targets.dq_d, dtype=float),
-                     c(targets.palm_position, dtype=float), c(targets.palm_rotation, dtype=float),
-                     c(targets.palm_velocity, dtype=float))
+        _set_targets(
+            self._ws,
+            c(targets.q_d, dtype=float),
+            c(targets.dq_d, dtype=float),
+            c(targets.palm_position, dtype=float),
+            c(targets.palm_rotation, dtype=float),
+            c(targets.palm_velocity, dtype=float),
+        )
 
     def estop(self) -> None:
         """Damping mode until `release()`."""
@@ -529,8 +770,9 @@ class MetaController:
     # -- the tick --------------------------------------------------------------------------
     def _bumpless_start(self, state: RobotState) -> None:
         _kinematics(self._ws, state.q, state.dq, state.imu_quat)
-        self._use_targets(ControlTargets(state.q.copy(), np.zeros(_N), self.hands.position.copy(),
-                                         self.hands.rotation.copy()))
+        self._use_targets(
+            ControlTargets(state.q.copy(), np.zeros(_N), self.hands.position.copy(), self.hands.rotation.copy())
+        )
         tau0 = np.where(np.isfinite(state.tau), state.tau, 0.0)
         self._last_tau[:] = tau0
         self._filtered_tau[:] = tau0
@@ -560,8 +802,9 @@ class MetaController:
         if damping:
             self._mode = "damping: e-stop" if self._estop else "damping: watchdog"
             self._publish(bool(code & _BAD))
-            return MotorCommand(state.q.copy(), np.zeros(_N), np.zeros(_N), np.full(_N, self.config.damping_kd),
-                                self._tau_out.copy())
+            return MotorCommand(
+                state.q.copy(), np.zeros(_N), np.zeros(_N), np.full(_N, self.config.damping_kd), self._tau_out.copy()
+            )
         self._mode = "active" if self._has_command else "hold"
         self._publish(bool(code & _BAD))
         return MotorCommand.torque(self._tau_out)

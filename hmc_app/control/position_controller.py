@@ -35,8 +35,10 @@ class PositionProfile:
     @classmethod
     def from_joints(cls, kp: dict[str, float] | None = None, kd: dict[str, float] | None = None) -> PositionProfile:
         """Defaults with some joints overridden by name; unknown names raise `ConfigError`."""
-        return cls(per_joint("PositionProfile", "kp", kp or {}, UPPER_BODY_JOINTS, STIFF_KP),
-                   per_joint("PositionProfile", "kd", kd or {}, UPPER_BODY_JOINTS, STIFF_KD))
+        return cls(
+            per_joint("PositionProfile", "kp", kp or {}, UPPER_BODY_JOINTS, STIFF_KP),
+            per_joint("PositionProfile", "kd", kd or {}, UPPER_BODY_JOINTS, STIFF_KD),
+        )
 
     def gains(self) -> dict[str, np.ndarray]:
         return {"kp": self.kp, "kd": self.kd}

@@ -100,9 +100,29 @@ def _cross_into(a0, a1, a2, b0, b1, b2, out, k):
 
 
 @njit(cache=True)
-def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, lever, inertia, armature,
-                     q, dq, gvec, rotation, origin, world_axis, velocity, momentum, mass_moment, subtree_mass,
-                     gravity, momentum_gen, coriolis_t_dq):
+def rigid_body_terms(
+    parent,
+    joint_rotation,
+    joint_translation,
+    axis,
+    mass,
+    lever,
+    inertia,
+    armature,
+    q,
+    dq,
+    gvec,
+    rotation,
+    origin,
+    world_axis,
+    velocity,
+    momentum,
+    mass_moment,
+    subtree_mass,
+    gravity,
+    momentum_gen,
+    coriolis_t_dq,
+):
     """Fill the per-joint kinematics and the outputs gravity (g), momentum_gen (M dq) and
     coriolis_t_dq (C^T dq) for joint angles q, velocities dq and gravity vector gvec (pelvis
     frame). Arrays as in `RigidBodyTerms` / `KinematicTree`."""
@@ -120,8 +140,11 @@ def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, leve
                 s = origin[pa, a]
                 for b in range(3):
                     s += rotation[pa, a, b] * joint_translation[i, b]
-                    r0[a, b] = rotation[pa, a, 0] * joint_rotation[i, 0, b] + rotation[pa, a, 1] * joint_rotation[i, 1, b] \
+                    r0[a, b] = (
+                        rotation[pa, a, 0] * joint_rotation[i, 0, b]
+                        + rotation[pa, a, 1] * joint_rotation[i, 1, b]
                         + rotation[pa, a, 2] * joint_rotation[i, 2, b]
+                    )
                 origin[i, a] = s
         else:
             for a in range(3):
@@ -155,8 +178,12 @@ def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, leve
         # K = R I R^T w + c x L.
         m = mass[i]
         for a in range(3):
-            cw[a] = origin[i, a] + rotation[i, a, 0] * lever[i, 0] + rotation[i, a, 1] * lever[i, 1] \
+            cw[a] = (
+                origin[i, a]
+                + rotation[i, a, 0] * lever[i, 0]
+                + rotation[i, a, 1] * lever[i, 1]
                 + rotation[i, a, 2] * lever[i, 2]
+            )
             mass_moment[i, a] = m * cw[a]
         subtree_mass[i] = m
         w0, w1, w2 = velocity[i, 3], velocity[i, 4], velocity[i, 5]
@@ -171,8 +198,9 @@ def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, leve
             iw[a] = inertia[i, a, 0] * tmp[0] + inertia[i, a, 1] * tmp[1] + inertia[i, a, 2] * tmp[2]
         _cross_into(cw[0], cw[1], cw[2], l0, l1, l2, tmp, 0)
         for a in range(3):
-            momentum[i, 3 + a] = rotation[i, a, 0] * iw[0] + rotation[i, a, 1] * iw[1] + rotation[i, a, 2] * iw[2] \
-                + tmp[a]
+            momentum[i, 3 + a] = (
+                rotation[i, a, 0] * iw[0] + rotation[i, a, 1] * iw[1] + rotation[i, a, 2] * iw[2] + tmp[a]
+            )
     # Subtree sums (children come after their parent).
     for i in range(n - 1, -1, -1):
         pa = parent[i]
@@ -189,19 +217,23 @@ def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, leve
         h0, h1, h2 = momentum[i, 0], momentum[i, 1], momentum[i, 2]
         # p_i = a . (K - o x L) + armature dq
         _cross_into(o0, o1, o2, h0, h1, h2, tmp, 0)
-        momentum_gen[i] = ax0 * (momentum[i, 3] - tmp[0]) + ax1 * (momentum[i, 4] - tmp[1]) \
-            + ax2 * (momentum[i, 5] - tmp[2]) + armature[i] * dq[i]
+        momentum_gen[i] = (
+            ax0 * (momentum[i, 3] - tmp[0])
+            + ax1 * (momentum[i, 4] - tmp[1])
+            + ax2 * (momentum[i, 5] - tmp[2])
+            + armature[i] * dq[i]
+        )
         # (C^T dq)_i = -S_i . (v_par x* H_i)
         if pa >= 0:
             vl0, vl1, vl2 = velocity[pa, 0], velocity[pa, 1], velocity[pa, 2]
             w0, w1, w2 = velocity[pa, 3], velocity[pa, 4], velocity[pa, 5]
-            _cross_into(w0, w1, w2, h0, h1, h2, cw, 0)          # f_lin = w x L
+            _cross_into(w0, w1, w2, h0, h1, h2, cw, 0)  # f_lin = w x L
             _cross_into(w0, w1, w2, momentum[i, 3], momentum[i, 4], momentum[i, 5], tmp, 0)
             f3 = tmp[0]
             f4 = tmp[1]
             f5 = tmp[2]
             _cross_into(vl0, vl1, vl2, h0, h1, h2, tmp, 0)
-            f3 += tmp[0]                                         # f_ang = w x K + v x L
+            f3 += tmp[0]  # f_ang = w x K + v x L
             f4 += tmp[1]
             f5 += tmp[2]
             _cross_into(o0, o1, o2, cw[0], cw[1], cw[2], tmp, 0)
@@ -218,18 +250,36 @@ def rigid_body_terms(parent, joint_rotation, joint_translation, axis, mass, leve
 
 
 @njit(cache=True)
-def frame_pose_jacobian(joint, frame_rotation, frame_translation, columns, support, rotation, origin, world_axis,
-                        position_out, rotation_out, jacobian_out):
+def frame_pose_jacobian(
+    joint,
+    frame_rotation,
+    frame_translation,
+    columns,
+    support,
+    rotation,
+    origin,
+    world_axis,
+    position_out,
+    rotation_out,
+    jacobian_out,
+):
     """Pose of a frame on `joint` (placement frame_rotation, frame_translation in its frame)
     and its 6 x len(columns) Jacobian over the joints `columns` (LOCAL_WORLD_ALIGNED at the
     frame origin; support[c] = 0 zeroes a column that does not move the frame), from the
     kinematics `rigid_body_terms` filled in."""
     for a in range(3):
-        position_out[a] = origin[joint, a] + rotation[joint, a, 0] * frame_translation[0] \
-            + rotation[joint, a, 1] * frame_translation[1] + rotation[joint, a, 2] * frame_translation[2]
+        position_out[a] = (
+            origin[joint, a]
+            + rotation[joint, a, 0] * frame_translation[0]
+            + rotation[joint, a, 1] * frame_translation[1]
+            + rotation[joint, a, 2] * frame_translation[2]
+        )
         for b in range(3):
-            rotation_out[a, b] = rotation[joint, a, 0] * frame_rotation[0, b] + rotation[joint, a, 1] * frame_rotation[1, b] \
+            rotation_out[a, b] = (
+                rotation[joint, a, 0] * frame_rotation[0, b]
+                + rotation[joint, a, 1] * frame_rotation[1, b]
                 + rotation[joint, a, 2] * frame_rotation[2, b]
+            )
     for k in range(columns.shape[0]):
         j = columns[k]
         s = support[k]

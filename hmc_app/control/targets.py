@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmc_app.vocabulary import HANDS
 from hmc_app.control.validation import as_vector
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.vocabulary import HANDS
 
 __all__ = ["ControlTargets", "HANDS"]
 

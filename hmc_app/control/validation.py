@@ -35,7 +35,9 @@ def unit_rows(owner: str, name: str, value, shape: tuple[int, ...]) -> np.ndarra
     return arr
 
 
-def per_joint(owner: str, name: str, values: dict[str, float], joints: tuple[str, ...], default: np.ndarray) -> np.ndarray:
+def per_joint(
+    owner: str, name: str, values: dict[str, float], joints: tuple[str, ...], default: np.ndarray
+) -> np.ndarray:
     """A per-joint array from a {joint name: value} dict over `default`; unknown joints raise."""
     out = np.array(default, dtype=float)
     index = {j: i for i, j in enumerate(joints)}

@@ -33,9 +33,14 @@ __all__ = [
 
 _WHERE = {
     "ACTION_LAYOUT": "action_layout",
-    "DATASET_SCHEMA_VERSION": "dataset", "HmcDataset": "dataset", "is_dataset": "dataset", "load_dataset": "dataset",
-    "build_dataset": "build", "collect_recordings": "build",
-    "router_target": "episode_samples", "resize_image": "episode_samples",
+    "DATASET_SCHEMA_VERSION": "dataset",
+    "HmcDataset": "dataset",
+    "is_dataset": "dataset",
+    "load_dataset": "dataset",
+    "build_dataset": "build",
+    "collect_recordings": "build",
+    "router_target": "episode_samples",
+    "resize_image": "episode_samples",
 }
 
 

@@ -79,8 +79,16 @@ class ActionField:
         return slice(self.offset, self.offset + self.size)
 
     def as_dict(self) -> dict:
-        return {"name": self.name, "group": self.group, "shape": list(self.shape), "offset": self.offset,
-                "size": self.size, "unit": self.unit, "source": self.source, "description": self.description}
+        return {
+            "name": self.name,
+            "group": self.group,
+            "shape": list(self.shape),
+            "offset": self.offset,
+            "size": self.size,
+            "unit": self.unit,
+            "source": self.source,
+            "description": self.description,
+        }
 
 
 class ActionLayout:
@@ -148,7 +156,7 @@ class ActionLayout:
         if router:
             out[..., self.group_mask("router")] = 1.0
         for i, e in enumerate(EXPERTS):
-            out[..., self.group_mask(e)] = applies[..., i:i + 1].astype(np.float32)
+            out[..., self.group_mask(e)] = applies[..., i : i + 1].astype(np.float32)
         return out
 
     def split(self, vector: np.ndarray) -> dict[str, np.ndarray]:
@@ -174,7 +182,9 @@ class ActionLayout:
 
     @classmethod
     def from_json(cls, fields: list[dict]) -> ActionLayout:
-        layout = cls([(f["name"], f["group"], tuple(f["shape"]), f["unit"], f["source"], f["description"]) for f in fields])
+        layout = cls(
+            [(f["name"], f["group"], tuple(f["shape"]), f["unit"], f["source"], f["description"]) for f in fields]
+        )
         for f, d in zip(layout.fields, fields):
             if f.offset != d["offset"] or f.size != d["size"]:
                 raise ValueError(f"action field {f.name}: offset/size in the file disagree with its shapes")
@@ -188,36 +198,122 @@ class ActionLayout:
 
 
 #: The layout every dataset of this version uses.
-ACTION_LAYOUT = ActionLayout([
-    # name, group, shape, unit, MCAP source, description
-    ("palm_position", "shared", (2, 3), "m", "/operator/command.palm_position",
-     "palm position target per hand (left, right), pelvis frame"),
-    ("palm_rotation_6d", "shared", (2, 6), "-", "/operator/command.palm_rotation",
-     "palm rotation target per hand, 6-D form [R[:,0], R[:,1]], pelvis frame"),
-    ("q_d", "shared", (_NJ,), "rad", "/operator/command.q_d",
-     "upper-body joint targets (waist yaw/roll/pitch, left arm 7, right arm 7)"),
-    ("position.kp", "position", (_NJ,), "N m/rad", "/operator/profiles.position.kp", "position expert stiffness"),
-    ("position.kd", "position", (_NJ,), "N m s/rad", "/operator/profiles.position.kd", "position expert damping"),
-    ("joint_impedance.stiffness", "joint_impedance", (_NJ,), "N m/rad", "/operator/profiles.joint_impedance.stiffness",
-     "joint impedance stiffness Kq"),
-    ("joint_impedance.damping", "joint_impedance", (_NJ,), "N m s/rad", "/operator/profiles.joint_impedance.damping",
-     "joint impedance damping Dq"),
-    ("cartesian_impedance.stiffness", "cartesian_impedance", (2, 6), "N/m | N m/rad",
-     "/operator/profiles.cartesian_impedance.stiffness", "Cartesian stiffness Kx per hand (translation, rotation)"),
-    ("cartesian_impedance.damping", "cartesian_impedance", (2, 6), "N s/m | N m s/rad",
-     "/operator/profiles.cartesian_impedance.damping", "Cartesian damping Dx per hand"),
-    ("hybrid.task_frame_6d", "hybrid", (2, 6), "-", "/operator/profiles.hybrid.task_frame",
-     "hybrid task frame per hand (6-D form), pelvis frame"),
-    ("hybrid.force_selection", "hybrid", (2, 3), "0|1", "/operator/profiles.hybrid.force_selection",
-     "force-controlled task axes per hand (1: force, 0: position)"),
-    ("hybrid.force", "hybrid", (2, 3), "N", "/operator/profiles.hybrid.force",
-     "force set-point per hand, task frame"),
-    ("hybrid.stiffness", "hybrid", (2, 6), "N/m | N m/rad", "/operator/profiles.hybrid.stiffness",
-     "stiffness of the position-controlled axes and the rotation, per hand"),
-    ("hybrid.damping", "hybrid", (2, 6), "N s/m | N m s/rad", "/operator/profiles.hybrid.damping",
-     "damping of the position-controlled axes and the rotation, per hand"),
-    ("weights", "router", (4,), "-", "/operator/command.weights",
-     "commanded blend weights g (simplex; position, joint_impedance, cartesian_impedance, hybrid)"),
-    ("whole_body", "whole_body", (7,), "m/s, m/s, rad/s, m, rad, rad, rad", "/operator/whole_body",
-     "vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw"),
-])
+ACTION_LAYOUT = ActionLayout(
+    [
+        # name, group, shape, unit, MCAP source, description
+        (
+            "palm_position",
+            "shared",
+            (2, 3),
+            "m",
+            "/operator/command.palm_position",
+            "palm position target per hand (left, right), pelvis frame",
+        ),
+        (
+            "palm_rotation_6d",
+            "shared",
+            (2, 6),
+            "-",
+            "/operator/command.palm_rotation",
+            "palm rotation target per hand, 6-D form [R[:,0], R[:,1]], pelvis frame",
+        ),
+        (
+            "q_d",
+            "shared",
+            (_NJ,),
+            "rad",
+            "/operator/command.q_d",
+            "upper-body joint targets (waist yaw/roll/pitch, left arm 7, right arm 7)",
+        ),
+        ("position.kp", "position", (_NJ,), "N m/rad", "/operator/profiles.position.kp", "position expert stiffness"),
+        ("position.kd", "position", (_NJ,), "N m s/rad", "/operator/profiles.position.kd", "position expert damping"),
+        (
+            "joint_impedance.stiffness",
+            "joint_impedance",
+            (_NJ,),
+            "N m/rad",
+            "/operator/profiles.joint_impedance.stiffness",
+            "joint impedance stiffness Kq",
+        ),
+        (
+            "joint_impedance.damping",
+            "joint_impedance",
+            (_NJ,),
+            "N m s/rad",
+            "/operator/profiles.joint_impedance.damping",
+            "joint impedance damping Dq",
+        ),
+        (
+            "cartesian_impedance.stiffness",
+            "cartesian_impedance",
+            (2, 6),
+            "N/m | N m/rad",
+            "/operator/profiles.cartesian_impedance.stiffness",
+            "Cartesian stiffness Kx per hand (translation, rotation)",
+        ),
+        (
+            "cartesian_impedance.damping",
+            "cartesian_impedance",
+            (2, 6),
+            "N s/m | N m s/rad",
+            "/operator/profiles.cartesian_impedance.damping",
+            "Cartesian damping Dx per hand",
+        ),
+        (
+            "hybrid.task_frame_6d",
+            "hybrid",
+            (2, 6),
+            "-",
+            "/operator/profiles.hybrid.task_frame",
+            "hybrid task frame per hand (6-D form), pelvis frame",
+        ),
+        (
+            "hybrid.force_selection",
+            "hybrid",
+            (2, 3),
+            "0|1",
+            "/operator/profiles.hybrid.force_selection",
+            "force-controlled task axes per hand (1: force, 0: position)",
+        ),
+        (
+            "hybrid.force",
+            "hybrid",
+            (2, 3),
+            "N",
+            "/operator/profiles.hybrid.force",
+            "force set-point per hand, task frame",
+        ),
+        (
+            "hybrid.stiffness",
+            "hybrid",
+            (2, 6),
+            "N/m | N m/rad",
+            "/operator/profiles.hybrid.stiffness",
+            "stiffness of the position-controlled axes and the rotation, per hand",
+        ),
+        (
+            "hybrid.damping",
+            "hybrid",
+            (2, 6),
+            "N s/m | N m s/rad",
+            "/operator/profiles.hybrid.damping",
+            "damping of the position-controlled axes and the rotation, per hand",
+        ),
+        (
+            "weights",
+            "router",
+            (4,),
+            "-",
+            "/operator/command.weights",
+            "commanded blend weights g (simplex; position, joint_impedance, cartesian_impedance, hybrid)",
+        ),
+        (
+            "whole_body",
+            "whole_body",
+            (7,),
+            "m/s, m/s, rad/s, m, rad, rad, rad",
+            "/operator/whole_body",
+            "vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw",
+        ),
+    ]
+)

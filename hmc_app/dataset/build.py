@@ -65,19 +65,32 @@ def _check_inputs(files: list[Path], recover: bool) -> None:
     for p in files:
         report = check_recording(p)  # RecordingError (an HmcError) for missing / not MCAP / foreign files
         if not report.closed_cleanly and not recover:
-            raise DatasetError(f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
-                               f"pass --recover (recover=True) to use its {report.chunks} complete chunks, "
-                               f"or leave it out")
+            raise DatasetError(
+                f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
+                f"pass --recover (recover=True) to use its {report.chunks} complete chunks, "
+                f"or leave it out"
+            )
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
     check_out(out, overwrite, holds=is_dataset, kind="a dataset", other="an hmc dataset")
 
 
-def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: float = 25.0, image_size: int = 96,
-                  chunk: int = 16, position_only: bool = False, recover: bool = False, router_tau: float = 0.2,
-                  overwrite: bool = False, successful_only: bool = False, workers: int = 1,
-                  log: Callable[[str], None] | None = None) -> Path:
+def build_dataset(
+    recordings: Sequence[str | Path],
+    out: str | Path,
+    *,
+    rate: float = 25.0,
+    image_size: int = 96,
+    chunk: int = 16,
+    position_only: bool = False,
+    recover: bool = False,
+    router_tau: float = 0.2,
+    overwrite: bool = False,
+    successful_only: bool = False,
+    workers: int = 1,
+    log: Callable[[str], None] | None = None,
+) -> Path:
     """Build a dataset from episode recordings into the directory `out` (see the module
     docstring for what it holds) and return its path.
 
@@ -108,8 +121,15 @@ def build_dataset(recordings: Sequence[str | Path], out: str | Path, *, rate: fl
     out = Path(out)
     _check_out(out, overwrite)
     _check_inputs(files, recover)
-    settings = SampleSettings(float(rate), int(image_size), int(chunk), bool(position_only), bool(recover), float(router_tau),
-                         bool(successful_only))
+    settings = SampleSettings(
+        float(rate),
+        int(image_size),
+        int(chunk),
+        bool(position_only),
+        bool(recover),
+        float(router_tau),
+        bool(successful_only),
+    )
     log = log or (lambda line: None)
 
     tmp = staging_folder(out)
@@ -132,8 +152,10 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
     if s.successful_only and not (ep.result or {}).get("success"):
         return {"skipped": "not a successful episode", "log": f"{p}: skipped (not successful)"}
     if len(ep.command) and (len(ep.profiles) == 0 or len(ep.whole_body) == 0):
-        raise DatasetError(f"{p}: the recording has operator commands but no "
-                           f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages")
+        raise DatasetError(
+            f"{p}: the recording has operator commands but no "
+            f"{'profiles' if len(ep.profiles) == 0 else 'whole-body'} messages"
+        )
     try:
         arrays = episode_samples(ep, s)
     except KeyError as exc:
@@ -148,18 +170,28 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
     meta, result = ep.meta, ep.result or {}
     tag = "" if ep.closed_cleanly else " (recovered)"
     return {
-        "names": list(arrays), "log": f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, "
-                                      f"success {ep.success}{tag}",
+        "names": list(arrays),
+        "log": f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, success {ep.success}{tag}",
         "episode": {
-            "file": str(p.resolve()), "name": p.stem,
-            "task": meta.get("task"), "variation": meta.get("variation"), "seed": meta.get("seed"),
-            "source": meta.get("source"), "operator": meta.get("operator"),
-            "robot_sha256": meta.get("robot_sha256"), "software_version": meta.get("software_version"),
+            "file": str(p.resolve()),
+            "name": p.stem,
+            "task": meta.get("task"),
+            "variation": meta.get("variation"),
+            "seed": meta.get("seed"),
+            "source": meta.get("source"),
+            "operator": meta.get("operator"),
+            "robot_sha256": meta.get("robot_sha256"),
+            "software_version": meta.get("software_version"),
             "recording_schema_version": meta.get("schema_version"),
-            "success": ep.success, "stages": result.get("stages", {}),
-            "closed_cleanly": ep.closed_cleanly, "position_only": s.position_only,
-            "length": n, "t_start": float(arrays["time"][0]), "t_end": float(arrays["time"][-1]),
-            "duration": ep.duration, "images": int(arrays["image_valid"].sum()),
+            "success": ep.success,
+            "stages": result.get("stages", {}),
+            "closed_cleanly": ep.closed_cleanly,
+            "position_only": s.position_only,
+            "length": n,
+            "t_start": float(arrays["time"][0]),
+            "t_end": float(arrays["time"][-1]),
+            "duration": ep.duration,
+            "images": int(arrays["image_valid"].sum()),
             "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
             "non_position_samples": non_position,
         },
@@ -212,10 +244,10 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         mm = np.lib.format.open_memmap(tmp / f"{name}.npy", mode="w+", dtype=np.dtype(dtype), shape=shape)
         for e, ep_meta in enumerate(episodes):
             if name == "episode_index":  # known without a part of its own
-                mm[ep_meta["start"]:ep_meta["end"]] = e
+                mm[ep_meta["start"] : ep_meta["end"]] = e
                 continue
             part = parts / f"{part_of[e]:06d}.{name}.npy"
-            mm[ep_meta["start"]:ep_meta["end"]] = np.load(part, mmap_mode="r")
+            mm[ep_meta["start"] : ep_meta["end"]] = np.load(part, mmap_mode="r")
             part.unlink()
         mm.flush()
         del mm
@@ -242,11 +274,15 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         "num_episodes": len(episodes),
         "experts": list(EXPERTS),
         "whole_body_fields": list(WHOLE_BODY_FIELDS),
-        "arrays": {name: {"dtype": dtype, "shape": list(shapes[name]), "description": desc}
-                   for name, (dtype, _, desc) in ARRAYS.items()},
+        "arrays": {
+            name: {"dtype": dtype, "shape": list(shapes[name]), "description": desc}
+            for name, (dtype, _, desc) in ARRAYS.items()
+        },
         "action_layout": ACTION_LAYOUT.to_json(),
-        "proprio_layout": [{"name": nm, "offset": sl.start, "size": sl.stop - sl.start, "unit": u, "source": src}
-                           for (nm, _, u, src), sl in zip(PROPRIO_LAYOUT, proprio_slices().values())],
+        "proprio_layout": [
+            {"name": nm, "offset": sl.start, "size": sl.stop - sl.start, "unit": u, "source": src}
+            for (nm, _, u, src), sl in zip(PROPRIO_LAYOUT, proprio_slices().values())
+        ],
         "episodes": episodes,
         "skipped": skipped,
         "stats": stats.to_json(),

@@ -188,8 +188,10 @@ class HmcDataset:
         if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
             raise DatasetError(f"{self.path}: not an hmc dataset (meta.json format is not {DATASET_FORMAT!r})")
         if meta.get("schema_version") != DATASET_SCHEMA_VERSION:
-            raise DatasetError(f"{self.path}: dataset schema version {meta.get('schema_version')!r}, this hmc_app "
-                               f"reads version {DATASET_SCHEMA_VERSION}; rebuild it with `hmc data build`")
+            raise DatasetError(
+                f"{self.path}: dataset schema version {meta.get('schema_version')!r}, this hmc_app "
+                f"reads version {DATASET_SCHEMA_VERSION}; rebuild it with `hmc data build`"
+            )
         self.meta = meta
         self.layout = ActionLayout.from_json(meta["action_layout"])
         self.episodes: list[dict[str, Any]] = meta["episodes"]
@@ -226,17 +228,17 @@ class HmcDataset:
         stop = min(i + k, end)
         chunk = np.zeros((k, self.layout.size), dtype=np.float32)
         cmask = np.zeros((k, self.layout.size), dtype=bool)
-        chunk[:stop - i] = self.arrays["action"][i:stop]
-        cmask[:stop - i] = self.arrays["action_mask"][i:stop]
+        chunk[: stop - i] = self.arrays["action"][i:stop]
+        cmask[: stop - i] = self.arrays["action_mask"][i:stop]
         valid = np.zeros(k, dtype=bool)
-        valid[:stop - i] = True
+        valid[: stop - i] = True
         out["action_chunk"] = chunk
         out["action_chunk_mask"] = cmask
         out["action_chunk_valid"] = valid
         for name in ("router_target", "whole_body"):
             arr = self.arrays[name]
             c = np.zeros((k,) + arr.shape[1:], dtype=arr.dtype)
-            c[:stop - i] = arr[i:stop]
+            c[: stop - i] = arr[i:stop]
             out[f"{name}_chunk"] = c
         return out
 
@@ -250,8 +252,10 @@ class HmcDataset:
         max, count), in layout order, for normalizing whole vectors at once."""
         per = self.stats[array]
         names = self.layout.names if array == "action" else [p["name"] for p in self.meta["proprio_layout"]]
-        return {k: np.concatenate([np.asarray(per[nm][k], dtype=float) for nm in names])
-                for k in ("mean", "std", "min", "max", "count")}
+        return {
+            k: np.concatenate([np.asarray(per[nm][k], dtype=float) for nm in names])
+            for k in ("mean", "std", "min", "max", "count")
+        }
 
     def __repr__(self) -> str:
         return f"HmcDataset({str(self.path)!r}, {len(self)} samples, {len(self.episodes)} episodes)"

@@ -124,14 +124,22 @@ def episode_samples(ep, s: SampleSettings) -> dict[str, np.ndarray] | None:
 
     st = ep.state
     idx = tick
-    proprio = np.concatenate([
-        np.asarray(st.q, dtype=float)[idx], np.asarray(st.dq, dtype=float)[idx],
-        np.asarray(st.imu_quat, dtype=float)[idx], np.asarray(st.imu_gyro, dtype=float)[idx],
-        np.asarray(ep.wrench_estimate.left, dtype=float)[idx], np.asarray(ep.wrench_estimate.right, dtype=float)[idx],
-    ], axis=1)
+    proprio = np.concatenate(
+        [
+            np.asarray(st.q, dtype=float)[idx],
+            np.asarray(st.dq, dtype=float)[idx],
+            np.asarray(st.imu_quat, dtype=float)[idx],
+            np.asarray(st.imu_gyro, dtype=float)[idx],
+            np.asarray(ep.wrench_estimate.left, dtype=float)[idx],
+            np.asarray(ep.wrench_estimate.right, dtype=float)[idx],
+        ],
+        axis=1,
+    )
     if proprio.shape[1] != PROPRIO_SIZE:
-        raise DatasetError(f"{ep.path}: proprioception has {proprio.shape[1]} entries, expected {PROPRIO_SIZE} "
-                           "(a robot with another joint count?)")
+        raise DatasetError(
+            f"{ep.path}: proprioception has {proprio.shape[1]} entries, expected {PROPRIO_SIZE} "
+            "(a robot with another joint count?)"
+        )
 
     images = np.zeros((n, s.image_size, s.image_size, 3), dtype=np.uint8)
     img_times = np.asarray(ep.images.times, dtype=float)

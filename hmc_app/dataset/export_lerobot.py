@@ -149,8 +149,14 @@ def _entry_names(f: ActionField) -> list[str]:
 
 def _state_names(ds: HmcDataset) -> list[str]:
     joints = _joint_names()
-    per = {"q": joints, "dq": joints, "imu_quat": ("w", "x", "y", "z"), "imu_gyro": _AXES,
-           "palm_wrench_left": _WRENCH, "palm_wrench_right": _WRENCH}
+    per = {
+        "q": joints,
+        "dq": joints,
+        "imu_quat": ("w", "x", "y", "z"),
+        "imu_gyro": _AXES,
+        "palm_wrench_left": _WRENCH,
+        "palm_wrench_right": _WRENCH,
+    }
     names = []
     for p in ds.meta["proprio_layout"]:
         sub = per.get(p["name"])
@@ -165,7 +171,11 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
     size = int(ds.meta["image_size"])
     action_names = [n for f in ds.layout for n in _entry_names(f)]
     feats: dict[str, dict[str, Any]] = {
-        "observation.images.head": {"dtype": "image", "shape": [size, size, 3], "names": ["height", "width", "channels"]},
+        "observation.images.head": {
+            "dtype": "image",
+            "shape": [size, size, 3],
+            "names": ["height", "width", "channels"],
+        },
         "observation.state": {"dtype": "float32", "shape": [ds.arrays["proprio"].shape[1]], "names": _state_names(ds)},
         "action": {"dtype": "float32", "shape": [ds.layout.size], "names": action_names},
         "hmc.action_mask": {"dtype": "bool", "shape": [ds.layout.size], "names": action_names},
@@ -173,16 +183,18 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
     for g in ACTION_GROUPS:
         names = [n for f in ds.layout if f.group == g for n in _entry_names(f)]
         feats[f"hmc.action.{g}"] = {"dtype": "float32", "shape": [len(names)], "names": names}
-    feats.update({
-        "hmc.expert_applies": {"dtype": "bool", "shape": [len(EXPERTS)], "names": list(EXPERTS)},
-        "hmc.modality": {"dtype": "int64", "shape": [1], "names": None},
-        "hmc.router_target": {"dtype": "float32", "shape": [len(EXPERTS)], "names": list(EXPERTS)},
-        "hmc.router_valid": {"dtype": "bool", "shape": [1], "names": None},
-        "hmc.whole_body": {"dtype": "float32", "shape": [len(WHOLE_BODY_FIELDS)], "names": list(WHOLE_BODY_FIELDS)},
-        "hmc.image_valid": {"dtype": "bool", "shape": [1], "names": None},
-        "hmc.position_only": {"dtype": "bool", "shape": [1], "names": None},
-        "hmc.robot_time": {"dtype": "float64", "shape": [1], "names": None},
-    })
+    feats.update(
+        {
+            "hmc.expert_applies": {"dtype": "bool", "shape": [len(EXPERTS)], "names": list(EXPERTS)},
+            "hmc.modality": {"dtype": "int64", "shape": [1], "names": None},
+            "hmc.router_target": {"dtype": "float32", "shape": [len(EXPERTS)], "names": list(EXPERTS)},
+            "hmc.router_valid": {"dtype": "bool", "shape": [1], "names": None},
+            "hmc.whole_body": {"dtype": "float32", "shape": [len(WHOLE_BODY_FIELDS)], "names": list(WHOLE_BODY_FIELDS)},
+            "hmc.image_valid": {"dtype": "bool", "shape": [1], "names": None},
+            "hmc.position_only": {"dtype": "bool", "shape": [1], "names": None},
+            "hmc.robot_time": {"dtype": "float64", "shape": [1], "names": None},
+        }
+    )
     feats.update({k: dict(v) for k, v in _DEFAULT_FEATURES.items()})
     return feats
 
@@ -215,8 +227,10 @@ def _pyarrow():
 def _fps(ds: HmcDataset) -> int:
     rate = float(ds.meta["rate_hz"])
     if not (math.isfinite(rate) and abs(rate - round(rate)) < 1e-9 and round(rate) >= 1):
-        raise DatasetError(f"{ds.path}: built at {rate:g} Hz, but LeRobot needs a whole number of frames per "
-                           "second; rebuild it with `hmc data build --rate N` (N an integer)")
+        raise DatasetError(
+            f"{ds.path}: built at {rate:g} Hz, but LeRobot needs a whole number of frames per "
+            "second; rebuild it with `hmc data build --rate N` (N an integer)"
+        )
     return int(round(rate))
 
 
@@ -250,21 +264,23 @@ def _episode_columns(ds: HmcDataset, e: int, task_index: int, fps: int) -> dict[
     }
     for g in ACTION_GROUPS:
         cols[f"hmc.action.{g}"] = action[:, ds.layout.group_mask(g)].astype(np.float32)
-    cols.update({
-        "hmc.expert_applies": np.stack([mask[:, ds.layout.group_mask(g)].all(axis=1) for g in EXPERTS], axis=1),
-        "hmc.modality": a["modality"].astype(np.int64),
-        "hmc.router_target": a["router_target"].astype(np.float32),
-        "hmc.router_valid": a["router_valid"].astype(bool),
-        "hmc.whole_body": a["whole_body"].astype(np.float32),
-        "hmc.image_valid": a["image_valid"].astype(bool),
-        "hmc.position_only": a["position_only"].astype(bool),
-        "hmc.robot_time": a["time"].astype(np.float64),
-        "timestamp": (np.arange(n) / fps).astype(np.float32),
-        "frame_index": a["frame_index"].astype(np.int64),
-        "episode_index": np.full(n, e, dtype=np.int64),
-        "index": np.arange(sl.start, sl.stop, dtype=np.int64),
-        "task_index": np.full(n, task_index, dtype=np.int64),
-    })
+    cols.update(
+        {
+            "hmc.expert_applies": np.stack([mask[:, ds.layout.group_mask(g)].all(axis=1) for g in EXPERTS], axis=1),
+            "hmc.modality": a["modality"].astype(np.int64),
+            "hmc.router_target": a["router_target"].astype(np.float32),
+            "hmc.router_valid": a["router_valid"].astype(bool),
+            "hmc.whole_body": a["whole_body"].astype(np.float32),
+            "hmc.image_valid": a["image_valid"].astype(bool),
+            "hmc.position_only": a["position_only"].astype(bool),
+            "hmc.robot_time": a["time"].astype(np.float64),
+            "timestamp": (np.arange(n) / fps).astype(np.float32),
+            "frame_index": a["frame_index"].astype(np.int64),
+            "episode_index": np.full(n, e, dtype=np.int64),
+            "index": np.arange(sl.start, sl.stop, dtype=np.int64),
+            "task_index": np.full(n, task_index, dtype=np.int64),
+        }
+    )
     return cols
 
 
@@ -288,8 +304,13 @@ def _arrow_table(pa, features: dict[str, dict], cols: dict[str, Any]):
 # -- statistics ----------------------------------------------------------------------------------
 def _numeric_stats(x: np.ndarray, quantiles: bool) -> dict[str, list]:
     x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
-    out = {"min": x.min(axis=0).tolist(), "max": x.max(axis=0).tolist(), "mean": x.mean(axis=0).tolist(),
-           "std": x.std(axis=0).tolist(), "count": [int(len(x))]}
+    out = {
+        "min": x.min(axis=0).tolist(),
+        "max": x.max(axis=0).tolist(),
+        "mean": x.mean(axis=0).tolist(),
+        "std": x.std(axis=0).tolist(),
+        "count": [int(len(x))],
+    }
     if quantiles:
         for q, v in zip(QUANTILES, np.quantile(x, QUANTILES, axis=0)):
             out[f"q{round(q * 100):02d}"] = v.tolist()
@@ -323,7 +344,7 @@ class _ImageStats:
 
     def result(self, frames: int, quantiles: bool = True) -> dict[str, list]:
         mean = self.sum / max(self.n, 1)
-        std = np.sqrt(np.maximum(self.sumsq / max(self.n, 1) - mean ** 2, 0.0))
+        std = np.sqrt(np.maximum(self.sumsq / max(self.n, 1) - mean**2, 0.0))
 
         def c(v) -> list:
             return (np.asarray(v, dtype=float) / 255.0).reshape(3, 1, 1).tolist()
@@ -355,12 +376,25 @@ def _write_tasks(pa, pq, path: Path, tasks: list[str]) -> None:
     table = pa.table({"task_index": pa.array(range(len(tasks)), type=pa.int64()), "task": pa.array(tasks, pa.string())})
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
-        "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-                     "metadata": None},
-                    {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object",
-                     "metadata": None}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.3",
     }
@@ -378,9 +412,15 @@ def _next_file(chunk: int, file: int) -> tuple[int, int]:
 
 
 # -- export --------------------------------------------------------------------------------------
-def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *, overwrite: bool = False,
-                   build_options: dict[str, Any] | None = None, data_file_mb: float = DATA_FILES_SIZE_IN_MB,
-                   log: Callable[[str], None] | None = None) -> Path:
+def export_lerobot(
+    source: str | Path | Sequence[str | Path],
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    build_options: dict[str, Any] | None = None,
+    data_file_mb: float = DATA_FILES_SIZE_IN_MB,
+    log: Callable[[str], None] | None = None,
+) -> Path:
     """Write the LeRobot v3.0 dataset of `source` into the directory `out` and return it.
 
     source: an hmc dataset directory (from `build_dataset`), or recordings (MCAP files or
@@ -400,16 +440,20 @@ def export_lerobot(source: str | Path | Sequence[str | Path], out: str | Path, *
     if len(sources) == 1 and is_dataset(sources[0]):
         dataset_dir = Path(sources[0])
         if build_options:
-            raise DatasetError(f"{dataset_dir}: is a built dataset; build options ({', '.join(sorted(build_options))}) "
-                               "apply to recordings only")
+            raise DatasetError(
+                f"{dataset_dir}: is a built dataset; build options ({', '.join(sorted(build_options))}) "
+                "apply to recordings only"
+            )
     else:
         from hmc_app.dataset.build import collect_recordings
 
         for s in sources:
             p = Path(s)
             if p.is_dir() and (p / "meta.json").exists():
-                raise DatasetError(f"{p}: not an hmc dataset (its meta.json is not an hmc dataset's); give a "
-                                   "directory from `hmc data build`, or recordings")
+                raise DatasetError(
+                    f"{p}: not an hmc dataset (its meta.json is not an hmc dataset's); give a "
+                    "directory from `hmc data build`, or recordings"
+                )
             if p.is_dir() and not any(q.is_file() for q in p.glob("*.mcap")):
                 raise DatasetError(f"{p}: neither an hmc dataset (no meta.json) nor a folder of .mcap recordings")
         collect_recordings(sources)  # one clear error for missing / empty inputs, before anything is written
@@ -476,21 +520,32 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
                 numeric[k].append(np.asarray(cols[k]))
             n = len(cols["index"])
             row: dict[str, Any] = {
-                "episode_index": e, "tasks": [task], "length": n,
-                "data/chunk_index": chunk, "data/file_index": file,
-                "dataset_from_index": int(cols["index"][0]), "dataset_to_index": int(cols["index"][-1]) + 1,
-                "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                "episode_index": e,
+                "tasks": [task],
+                "length": n,
+                "data/chunk_index": chunk,
+                "data/file_index": file,
+                "dataset_from_index": int(cols["index"][0]),
+                "dataset_to_index": int(cols["index"][-1]) + 1,
+                "meta/episodes/chunk_index": 0,
+                "meta/episodes/file_index": 0,
             }
             for feat, st in _episode_stats(features, cols, images).items():
                 for stat, v in st.items():
                     row[f"stats/{feat}/{stat}"] = v
-            row.update({
-                "hmc/name": str(ep.get("name") or ""), "hmc/task": str(ep.get("task") or ""),
-                "hmc/variation": str(ep.get("variation") or ""), "hmc/seed": int(ep.get("seed") or 0),
-                "hmc/success": ep.get("success"), "hmc/closed_cleanly": bool(ep.get("closed_cleanly")),
-                "hmc/position_only": bool(ep.get("position_only")), "hmc/source": str(ep.get("source") or ""),
-                "hmc/robot_time_start": float(cols["hmc.robot_time"][0]),
-            })
+            row.update(
+                {
+                    "hmc/name": str(ep.get("name") or ""),
+                    "hmc/task": str(ep.get("task") or ""),
+                    "hmc/variation": str(ep.get("variation") or ""),
+                    "hmc/seed": int(ep.get("seed") or 0),
+                    "hmc/success": ep.get("success"),
+                    "hmc/closed_cleanly": bool(ep.get("closed_cleanly")),
+                    "hmc/position_only": bool(ep.get("position_only")),
+                    "hmc/source": str(ep.get("source") or ""),
+                    "hmc/robot_time_start": float(cols["hmc.robot_time"][0]),
+                }
+            )
             episode_rows.append(row)
             log(f"episode {e} ({ep.get('name')}): {n} frames -> {DATA_PATH.format(chunk_index=chunk, file_index=file)}")
     finally:

@@ -40,7 +40,7 @@ class Moments:
         delta = mean_b - self.mean
         safe = np.maximum(n, 1)
         self.mean = np.where(n > 0, self.mean + delta * n_b / safe, 0.0)
-        self.m2 = self.m2 + m2_b + delta ** 2 * n_a * n_b / safe
+        self.m2 = self.m2 + m2_b + delta**2 * n_a * n_b / safe
         self.count = n
         self.min = np.minimum(self.min, np.where(valid, x, np.inf).min(axis=0, initial=np.inf))
         self.max = np.maximum(self.max, np.where(valid, x, -np.inf).max(axis=0, initial=-np.inf))
@@ -49,9 +49,13 @@ class Moments:
         c = self.count[sl]
         has = c > 0
         std = np.where(has, np.sqrt(np.maximum(self.m2[sl], 0.0) / np.maximum(c, 1)), 1.0)
-        return {"mean": np.where(has, self.mean[sl], 0.0).tolist(), "std": std.tolist(),
-                "min": np.where(has, self.min[sl], 0.0).tolist(), "max": np.where(has, self.max[sl], 0.0).tolist(),
-                "count": c.astype(int).tolist()}
+        return {
+            "mean": np.where(has, self.mean[sl], 0.0).tolist(),
+            "std": std.tolist(),
+            "min": np.where(has, self.min[sl], 0.0).tolist(),
+            "max": np.where(has, self.max[sl], 0.0).tolist(),
+            "count": c.astype(int).tolist(),
+        }
 
 
 class ImageMoments:
@@ -77,9 +81,14 @@ class ImageMoments:
         if self.count == 0:
             return {"mean": [0.0] * 3, "std": [1.0] * 3, "min": [0.0] * 3, "max": [0.0] * 3, "count": [0] * 3}
         mean = self.sum / self.count
-        var = np.maximum(self.sumsq / self.count - mean ** 2, 0.0)
-        return {"mean": (mean / 255).tolist(), "std": (np.sqrt(var) / 255).tolist(), "min": (self.min / 255).tolist(),
-                "max": (self.max / 255).tolist(), "count": [self.count] * 3}
+        var = np.maximum(self.sumsq / self.count - mean**2, 0.0)
+        return {
+            "mean": (mean / 255).tolist(),
+            "std": (np.sqrt(var) / 255).tolist(),
+            "min": (self.min / 255).tolist(),
+            "max": (self.max / 255).tolist(),
+            "count": [self.count] * 3,
+        }
 
 
 class DatasetStats:

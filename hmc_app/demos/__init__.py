@@ -30,10 +30,17 @@ __all__ = [
 ]
 
 _WHERE = {
-    "EXPERT_CLASSES": "demos", "EpisodeResult": "demos", "make_expert": "demos",
-    "run_demos": "demos", "run_episode": "demos",
-    "KINDS": "scripted_expert", "PERCEPTION_NOISE": "scripted_expert", "ScriptedExpert": "scripted_expert",
-    "Segment": "scripted_expert", "HandPushes": "hand_pushes", "PushConfig": "hand_pushes",
+    "EXPERT_CLASSES": "demos",
+    "EpisodeResult": "demos",
+    "make_expert": "demos",
+    "run_demos": "demos",
+    "run_episode": "demos",
+    "KINDS": "scripted_expert",
+    "PERCEPTION_NOISE": "scripted_expert",
+    "ScriptedExpert": "scripted_expert",
+    "Segment": "scripted_expert",
+    "HandPushes": "hand_pushes",
+    "PushConfig": "hand_pushes",
 }
 
 

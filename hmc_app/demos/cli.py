@@ -16,7 +16,7 @@ __all__ = ["register", "cmd_demos", "format_rates"]
 
 _PUSH_HELP = {
     "force": "peak force of random pushes on the hands [N] during each episode, DART-style data: the expert's labels "
-             "stay its own while the pushed robot visits states off its trajectory (default %(default)s: none)",
+    "stay its own while the pushed robot visits states off its trajectory (default %(default)s: none)",
     "rate": "mean pushes per second (default %(default)s)",
     "duration": "length of one half-sine push [s] (default %(default)s)",
     "hands": "which hands are pushed: left, right, both (default %(default)s)",
@@ -30,25 +30,43 @@ def register(subparsers, bench_subparsers) -> None:
     from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
 
     p = subparsers.add_parser(
-        "demos", help="scripted demonstrations in bulk (position-only, multi-expert or compliant-only)",
+        "demos",
+        help="scripted demonstrations in bulk (position-only, multi-expert or compliant-only)",
         description="Run scripted-expert episodes of a task in parallel processes through the same control "
-                    "session as teleoperation, record each to --out as MCAP (when the recorder is installed), "
-                    "and print success rates and per-stage rates. Episode i uses seed --seed + i.")
+        "session as teleoperation, record each to --out as MCAP (when the recorder is installed), "
+        "and print success rates and per-stage rates. Episode i uses seed --seed + i.",
+    )
     p.add_argument("--task", required=True, help=f"task: {', '.join(TASK_NAMES)}")
-    p.add_argument("--experts", required=True, help=f"expert kind: {', '.join(EXPERT_KINDS)} (position: the position "
-                   "expert throughout; multi: experts switched by phase; compliant: the Cartesian-impedance expert "
-                   f"throughout at one fixed {COMPLIANT_CARTESIAN_STIFFNESS:.0f} N/m stiffness, contact made by "
-                   "commanding the palm into the surface)")
-    p.add_argument("--variation", default="seen",
-                   help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)")
+    p.add_argument(
+        "--experts",
+        required=True,
+        help=f"expert kind: {', '.join(EXPERT_KINDS)} (position: the position "
+        "expert throughout; multi: experts switched by phase; compliant: the Cartesian-impedance expert "
+        f"throughout at one fixed {COMPLIANT_CARTESIAN_STIFFNESS:.0f} N/m stiffness, contact made by "
+        "commanding the palm into the surface)",
+    )
+    p.add_argument(
+        "--variation", default="seen", help=f"variation set: {' or '.join(VARIATIONS)} (default %(default)s)"
+    )
     p.add_argument("--episodes", type=int, required=True, help="number of episodes")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the recordings")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (default %(default)s)")
-    p.add_argument("--camera-every", type=int, default=50, metavar="TICKS",
-                   help="control ticks between recorded head-camera images (default %(default)s: 10 Hz; 0: none)")
-    add_dataclass_options(p, PushConfig, _PUSH_HELP, prefix="push_", exclude=("start",),
-                          metavars={"force": "N", "rate": "HZ", "duration": "S"})
+    p.add_argument(
+        "--camera-every",
+        type=int,
+        default=50,
+        metavar="TICKS",
+        help="control ticks between recorded head-camera images (default %(default)s: 10 Hz; 0: none)",
+    )
+    add_dataclass_options(
+        p,
+        PushConfig,
+        _PUSH_HELP,
+        prefix="push_",
+        exclude=("start",),
+        metavars={"force": "N", "rate": "HZ", "duration": "S"},
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
 
@@ -69,12 +87,22 @@ def cmd_demos(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     push = parse_dataclass(PushConfig, args, prefix="push_", exclude=("start",))
     if not recorder_available():
-        print("hmc demos: the MCAP recorder (hmc_app.record) is not installed; running without recording",
-              file=sys.stderr)
+        print(
+            "hmc demos: the MCAP recorder (hmc_app.record) is not installed; running without recording", file=sys.stderr
+        )
     t0 = time.perf_counter()
-    results = run_demos(args.task, args.experts, args.variation, args.episodes, out=args.out,
-                        workers=args.workers, seed=args.seed, progress=not args.no_progress,
-                        camera_every=args.camera_every, push=push)
+    results = run_demos(
+        args.task,
+        args.experts,
+        args.variation,
+        args.episodes,
+        out=args.out,
+        workers=args.workers,
+        seed=args.seed,
+        progress=not args.no_progress,
+        camera_every=args.camera_every,
+        push=push,
+    )
     print(format_rates(results))
     print(f"  wall time {time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
     return 0

@@ -29,8 +29,7 @@ from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.sim.tasks import TASKS, VARIATIONS
 
-__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos",
-           "recorder_available"]
+__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos", "recorder_available"]
 
 #: Task name -> "module:Class" of its scripted expert.
 EXPERT_CLASSES: dict[str, str] = {
@@ -93,10 +92,20 @@ def recorder_available() -> bool:
         return False
 
 
-def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *, out: str | Path | None = None,
-                max_time: float | None = None, stop_on: str | None = None, noise_scale: float = 1.0,
-                listener: Callable | None = None, camera_every: int = 0,
-                push: PushConfig | None = None) -> EpisodeResult:
+def run_episode(
+    task: str,
+    kind: str,
+    variation: str = "seen",
+    seed: int = 0,
+    *,
+    out: str | Path | None = None,
+    max_time: float | None = None,
+    stop_on: str | None = None,
+    noise_scale: float = 1.0,
+    listener: Callable | None = None,
+    camera_every: int = 0,
+    push: PushConfig | None = None,
+) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
     [s] (default: the task's time limit); stop_on: end as soon as this stage flag is set
@@ -112,9 +121,12 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
     session = ControlSession(sim, camera_every=camera_every)
     expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale)
     modality_ticks = np.zeros(4, dtype=int)
-    session.listeners.append(lambda rec: modality_ticks.__setitem__(
-        rec.command.modality if rec.command is not None else 0,
-        modality_ticks[rec.command.modality if rec.command is not None else 0] + 1))
+    session.listeners.append(
+        lambda rec: modality_ticks.__setitem__(
+            rec.command.modality if rec.command is not None else 0,
+            modality_ticks[rec.command.modality if rec.command is not None else 0] + 1,
+        )
+    )
     if listener is not None:
         session.listeners.append(listener)
     recorder = None
@@ -125,10 +137,12 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
 
         Path(out).mkdir(parents=True, exist_ok=True)
         path = str(Path(out) / f"{task}_{kind}_{variation}_{seed:05d}.mcap")
-        meta = EpisodeMeta.from_session(session, source="scripted", operator=f"{type(expert).__name__}:{kind}",
-                                        extra={"expert_kind": kind,
-                                               "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale),
-                                               **_push_meta(push)})
+        meta = EpisodeMeta.from_session(
+            session,
+            source="scripted",
+            operator=f"{type(expert).__name__}:{kind}",
+            extra={"expert_kind": kind, "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale), **_push_meta(push)},
+        )
         recorder = EpisodeRecorder(path, meta=meta, overwrite=True)
         session.listeners.append(recorder.on_tick)
     expert.reset(session)
@@ -163,8 +177,9 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
                 for _t0, hand, peak in pushes.started_between(t - sim.control_dt, t):
                     n_pushes += 1
                     if recorder is not None:
-                        recorder.event("push", hand=("left", "right")[hand], peak_force_n=peak,
-                                       duration_s=pushes.config.duration)
+                        recorder.event(
+                            "push", hand=("left", "right")[hand], peak_force_n=peak, duration_s=pushes.config.duration
+                        )
             rec = session.step()
             tick += 1
             if rec.task is not None:
@@ -191,17 +206,35 @@ def run_episode(task: str, kind: str, variation: str = "seen", seed: int = 0, *,
     success = failure is None and status.success
     if recorder is not None:
         path = str(recorder.close(success=success, stages=dict(status.stages)))
-    return EpisodeResult(task, kind, variation, int(seed), bool(success), failure, dict(status.stages),
-                         float(sim.time), time.perf_counter() - wall0, path,
-                         {k: float(v) for k, v in status.metrics.items()}, tuple(int(x) for x in modality_ticks),
-                         tuple(expert.phases), bool(expert.finished), n_pushes)
+    return EpisodeResult(
+        task,
+        kind,
+        variation,
+        int(seed),
+        bool(success),
+        failure,
+        dict(status.stages),
+        float(sim.time),
+        time.perf_counter() - wall0,
+        path,
+        {k: float(v) for k, v in status.metrics.items()},
+        tuple(int(x) for x in modality_ticks),
+        tuple(expert.phases),
+        bool(expert.finished),
+        n_pushes,
+    )
 
 
 def _push_meta(push: PushConfig | None) -> dict[str, str]:
     if push is None or not push.enabled:
         return {}
-    return {"push_force_n": repr(push.force), "push_rate_hz": repr(push.rate),
-            "push_duration_s": repr(push.duration), "push_start_s": repr(push.start), "push_hands": push.hands}
+    return {
+        "push_force_n": repr(push.force),
+        "push_rate_hz": repr(push.rate),
+        "push_duration_s": repr(push.duration),
+        "push_start_s": repr(push.start),
+        "push_hands": push.hands,
+    }
 
 
 def _worker(args: tuple) -> EpisodeResult:
@@ -212,9 +245,19 @@ def _worker(args: tuple) -> EpisodeResult:
         return EpisodeResult(task, kind, variation, int(seed), False, f"error: {exc}", {}, 0.0, 0.0)
 
 
-def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str | Path | None = None,
-              workers: int = 1, seed: int = 0, progress: bool = True, camera_every: int = 0,
-              push: PushConfig | None = None) -> list[EpisodeResult]:
+def run_demos(
+    task: str,
+    kind: str,
+    variation: str,
+    episodes: int,
+    *,
+    out: str | Path | None = None,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    camera_every: int = 0,
+    push: PushConfig | None = None,
+) -> list[EpisodeResult]:
     """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) in `workers` processes,
     with a progress bar on stderr, each with `push` (see `run_episode`). Results in seed order."""
     _check(task, kind, variation)
@@ -226,8 +269,10 @@ def run_demos(task: str, kind: str, variation: str, episodes: int, *, out: str |
 
     if camera_every < 0:
         raise ConfigError("--camera-every must be >= 0")
-    jobs = [(task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push)
-            for i in range(episodes)]
+    jobs = [
+        (task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push)
+        for i in range(episodes)
+    ]
     bar = tqdm(total=episodes, desc=f"{task} {kind} {variation}", unit="ep", disable=not progress, file=sys.stderr)
     results: list[EpisodeResult] = []
     try:

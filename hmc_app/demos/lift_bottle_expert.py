@@ -30,8 +30,17 @@ from hmc_app.control.cartesian_impedance import default_cartesian_damping
 from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
 from hmc_app.session import ControlSession
 
-__all__ = ["LiftBottleExpert", "GAP", "SQUEEZE_STIFFNESS", "SQUEEZE_DEPTH_MULTI", "SQUEEZE_DEPTH_POSITION",
-           "SQUEEZE_FORCE", "SQUEEZE_DEPTH_COMPLIANT", "LIFT", "RADIUS_NOISE"]
+__all__ = [
+    "LiftBottleExpert",
+    "GAP",
+    "SQUEEZE_STIFFNESS",
+    "SQUEEZE_DEPTH_MULTI",
+    "SQUEEZE_DEPTH_POSITION",
+    "SQUEEZE_FORCE",
+    "SQUEEZE_DEPTH_COMPLIANT",
+    "LIFT",
+    "RADIUS_NOISE",
+]
 
 GAP = 0.03  # [m]
 SQUEEZE_STIFFNESS = 300.0  # [N/m], across the bottle (pelvis y)
@@ -65,8 +74,9 @@ class LiftBottleExpert(ScriptedExpert):
         d = session.sim.data
         b = session.sim.model.body("bottle").id
         centre = self.world_to_pelvis(session, d.xpos[b] + self.noise(3))
-        radius = session.sim.task.params.radius + float(np.clip(self.rng.normal(0, RADIUS_NOISE), -0.006, 0.006)
-                                                        * self.noise_scale)
+        radius = session.sim.task.params.radius + float(
+            np.clip(self.rng.normal(0, RADIUS_NOISE), -0.006, 0.006) * self.noise_scale
+        )
         return {"bottle_center": centre, "radius": float(radius)}
 
     def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
@@ -81,10 +91,16 @@ class LiftBottleExpert(ScriptedExpert):
             return centres - offsets
 
         k = np.array([CARRY_STIFFNESS, SQUEEZE_STIFFNESS, CARRY_STIFFNESS, 10.0, 10.0, 10.0])
-        squeeze = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile(
-            stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1))))
-        depth = {"multi": SQUEEZE_DEPTH_MULTI, "position": SQUEEZE_DEPTH_POSITION,
-                 "compliant": SQUEEZE_DEPTH_COMPLIANT}[self.kind]
+        squeeze = ExpertProfiles(
+            cartesian_impedance=CartesianImpedanceProfile(
+                stiffness=np.tile(k, (2, 1)), damping=np.tile(default_cartesian_damping(k), (2, 1))
+            )
+        )
+        depth = {
+            "multi": SQUEEZE_DEPTH_MULTI,
+            "position": SQUEEZE_DEPTH_POSITION,
+            "compliant": SQUEEZE_DEPTH_COMPLIANT,
+        }[self.kind]
         touch = r + capsule_radius
         return [
             Segment("reach", 1.5, palms(touch + GAP), rot, "cartesian_impedance", squeeze),

@@ -44,8 +44,16 @@ from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_dep
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
 
-__all__ = ["OpenDrawerExpert", "CLEARANCE", "INSERT_STIFFNESS", "PULL", "PULL_SPEED", "PULL_STIFFNESS",
-           "COMPLIANT_PULL_FORCE", "COMPLIANT_PULL_LEAD"]
+__all__ = [
+    "OpenDrawerExpert",
+    "CLEARANCE",
+    "INSERT_STIFFNESS",
+    "PULL",
+    "PULL_SPEED",
+    "PULL_STIFFNESS",
+    "COMPLIANT_PULL_FORCE",
+    "COMPLIANT_PULL_LEAD",
+]
 
 CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before the descent
 INSERT_STIFFNESS = 150.0  # [N/m]
@@ -131,17 +139,23 @@ class OpenDrawerExpert(ScriptedExpert):
 
         above_z = HANDLE_HEIGHT + HANDLE_BAR_HEIGHT / 2 + CLEARANCE + _REACH_BELOW_PALM
         k = np.array([INSERT_STIFFNESS] * 3 + [3.0] * 3)
-        soft = CartesianImpedanceProfile(stiffness=np.tile(k, (2, 1)),
-                                         damping=np.tile(2.0 * np.sqrt(k * np.array([1, 1, 1, .01, .01, .01])), (2, 1)))
-        reach = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0),
-                               joint_impedance=JointImpedanceProfile(stiffness=0.5 * STIFF_KP, damping=0.7 * STIFF_KD))
+        soft = CartesianImpedanceProfile(
+            stiffness=np.tile(k, (2, 1)),
+            damping=np.tile(2.0 * np.sqrt(k * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)),
+        )
+        reach = ExpertProfiles(
+            cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0),
+            joint_impedance=JointImpedanceProfile(stiffness=0.5 * STIFF_KP, damping=0.7 * STIFF_KD),
+        )
         insert = ExpertProfiles(cartesian_impedance=soft)
         # Stiff along the pull (pelvis x, the drawer's axis within the 12 deg of cabinet yaw),
         # soft across it and in rotation, so a pull a few degrees off the drawer's axis does
         # not wedge the hand against the standoffs.
         kp = np.array([PULL_STIFFNESS, 200.0, 400.0, _PULL_ROT, _PULL_ROT, _PULL_ROT])
-        stiff = CartesianImpedanceProfile(stiffness=np.tile(kp, (2, 1)),
-                                          damping=np.tile(2.0 * np.sqrt(kp * np.array([2, 1, 1, .01, .01, .01])), (2, 1)))
+        stiff = CartesianImpedanceProfile(
+            stiffness=np.tile(kp, (2, 1)),
+            damping=np.tile(2.0 * np.sqrt(kp * np.array([2, 1, 1, 0.01, 0.01, 0.01])), (2, 1)),
+        )
         pulling = ExpertProfiles(cartesian_impedance=stiff)
         pull_time = PULL / PULL_SPEED
         # Pelvis-frame palm targets move with the base: stepping back pulls the drawer too.
@@ -151,15 +165,42 @@ class OpenDrawerExpert(ScriptedExpert):
         pull_z = _INSERT_PALM_Z - (0.0 if self.kind == "position" else PULL_PRESS_DOWN)
         return [
             Segment("turn", 2.5, palm(slot_x, above_z), rot, REACH_EXPERT, reach),
-            *[Segment(f"insert_{k}", 2.0 / SEARCH_POINTS,
-                      palm(slot_x + SEARCH_RADIUS * np.cos(a), _INSERT_PALM_Z + (above_z - _INSERT_PALM_Z) * (1 - (k + 1) / SEARCH_POINTS),
-                           dy=SEARCH_RADIUS * np.sin(a)),
-                      rot, "cartesian_impedance", insert, correct=False)
-              for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))],
+            *[
+                Segment(
+                    f"insert_{k}",
+                    2.0 / SEARCH_POINTS,
+                    palm(
+                        slot_x + SEARCH_RADIUS * np.cos(a),
+                        _INSERT_PALM_Z + (above_z - _INSERT_PALM_Z) * (1 - (k + 1) / SEARCH_POINTS),
+                        dy=SEARCH_RADIUS * np.sin(a),
+                    ),
+                    rot,
+                    "cartesian_impedance",
+                    insert,
+                    correct=False,
+                )
+                for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))
+            ],
             Segment("insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
             Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
-            Segment("pull", pull_time, palm(pull_end, pull_z), rot, "cartesian_impedance",
-                    pulling, correct=False, whole_body=retreat),
-            Segment("release", 1.0, palm(pull_end, pull_z), rot, "cartesian_impedance",
-                    pulling, correct=False, whole_body=crouch),
+            Segment(
+                "pull",
+                pull_time,
+                palm(pull_end, pull_z),
+                rot,
+                "cartesian_impedance",
+                pulling,
+                correct=False,
+                whole_body=retreat,
+            ),
+            Segment(
+                "release",
+                1.0,
+                palm(pull_end, pull_z),
+                rot,
+                "cartesian_impedance",
+                pulling,
+                correct=False,
+                whole_body=crouch,
+            ),
         ]

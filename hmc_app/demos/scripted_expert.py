@@ -101,7 +101,8 @@ COMPLIANT_STIFFNESS = COMPLIANT_CARTESIAN_STIFFNESS
 COMPLIANT_ROT_STIFFNESS = COMPLIANT_CARTESIAN_ROT_STIFFNESS
 #: The compliant kind's profiles, the same for every segment of every episode.
 COMPLIANT_PROFILE = ExpertProfiles(
-    cartesian_impedance=CartesianImpedanceProfile.uniform(COMPLIANT_STIFFNESS, COMPLIANT_ROT_STIFFNESS))
+    cartesian_impedance=CartesianImpedanceProfile.uniform(COMPLIANT_STIFFNESS, COMPLIANT_ROT_STIFFNESS)
+)
 
 
 def compliant_depth(force: float) -> float:
@@ -289,8 +290,9 @@ class ScriptedExpert(ABC):
         latest task stage flags (for segments that end early on a stage)."""
         now = session.sim.time
         seg = self.segments[self._k]
-        while not self.finished and (now - self._seg_start >= seg.duration - 1e-9
-                                     or (seg.stop_when and stages and stages.get(seg.stop_when))):
+        while not self.finished and (
+            now - self._seg_start >= seg.duration - 1e-9 or (seg.stop_when and stages and stages.get(seg.stop_when))
+        ):
             self._advance(now)
             seg = self.segments[self._k]
         s = 1.0 if self.finished else (now - self._seg_start) / seg.duration

@@ -40,8 +40,17 @@ from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_dep
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS
 
-__all__ = ["WipeTableExpert", "PRESS_FORCE", "PRESS_DEPTH", "COMPLIANT_PRESS_DEPTH", "HOVER", "RASTER_LINES", "RASTER_SPACING",
-           "RASTER_HALF_Y", "WIPE_SPEED"]
+__all__ = [
+    "WipeTableExpert",
+    "PRESS_FORCE",
+    "PRESS_DEPTH",
+    "COMPLIANT_PRESS_DEPTH",
+    "HOVER",
+    "RASTER_LINES",
+    "RASTER_SPACING",
+    "RASTER_HALF_Y",
+    "WIPE_SPEED",
+]
 
 PRESS_FORCE = 15.0  # [N]
 PRESS_DEPTH = 0.01  # [m]
@@ -99,23 +108,42 @@ class WipeTableExpert(ScriptedExpert):
         cart = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0))
         k_xy = np.array([800.0, 800.0, 800.0, 10.0, 10.0, 10.0])
         hybrid = HybridForcePositionProfile.pressing(
-            "right", [0.0, 0.0, -1.0], PRESS_FORCE,
+            "right",
+            [0.0, 0.0, -1.0],
+            PRESS_FORCE,
             stiffness=np.tile(k_xy, (2, 1)),
-            damping=np.tile(2.0 * np.sqrt(k_xy * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)))
+            damping=np.tile(2.0 * np.sqrt(k_xy * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)),
+        )
         press = ExpertProfiles(cartesian_impedance=cart.cartesian_impedance, hybrid=hybrid)
         z_contact = {"position": -PRESS_DEPTH, "compliant": -COMPLIANT_PRESS_DEPTH}.get(self.kind, 0.0)
         xs = centre[0] + (np.arange(RASTER_LINES) - (RASTER_LINES - 1) / 2) * RASTER_SPACING
         y0, y1 = centre[1] - RASTER_HALF_Y, centre[1] + RASTER_HALF_Y
-        segs = [Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot, "cartesian_impedance", cart),
-                Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot, "hybrid", press, correct=False)]
+        segs = [
+            Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot, "cartesian_impedance", cart),
+            Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot, "hybrid", press, correct=False),
+        ]
         line_time = (y1 - y0) / WIPE_SPEED
         for k, x in enumerate(xs):
             ya, yb = (y0, y1) if k % 2 == 0 else (y1, y0)
             if k > 0:
-                segs.append(Segment(f"shift_{k}", 0.6, palm_at(x, ya, z_contact), rot, "hybrid", press,
-                                    blend=0.0, correct=False))
-            segs.append(Segment(f"wipe_{k}", line_time, palm_at(x, yb, z_contact), rot, "hybrid", press,
-                                blend=0.0, correct=False))
-        segs.append(Segment("lift", 1.5, palm_at(xs[-1], segs[-1].palm_position[_HAND][1] + offset[1], HOVER),
-                            rot, "cartesian_impedance", press))
+                segs.append(
+                    Segment(
+                        f"shift_{k}", 0.6, palm_at(x, ya, z_contact), rot, "hybrid", press, blend=0.0, correct=False
+                    )
+                )
+            segs.append(
+                Segment(
+                    f"wipe_{k}", line_time, palm_at(x, yb, z_contact), rot, "hybrid", press, blend=0.0, correct=False
+                )
+            )
+        segs.append(
+            Segment(
+                "lift",
+                1.5,
+                palm_at(xs[-1], segs[-1].palm_position[_HAND][1] + offset[1], HOVER),
+                rot,
+                "cartesian_impedance",
+                press,
+            )
+        )
         return segs

@@ -32,9 +32,16 @@ if TYPE_CHECKING:
     from hmc_app.policy.rollout import PolicyOperator, run_rollout
 
 _WHERE = {
-    "HMCPolicy": "hmc_policy", "STAGES": "config", "HMCPolicyConfig": "config", "TrainConfig": "config",
-    "model_config": "config", "load_policy": "checkpoint", "save_checkpoint": "checkpoint",
-    "run_rollout": "rollout", "PolicyOperator": "rollout", "parse_variant": "evaluate",
+    "HMCPolicy": "hmc_policy",
+    "STAGES": "config",
+    "HMCPolicyConfig": "config",
+    "TrainConfig": "config",
+    "model_config": "config",
+    "load_policy": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "run_rollout": "rollout",
+    "PolicyOperator": "rollout",
+    "parse_variant": "evaluate",
     "write_tables": "evaluate",
 }
 

@@ -19,13 +19,28 @@ def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
 
     masks = tuple(tuple(int(x) for x in ACTION_LAYOUT.head_mask(e)) for e in EXPERTS)
     proprio = sum(s for _, s, _, _ in PROPRIO_LAYOUT) + (1 if time_token else 0)  # the time entry
-    return model_config(size).replace(action_dim=ACTION_LAYOUT.size, expert_masks=masks, proprio_dim=proprio,
-                                      chunk=chunk, image_size=image_size, time_input=bool(time_token),
-                                      time_token=int(time_token))
+    return model_config(size).replace(
+        action_dim=ACTION_LAYOUT.size,
+        expert_masks=masks,
+        proprio_dim=proprio,
+        chunk=chunk,
+        image_size=image_size,
+        time_input=bool(time_token),
+        time_token=int(time_token),
+    )
 
 
-def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, calls: int = 200, batch_size: int = 32,
-                 train_steps: int = 20, threads: int = 0, time_token: int = 0) -> dict:
+def bench_policy(
+    *,
+    size: str = "cpu",
+    image_size: int = 96,
+    chunk: int = 16,
+    calls: int = 200,
+    batch_size: int = 32,
+    train_steps: int = 20,
+    threads: int = 0,
+    time_token: int = 0,
+) -> dict:
     """time_token: time input with a Fourier time token of that many frequencies (0: none).
     torch loads here, so reading this signature (the command line's defaults) does not."""
     import torch
@@ -48,11 +63,15 @@ def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, ca
     ms = np.array(times) * 1e3
     model.train()
     b = batch_size
-    batch = {"image": torch.randint(0, 255, (b, image_size, image_size, 3), dtype=torch.uint8),
-             "proprio": torch.randn(b, cfg.proprio_dim), "action": torch.randn(b, chunk, cfg.action_dim),
-             "action_mask": torch.ones(b, chunk, cfg.action_dim, dtype=torch.bool), "wbc": torch.randn(b, chunk, cfg.wbc_dim),
-             "chunk_mask": torch.ones(b, chunk, dtype=torch.bool),
-             "router_target": torch.softmax(torch.randn(b, chunk, cfg.n_experts), -1)}
+    batch = {
+        "image": torch.randint(0, 255, (b, image_size, image_size, 3), dtype=torch.uint8),
+        "proprio": torch.randn(b, cfg.proprio_dim),
+        "action": torch.randn(b, chunk, cfg.action_dim),
+        "action_mask": torch.ones(b, chunk, cfg.action_dim, dtype=torch.bool),
+        "wbc": torch.randn(b, chunk, cfg.wbc_dim),
+        "chunk_mask": torch.ones(b, chunk, dtype=torch.bool),
+        "router_target": torch.softmax(torch.randn(b, chunk, cfg.n_experts), -1),
+    }
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     for _ in range(2):
         loss, _ = model(batch)
@@ -67,14 +86,22 @@ def bench_policy(*, size: str = "cpu", image_size: int = 96, chunk: int = 16, ca
         opt.step()
     sps = b * train_steps / (time.perf_counter() - t0)
     params = sum(p.numel() for p in model.parameters())
-    return {"size": size + (f", time token {time_token}" if time_token else ""), "params": params, "p50_ms": float(np.percentile(ms, 50)), "p95_ms": float(np.percentile(ms, 95)),
-            "train_samples_per_s": float(sps), "threads": torch.get_num_threads()}
+    return {
+        "size": size + (f", time token {time_token}" if time_token else ""),
+        "params": params,
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "train_samples_per_s": float(sps),
+        "threads": torch.get_num_threads(),
+    }
 
 
 def format_policy_bench(r: dict) -> str:
-    return "\n".join([
-        "| policy size | parameters | inference p50 (ms) | inference p95 (ms) | training samples/s | threads |",
-        "|---|---|---|---|---|---|",
-        f"| {r['size']} | {r['params'] / 1e6:.2f} M | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
-        f"{r['train_samples_per_s']:.0f} | {r['threads']} |",
-    ])
+    return "\n".join(
+        [
+            "| policy size | parameters | inference p50 (ms) | inference p95 (ms) | training samples/s | threads |",
+            "|---|---|---|---|---|---|",
+            f"| {r['size']} | {r['params'] / 1e6:.2f} M | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
+            f"{r['train_samples_per_s']:.0f} | {r['threads']} |",
+        ]
+    )

@@ -31,8 +31,9 @@ class CheckpointError(HmcError):
     """A checkpoint directory is missing, incomplete or does not fit the model."""
 
 
-def save_checkpoint(path: str | Path, model: HMCPolicy, *, meta: dict | None = None,
-                    optimizer: torch.optim.Optimizer | None = None) -> Path:
+def save_checkpoint(
+    path: str | Path, model: HMCPolicy, *, meta: dict | None = None, optimizer: torch.optim.Optimizer | None = None
+) -> Path:
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     if tmp.exists():

@@ -10,8 +10,6 @@ __all__ = ["register"]
 
 from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass
 from hmc_app.policy.bench import bench_policy
-from hmc_app.policy.evaluate import evaluate
-from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 from hmc_app.policy.config import (
     LR_SCHEDULES,
     MAX_TIME_TOKEN,
@@ -23,6 +21,8 @@ from hmc_app.policy.config import (
     TrainConfig,
     model_config,
 )
+from hmc_app.policy.evaluate import evaluate
+from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 _TRAIN_HELP = {
     "dataset": "a dataset built by `hmc data build`",
@@ -42,105 +42,165 @@ _TRAIN_HELP = {
     "resume": "continue from RUN/last",
     "quiet": "no progress bar",
     "router": "inference routing stored in the checkpoint (default: position after pretrain, soft otherwise; "
-              "argmax for ACT meta's hard switch)",
+    "argmax for ACT meta's hard switch)",
     "lambda_router": "weight of the router's KL term in finetune/scratch (default "
-                     f"{default_of(HMCPolicyConfig, 'lambda_router')}, or the --init checkpoint's)",
+    f"{default_of(HMCPolicyConfig, 'lambda_router')}, or the --init checkpoint's)",
     "augment_shift": "random-shift image augmentation: translate each training image by up to PX pixels "
-                     "(edges repeated; 0: none; default %(default)s)",
+    "(edges repeated; 0: none; default %(default)s)",
     "proprio_noise": "observation-noise augmentation: add Gaussian noise of S standard deviations to each "
-                     "training sample's proprioception (not to the time; 0: none; default %(default)s)",
+    "training sample's proprioception (not to the time; 0: none; default %(default)s)",
     "lr_schedule": "learning rate over the run: constant, or cosine: from --lr down to 1 %% of it at the last "
-                   "step (each parameter group keeps its factor; default %(default)s)",
+    "step (each parameter group keeps its factor; default %(default)s)",
 }
 
 
 _EXECUTE_HELP = "chunk steps played before the policy predicts again (default: the whole chunk)"
-_ENSEMBLE_HELP = ("ACT's temporal ensembling: predict a chunk at every step and average the overlapping predictions "
-                  "with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)")
+_ENSEMBLE_HELP = (
+    "ACT's temporal ensembling: predict a chunk at every step and average the overlapping predictions "
+    "with weights exp(-M i), i = 0 the oldest (ACT uses 0.01; 0: plain mean)"
+)
 
 
 def register(subparsers, bench_subparsers) -> None:
     tp = subparsers.add_parser(
-        "train", help="train the HMC-Policy or a baseline on a dataset",
+        "train",
+        help="train the HMC-Policy or a baseline on a dataset",
         description="Two-stage training of the HMC-Policy: --stage pretrain (trunk, tokenizers, position and "
-                    "whole-body heads on position-only data), --stage finetune (everything, from --init, the trunk "
-                    "at a reduced learning rate; L1 on the blended action + lambda KL on the router), --stage scratch "
-                    "(the fine-tuning objective from random weights). Writes RUN/last and RUN/best checkpoints "
-                    "(safetensors + JSON) and RUN/log.jsonl. Runs under `torchrun --nproc_per_node N -m hmc_app.cli "
-                    "train ...` with DistributedDataParallel unchanged.")
-    add_dataclass_options(tp, TrainConfig, _TRAIN_HELP, required=("dataset", "out"), choices={
-        "stage": STAGES, "router": ROUTER_MODES, "lr_schedule": LR_SCHEDULES},
-        metavars={"dataset": "DIR", "out": "RUN", "init": "CKPT", "lambda_router": "L", "augment_shift": "PX",
-                  "proprio_noise": "S"})
+        "whole-body heads on position-only data), --stage finetune (everything, from --init, the trunk "
+        "at a reduced learning rate; L1 on the blended action + lambda KL on the router), --stage scratch "
+        "(the fine-tuning objective from random weights). Writes RUN/last and RUN/best checkpoints "
+        "(safetensors + JSON) and RUN/log.jsonl. Runs under `torchrun --nproc_per_node N -m hmc_app.cli "
+        "train ...` with DistributedDataParallel unchanged.",
+    )
+    add_dataclass_options(
+        tp,
+        TrainConfig,
+        _TRAIN_HELP,
+        required=("dataset", "out"),
+        choices={"stage": STAGES, "router": ROUTER_MODES, "lr_schedule": LR_SCHEDULES},
+        metavars={
+            "dataset": "DIR",
+            "out": "RUN",
+            "init": "CKPT",
+            "lambda_router": "L",
+            "augment_shift": "PX",
+            "proprio_noise": "S",
+        },
+    )
     tp.add_argument("--size", default="cpu", choices=SIZES, help="model size (default %(default)s; gpu is larger)")
-    tp.add_argument("--model", default="hmc", choices=("hmc", "act"),
-                    help="hmc: one head per expert and a soft router; act: one head for every field of the unified "
-                         "action, the router only names the mode (the ACT baselines)")
-    tp.add_argument("--time-input", action="store_true",
-                    help="the policy also observes the time since the episode started (pretrain and scratch; "
-                         "finetune keeps its --init checkpoint's choice)")
-    tp.add_argument("--time-frequencies", type=int, default=TIME_FREQUENCIES, metavar="N",
-                    help="with --time-input: sinusoid frequencies of the time token (periods 0.5 s x 2^k, "
-                         "k < N; default %(default)s; 0: the time is only a proprioception entry)")
+    tp.add_argument(
+        "--model",
+        default="hmc",
+        choices=("hmc", "act"),
+        help="hmc: one head per expert and a soft router; act: one head for every field of the unified "
+        "action, the router only names the mode (the ACT baselines)",
+    )
+    tp.add_argument(
+        "--time-input",
+        action="store_true",
+        help="the policy also observes the time since the episode started (pretrain and scratch; "
+        "finetune keeps its --init checkpoint's choice)",
+    )
+    tp.add_argument(
+        "--time-frequencies",
+        type=int,
+        default=TIME_FREQUENCIES,
+        metavar="N",
+        help="with --time-input: sinusoid frequencies of the time token (periods 0.5 s x 2^k, "
+        "k < N; default %(default)s; 0: the time is only a proprioception entry)",
+    )
     tp.set_defaults(func=_train)
 
-    rp = subparsers.add_parser("rollout", help="run a trained policy on a task scene",
-                               description="Run a policy checkpoint through the HMC-Controller on a task scene until "
-                                           "success, failure or the time limit; prints the result and can record it.")
+    rp = subparsers.add_parser(
+        "rollout",
+        help="run a trained policy on a task scene",
+        description="Run a policy checkpoint through the HMC-Controller on a task scene until "
+        "success, failure or the time limit; prints the result and can record it.",
+    )
     rp.add_argument("--checkpoint", required=True, help="checkpoint directory (RUN/best)")
     rp.add_argument("--task", default="lift_bottle", help="task scene (default %(default)s)")
     rp.add_argument("--variation", default="seen", help=f"{' or '.join(VARIATIONS)} (default %(default)s)")
     rp.add_argument("--seed", type=int, default=0, help="scene seed (default %(default)s)")
-    rp.add_argument("--router", default=None, choices=ROUTER_MODES,
-                    help="override the checkpoint's routing mode")
+    rp.add_argument("--router", default=None, choices=ROUTER_MODES, help="override the checkpoint's routing mode")
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
-    rp.add_argument("--max-seconds", type=float, default=None,
-                    help="cap the simulated time (default: the task's own time limit)")
-    rp.add_argument("--execute", type=int, default=None, metavar="K",
-                    help=_EXECUTE_HELP)
-    rp.add_argument("--ensemble", type=float, default=None, metavar="M",
-                    help=_ENSEMBLE_HELP)
+    rp.add_argument(
+        "--max-seconds", type=float, default=None, help="cap the simulated time (default: the task's own time limit)"
+    )
+    rp.add_argument("--execute", type=int, default=None, metavar="K", help=_EXECUTE_HELP)
+    rp.add_argument("--ensemble", type=float, default=None, metavar="M", help=_ENSEMBLE_HELP)
     rp.set_defaults(func=_rollout)
 
-    ep = subparsers.add_parser("eval", help="evaluate policies over seeded trials and write the tables",
-                               description="Seeded trials of each variant on each task and variation, in parallel "
-                                           "worker processes; writes Table II (success per task) and Table I "
-                                           "(seen/unseen, drawer insertion and pulling) as Markdown and CSV.")
-    ep.add_argument("--variants", required=True, nargs="+", metavar="NAME=CKPT[:ROUTER]",
-                    help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':position' "
-                         "with the position expert only, ':soft' with soft routing (default: the checkpoint's own)")
+    ep = subparsers.add_parser(
+        "eval",
+        help="evaluate policies over seeded trials and write the tables",
+        description="Seeded trials of each variant on each task and variation, in parallel "
+        "worker processes; writes Table II (success per task) and Table I "
+        "(seen/unseen, drawer insertion and pulling) as Markdown and CSV.",
+    )
+    ep.add_argument(
+        "--variants",
+        required=True,
+        nargs="+",
+        metavar="NAME=CKPT[:ROUTER]",
+        help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':position' "
+        "with the position expert only, ':soft' with soft routing (default: the checkpoint's own)",
+    )
     ep.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default %(default)s)")
-    ep.add_argument("--variation", default=",".join(VARIATIONS),
-                    help="comma-separated variation sets (default %(default)s)")
-    ep.add_argument("--trials", type=int, default=default_of(evaluate, "trials"),
-                    help="trials per variant, task and variation (default %(default)s)")
-    ep.add_argument("--seed0", type=int, default=default_of(evaluate, "seed0"),
-                    help="first trial seed (default %(default)s)")
-    ep.add_argument("--workers", type=int, default=default_of(evaluate, "workers"),
-                    help="worker processes (default %(default)s)")
-    ep.add_argument("--out", default="eval_results",
-                    help="folder for the tables; its trials.csv keeps the trials already there that this run does not redo")
+    ep.add_argument(
+        "--variation", default=",".join(VARIATIONS), help="comma-separated variation sets (default %(default)s)"
+    )
+    ep.add_argument(
+        "--trials",
+        type=int,
+        default=default_of(evaluate, "trials"),
+        help="trials per variant, task and variation (default %(default)s)",
+    )
+    ep.add_argument(
+        "--seed0", type=int, default=default_of(evaluate, "seed0"), help="first trial seed (default %(default)s)"
+    )
+    ep.add_argument(
+        "--workers", type=int, default=default_of(evaluate, "workers"), help="worker processes (default %(default)s)"
+    )
+    ep.add_argument(
+        "--out",
+        default="eval_results",
+        help="folder for the tables; its trials.csv keeps the trials already there that this run does not redo",
+    )
     ep.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
-    ep.add_argument("--execute", type=int, default=None, metavar="K",
-                    help=_EXECUTE_HELP)
-    ep.add_argument("--ensemble", type=float, default=None, metavar="M",
-                    help=_ENSEMBLE_HELP)
-    ep.add_argument("--resume", action="store_true",
-                    help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
-                         "checkpoint, router, chunk playing, task, variation, seed and time cap) and run only the rest")
+    ep.add_argument("--execute", type=int, default=None, metavar="K", help=_EXECUTE_HELP)
+    ep.add_argument("--ensemble", type=float, default=None, metavar="M", help=_ENSEMBLE_HELP)
+    ep.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the trials already in OUT/trials.csv that match a planned one (same variant name, weights, "
+        "checkpoint, router, chunk playing, task, variation, seed and time cap) and run only the rest",
+    )
     ep.set_defaults(func=_eval)
 
-    bp = bench_subparsers.add_parser("policy", help="policy inference latency and training throughput (CPU)",
-                                     description="Inference latency p50/p95 for one observation and training samples "
-                                                 "per second, with the dataset's action and proprioception sizes.")
-    bp.add_argument("--size", default=default_of(bench_policy, "size"), choices=SIZES,
-                    help="policy size (default %(default)s)")
-    bp.add_argument("--threads", type=int, default=default_of(bench_policy, "threads"),
-                    help="torch threads (0: torch's default; default %(default)s)")
-    bp.add_argument("--time-frequencies", type=int, default=default_of(bench_policy, "time_token"), metavar="N",
-                    help="time input with a Fourier time token of N frequencies, as the shipped drawer and wipe "
-                         f"models have ({TIME_FREQUENCIES}; default %(default)s: no time input, as the shipped "
-                         "bottle model)")
+    bp = bench_subparsers.add_parser(
+        "policy",
+        help="policy inference latency and training throughput (CPU)",
+        description="Inference latency p50/p95 for one observation and training samples "
+        "per second, with the dataset's action and proprioception sizes.",
+    )
+    bp.add_argument(
+        "--size", default=default_of(bench_policy, "size"), choices=SIZES, help="policy size (default %(default)s)"
+    )
+    bp.add_argument(
+        "--threads",
+        type=int,
+        default=default_of(bench_policy, "threads"),
+        help="torch threads (0: torch's default; default %(default)s)",
+    )
+    bp.add_argument(
+        "--time-frequencies",
+        type=int,
+        default=default_of(bench_policy, "time_token"),
+        metavar="N",
+        help="time input with a Fourier time token of N frequencies, as the shipped drawer and wipe "
+        f"models have ({TIME_FREQUENCIES}; default %(default)s: no time input, as the shipped "
+        "bottle model)",
+    )
     bp.set_defaults(func=_bench)
 
 
@@ -157,10 +217,16 @@ def _train(args: argparse.Namespace) -> int:
     if not 0 <= args.time_frequencies <= MAX_TIME_TOKEN:
         from hmc_app.errors import ConfigError
 
-        raise ConfigError(f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}")
+        raise ConfigError(
+            f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}"
+        )
     time_token = args.time_frequencies if args.time_input else 0
-    out = train(cfg, model_config(args.size).replace(single_head=args.model == "act", time_input=args.time_input,
-                                                     time_token=time_token))
+    out = train(
+        cfg,
+        model_config(args.size).replace(
+            single_head=args.model == "act", time_input=args.time_input, time_token=time_token
+        ),
+    )
     if int(os.environ.get("RANK", "0")) == 0:  # once under torchrun
         print(f"trained: {out}/best, {out}/last; log {out}/log.jsonl")
     return 0
@@ -180,11 +246,15 @@ def _check_time_input_matches(args: argparse.Namespace) -> None:
         return  # --resume of a run that has not saved yet: it starts anew with these flags
     config = read_config(ckpt)
     if not config.time_input:
-        raise ConfigError(f"--time-input: {ckpt} was trained without the time input, and finetune and --resume "
-                          "keep the checkpoint's own choice (drop --time-input)")
+        raise ConfigError(
+            f"--time-input: {ckpt} was trained without the time input, and finetune and --resume "
+            "keep the checkpoint's own choice (drop --time-input)"
+        )
     if config.time_token != args.time_frequencies:
-        raise ConfigError(f"--time-frequencies {args.time_frequencies}: {ckpt} has a time token of "
-                          f"{config.time_token} frequencies, which finetune and --resume keep")
+        raise ConfigError(
+            f"--time-frequencies {args.time_frequencies}: {ckpt} has a time token of "
+            f"{config.time_token} frequencies, which finetune and --resume keep"
+        )
 
 
 def _rollout(args: argparse.Namespace) -> int:
@@ -196,11 +266,21 @@ def _rollout(args: argparse.Namespace) -> int:
     ensemble_coefficient(args.ensemble, args.execute)
     _check_max_seconds(args.max_seconds)
     policy = load_policy(args.checkpoint, router=args.router)
-    r = run_rollout(policy, args.task, variation=args.variation, seed=args.seed, record_to=args.record,
-                    execute=args.execute, ensemble=args.ensemble, max_seconds=args.max_seconds)
+    r = run_rollout(
+        policy,
+        args.task,
+        variation=args.variation,
+        seed=args.seed,
+        record_to=args.record,
+        execute=args.execute,
+        ensemble=args.ensemble,
+        max_seconds=args.max_seconds,
+    )
     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
-    print(f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
-          f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step")
+    print(
+        f"{r.task} ({r.variation}, seed {r.seed}): success={'yes' if r.success else 'no'} "
+        f"failure={r.failure or '-'} {stages} after {r.duration:.1f} s; policy {r.inference_ms:.1f} ms/step"
+    )
     return 0
 
 
@@ -235,9 +315,18 @@ def _eval(args: argparse.Namespace) -> int:
     ensemble_coefficient(args.ensemble, args.execute)  # checked here, not in every worker
     previous = Path(args.out) / "trials.csv"
     earlier = read_trials(previous) if previous.is_file() else []  # an unreadable one stops here, untouched
-    results = evaluate(variants, tasks, variations, trials=args.trials, seed0=args.seed0, workers=args.workers,
-                       max_seconds=args.max_seconds, done=earlier if args.resume else None, execute=args.execute,
-                       ensemble=args.ensemble)
+    results = evaluate(
+        variants,
+        tasks,
+        variations,
+        trials=args.trials,
+        seed0=args.seed0,
+        workers=args.workers,
+        max_seconds=args.max_seconds,
+        done=earlier if args.resume else None,
+        execute=args.execute,
+        ensemble=args.ensemble,
+    )
     paths = write_tables(results, args.out, keep=earlier)
     for p in paths.values():
         print(p.read_text())
@@ -246,12 +335,13 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from hmc_app.policy.bench import format_policy_bench
-
     from hmc_app.errors import ConfigError
+    from hmc_app.policy.bench import format_policy_bench
     from hmc_app.policy.config import MAX_TIME_TOKEN
 
     if not 0 <= args.time_frequencies <= MAX_TIME_TOKEN:
-        raise ConfigError(f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}")
+        raise ConfigError(
+            f"--time-frequencies must be a whole number in 0..{MAX_TIME_TOKEN}, got {args.time_frequencies}"
+        )
     print(format_policy_bench(bench_policy(size=args.size, threads=args.threads, time_token=args.time_frequencies)))
     return 0

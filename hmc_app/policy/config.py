@@ -12,7 +12,17 @@ from dataclasses import asdict, dataclass, field, fields
 from hmc_app.errors import ConfigError
 from hmc_app.vocabulary import EXPERTS
 
-__all__ = ["HMCPolicyConfig", "ROUTER_MODES", "MAX_TIME_TOKEN", "LR_SCHEDULES", "SIZES", "model_config", "STAGES", "TrainConfig", "TIME_FREQUENCIES"]
+__all__ = [
+    "HMCPolicyConfig",
+    "ROUTER_MODES",
+    "MAX_TIME_TOKEN",
+    "LR_SCHEDULES",
+    "SIZES",
+    "model_config",
+    "STAGES",
+    "TrainConfig",
+    "TIME_FREQUENCIES",
+]
 
 #: Inference routing: "soft" blends the experts by the router's softmax; "argmax" uses
 #: the router's top expert only (the "HMC w/o soft routing" ablation and ACT meta's hard
@@ -85,8 +95,20 @@ class HMCPolicyConfig:
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
-        positive = ("image_size", "vis_grid", "proprio_dim", "n_prop_tokens", "d_model", "n_layers", "n_heads",
-                    "ff_dim", "chunk", "action_dim", "wbc_dim", "head_hidden")
+        positive = (
+            "image_size",
+            "vis_grid",
+            "proprio_dim",
+            "n_prop_tokens",
+            "d_model",
+            "n_layers",
+            "n_heads",
+            "ff_dim",
+            "chunk",
+            "action_dim",
+            "wbc_dim",
+            "head_hidden",
+        )
         for name in positive:
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
@@ -103,7 +125,9 @@ class HMCPolicyConfig:
             if len(mask) != self.action_dim or not set(mask) <= {0, 1}:
                 raise ConfigError(f"HMCPolicyConfig.expert_masks[{name}] must be {self.action_dim} zeros and ones")
         if not isinstance(self.time_token, int) or not 0 <= self.time_token <= MAX_TIME_TOKEN:
-            raise ConfigError(f"HMCPolicyConfig.time_token must be an integer in 0..{MAX_TIME_TOKEN}, got {self.time_token!r}")
+            raise ConfigError(
+                f"HMCPolicyConfig.time_token must be an integer in 0..{MAX_TIME_TOKEN}, got {self.time_token!r}"
+            )
         if self.time_token and not self.time_input:
             raise ConfigError("HMCPolicyConfig.time_token needs time_input")
         if self.lambda_action < 0 or self.lambda_router < 0:
@@ -204,7 +228,9 @@ class TrainConfig:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not (isinstance(self.proprio_noise, (int, float)) and 0 <= self.proprio_noise <= 5):
-            raise ConfigError(f"proprio_noise must be a number of standard deviations in [0, 5], got {self.proprio_noise!r}")
+            raise ConfigError(
+                f"proprio_noise must be a number of standard deviations in [0, 5], got {self.proprio_noise!r}"
+            )
         if not (isinstance(self.augment_shift, int) and 0 <= self.augment_shift <= 16):
             raise ConfigError(f"augment_shift must be a whole number of pixels in [0, 16], got {self.augment_shift!r}")
         if self.lambda_router is not None and not self.lambda_router >= 0:

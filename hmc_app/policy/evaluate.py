@@ -26,7 +26,16 @@ from pathlib import Path
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["Variant", "parse_variant", "evaluate", "read_trials", "weights_fingerprint", "table_success", "table_seen_unseen", "write_tables"]
+__all__ = [
+    "Variant",
+    "parse_variant",
+    "evaluate",
+    "read_trials",
+    "weights_fingerprint",
+    "table_success",
+    "table_seen_unseen",
+    "write_tables",
+]
 
 
 @dataclass(frozen=True)
@@ -47,8 +56,24 @@ def parse_variant(text: str) -> Variant:
     return Variant(name or Path(path).name, path, router or None)
 
 
-_FIELDS = ["variant", "checkpoint", "weights_sha256", "router", "execute", "ensemble", "task", "variation", "seed",
-           "max_seconds", "success", "failure", "stages", "duration", "inference_ms", "metrics"]
+_FIELDS = [
+    "variant",
+    "checkpoint",
+    "weights_sha256",
+    "router",
+    "execute",
+    "ensemble",
+    "task",
+    "variation",
+    "seed",
+    "max_seconds",
+    "success",
+    "failure",
+    "stages",
+    "duration",
+    "inference_ms",
+    "metrics",
+]
 
 
 def weights_fingerprint(checkpoint: str | Path) -> str:
@@ -59,16 +84,27 @@ def weights_fingerprint(checkpoint: str | Path) -> str:
     return hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else ""
 
 
-def _key(variant: str, checkpoint: str, weights: str, router, execute, ensemble, task: str, variation: str, seed,
-         max_seconds) -> tuple:
+def _key(
+    variant: str, checkpoint: str, weights: str, router, execute, ensemble, task: str, variation: str, seed, max_seconds
+) -> tuple:
     cap = "" if max_seconds in (None, "") else f"{float(max_seconds):g}"
     ens = "" if ensemble in (None, "") else f"{float(ensemble):g}"
     return (variant, str(checkpoint), weights, router or "", str(execute or ""), ens, task, variation, int(seed), cap)
 
 
 def _row_key(r: dict) -> tuple:
-    return _key(r["variant"], r["checkpoint"], r["weights_sha256"], r["router"], r.get("execute"), r.get("ensemble"),
-                r["task"], r["variation"], r["seed"], r["max_seconds"])
+    return _key(
+        r["variant"],
+        r["checkpoint"],
+        r["weights_sha256"],
+        r["router"],
+        r.get("execute"),
+        r.get("ensemble"),
+        r["task"],
+        r["variation"],
+        r["seed"],
+        r["max_seconds"],
+    )
 
 
 def read_trials(path: str | Path) -> list[dict]:
@@ -82,13 +118,22 @@ def read_trials(path: str | Path) -> list[dict]:
             r.setdefault("metrics", "{}")  # files from before the column
             if set(_FIELDS) - set(r):
                 raise ConfigError(f"{path}: not a trials file of this hmc_app (columns {', '.join(r)})")
-            rows.append({**r, "router": r["router"] or None, "execute": int(r["execute"]) if r["execute"] else None,
-                         "ensemble": float(r["ensemble"]) if r["ensemble"] else None,
-                         "seed": int(r["seed"]),
-                         "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
-                         "success": r["success"] == "True", "failure": r["failure"] or None,
-                         "stages": json.loads(r["stages"]), "duration": float(r["duration"]),
-                         "inference_ms": float(r["inference_ms"]), "metrics": json.loads(r["metrics"] or "{}")})
+            rows.append(
+                {
+                    **r,
+                    "router": r["router"] or None,
+                    "execute": int(r["execute"]) if r["execute"] else None,
+                    "ensemble": float(r["ensemble"]) if r["ensemble"] else None,
+                    "seed": int(r["seed"]),
+                    "max_seconds": float(r["max_seconds"]) if r["max_seconds"] else None,
+                    "success": r["success"] == "True",
+                    "failure": r["failure"] or None,
+                    "stages": json.loads(r["stages"]),
+                    "duration": float(r["duration"]),
+                    "inference_ms": float(r["inference_ms"]),
+                    "metrics": json.loads(r["metrics"] or "{}"),
+                }
+            )
     return rows
 
 
@@ -101,25 +146,51 @@ def _trial(args: tuple) -> dict:
     from hmc_app.policy.rollout import run_rollout
 
     policy = load_policy(variant.checkpoint, router=variant.router)
-    r = run_rollout(policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute,
-                    ensemble=ensemble)
-    return {"variant": variant.name, "checkpoint": variant.checkpoint, "weights_sha256": weights,
-            "router": variant.router, "execute": execute, "ensemble": ensemble, "max_seconds": max_seconds, **asdict(r)}
+    r = run_rollout(
+        policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute, ensemble=ensemble
+    )
+    return {
+        "variant": variant.name,
+        "checkpoint": variant.checkpoint,
+        "weights_sha256": weights,
+        "router": variant.router,
+        "execute": execute,
+        "ensemble": ensemble,
+        "max_seconds": max_seconds,
+        **asdict(r),
+    }
 
 
-def evaluate(variants: list[Variant], tasks: list[str], variations: list[str], *, trials: int = 15, seed0: int = 1000,
-             workers: int = 1, max_seconds: float | None = None, progress: bool = True,
-             done: list[dict] | None = None, execute: int | None = None,
-             ensemble: float | None = None) -> list[dict]:
+def evaluate(
+    variants: list[Variant],
+    tasks: list[str],
+    variations: list[str],
+    *,
+    trials: int = 15,
+    seed0: int = 1000,
+    workers: int = 1,
+    max_seconds: float | None = None,
+    progress: bool = True,
+    done: list[dict] | None = None,
+    execute: int | None = None,
+    ensemble: float | None = None,
+) -> list[dict]:
     """Every variant on every task and variation, `trials` seeds each; trials in `done`
     (rows of an earlier `trials.csv`) that match a planned one are reused. `execute` and
     `ensemble` choose how chunks are played (see `hmc_app.policy.rollout.PolicyOperator`)."""
     prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}  # hashed once, not per trial
-    planned = [(v, t, var, seed0 + k, max_seconds, execute, ensemble, prints[v.checkpoint]) for v in variants for t in tasks
-               for var in variations for k in range(trials)]
+    planned = [
+        (v, t, var, seed0 + k, max_seconds, execute, ensemble, prints[v.checkpoint])
+        for v in variants
+        for t in tasks
+        for var in variations
+        for k in range(trials)
+    ]
     reuse = {_row_key(r): r for r in (done or [])}
-    found = {i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, ens, t, var, seed, cap))
-             for i, (v, t, var, seed, cap, ex, ens, w) in enumerate(planned)}
+    found = {
+        i: reuse.get(_key(v.name, v.checkpoint, w, v.router, ex, ens, t, var, seed, cap))
+        for i, (v, t, var, seed, cap, ex, ens, w) in enumerate(planned)
+    }
     jobs = [job for i, job in enumerate(planned) if found[i] is None]
     results: list[dict] = []
     bar = None
@@ -160,10 +231,18 @@ def table_success(results: list[dict]) -> list[list[str]]:
 #: stage flag (its rate) or "mean:METRIC" (the mean of a final task metric, x 100).
 SEEN_UNSEEN_COLUMNS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
     "lift_bottle": (("Lift Bottle Seen", "seen", None), ("Lift Bottle Unseen", "unseen", None)),
-    "open_drawer": (("Drawer Seen Insert", "seen", "hand_inserted"), ("Drawer Seen Pull", "seen", "pulled"),
-                    ("Drawer Unseen Insert", "unseen", "hand_inserted"), ("Drawer Unseen Pull", "unseen", "pulled")),
-    "wipe_table": (("Wipe Seen", "seen", None), ("Wipe Seen Erased", "seen", "mean:erased_fraction"),
-                   ("Wipe Unseen", "unseen", None), ("Wipe Unseen Erased", "unseen", "mean:erased_fraction")),
+    "open_drawer": (
+        ("Drawer Seen Insert", "seen", "hand_inserted"),
+        ("Drawer Seen Pull", "seen", "pulled"),
+        ("Drawer Unseen Insert", "unseen", "hand_inserted"),
+        ("Drawer Unseen Pull", "unseen", "pulled"),
+    ),
+    "wipe_table": (
+        ("Wipe Seen", "seen", None),
+        ("Wipe Seen Erased", "seen", "mean:erased_fraction"),
+        ("Wipe Unseen", "unseen", None),
+        ("Wipe Unseen Erased", "unseen", "mean:erased_fraction"),
+    ),
 }
 
 
@@ -222,9 +301,16 @@ def write_tables(results: list[dict], out: str | Path, *, keep: list[dict] | Non
         w = csv.DictWriter(f, fieldnames=_FIELDS)
         w.writeheader()
         for r in [*results, *kept]:
-            w.writerow({**r, "router": r["router"] or "", "execute": r.get("execute") or "",
-                        "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
-                        "failure": r["failure"] or "", "stages": json.dumps(r["stages"]),
-                        "metrics": json.dumps(r.get("metrics") or {})})
+            w.writerow(
+                {
+                    **r,
+                    "router": r["router"] or "",
+                    "execute": r.get("execute") or "",
+                    "max_seconds": "" if r["max_seconds"] is None else r["max_seconds"],
+                    "failure": r["failure"] or "",
+                    "stages": json.dumps(r["stages"]),
+                    "metrics": json.dumps(r.get("metrics") or {}),
+                }
+            )
     tmp.replace(out / "trials.csv")
     return paths

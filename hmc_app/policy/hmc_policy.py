@@ -54,7 +54,9 @@ def time_features(t: torch.Tensor, n: int) -> torch.Tensor:
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out))
+    return nn.Sequential(
+        nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out)
+    )
 
 
 class VisualTokenizer(nn.Module):
@@ -63,10 +65,14 @@ class VisualTokenizer(nn.Module):
     def __init__(self, d: int, grid: int) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(),
-            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
-            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.GELU(),
-            nn.Conv2d(128, d, 3, stride=1, padding=1), nn.GELU(),
+            nn.Conv2d(3, 32, 5, stride=2, padding=2),
+            nn.GELU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(64, 128, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(128, d, 3, stride=1, padding=1),
+            nn.GELU(),
             nn.AdaptiveAvgPool2d(grid),
         )
 
@@ -95,13 +101,19 @@ class HMCPolicy(nn.Module):
         self.config = c = config
         d = c.d_model
         self.vis = VisualTokenizer(d, c.vis_grid)
-        self.prop = nn.Sequential(nn.Linear(c.proprio_dim, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, c.n_prop_tokens * d))
-        n_tokens = 1 + c.vis_grid ** 2 + c.n_prop_tokens + int(c.time_token > 0)
+        self.prop = nn.Sequential(
+            nn.Linear(c.proprio_dim, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, c.n_prop_tokens * d)
+        )
+        n_tokens = 1 + c.vis_grid**2 + c.n_prop_tokens + int(c.time_token > 0)
         if c.time_token:
-            self.time_embed = nn.Sequential(nn.Linear(2 * c.time_token, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, d))
+            self.time_embed = nn.Sequential(
+                nn.Linear(2 * c.time_token, c.head_hidden), nn.GELU(), nn.Linear(c.head_hidden, d)
+            )
         self.cls = nn.Parameter(torch.zeros(1, 1, d))
         self.pos_embed = nn.Parameter(torch.randn(1, n_tokens, d) * 0.02)
-        layer = nn.TransformerEncoderLayer(d, c.n_heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True, activation="gelu")
+        layer = nn.TransformerEncoderLayer(
+            d, c.n_heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True, activation="gelu"
+        )
         self.trunk = nn.TransformerEncoder(layer, c.n_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
         n_heads = 1 if c.single_head else c.n_experts
@@ -182,7 +194,9 @@ class HMCPolicy(nn.Module):
         return torch.einsum("bke,beka->bka", weights, acts), weights
 
     # -- training ---------------------------------------------------------------------------
-    def forward(self, batch: dict[str, torch.Tensor], *, stage: str = "finetune") -> tuple[torch.Tensor, dict[str, float]]:
+    def forward(
+        self, batch: dict[str, torch.Tensor], *, stage: str = "finetune"
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: image (B,H,W,3) uint8, proprio (B,P), action (B,K,A), action_mask (B,K,A),
         wbc (B,K,W), chunk_mask (B,K) (chunk steps whose router target is valid), optional
         wbc_mask (B,K) (chunk steps that exist), router_target (B,K,E). Returns (loss, info)."""
@@ -236,12 +250,17 @@ class HMCPolicy(nn.Module):
         experts = (out["expert_actions"] * scale + shift) * masks
         if experts.shape[1] == 1:
             experts = experts.expand(-1, self.config.n_experts, -1, -1)
-        return {"expert_actions": experts, "action": blended * scale + shift, "weights": weights,
-                "wbc": out["wbc"] * self.wbc_std + self.wbc_mean}
+        return {
+            "expert_actions": experts,
+            "action": blended * scale + shift,
+            "weights": weights,
+            "wbc": out["wbc"] * self.wbc_std + self.wbc_mean,
+        }
 
     @torch.no_grad()
-    def select_action(self, obs: dict[str, torch.Tensor], *, execute: int | None = None,
-                      ensemble: float | None = None) -> dict[str, torch.Tensor]:
+    def select_action(
+        self, obs: dict[str, torch.Tensor], *, execute: int | None = None, ensemble: float | None = None
+    ) -> dict[str, torch.Tensor]:
         """One step's action for one observation (image (H,W,3) uint8, proprio (P,)).
 
         Default: predicts a chunk and plays its first `execute` steps (default: all of it)
@@ -277,8 +296,14 @@ class HMCPolicy(nn.Module):
     def stage_parameters(self, stage: str) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
         """(trainable parameters outside the trunk, trunk and tokenizer parameters) for a
         stage; in "pretrain" only the trunk, tokenizers, position head and WBC head train."""
-        trunk = [*self.vis.parameters(), *self.prop.parameters(), *self.trunk.parameters(), *self.norm.parameters(),
-                 self.cls, self.pos_embed]
+        trunk = [
+            *self.vis.parameters(),
+            *self.prop.parameters(),
+            *self.trunk.parameters(),
+            *self.norm.parameters(),
+            self.cls,
+            self.pos_embed,
+        ]
         if self.config.time_token:
             trunk += list(self.time_embed.parameters())
         if stage == "pretrain":
@@ -290,8 +315,12 @@ class HMCPolicy(nn.Module):
 
 def _chunk_step(chunk: dict[str, torch.Tensor], k: int) -> dict[str, torch.Tensor]:
     """Step k of a `predict_chunk` output for its first observation."""
-    return {"expert_actions": chunk["expert_actions"][0, :, k], "action": chunk["action"][0, k],
-            "weights": chunk["weights"][0, k], "wbc": chunk["wbc"][0, k]}
+    return {
+        "expert_actions": chunk["expert_actions"][0, :, k],
+        "action": chunk["action"][0, k],
+        "weights": chunk["weights"][0, k],
+        "wbc": chunk["wbc"][0, k],
+    }
 
 
 def _masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -41,8 +41,15 @@ from hmc_app.policy.hmc_policy import HMCPolicy
 from hmc_app.session import ControlSession, OperatorCommand, TickRecord
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
 
-__all__ = ["PolicyOperator", "decode_action", "RolloutResult", "rollout_operator", "run_rollout", "execute_steps",
-           "ensemble_coefficient"]
+__all__ = [
+    "PolicyOperator",
+    "decode_action",
+    "RolloutResult",
+    "rollout_operator",
+    "run_rollout",
+    "execute_steps",
+    "ensemble_coefficient",
+]
 
 #: Latest actions whose timing and frame age a `PolicyOperator` keeps.
 HISTORY = 100_000
@@ -65,26 +72,34 @@ def decode_action(blended: np.ndarray, per_expert: np.ndarray, weights: np.ndarr
     nn = lambda x: np.maximum(x, 0.0)  # noqa: E731
     profiles = ExpertProfiles(
         position=PositionProfile(nn(_field(e["position"], "position.kp")), nn(_field(e["position"], "position.kd"))),
-        joint_impedance=JointImpedanceProfile(nn(_field(e["joint_impedance"], "joint_impedance.stiffness")),
-                                              nn(_field(e["joint_impedance"], "joint_impedance.damping"))),
+        joint_impedance=JointImpedanceProfile(
+            nn(_field(e["joint_impedance"], "joint_impedance.stiffness")),
+            nn(_field(e["joint_impedance"], "joint_impedance.damping")),
+        ),
         cartesian_impedance=CartesianImpedanceProfile(
             stiffness=nn(_field(e["cartesian_impedance"], "cartesian_impedance.stiffness")),
-            damping=nn(_field(e["cartesian_impedance"], "cartesian_impedance.damping"))),
+            damping=nn(_field(e["cartesian_impedance"], "cartesian_impedance.damping")),
+        ),
         hybrid=HybridForcePositionProfile(
             task_frame=rotation_from_6d(_field(e["hybrid"], "hybrid.task_frame_6d")),
             force_selection=np.round(np.clip(_field(e["hybrid"], "hybrid.force_selection"), 0, 1)),
             force=_field(e["hybrid"], "hybrid.force"),
             stiffness=nn(_field(e["hybrid"], "hybrid.stiffness")),
-            damping=nn(_field(e["hybrid"], "hybrid.damping"))),
+            damping=nn(_field(e["hybrid"], "hybrid.damping")),
+        ),
     )
     w = np.clip(np.asarray(weights, dtype=float), 0.0, None)
     w = w / w.sum() if w.sum() > 0 else np.array([1.0, 0, 0, 0])
     vx, vy, yaw_rate, height, roll, pitch, yaw = (float(x) for x in wbc)
-    whole_body = WholeBodyCommand(vx=float(np.clip(vx, -0.5, 0.5)), vy=float(np.clip(vy, -0.5, 0.5)),
-                                  yaw_rate=float(np.clip(yaw_rate, -1.0, 1.0)),
-                                  base_height=float(np.clip(height, *BASE_HEIGHT_RANGE)),
-                                  waist_roll=float(np.clip(roll, -0.52, 0.52)), waist_pitch=float(np.clip(pitch, -0.52, 0.52)),
-                                  waist_yaw=float(np.clip(yaw, -2.6, 2.6)))
+    whole_body = WholeBodyCommand(
+        vx=float(np.clip(vx, -0.5, 0.5)),
+        vy=float(np.clip(vy, -0.5, 0.5)),
+        yaw_rate=float(np.clip(yaw_rate, -1.0, 1.0)),
+        base_height=float(np.clip(height, *BASE_HEIGHT_RANGE)),
+        waist_roll=float(np.clip(roll, -0.52, 0.52)),
+        waist_pitch=float(np.clip(pitch, -0.52, 0.52)),
+        waist_yaw=float(np.clip(yaw, -2.6, 2.6)),
+    )
     return OperatorCommand(targets, profiles, w, whole_body, int(np.argmax(w)))
 
 
@@ -132,9 +147,18 @@ class PolicyOperator:
     image: `act` before the first frame is an error (`step` holds the posture until one
     arrives). `close()` withdraws the request and the listener."""
 
-    def __init__(self, policy: HMCPolicy, session: ControlSession, *, rate: float = 25.0,
-                 execute: int | None = None, ensemble: float | None = None, threads: int | None = 1,
-                 camera_owner: str = "policy", frame_every_action: bool = False) -> None:
+    def __init__(
+        self,
+        policy: HMCPolicy,
+        session: ControlSession,
+        *,
+        rate: float = 25.0,
+        execute: int | None = None,
+        ensemble: float | None = None,
+        threads: int | None = 1,
+        camera_owner: str = "policy",
+        frame_every_action: bool = False,
+    ) -> None:
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.policy = policy.eval()
@@ -205,8 +229,10 @@ class PolicyOperator:
         t0 = time.perf_counter()
         obs = self.observe(rec)
         if not self._has_image:
-            raise HmcError("the policy has no head-camera frame yet: step the session until `has_image` "
-                           f"(it asked for one every {self.camera_every} ticks)")
+            raise HmcError(
+                "the policy has no head-camera frame yet: step the session until `has_image` "
+                f"(it asked for one every {self.camera_every} ticks)"
+            )
         if self.ensemble is not None or not self.policy.queued:
             self.image_ages.append((rec.tick if rec is not None else 0) - self._image_tick)
         out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
@@ -217,7 +243,9 @@ class PolicyOperator:
             # acts at `rate` on average; more than a period late (a stall), from this tick.
             nxt = (rec.tick if self._next_act is None else self._next_act) + self.ticks_per_action
             self._next_act = nxt if nxt > rec.tick else rec.tick + self.ticks_per_action
-        cmd = decode_action(out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy())
+        cmd = decode_action(
+            out["action"].numpy(), out["expert_actions"].numpy(), out["weights"].numpy(), out["wbc"].numpy()
+        )
         self.last_weights = cmd.weights
         self.last_stiffness = float(cmd.profiles.cartesian_impedance.stiffness[1, :3].mean())
         return cmd
@@ -266,8 +294,9 @@ class RolloutResult:
     metrics: dict = dataclasses.field(default_factory=dict)
 
 
-def rollout_operator(policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int | None = None,
-                     ensemble: float | None = None) -> PolicyOperator:
+def rollout_operator(
+    policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int | None = None, ensemble: float | None = None
+) -> PolicyOperator:
     """A fresh `ControlSession` on `sim` and the `PolicyOperator` that drives it.
 
     The policy looks at the camera only when it predicts a new chunk (every `execute`
@@ -278,9 +307,18 @@ def rollout_operator(policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int
     return PolicyOperator(policy, ControlSession(sim), rate=rate, execute=execute, ensemble=ensemble)
 
 
-def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: int = 0, rate: float = 25.0,
-                execute: int | None = None, ensemble: float | None = None, max_seconds: float | None = None,
-                record_to: str | None = None) -> RolloutResult:
+def run_rollout(
+    policy: HMCPolicy,
+    task: str,
+    *,
+    variation: str = "seen",
+    seed: int = 0,
+    rate: float = 25.0,
+    execute: int | None = None,
+    ensemble: float | None = None,
+    max_seconds: float | None = None,
+    record_to: str | None = None,
+) -> RolloutResult:
     """One episode of `policy` on a task scene until success, failure or the time limit;
     `execute`: chunk steps played before the policy predicts again (default: the chunk);
     `ensemble`: temporal ensembling instead (see `PolicyOperator`)."""
@@ -308,5 +346,14 @@ def run_rollout(policy: HMCPolicy, task: str, *, variation: str = "seen", seed: 
         if recorder is not None:
             recorder.close(success=status.success, stages=status.stages)
     ms = 1e3 * float(np.mean(operator.inference_seconds)) if operator.inference_seconds else 0.0
-    return RolloutResult(task, variation, seed, bool(status.success), status.failure, dict(status.stages), sim.time, ms,
-                         {str(k): float(v) for k, v in status.metrics.items()})
+    return RolloutResult(
+        task,
+        variation,
+        seed,
+        bool(status.success),
+        status.failure,
+        dict(status.stages),
+        sim.time,
+        ms,
+        {str(k): float(v) for k, v in status.metrics.items()},
+    )

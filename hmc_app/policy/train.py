@@ -35,9 +35,19 @@ from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkp
 from hmc_app.policy.config import LR_SCHEDULES, HMCPolicyConfig, TrainConfig
 from hmc_app.policy.hmc_policy import HMCPolicy
 
-__all__ = ["TrainConfig", "train", "policy_config_for", "make_batch", "dataset_normalization", "action_stats_valid",
-           "LR_SCHEDULES", "COSINE_FLOOR", "lr_factor",
-           "episode_time", "shift_images"]
+__all__ = [
+    "TrainConfig",
+    "train",
+    "policy_config_for",
+    "make_batch",
+    "dataset_normalization",
+    "action_stats_valid",
+    "LR_SCHEDULES",
+    "COSINE_FLOOR",
+    "lr_factor",
+    "episode_time",
+    "shift_images",
+]
 
 
 #: The cosine schedule's last learning rate, as a fraction of the first.
@@ -62,9 +72,15 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
     masks = tuple(tuple(int(x) for x in layout.head_mask(e)) for e in base.experts)
     image = ds.arrays["image"].shape[1]
     proprio = int(ds.arrays["proprio"].shape[1]) + (1 if base.time_input else 0)
-    return base.replace(action_dim=layout.size, expert_masks=masks, proprio_dim=proprio,
-                        chunk=int(ds.chunk), image_size=int(image), wbc_dim=int(ds.arrays["whole_body"].shape[1]),
-                        action_names=tuple(layout.names))
+    return base.replace(
+        action_dim=layout.size,
+        expert_masks=masks,
+        proprio_dim=proprio,
+        chunk=int(ds.chunk),
+        image_size=int(image),
+        wbc_dim=int(ds.arrays["whole_body"].shape[1]),
+        action_names=tuple(layout.names),
+    )
 
 
 def episode_time(ds, indices: np.ndarray) -> np.ndarray:
@@ -105,11 +121,19 @@ def shift_images(images: np.ndarray, shift: int, rng: np.random.Generator | None
     rng = rng if rng is not None else np.random.default_rng()
     padded = np.pad(images, ((0, 0), (shift, shift), (shift, shift), (0, 0)), mode="edge")
     offsets = rng.integers(0, 2 * shift + 1, size=(n, 2))
-    return np.stack([padded[i, dy:dy + h, dx:dx + w] for i, (dy, dx) in enumerate(offsets)])
+    return np.stack([padded[i, dy : dy + h, dx : dx + w] for i, (dy, dx) in enumerate(offsets)])
 
 
-def make_batch(ds, indices: np.ndarray, *, exclude: np.ndarray, time_input: bool = False, shift: int = 0,
-               noise: np.ndarray | None = None, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+def make_batch(
+    ds,
+    indices: np.ndarray,
+    *,
+    exclude: np.ndarray,
+    time_input: bool = False,
+    shift: int = 0,
+    noise: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+) -> dict[str, torch.Tensor]:
     """Stack samples into the policy's batch. `exclude`: action entries no expert head
     predicts (the router's weights and the whole-body command, which have heads of their own);
     time_input: append each sample's episode time to its proprioception; shift: random-shift
@@ -189,8 +213,9 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model = load_policy(cfg.init).train()
         # Entries the pretraining data never held (the other experts' gains and forces) get
         # this dataset's scale; without it they would be learnt in raw units (hundreds of N/m).
-        model.set_normalization(dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds),
-                                only_unseen=True)
+        model.set_normalization(
+            dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds), only_unseen=True
+        )
     else:
         model = HMCPolicy(policy_config_for(ds, model_config))
         model.set_normalization(dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds))
@@ -199,10 +224,14 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         if cfg.lambda_router is not None:
             model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
     if model.config.action_dim != ds.layout.size:
-        raise ConfigError(f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}")
+        raise ConfigError(
+            f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}"
+        )
     if model.config.proprio_dim != ds.arrays["proprio"].shape[1] + int(model.config.time_input):
-        raise ConfigError(f"the model reads {model.config.proprio_dim} proprioception entries, the dataset gives "
-                          f"{ds.arrays['proprio'].shape[1]}" + (" plus the episode time" if model.config.time_input else ""))
+        raise ConfigError(
+            f"the model reads {model.config.proprio_dim} proprioception entries, the dataset gives "
+            f"{ds.arrays['proprio'].shape[1]}" + (" plus the episode time" if model.config.time_input else "")
+        )
     groups = _freeze_for(model, cfg.stage)
     trunk_scale = cfg.trunk_lr_scale if cfg.stage == "finetune" else 1.0
     groups[0]["lr"], groups[1]["lr"] = cfg.lr, cfg.lr * trunk_scale
@@ -237,8 +266,15 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
     t0, seen = time.perf_counter(), 0
     meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
     for step in range(start_step + 1, cfg.steps + 1):
-        batch = make_batch(ds, rng.choice(train_idx, size=cfg.batch_size), exclude=exclude,
-                           time_input=model.config.time_input, shift=cfg.augment_shift, noise=noise, rng=rng)
+        batch = make_batch(
+            ds,
+            rng.choice(train_idx, size=cfg.batch_size),
+            exclude=exclude,
+            time_input=model.config.time_input,
+            shift=cfg.augment_shift,
+            noise=noise,
+            rng=rng,
+        )
         loss, info = net(batch, stage=cfg.stage)
         factor = lr_factor(cfg.lr_schedule, step, cfg.steps)
         for g in opt.param_groups:
@@ -253,8 +289,12 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{info['loss']:.3f}")
-        record = {"step": step, **info, "lr": opt.param_groups[0]["lr"],
-                  "samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)}
+        record = {
+            "step": step,
+            **info,
+            "lr": opt.param_groups[0]["lr"],
+            "samples_per_s": seen / max(time.perf_counter() - t0, 1e-9),
+        }
         if step % cfg.val_every == 0 or step == cfg.steps:
             record["val_loss"] = _validate(model, ds, val_idx, cfg, exclude)
             if record["val_loss"] < best:
@@ -283,8 +323,9 @@ def _validate(model: HMCPolicy, ds, val_idx: np.ndarray, cfg: TrainConfig, exclu
     model.eval()
     losses = []
     for start in range(0, min(len(val_idx), 8 * cfg.batch_size), cfg.batch_size):
-        batch = make_batch(ds, val_idx[start:start + cfg.batch_size], exclude=exclude,
-                           time_input=model.config.time_input)
+        batch = make_batch(
+            ds, val_idx[start : start + cfg.batch_size], exclude=exclude, time_input=model.config.time_input
+        )
         losses.append(model(batch, stage=cfg.stage)[1]["loss"])
     model.train()
     return float(np.mean(losses))

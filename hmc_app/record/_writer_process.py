@@ -32,11 +32,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-
-from hmc_app.geometry import matrix_to_quaternion_xyzw
 import orjson
 from mcap.writer import CompressionType, Writer
 
+from hmc_app.geometry import matrix_to_quaternion_xyzw
 from hmc_app.record import schema as S
 
 EXPERTS = S.EXPERTS
@@ -47,6 +46,8 @@ def _dumps(obj) -> bytes:
     """Compact JSON (orjson, ~10x the standard library's speed; numpy arrays and scalars
     written as numbers with the shortest round-tripping repr, as `json` does)."""
     return orjson.dumps(obj, option=_OPTIONS)
+
+
 _ZERO3 = {"x": 0.0, "y": 0.0, "z": 0.0}
 
 
@@ -73,8 +74,16 @@ def _same_gains(a: dict, b: dict | None) -> bool:
 
 
 class _EpisodeWriter:
-    def __init__(self, path: Path, start_ns: int, episode: dict[str, str], joints: list[str], chunk_seconds: float,
-                 jpeg_quality: int, image_every: int) -> None:
+    def __init__(
+        self,
+        path: Path,
+        start_ns: int,
+        episode: dict[str, str],
+        joints: list[str],
+        chunk_seconds: float,
+        jpeg_quality: int,
+        image_every: int,
+    ) -> None:
         self.path = path
         self.start_ns = start_ns
         self.chunk_seconds = chunk_seconds
@@ -119,28 +128,75 @@ class _EpisodeWriter:
     def ticks(self, block: np.ndarray, modes: list[str]) -> None:
         block = np.ascontiguousarray(block, dtype=np.float64)
         cols = {name: block[:, sl] for name, sl in self.layout}  # rows of these are contiguous views
-        time_, tick, modality = cols["time"][:, 0].tolist(), cols["tick"][:, 0].astype(int).tolist(), cols["modality"][:, 0].astype(int).tolist()
-        q, dq, tau, quat, gyro, temp = (cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"))
+        time_, tick, modality = (
+            cols["time"][:, 0].tolist(),
+            cols["tick"][:, 0].astype(int).tolist(),
+            cols["modality"][:, 0].astype(int).tolist(),
+        )
+        q, dq, tau, quat, gyro, temp = (
+            cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature")
+        )
         q_d, dq_d, kp, kd, tau_ff = (cols[k] for k in ("q_d", "dq_d", "kp", "kd", "tau_ff"))
         weights, wrench, truth = cols["weights"].tolist(), cols["wrench"], cols["force_truth"]
         w = self.write
         for i, mode in enumerate(modes):
             t = time_[i]
-            w(S.STATE, t, _dumps({"time": t, "q": q[i], "dq": dq[i], "tau": tau[i], "imu_quat": quat[i],
-                                  "imu_gyro": gyro[i], "motor_temperature": temp[i]}))
-            w(S.MOTOR, t, _dumps({"time": t, "q_d": q_d[i], "dq_d": dq_d[i], "kp": kp[i], "kd": kd[i], "tau_ff": tau_ff[i]}))
+            w(
+                S.STATE,
+                t,
+                _dumps(
+                    {
+                        "time": t,
+                        "q": q[i],
+                        "dq": dq[i],
+                        "tau": tau[i],
+                        "imu_quat": quat[i],
+                        "imu_gyro": gyro[i],
+                        "motor_temperature": temp[i],
+                    }
+                ),
+            )
+            w(
+                S.MOTOR,
+                t,
+                _dumps({"time": t, "q_d": q_d[i], "dq_d": dq_d[i], "kp": kp[i], "kd": kd[i], "tau_ff": tau_ff[i]}),
+            )
             g = weights[i]
-            w(S.STATUS, t, _dumps({"time": t, "tick": tick[i],
-                                   "weights": {EXPERTS[0]: g[0], EXPERTS[1]: g[1], EXPERTS[2]: g[2], EXPERTS[3]: g[3]},
-                                   "mode": mode, "modality": modality[i]}))
+            w(
+                S.STATUS,
+                t,
+                _dumps(
+                    {
+                        "time": t,
+                        "tick": tick[i],
+                        "weights": {EXPERTS[0]: g[0], EXPERTS[1]: g[1], EXPERTS[2]: g[2], EXPERTS[3]: g[3]},
+                        "mode": mode,
+                        "modality": modality[i],
+                    }
+                ),
+            )
             w(S.WRENCH, t, _dumps({"time": t, "left": wrench[i, :6], "right": wrench[i, 6:]}))
             w(S.TRUTH_FORCE, t, _dumps({"time": t, "left": truth[i, :3], "right": truth[i, 3:]}))
             if tick[i] % S.TF_EVERY == 0:
                 qw, qx, qy, qz = quat[i].tolist()
-                w(S.TF, t, _dumps({"transforms": [{
-                    "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "parent_frame_id": S.WORLD_FRAME,
-                    "child_frame_id": S.PELVIS_FRAME, "translation": _ZERO3,
-                    "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}], "time": t}))
+                w(
+                    S.TF,
+                    t,
+                    _dumps(
+                        {
+                            "transforms": [
+                                {
+                                    "timestamp": _stamp(self.start_ns + int(round(t * 1e9))),
+                                    "parent_frame_id": S.WORLD_FRAME,
+                                    "child_frame_id": S.PELVIS_FRAME,
+                                    "translation": _ZERO3,
+                                    "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
+                                }
+                            ],
+                            "time": t,
+                        }
+                    ),
+                )
             if t - self.last_flush >= self.chunk_seconds:
                 self.flush()
                 self.last_flush = t
@@ -151,15 +207,33 @@ class _EpisodeWriter:
     def command(self, t: float, c: dict) -> None:
         m = int(c["modality"])
         g = np.asarray(c["weights"], dtype=float).tolist()
-        self.write(S.COMMAND, t, _dumps({
-            "time": t, "modality": m, "modality_name": EXPERTS[m] if 0 <= m < len(EXPERTS) else "",
-            "weights": dict(zip(EXPERTS, g)), **{k: np.asarray(c[k], dtype=float).tolist() for k in
-                                                 ("q_d", "dq_d", "palm_velocity")}}))
+        self.write(
+            S.COMMAND,
+            t,
+            _dumps(
+                {
+                    "time": t,
+                    "modality": m,
+                    "modality_name": EXPERTS[m] if 0 <= m < len(EXPERTS) else "",
+                    "weights": dict(zip(EXPERTS, g)),
+                    **{k: np.asarray(c[k], dtype=float).tolist() for k in ("q_d", "dq_d", "palm_velocity")},
+                }
+            ),
+        )
         pos = np.asarray(c["palm_position"], dtype=float).reshape(2, 3)
         rot = np.asarray(c["palm_rotation"], dtype=float).reshape(2, 3, 3)
-        self.write(S.PALM_TARGETS, t, _dumps({
-            "timestamp": _stamp(self.start_ns + int(round(t * 1e9))), "frame_id": S.PELVIS_FRAME,
-            "poses": [_pose(pos[h], rot[h]) for h in range(2)], "time": t}))
+        self.write(
+            S.PALM_TARGETS,
+            t,
+            _dumps(
+                {
+                    "timestamp": _stamp(self.start_ns + int(round(t * 1e9))),
+                    "frame_id": S.PELVIS_FRAME,
+                    "poses": [_pose(pos[h], rot[h]) for h in range(2)],
+                    "time": t,
+                }
+            ),
+        )
 
     def profiles(self, t: float, gains: dict) -> None:
         gains = {e: {k: np.asarray(v, dtype=float) for k, v in d.items()} for e, d in gains.items()}
@@ -184,9 +258,19 @@ class _EpisodeWriter:
         buf = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).save(buf, format="JPEG", quality=self.jpeg_quality)
         ns = self.start_ns + int(round(t * 1e9))
-        self.write(S.IMAGE, t, _dumps({"timestamp": _stamp(ns),
-                                       "frame_id": "head_camera", "data": base64.b64encode(buf.getvalue()).decode("ascii"),
-                                       "format": "jpeg", "time": t}))
+        self.write(
+            S.IMAGE,
+            t,
+            _dumps(
+                {
+                    "timestamp": _stamp(ns),
+                    "frame_id": "head_camera",
+                    "data": base64.b64encode(buf.getvalue()).decode("ascii"),
+                    "format": "jpeg",
+                    "time": t,
+                }
+            ),
+        )
         self.images += 1
 
     def finish(self, result: dict[str, str] | None) -> None:
@@ -236,7 +320,7 @@ def main() -> int:
                 return 1
             continue
         try:
-            for item in (frame[1] if frame[0] == "batch" else (frame,)):
+            for item in frame[1] if frame[0] == "batch" else (frame,):
                 if _handle(w, item):
                     return 0
         except BaseException as exc:

@@ -61,5 +61,15 @@ def check_recording(path: str | Path) -> CheckReport:
     state = next((i for i in infos if i.topic == S.STATE), None)
     duration = (state.last - state.first) if state and state.messages else 0.0
     result = scan.metadata.get(S.RESULT_METADATA)
-    return CheckReport(scan.path, scan.size, scan.footer and result is not None, scan.chunks, scan.bad_chunks,
-                       scan.problem, meta, result, infos, duration)
+    return CheckReport(
+        scan.path,
+        scan.size,
+        scan.footer and result is not None,
+        scan.chunks,
+        scan.bad_chunks,
+        scan.problem,
+        meta,
+        result,
+        infos,
+        duration,
+    )

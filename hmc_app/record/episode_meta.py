@@ -42,8 +42,10 @@ def recording_path(name: str, folder: str | Path | None = None) -> Path:
     '..'), so nothing can be written outside the folder; '.mcap' is appended if missing."""
     name = str(name)
     if not _NAME.match(name) or ".." in name:
-        raise RecordingError(f"invalid recording name {name!r}: use letters, digits, '.', '_' and '-' only "
-                             "(no folders), at most 128 characters")
+        raise RecordingError(
+            f"invalid recording name {name!r}: use letters, digits, '.', '_' and '-' only "
+            "(no folders), at most 128 characters"
+        )
     if not name.endswith(".mcap"):
         name += ".mcap"
     base = Path(folder) if folder is not None else DEFAULT_RECORDINGS_DIR
@@ -73,11 +75,25 @@ def robot_description_hash(model) -> str:
     geoms = np.flatnonzero(np.isin(model.geom_bodyid, bodies))
     h = hashlib.sha256()
     parts = [
-        model.body_mass[bodies], model.body_inertia[bodies], model.body_pos[bodies], model.body_quat[bodies],
-        model.body_ipos[bodies], model.body_iquat[bodies], model.jnt_range[joints], model.jnt_type[joints],
-        model.dof_armature[dofs], model.dof_damping[dofs], model.dof_frictionloss[dofs],
-        model.actuator_gainprm, model.actuator_ctrlrange, model.actuator_forcerange, model.actuator_trnid,
-        model.geom_size[geoms], model.geom_type[geoms], model.geom_pos[geoms], model.geom_quat[geoms],
+        model.body_mass[bodies],
+        model.body_inertia[bodies],
+        model.body_pos[bodies],
+        model.body_quat[bodies],
+        model.body_ipos[bodies],
+        model.body_iquat[bodies],
+        model.jnt_range[joints],
+        model.jnt_type[joints],
+        model.dof_armature[dofs],
+        model.dof_damping[dofs],
+        model.dof_frictionloss[dofs],
+        model.actuator_gainprm,
+        model.actuator_ctrlrange,
+        model.actuator_forcerange,
+        model.actuator_trnid,
+        model.geom_size[geoms],
+        model.geom_type[geoms],
+        model.geom_pos[geoms],
+        model.geom_quat[geoms],
     ]
     for a in parts:
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
@@ -137,9 +153,15 @@ class EpisodeMeta:
     def from_session(cls, session, **kw) -> EpisodeMeta:
         """Metadata of a `ControlSession`'s scene (task, variation, seed, hashes, rates)."""
         sim = session.sim
-        base = dict(task=sim.task.name, variation=getattr(sim.task, "variation", ""), seed=getattr(sim.task, "seed", 0),
-                    robot_sha256=robot_description_hash(sim.model), scene_sha256=scene_description_hash(sim.spec),
-                    control_dt=sim.control_dt, camera_every=session.camera_every)
+        base = dict(
+            task=sim.task.name,
+            variation=getattr(sim.task, "variation", ""),
+            seed=getattr(sim.task, "seed", 0),
+            robot_sha256=robot_description_hash(sim.model),
+            scene_sha256=scene_description_hash(sim.spec),
+            control_dt=sim.control_dt,
+            camera_every=session.camera_every,
+        )
         base.update(kw)
         return cls.from_dict(base)
 

@@ -28,9 +28,9 @@ from mcap.records import Message
 
 from hmc_app.geometry import quaternion_xyzw_to_matrix
 from hmc_app.record import schema as S
-from hmc_app.record.schema import EXPERTS
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.mcap_scan import scan_file, validate_scan
+from hmc_app.record.schema import EXPERTS
 
 __all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "read_episode"]
 
@@ -221,8 +221,11 @@ def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
     for k, col in columns.items():
         if all(isinstance(v, str) for v in col):
             arr = np.array(col, dtype=str)
-        elif all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in col) \
-                and any(v is not None for v in col) and any(v is None for v in col):
+        elif (
+            all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in col)
+            and any(v is not None for v in col)
+            and any(v is None for v in col)
+        ):
             # a number that was NaN or infinite is written as null (JSON has no NaN), and a
             # field missing from some messages is None here too: NaN in a float column
             arr = np.array([np.nan if v is None else v for v in col], dtype=float)
@@ -243,8 +246,13 @@ def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
 
 def _typed_meta(meta: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = dict(meta)
-    for k, conv in (("seed", int), ("schema_version", int), ("start_time_ns", int), ("camera_every", int),
-                    ("control_dt", float)):
+    for k, conv in (
+        ("seed", int),
+        ("schema_version", int),
+        ("start_time_ns", int),
+        ("camera_every", int),
+        ("control_dt", float),
+    ):
         if k in out:
             try:
                 out[k] = conv(out[k])
@@ -286,9 +294,11 @@ def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
     clean = scan.footer and result is not None
     p = scan.path
     if not clean and not recover:
-        raise RecordingError(f"{p}: truncated, the recording was not closed cleanly ({scan.problem or 'no result record'}); "
-                             f"{scan.chunks} complete chunks can be recovered: read it with recover=True, "
-                             f"or see `hmc record check {p}`")
+        raise RecordingError(
+            f"{p}: truncated, the recording was not closed cleanly ({scan.problem or 'no result record'}); "
+            f"{scan.chunks} complete chunks can be recovered: read it with recover=True, "
+            f"or see `hmc record check {p}`"
+        )
     by_topic: dict[str, list[Message]] = {}
     for cid, ch in scan.channels.items():
         by_topic.setdefault(ch.topic, []).extend(scan.messages.get(cid, []))
@@ -309,9 +319,24 @@ def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
     command = series(S.COMMAND)
     if meta.get("schema_version") != "1":  # version 2 on: the palm targets are foxglove.PosesInFrame
         command = _with_palm_targets(p, command, [m.data for m in by_topic.get(S.PALM_TARGETS, [])], clean)
-    return Episode(p, _typed_meta(meta), _typed_result(result), clean, scan.chunks,
-                   series(S.STATE), series(S.MOTOR), series(S.STATUS), series(S.WRENCH), series(S.TRUTH_FORCE),
-                   command, series(S.PROFILES), series(S.WHOLE_BODY), series(S.TASK), events, images)
+    return Episode(
+        p,
+        _typed_meta(meta),
+        _typed_result(result),
+        clean,
+        scan.chunks,
+        series(S.STATE),
+        series(S.MOTOR),
+        series(S.STATUS),
+        series(S.WRENCH),
+        series(S.TRUTH_FORCE),
+        command,
+        series(S.PROFILES),
+        series(S.WHOLE_BODY),
+        series(S.TASK),
+        events,
+        images,
+    )
 
 
 def _palm_targets(path: Path, payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -345,9 +370,11 @@ def _with_palm_targets(path: Path, command: Series, payloads: list[bytes], clean
     n = len(command)
     if len(times) != n:
         if clean or len(times) > n or len(times) < n - 1:
-            raise RecordingError(f"{path}: {len(times)} messages on {S.PALM_TARGETS} for {n} on {S.COMMAND} "
-                                 "(every command has its palm targets)")
-        command = Series(command.topic, {k: v[:len(times)] for k, v in command.fields.items()})
+            raise RecordingError(
+                f"{path}: {len(times)} messages on {S.PALM_TARGETS} for {n} on {S.COMMAND} "
+                "(every command has its palm targets)"
+            )
+        command = Series(command.topic, {k: v[: len(times)] for k, v in command.fields.items()})
         n = len(times)
     if n and not np.array_equal(times, np.asarray(command.time, dtype=float)):
         raise RecordingError(f"{path}: the messages on {S.PALM_TARGETS} are not at the times of those on {S.COMMAND}")

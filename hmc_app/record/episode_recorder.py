@@ -55,6 +55,7 @@ from hmc_app.record.episode_meta import (
 
 __all__ = ["EpisodeRecorder"]
 
+
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -72,7 +73,9 @@ def _resolve_path(path: str | Path | None, folder: str | Path | None, task: str)
     if p.name == str(path):  # a bare name: inside the recordings folder
         return recording_path(str(path), folder)
     if folder is not None:
-        raise RecordingError(f"give either a bare recording name with folder=, or a path; got {path!r} and folder={folder!r}")
+        raise RecordingError(
+            f"give either a bare recording name with folder=, or a path; got {path!r} and folder={folder!r}"
+        )
     if p.suffix != ".mcap":
         raise RecordingError(f"{p}: a recording's file name must end in .mcap")
     if not p.parent.is_dir():
@@ -91,9 +94,19 @@ class EpisodeRecorder:
     writer may fall behind before `on_tick` waits.
     """
 
-    def __init__(self, path: str | Path | None = None, *, meta: EpisodeMeta | dict | None = None,
-                 folder: str | Path | None = None, overwrite: bool = False, chunk_seconds: float = 0.5,
-                 jpeg_quality: int = 85, image_every: int = 1, block_ticks: int = 50, queue_size: int = 256) -> None:
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        *,
+        meta: EpisodeMeta | dict | None = None,
+        folder: str | Path | None = None,
+        overwrite: bool = False,
+        chunk_seconds: float = 0.5,
+        jpeg_quality: int = 85,
+        image_every: int = 1,
+        block_ticks: int = 50,
+        queue_size: int = 256,
+    ) -> None:
         if meta is None:
             meta = EpisodeMeta()
         elif isinstance(meta, dict):
@@ -114,7 +127,9 @@ class EpisodeRecorder:
             with open(self.path, "wb" if overwrite else "xb"):
                 pass
         except FileExistsError:
-            raise RecordingError(f"{self.path}: a recording with this name exists (pass overwrite=True to replace it)") from None
+            raise RecordingError(
+                f"{self.path}: a recording with this name exists (pass overwrite=True to replace it)"
+            ) from None
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create the recording: {exc.strerror or exc}") from None
         self.start_time_ns = time.time_ns()
@@ -122,23 +137,41 @@ class EpisodeRecorder:
 
         self.joints = tuple(UPPER_BODY_JOINTS)
         episode = meta.to_record()
-        episode.update(schema_version=str(S.SCHEMA_VERSION), software_version=hmc_app.__version__,
-                       start_time_ns=str(self.start_time_ns), experts=json.dumps(list(S.EXPERTS)),
-                       joints=json.dumps(list(self.joints)),
-                       created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.start_time_ns / 1e9)))
+        episode.update(
+            schema_version=str(S.SCHEMA_VERSION),
+            software_version=hmc_app.__version__,
+            start_time_ns=str(self.start_time_ns),
+            experts=json.dumps(list(S.EXPERTS)),
+            joints=json.dumps(list(self.joints)),
+            created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.start_time_ns / 1e9)),
+        )
         options = dict(chunk_seconds=float(chunk_seconds), jpeg_quality=int(jpeg_quality), image_every=int(image_every))
         env = dict(os.environ)
         root = str(Path(hmc_app.__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self._proc = subprocess.Popen([sys.executable, "-m", "hmc_app.record._writer_process"], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, env=env, cwd=root)
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "hmc_app.record._writer_process"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            cwd=root,
+        )
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
         self._replies: queue.Queue = queue.Queue()
         self._feeder = threading.Thread(target=self._feed, name=f"hmc-recorder-feed:{self.path.name}", daemon=True)
-        self._reader = threading.Thread(target=self._read_replies, name=f"hmc-recorder-replies:{self.path.name}", daemon=True)
+        self._reader = threading.Thread(
+            target=self._read_replies, name=f"hmc-recorder-replies:{self.path.name}", daemon=True
+        )
         self._error: str | None = None
-        self._queue.put({"path": str(self.path), "start_ns": self.start_time_ns, "episode": episode,
-                         "joints": list(self.joints), "options": options})
+        self._queue.put(
+            {
+                "path": str(self.path),
+                "start_ns": self.start_time_ns,
+                "episode": episode,
+                "joints": list(self.joints),
+                "options": options,
+            }
+        )
         self._feeder.start()
         self._reader.start()
         self.block_ticks = int(block_ticks)
@@ -197,10 +230,19 @@ class EpisodeRecorder:
         if rec.task is not None:
             self._last_task = rec.task
             s = rec.task
-            self._pending.append(("task", t, {"success": bool(s.success), "failure": s.failure,
-                                    "timed_out": bool(getattr(s, "timed_out", False)),
-                                    "stages": {str(k): bool(v) for k, v in s.stages.items()},
-                                    "metrics": {str(k): float(v) for k, v in s.metrics.items()}}))
+            self._pending.append(
+                (
+                    "task",
+                    t,
+                    {
+                        "success": bool(s.success),
+                        "failure": s.failure,
+                        "timed_out": bool(getattr(s, "timed_out", False)),
+                        "stages": {str(k): bool(v) for k, v in s.stages.items()},
+                        "metrics": {str(k): float(v) for k, v in s.metrics.items()},
+                    },
+                )
+            )
         if st.rgb is not None:
             self._pending.append(("image", t, st.rgb))
         block = self._block
@@ -211,8 +253,21 @@ class EpisodeRecorder:
         row[1] = rec.tick
         row[2] = -1 if cmd is None else cmd.modality
         # One copy for the rest of the row, in the layout's order (`_start_layout`).
-        np.concatenate((st.q, st.dq, st.tau, st.imu_quat, st.imu_gyro, st.motor_temperature, m.packed.ravel(),
-                        rec.weights, rec.palm_wrench_estimate.ravel(), rec.palm_force_truth.ravel()), out=row[3:])
+        np.concatenate(
+            (
+                st.q,
+                st.dq,
+                st.tau,
+                st.imu_quat,
+                st.imu_gyro,
+                st.motor_temperature,
+                m.packed.ravel(),
+                rec.weights,
+                rec.palm_wrench_estimate.ravel(),
+                rec.palm_force_truth.ravel(),
+            ),
+            out=row[3:],
+        )
         self._modes.append(rec.mode)
         self._n += 1
         self.ticks += 1
@@ -222,10 +277,25 @@ class EpisodeRecorder:
     def _start_layout(self, rec) -> np.ndarray:
         st = rec.state
         nj = len(st.q)
-        sizes = [("time", 1), ("tick", 1), ("modality", 1), ("q", nj), ("dq", nj), ("tau", nj), ("imu_quat", 4),
-                 ("imu_gyro", 3), ("motor_temperature", len(st.motor_temperature)),
-                 ("q_d", nj), ("dq_d", nj), ("kp", nj), ("kd", nj), ("tau_ff", nj),
-                 ("weights", len(rec.weights)), ("wrench", 12), ("force_truth", 6)]
+        sizes = [
+            ("time", 1),
+            ("tick", 1),
+            ("modality", 1),
+            ("q", nj),
+            ("dq", nj),
+            ("tau", nj),
+            ("imu_quat", 4),
+            ("imu_gyro", 3),
+            ("motor_temperature", len(st.motor_temperature)),
+            ("q_d", nj),
+            ("dq_d", nj),
+            ("kp", nj),
+            ("kd", nj),
+            ("tau_ff", nj),
+            ("weights", len(rec.weights)),
+            ("wrench", 12),
+            ("force_truth", 6),
+        ]
         # on_tick fills rows in this order; q_d .. tau_ff are MotorCommand.packed's rows.
         block = np.empty((self.block_ticks, sum(size for _, size in sizes)))
         self._pending.append(("layout", sizes))
@@ -240,7 +310,7 @@ class EpisodeRecorder:
         """Close the rows so far into a "ticks" item (keeping ticks and other items in order)."""
         if self._n:
             assert self._block is not None  # rows are counted only once on_tick made the block
-            self._pending.append(("ticks", self._block[:self._n].copy(), self._modes))
+            self._pending.append(("ticks", self._block[: self._n].copy(), self._modes))
             self._modes = []
             self._n = 0
 
@@ -255,9 +325,21 @@ class EpisodeRecorder:
         self._flush_block()  # keep ticks and commands in order
         self._last_cmd = cmd
         tg = cmd.targets
-        self._pending.append(("command", t, {"modality": int(cmd.modality), "weights": np.asarray(cmd.weights, dtype=float),
-                                   "q_d": tg.q_d, "dq_d": tg.dq_d, "palm_position": tg.palm_position,
-                                   "palm_rotation": tg.palm_rotation, "palm_velocity": tg.palm_velocity}))
+        self._pending.append(
+            (
+                "command",
+                t,
+                {
+                    "modality": int(cmd.modality),
+                    "weights": np.asarray(cmd.weights, dtype=float),
+                    "q_d": tg.q_d,
+                    "dq_d": tg.dq_d,
+                    "palm_position": tg.palm_position,
+                    "palm_rotation": tg.palm_rotation,
+                    "palm_velocity": tg.palm_velocity,
+                },
+            )
+        )
         if cmd.whole_body != self._last_wb:
             self._last_wb = cmd.whole_body
             self._pending.append(("whole_body", t, dict(vars(cmd.whole_body))))
@@ -274,8 +356,12 @@ class EpisodeRecorder:
         if not isinstance(kind, str) or not kind:
             raise RecordingError("an event's kind must be a non-empty string")
         try:
-            payload = json.dumps({"time": self._last_time, "kind": kind, "data": data}, separators=(",", ":"),
-                                 default=_json_default, allow_nan=False).encode()
+            payload = json.dumps(
+                {"time": self._last_time, "kind": kind, "data": data},
+                separators=(",", ":"),
+                default=_json_default,
+                allow_nan=False,
+            ).encode()
         except (TypeError, ValueError) as exc:
             raise RecordingError(f"event {kind!r}: its data cannot be stored as JSON ({exc})") from None
         self._events.append(("event", self._last_time, payload))
@@ -392,7 +478,9 @@ class EpisodeRecorder:
         if reply is not None:
             self.images = reply
         if self._error is not None or reply is None:
-            raise RecordingError(f"{self.path}: recording failed: {self._error or 'the writer process ended unexpectedly'}")
+            raise RecordingError(
+                f"{self.path}: recording failed: {self._error or 'the writer process ended unexpectedly'}"
+            )
 
     def __enter__(self) -> EpisodeRecorder:
         return self

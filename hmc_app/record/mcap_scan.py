@@ -23,7 +23,16 @@ _MAGIC = b"\x89MCAP0\r\n"
 _READABLE = tuple(str(v) for v in S.READABLE_VERSIONS)
 _READABLE_TEXT = " and ".join(_READABLE)
 #: What a damaged file can raise while it is read; each becomes a `RecordingError`.
-READ_ERRORS = (McapError, struct.error, ValueError, OverflowError, EOFError, MemoryError, zlib.error, UnicodeDecodeError)
+READ_ERRORS = (
+    McapError,
+    struct.error,
+    ValueError,
+    OverflowError,
+    EOFError,
+    MemoryError,
+    zlib.error,
+    UnicodeDecodeError,
+)
 
 
 @dataclass
@@ -72,7 +81,9 @@ def scan_file(path: str | Path) -> McapScan:
                 break
             except READ_ERRORS as exc:
                 out.truncated = True
-                out.problem = f"the file ends inside a record after byte {out.good_bytes} of {size} ({type(exc).__name__})"
+                out.problem = (
+                    f"the file ends inside a record after byte {out.good_bytes} of {size} ({type(exc).__name__})"
+                )
                 break
             out.good_bytes = f.tell()
             if isinstance(rec, Header):
@@ -121,8 +132,10 @@ def validate_scan(scan: McapScan) -> dict[str, str]:
     for ch in scan.channels.values():
         v = ch.metadata.get("schema_version")
         if ch.topic in S.CHANNELS and v is not None and v != version:
-            raise RecordingError(f"{p}: channel {ch.topic} has schema version {v!r}, the episode {version!r} "
-                                 f"(this hmc_app reads versions {_READABLE_TEXT})")
+            raise RecordingError(
+                f"{p}: channel {ch.topic} has schema version {v!r}, the episode {version!r} "
+                f"(this hmc_app reads versions {_READABLE_TEXT})"
+            )
     if scan.chunks == 0 and not scan.channels:
         why = f": {scan.problem}" if scan.problem else ""
         raise RecordingError(f"{p}: no complete chunk could be recovered, the recording holds no data{why}")

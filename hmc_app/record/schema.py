@@ -129,25 +129,32 @@ def _obj(title: str, description: str, properties: dict[str, Any], required: lis
 
 _J = "per joint, in the channel's `joints` order"
 
-ROBOT_STATE = _obj("hmc.RobotState", "What the robot reported this tick (SDK2 LowState).", {
-    "time": _TIME,
-    "q": {"type": "array", "items": _NUM, "description": f"joint angle [rad], {_J}"},
-    "dq": {"type": "array", "items": _NUM, "description": f"joint velocity [rad/s], {_J}"},
-    "tau": {"type": "array", "items": _NUM, "description": f"applied joint torque after clamping [N m], {_J}"},
-    "imu_quat": _vec(4, "pelvis orientation (w, x, y, z), gravity-aligned frame"),
-    "imu_gyro": _vec(3, "pelvis angular velocity in the pelvis frame [rad/s]"),
-    "motor_temperature": {"type": "array", "items": _NUM, "description": f"winding temperature [deg C], {_J}"},
-})
+ROBOT_STATE = _obj(
+    "hmc.RobotState",
+    "What the robot reported this tick (SDK2 LowState).",
+    {
+        "time": _TIME,
+        "q": {"type": "array", "items": _NUM, "description": f"joint angle [rad], {_J}"},
+        "dq": {"type": "array", "items": _NUM, "description": f"joint velocity [rad/s], {_J}"},
+        "tau": {"type": "array", "items": _NUM, "description": f"applied joint torque after clamping [N m], {_J}"},
+        "imu_quat": _vec(4, "pelvis orientation (w, x, y, z), gravity-aligned frame"),
+        "imu_gyro": _vec(3, "pelvis angular velocity in the pelvis frame [rad/s]"),
+        "motor_temperature": {"type": "array", "items": _NUM, "description": f"winding temperature [deg C], {_J}"},
+    },
+)
 
-MOTOR_COMMAND = _obj("hmc.MotorCommand", "What was sent to the motors this tick; the driver evaluates "
-                     "tau = kp (q_d - q) + kd (dq_d - dq) + tau_ff.", {
-    "time": _TIME,
-    "q_d": {"type": "array", "items": _NUM, "description": f"[rad], {_J}"},
-    "dq_d": {"type": "array", "items": _NUM, "description": f"[rad/s], {_J}"},
-    "kp": {"type": "array", "items": _NUM, "description": f"[N m/rad], {_J}"},
-    "kd": {"type": "array", "items": _NUM, "description": f"[N m s/rad], {_J}"},
-    "tau_ff": {"type": "array", "items": _NUM, "description": f"[N m], {_J}"},
-})
+MOTOR_COMMAND = _obj(
+    "hmc.MotorCommand",
+    "What was sent to the motors this tick; the driver evaluates tau = kp (q_d - q) + kd (dq_d - dq) + tau_ff.",
+    {
+        "time": _TIME,
+        "q_d": {"type": "array", "items": _NUM, "description": f"[rad], {_J}"},
+        "dq_d": {"type": "array", "items": _NUM, "description": f"[rad/s], {_J}"},
+        "kp": {"type": "array", "items": _NUM, "description": f"[N m/rad], {_J}"},
+        "kd": {"type": "array", "items": _NUM, "description": f"[N m s/rad], {_J}"},
+        "tau_ff": {"type": "array", "items": _NUM, "description": f"[N m], {_J}"},
+    },
+)
 
 _WEIGHTS = {
     "type": "object",
@@ -156,73 +163,107 @@ _WEIGHTS = {
     "required": list(EXPERTS),
 }
 
-CONTROL_STATUS = _obj("hmc.ControlStatus", "The HMC-Controller this tick.", {
-    "time": _TIME,
-    "tick": {"type": "integer", "description": "control tick index"},
-    "weights": _WEIGHTS | {"description": "the controller's filtered blend weights in use"},
-    "mode": {"type": "string", "description": "'hold', 'active', 'damping: watchdog' or 'damping: e-stop'"},
-    "modality": {"type": "integer", "description": "the expert the operator chose (index into the episode's "
-                 "`experts`), -1 before the first command"},
-})
+CONTROL_STATUS = _obj(
+    "hmc.ControlStatus",
+    "The HMC-Controller this tick.",
+    {
+        "time": _TIME,
+        "tick": {"type": "integer", "description": "control tick index"},
+        "weights": _WEIGHTS | {"description": "the controller's filtered blend weights in use"},
+        "mode": {"type": "string", "description": "'hold', 'active', 'damping: watchdog' or 'damping: e-stop'"},
+        "modality": {
+            "type": "integer",
+            "description": "the expert the operator chose (index into the episode's "
+            "`experts`), -1 before the first command",
+        },
+    },
+)
 
-PALM_WRENCHES = _obj("hmc.PalmWrenches", "Sensorless estimate (momentum observer) of the environment's wrench on "
-                     "each palm: force [N] then moment [N m], pelvis axes.", {
-    "time": _TIME,
-    "left": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
-    "right": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
-})
+PALM_WRENCHES = _obj(
+    "hmc.PalmWrenches",
+    "Sensorless estimate (momentum observer) of the environment's wrench on "
+    "each palm: force [N] then moment [N m], pelvis axes.",
+    {
+        "time": _TIME,
+        "left": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
+        "right": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
+    },
+)
 
-PALM_FORCES = _obj("hmc.PalmForces", "GROUND TRUTH from the simulator (not available on a real robot): total "
-                   "contact force [N] on each hand, world frame.", {
-    "time": _TIME,
-    "left": _vec(3, "fx, fy, fz [N]"),
-    "right": _vec(3, "fx, fy, fz [N]"),
-})
+PALM_FORCES = _obj(
+    "hmc.PalmForces",
+    "GROUND TRUTH from the simulator (not available on a real robot): total "
+    "contact force [N] on each hand, world frame.",
+    {
+        "time": _TIME,
+        "left": _vec(3, "fx, fy, fz [N]"),
+        "right": _vec(3, "fx, fy, fz [N]"),
+    },
+)
 
-OPERATOR_COMMAND = _obj("hmc.OperatorCommand", "An operator command as it took effect: targets shared by the "
-                        "experts, commanded blend weights and the chosen modality. The palm pose targets are on "
-                        "/operator/palm_targets (foxglove.PosesInFrame), written at the same time.", {
-    "time": _TIME,
-    "modality": {"type": "integer", "description": "index into the episode's `experts`"},
-    "modality_name": {"type": "string"},
-    "weights": _WEIGHTS | {"description": "commanded blend weights (before the controller's filter)"},
-    "q_d": {"type": "array", "items": _NUM, "description": "joint targets [rad], upper-body joint order"},
-    "dq_d": {"type": "array", "items": _NUM, "description": "joint velocity targets [rad/s]"},
-    "palm_velocity": _mat(2, 6, "per hand palm velocity target (linear [m/s], angular [rad/s])"),
-})
+OPERATOR_COMMAND = _obj(
+    "hmc.OperatorCommand",
+    "An operator command as it took effect: targets shared by the "
+    "experts, commanded blend weights and the chosen modality. The palm pose targets are on "
+    "/operator/palm_targets (foxglove.PosesInFrame), written at the same time.",
+    {
+        "time": _TIME,
+        "modality": {"type": "integer", "description": "index into the episode's `experts`"},
+        "modality_name": {"type": "string"},
+        "weights": _WEIGHTS | {"description": "commanded blend weights (before the controller's filter)"},
+        "q_d": {"type": "array", "items": _NUM, "description": "joint targets [rad], upper-body joint order"},
+        "dq_d": {"type": "array", "items": _NUM, "description": "joint velocity targets [rad/s]"},
+        "palm_velocity": _mat(2, 6, "per hand palm velocity target (linear [m/s], angular [rad/s])"),
+    },
+)
 
-EXPERT_PROFILES = _obj("hmc.ExpertProfiles", "Every expert's profile (ExpertProfiles.gains()): per expert a map "
-                       "from gain name to a number or nested array (see the control package for units).", {
-    "time": _TIME,
-    **{e: {"type": "object", "additionalProperties": True}
-       for e in EXPERTS},
-})
+EXPERT_PROFILES = _obj(
+    "hmc.ExpertProfiles",
+    "Every expert's profile (ExpertProfiles.gains()): per expert a map "
+    "from gain name to a number or nested array (see the control package for units).",
+    {
+        "time": _TIME,
+        **{e: {"type": "object", "additionalProperties": True} for e in EXPERTS},
+    },
+)
 
-WHOLE_BODY_COMMAND = _obj("hmc.WholeBodyCommand", "Lower-body command in force.", {
-    "time": _TIME,
-    "vx": {"type": "number", "description": "[m/s], pelvis heading frame"},
-    "vy": {"type": "number", "description": "[m/s], pelvis heading frame"},
-    "yaw_rate": {"type": "number", "description": "[rad/s]"},
-    "base_height": {"type": "number", "description": "pelvis height above the floor [m]"},
-    "waist_roll": {"type": "number", "description": "[rad]"},
-    "waist_pitch": {"type": "number", "description": "[rad], > 0 leans forward"},
-    "waist_yaw": {"type": "number", "description": "[rad]"},
-})
+WHOLE_BODY_COMMAND = _obj(
+    "hmc.WholeBodyCommand",
+    "Lower-body command in force.",
+    {
+        "time": _TIME,
+        "vx": {"type": "number", "description": "[m/s], pelvis heading frame"},
+        "vy": {"type": "number", "description": "[m/s], pelvis heading frame"},
+        "yaw_rate": {"type": "number", "description": "[rad/s]"},
+        "base_height": {"type": "number", "description": "pelvis height above the floor [m]"},
+        "waist_roll": {"type": "number", "description": "[rad]"},
+        "waist_pitch": {"type": "number", "description": "[rad], > 0 leans forward"},
+        "waist_yaw": {"type": "number", "description": "[rad]"},
+    },
+)
 
-OPERATOR_EVENT = _obj("hmc.OperatorEvent", "Something the operator did (mode switch, slider change, e-stop, ...).", {
-    "time": _TIME,
-    "kind": {"type": "string", "description": "e.g. 'mode', 'slider', 'estop', 'release', 'note'"},
-    "data": {"type": "object", "additionalProperties": True, "description": "event-specific values"},
-})
+OPERATOR_EVENT = _obj(
+    "hmc.OperatorEvent",
+    "Something the operator did (mode switch, slider change, e-stop, ...).",
+    {
+        "time": _TIME,
+        "kind": {"type": "string", "description": "e.g. 'mode', 'slider', 'estop', 'release', 'note'"},
+        "data": {"type": "object", "additionalProperties": True, "description": "event-specific values"},
+    },
+)
 
-TASK_STATUS = _obj("hmc.TaskStatus", "GROUND TRUTH task status from the simulator's success checker.", {
-    "time": _TIME,
-    "success": {"type": "boolean"},
-    "failure": {"type": ["string", "null"]},
-    "timed_out": {"type": "boolean"},
-    "stages": {"type": "object", "additionalProperties": {"type": "boolean"}},
-    "metrics": {"type": "object", "additionalProperties": {"type": "number"}},
-})
+TASK_STATUS = _obj(
+    "hmc.TaskStatus",
+    "GROUND TRUTH task status from the simulator's success checker.",
+    {
+        "time": _TIME,
+        "success": {"type": "boolean"},
+        "failure": {"type": ["string", "null"]},
+        "timed_out": {"type": "boolean"},
+        "stages": {"type": "object", "additionalProperties": {"type": "boolean"}},
+        "metrics": {"type": "object", "additionalProperties": {"type": "number"}},
+    },
+)
 
 #: Foxglove's published foxglove.CompressedImage schema, JSON form (bytes as base64).
 COMPRESSED_IMAGE = {
@@ -232,12 +273,20 @@ COMPRESSED_IMAGE = {
     "type": "object",
     "properties": {
         "timestamp": {
-            "type": "object", "title": "time", "description": "Timestamp of image",
-            "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+            "type": "object",
+            "title": "time",
+            "description": "Timestamp of image",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+            },
         },
-        "frame_id": {"type": "string", "description": "Frame of reference for the image. The origin of the frame is the "
-                     "optical center of the camera. +x points to the right in the image, +y points down, and +z points "
-                     "into the plane of the image."},
+        "frame_id": {
+            "type": "string",
+            "description": "Frame of reference for the image. The origin of the frame is the "
+            "optical center of the camera. +x points to the right in the image, +y points down, and +z points "
+            "into the plane of the image.",
+        },
         "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
         "format": {"type": "string", "description": "Image format (jpeg, png, webp)"},
         "time": {"type": "number", "description": "hmc addition: robot time since the episode began [s]"},
@@ -245,23 +294,38 @@ COMPRESSED_IMAGE = {
 }
 
 
-_FOX_TIME = {"type": "object", "title": "time",
-             "properties": {"sec": {"type": "integer", "minimum": 0},
-                            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_FOX_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
 
 
 def _fox_vector3(description: str) -> dict[str, Any]:
-    return {"title": "foxglove.Vector3", "description": description, "type": "object",
-            "properties": {"x": {"type": "number", "description": "x coordinate length"},
-                           "y": {"type": "number", "description": "y coordinate length"},
-                           "z": {"type": "number", "description": "z coordinate length"}},
-            "required": ["x", "y", "z"]}
+    return {
+        "title": "foxglove.Vector3",
+        "description": description,
+        "type": "object",
+        "properties": {
+            "x": {"type": "number", "description": "x coordinate length"},
+            "y": {"type": "number", "description": "y coordinate length"},
+            "z": {"type": "number", "description": "z coordinate length"},
+        },
+        "required": ["x", "y", "z"],
+    }
 
 
 def _fox_quaternion(description: str) -> dict[str, Any]:
-    return {"title": "foxglove.Quaternion", "description": description, "type": "object",
-            "properties": {k: {"type": "number", "description": f"{k} value"} for k in ("x", "y", "z", "w")},
-            "required": ["x", "y", "z", "w"]}
+    return {
+        "title": "foxglove.Quaternion",
+        "description": description,
+        "type": "object",
+        "properties": {k: {"type": "number", "description": f"{k} value"} for k in ("x", "y", "z", "w")},
+        "required": ["x", "y", "z", "w"],
+    }
 
 
 _HMC_TIME = {"type": "number", "description": "hmc addition: robot time since the episode began [s]"}
@@ -270,17 +334,25 @@ _HMC_TIME = {"type": "number", "description": "hmc addition: robot time since th
 POSES_IN_FRAME = {
     "title": "foxglove.PosesInFrame",
     "description": "An array of timestamped poses for an object or reference frame in 3D space (hmc: the palm "
-                   "pose targets, left then right, in the pelvis frame)",
+    "pose targets, left then right, in the pelvis frame)",
     "type": "object",
     "properties": {
         "timestamp": _FOX_TIME | {"description": "Timestamp of pose"},
         "frame_id": {"type": "string", "description": "Frame of reference for pose position and orientation"},
-        "poses": {"type": "array", "description": "Poses in 3D space", "items": {
-            "title": "foxglove.Pose", "description": "A position and orientation for an object or reference frame in 3D space",
-            "type": "object",
-            "properties": {"position": _fox_vector3("Point denoting position in 3D space"),
-                           "orientation": _fox_quaternion("Quaternion denoting orientation in 3D space")},
-            "required": ["position", "orientation"]}},
+        "poses": {
+            "type": "array",
+            "description": "Poses in 3D space",
+            "items": {
+                "title": "foxglove.Pose",
+                "description": "A position and orientation for an object or reference frame in 3D space",
+                "type": "object",
+                "properties": {
+                    "position": _fox_vector3("Point denoting position in 3D space"),
+                    "orientation": _fox_quaternion("Quaternion denoting orientation in 3D space"),
+                },
+                "required": ["position", "orientation"],
+            },
+        },
         "time": _HMC_TIME,
     },
     "required": ["timestamp", "frame_id", "poses"],
@@ -292,17 +364,23 @@ FRAME_TRANSFORMS = {
     "description": "An array of FrameTransform messages (hmc: world -> pelvis, the IMU orientation)",
     "type": "object",
     "properties": {
-        "transforms": {"type": "array", "description": "Array of transforms", "items": {
-            "title": "foxglove.FrameTransform", "description": "A transform between two reference frames in 3D space",
-            "type": "object",
-            "properties": {
-                "timestamp": _FOX_TIME | {"description": "Timestamp of transform"},
-                "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
-                "child_frame_id": {"type": "string", "description": "Name of the child frame"},
-                "translation": _fox_vector3("Translation component of the transform"),
-                "rotation": _fox_quaternion("Rotation component of the transform"),
+        "transforms": {
+            "type": "array",
+            "description": "Array of transforms",
+            "items": {
+                "title": "foxglove.FrameTransform",
+                "description": "A transform between two reference frames in 3D space",
+                "type": "object",
+                "properties": {
+                    "timestamp": _FOX_TIME | {"description": "Timestamp of transform"},
+                    "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
+                    "child_frame_id": {"type": "string", "description": "Name of the child frame"},
+                    "translation": _fox_vector3("Translation component of the transform"),
+                    "rotation": _fox_quaternion("Rotation component of the transform"),
+                },
+                "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
             },
-            "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]}},
+        },
         "time": _HMC_TIME,
     },
     "required": ["transforms"],
@@ -335,21 +413,24 @@ IMAGE = "/camera/head/compressed"
 TF = "/tf"
 
 #: topic -> ChannelSpec, in registration order.
-CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
-    ChannelSpec(STATE, ROBOT_STATE),
-    ChannelSpec(MOTOR, MOTOR_COMMAND),
-    ChannelSpec(STATUS, CONTROL_STATUS),
-    ChannelSpec(WRENCH, PALM_WRENCHES),
-    ChannelSpec(TRUTH_FORCE, PALM_FORCES),
-    ChannelSpec(COMMAND, OPERATOR_COMMAND),
-    ChannelSpec(PALM_TARGETS, POSES_IN_FRAME),
-    ChannelSpec(PROFILES, EXPERT_PROFILES),
-    ChannelSpec(WHOLE_BODY, WHOLE_BODY_COMMAND),
-    ChannelSpec(EVENTS, OPERATOR_EVENT),
-    ChannelSpec(TASK, TASK_STATUS),
-    ChannelSpec(IMAGE, COMPRESSED_IMAGE),
-    ChannelSpec(TF, FRAME_TRANSFORMS),
-)}
+CHANNELS: dict[str, ChannelSpec] = {
+    c.topic: c
+    for c in (
+        ChannelSpec(STATE, ROBOT_STATE),
+        ChannelSpec(MOTOR, MOTOR_COMMAND),
+        ChannelSpec(STATUS, CONTROL_STATUS),
+        ChannelSpec(WRENCH, PALM_WRENCHES),
+        ChannelSpec(TRUTH_FORCE, PALM_FORCES),
+        ChannelSpec(COMMAND, OPERATOR_COMMAND),
+        ChannelSpec(PALM_TARGETS, POSES_IN_FRAME),
+        ChannelSpec(PROFILES, EXPERT_PROFILES),
+        ChannelSpec(WHOLE_BODY, WHOLE_BODY_COMMAND),
+        ChannelSpec(EVENTS, OPERATOR_EVENT),
+        ChannelSpec(TASK, TASK_STATUS),
+        ChannelSpec(IMAGE, COMPRESSED_IMAGE),
+        ChannelSpec(TF, FRAME_TRANSFORMS),
+    )
+}
 
 #: Channels every episode has (one message per control tick).
 REQUIRED_CHANNELS: tuple[str, ...] = (STATE, MOTOR, STATUS, WRENCH, TRUTH_FORCE)

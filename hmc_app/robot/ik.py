@@ -70,8 +70,13 @@ def _robot_only_spec(spec: mujoco.MjSpec, obstacles: tuple[IKObstacle, ...]) -> 
     pelvis.quat = [1.0, 0.0, 0.0, 0.0]
     for ob in obstacles:
         body = spec.worldbody.add_body(name=f"obstacle_{ob.name}", mocap=True, pos=[0, 0, -10.0])
-        body.add_geom(name=f"obstacle_{ob.name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(ob.half_size),
-                      contype=1, conaffinity=1)
+        body.add_geom(
+            name=f"obstacle_{ob.name}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(ob.half_size),
+            contype=1,
+            conaffinity=1,
+        )
     return spec
 
 
@@ -86,10 +91,19 @@ class ArmWaistIK:
     min_distance: clearance kept between hands and torso/obstacles [m].
     """
 
-    def __init__(self, robot_spec: mujoco.MjSpec | None = None, *, dt: float = 0.02, solver: str = "daqp",
-                 palm_position_cost: float = 1.0, palm_orientation_cost: float = 0.3,
-                 waist_posture_cost: float = 5.0, arm_posture_cost: float = 1e-2,
-                 min_distance: float = 0.01, obstacles: tuple[IKObstacle, ...] = ()) -> None:
+    def __init__(
+        self,
+        robot_spec: mujoco.MjSpec | None = None,
+        *,
+        dt: float = 0.02,
+        solver: str = "daqp",
+        palm_position_cost: float = 1.0,
+        palm_orientation_cost: float = 0.3,
+        waist_posture_cost: float = 5.0,
+        arm_posture_cost: float = 1e-2,
+        min_distance: float = 0.01,
+        obstacles: tuple[IKObstacle, ...] = (),
+    ) -> None:
         if dt <= 0 or not np.isfinite(dt):
             raise ConfigError("ArmWaistIK.dt must be positive")
         if robot_spec is None:
@@ -108,9 +122,12 @@ class ArmWaistIK:
         self.dt = float(dt)
         self.solver = solver
         self.configuration = mink.Configuration(m)
-        self.palm_tasks = [mink.FrameTask(site, "site", position_cost=palm_position_cost,
-                                          orientation_cost=palm_orientation_cost, lm_damping=1e-3)
-                           for site in PALM_SITES]
+        self.palm_tasks = [
+            mink.FrameTask(
+                site, "site", position_cost=palm_position_cost, orientation_cost=palm_orientation_cost, lm_damping=1e-3
+            )
+            for site in PALM_SITES
+        ]
         cost = np.zeros(m.nv)
         cost[self._dadr] = arm_posture_cost
         cost[self._dadr[:3]] = waist_posture_cost
@@ -123,8 +140,9 @@ class ArmWaistIK:
         pairs.append((hands[0], hands[1]))
         self.limits = [
             mink.ConfigurationLimit(m),
-            mink.CollisionAvoidanceLimit(m, pairs, minimum_distance_from_collisions=min_distance,
-                                         collision_detection_distance=0.15),
+            mink.CollisionAvoidanceLimit(
+                m, pairs, minimum_distance_from_collisions=min_distance, collision_detection_distance=0.15
+            ),
             # Bounds each step (<= 2 rad/s * 20 ms per joint), so no single step can jump past
             # a collision pair that was still beyond the detection distance.
             mink.VelocityLimit(m, {j: (1.0 if j in UPPER_BODY_JOINTS[:3] else 2.0) for j in UPPER_BODY_JOINTS}),
@@ -170,8 +188,16 @@ class ArmWaistIK:
             d.mocap_quat[mid] = quat
 
     # -- solve ---------------------------------------------------------------------------
-    def solve(self, palm_position: np.ndarray, palm_rotation: np.ndarray, *, waist: np.ndarray | None = None,
-              arm_posture: np.ndarray | None = None, iterations: int = 2, tolerance: float = 1e-4) -> np.ndarray:
+    def solve(
+        self,
+        palm_position: np.ndarray,
+        palm_rotation: np.ndarray,
+        *,
+        waist: np.ndarray | None = None,
+        arm_posture: np.ndarray | None = None,
+        iterations: int = 2,
+        tolerance: float = 1e-4,
+    ) -> np.ndarray:
         """Joint targets (17,) [rad] for palm targets (2, 3) [m] and (2, 3, 3) in the pelvis
         frame. waist: waist posture target (3,) [rad] (yaw, roll, pitch); arm_posture:
         (14,) arm posture target for the redundancy (default: the posture at `reset`)."""

@@ -76,12 +76,24 @@ class MotorCommand:
     packed: np.ndarray = field(init=False, repr=False, compare=False)
 
     @classmethod
-    def hold(cls, q_d: np.ndarray, *, kp: np.ndarray | float, kd: np.ndarray | float,
-             joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> MotorCommand:
+    def hold(
+        cls,
+        q_d: np.ndarray,
+        *,
+        kp: np.ndarray | float,
+        kd: np.ndarray | float,
+        joints: tuple[str, ...] = UPPER_BODY_JOINTS,
+    ) -> MotorCommand:
         """A PD hold at `q_d` with zero velocity target and no feed-forward."""
         n = len(joints)
-        return cls(np.asarray(q_d, dtype=float), np.zeros(n), np.broadcast_to(kp, (n,)).astype(float),
-                   np.broadcast_to(kd, (n,)).astype(float), np.zeros(n), joints)
+        return cls(
+            np.asarray(q_d, dtype=float),
+            np.zeros(n),
+            np.broadcast_to(kp, (n,)).astype(float),
+            np.broadcast_to(kd, (n,)).astype(float),
+            np.zeros(n),
+            joints,
+        )
 
     @classmethod
     def torque(cls, tau_ff: np.ndarray, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS) -> MotorCommand:

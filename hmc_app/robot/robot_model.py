@@ -24,8 +24,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.errors import RobotDescriptionError
+from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.robot.g1_constants import PALM_SITES, UPPER_BODY_JOINTS
 
 __all__ = ["RobotModel", "KinematicTree", "GRAVITY"]
@@ -74,8 +74,14 @@ class RobotModel:
     evaluates `kinematic_tree()` in its own compiled pass, checked against these accessors.)
     """
 
-    def __init__(self, mj_model: mujoco.MjModel, *, joints: tuple[str, ...] = UPPER_BODY_JOINTS,
-                 root_body: str = "pelvis", frames: tuple[str, ...] = PALM_SITES) -> None:
+    def __init__(
+        self,
+        mj_model: mujoco.MjModel,
+        *,
+        joints: tuple[str, ...] = UPPER_BODY_JOINTS,
+        root_body: str = "pelvis",
+        frames: tuple[str, ...] = PALM_SITES,
+    ) -> None:
         self.joints = tuple(joints)
         self.model = self._build(mj_model, root_body, frames)
         self.data = self.model.createData()
@@ -118,15 +124,20 @@ class RobotModel:
                     raise RobotDescriptionError(f"joint {mj.joint(jid).name!r} is not a hinge")
                 offset = pin.SE3(np.eye(3), mj.jnt_pos[jid].copy())
                 placement = body_in_joint * offset
-                pj = model.addJoint(pj, pin.JointModelRevoluteUnaligned(mj.jnt_axis[jid].copy()),
-                                    placement, mj.joint(jid).name)
+                pj = model.addJoint(
+                    pj, pin.JointModelRevoluteUnaligned(mj.jnt_axis[jid].copy()), placement, mj.joint(jid).name
+                )
                 armature.append(float(mj.dof_armature[mj.jnt_dofadr[jid]]))
                 body_in_joint = offset.inverse()
             elif mj.body_jntnum[body] > 0:
                 continue  # a leg or another joint we do not model: its subtree is left out
-            inertia = pin.Inertia(float(mj.body_mass[body]), mj.body_ipos[body].copy(),
-                                  quaternion_wxyz_to_matrix(mj.body_iquat[body]) @ np.diag(mj.body_inertia[body])
-                                  @ quaternion_wxyz_to_matrix(mj.body_iquat[body]).T)
+            inertia = pin.Inertia(
+                float(mj.body_mass[body]),
+                mj.body_ipos[body].copy(),
+                quaternion_wxyz_to_matrix(mj.body_iquat[body])
+                @ np.diag(mj.body_inertia[body])
+                @ quaternion_wxyz_to_matrix(mj.body_iquat[body]).T,
+            )
             model.appendBodyToJoint(pj, inertia, body_in_joint)
             model.addFrame(pin.Frame(mj.body(body).name, pj, 0, body_in_joint, pin.FrameType.BODY))
             where[body] = (pj, body_in_joint)
@@ -170,9 +181,19 @@ class RobotModel:
         frame_joint = np.array([m.frames[f].parentJoint - 1 for f in ids], dtype=np.int64)
         if (frame_joint < 0).any():
             raise RobotDescriptionError(f"frames {frames} must lie on a moving body")
-        return KinematicTree(parent, rot, trans, axis, mass, lever, inertia, np.array(m.armature, dtype=float),
-                             frame_joint, np.array([m.frames[f].placement.rotation for f in ids]),
-                             np.array([m.frames[f].placement.translation for f in ids]))
+        return KinematicTree(
+            parent,
+            rot,
+            trans,
+            axis,
+            mass,
+            lever,
+            inertia,
+            np.array(m.armature, dtype=float),
+            frame_joint,
+            np.array([m.frames[f].placement.rotation for f in ids]),
+            np.array([m.frames[f].placement.translation for f in ids]),
+        )
 
     # -- state ------------------------------------------------------------------------
     def update(self, q: np.ndarray, dq: np.ndarray, imu_quat: np.ndarray | None = None) -> None:
@@ -233,5 +254,6 @@ class RobotModel:
     def frame_jacobian(self, frame: str) -> np.ndarray:
         """6 x nq Jacobian of a frame, rows (linear [m/rad], angular [1]) in pelvis axes,
         at the frame's origin."""
-        return pin.getFrameJacobian(self.model, self.data, self._frame_ids[frame],
-                                    pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+        return pin.getFrameJacobian(
+            self.model, self.data, self._frame_ids[frame], pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        ).copy()

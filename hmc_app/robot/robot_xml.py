@@ -37,7 +37,8 @@ def load_robot_spec(path: str | Path) -> mujoco.MjSpec:
     missing = [j for j in ALL_JOINTS if j not in have]
     if missing:
         raise RobotDescriptionError(
-            f"--robot-xml {p}: not a G1 29-DoF description; missing joints: {', '.join(missing)}")
+            f"--robot-xml {p}: not a G1 29-DoF description; missing joints: {', '.join(missing)}"
+        )
     if spec.body("pelvis") is None:
         raise RobotDescriptionError(f"--robot-xml {p}: no body named 'pelvis'")
     for collection in (spec.actuators, spec.sensors, spec.keys):

@@ -40,8 +40,8 @@ class SimRobot(RobotInterface):
             q=sim.upper_qpos(),
             dq=sim.upper_qvel(),
             tau=sim.upper_torque(),
-            imu_quat=d.sensordata[self._quat_adr:self._quat_adr + 4].copy(),
-            imu_gyro=d.sensordata[self._gyro_adr:self._gyro_adr + 3].copy(),
+            imu_quat=d.sensordata[self._quat_adr : self._quat_adr + 4].copy(),
+            imu_gyro=d.sensordata[self._gyro_adr : self._gyro_adr + 3].copy(),
             motor_temperature=sim.upper_temperature(),
             rgb=self.render_head_camera() if camera else None,
         )

@@ -78,8 +78,9 @@ class Simulation:
     a G1 MJCF to use instead of the built-in description.
     """
 
-    def __init__(self, task: str | Task = "wipe_table", *, variation: str = "seen", seed: int = 0,
-                 robot_xml: str | None = None) -> None:
+    def __init__(
+        self, task: str | Task = "wipe_table", *, variation: str = "seen", seed: int = 0, robot_xml: str | None = None
+    ) -> None:
         self.task = make_task(task, variation=variation, seed=seed) if isinstance(task, str) else task
         robot_spec = load_robot_spec(robot_xml) if robot_xml else None
         self.spec = build_scene(self.task, robot_spec)
@@ -104,8 +105,9 @@ class Simulation:
         self.whole_body = WholeBodyStandIn(m)
         self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
         self.task.bind(m)
-        self._context = TaskContext(0.0, JointValues(ALL_JOINTS, self.thermal.temperature),
-                                    self.thermal.params.overheat)
+        self._context = TaskContext(
+            0.0, JointValues(ALL_JOINTS, self.thermal.temperature), self.thermal.params.overheat
+        )
         self.control_dt = CONTROL_DT
         self._substeps = max(1, int(round(CONTROL_DT / m.opt.timestep)))
         self.episode_end: str | None = None
@@ -263,4 +265,4 @@ class Simulation:
 
     def upper_temperature(self) -> np.ndarray:
         t = self.thermal.temperature
-        return t[len(LEG_JOINTS):].copy()
+        return t[len(LEG_JOINTS) :].copy()

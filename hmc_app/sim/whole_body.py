@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from hmc_app.geometry import yaw_quaternion_wxyz
 from hmc_app.errors import ConfigError
+from hmc_app.geometry import yaw_quaternion_wxyz
 from hmc_app.robot.g1_constants import LEG_JOINTS
 
 __all__ = ["WholeBodyCommand", "WholeBodyStandIn", "waist_joint_targets", "BASE_HEIGHT_RANGE"]
@@ -40,7 +40,9 @@ _MAX_LINEAR = 0.5  # [m/s]
 _MAX_YAW_RATE = 1.0  # [rad/s]
 _WAIST_LIMIT = 0.52  # [rad], the waist roll/pitch joint range
 _SOLE_BELOW_ANKLE = 0.035
-_CROUCH_FOOT_FORWARD = 0.35  # [m] of foot advance per [m] of crouch  # [m], lowest point of the foot capsules below the ankle-roll frame
+_CROUCH_FOOT_FORWARD = (
+    0.35  # [m] of foot advance per [m] of crouch  # [m], lowest point of the foot capsules below the ankle-roll frame
+)
 
 
 @dataclass(frozen=True)
@@ -130,14 +132,15 @@ class WholeBodyStandIn:
                     target = np.array([xy[0] + forward, xy[1], -(h - _SOLE_BELOW_ANKLE)])
                     err_p = target - data.xpos[foot]
                     rot = data.xmat[foot].reshape(3, 3)
-                    err_r = 0.5 * (np.cross(rot[:, 0], [1, 0, 0]) + np.cross(rot[:, 1], [0, 1, 0])
-                                   + np.cross(rot[:, 2], [0, 0, 1]))
+                    err_r = 0.5 * (
+                        np.cross(rot[:, 0], [1, 0, 0]) + np.cross(rot[:, 1], [0, 1, 0]) + np.cross(rot[:, 2], [0, 0, 1])
+                    )
                     worst = max(worst, np.linalg.norm(err_p), np.linalg.norm(err_r))
                     mujoco.mj_jacBody(model, data, jacp, jacr, foot)
-                    cols = dofs[6 * leg: 6 * leg + 6]
+                    cols = dofs[6 * leg : 6 * leg + 6]
                     jac = np.vstack([jacp[:, cols], jacr[:, cols]])
                     err = np.concatenate([err_p, err_r])
-                    dq[6 * leg: 6 * leg + 6] = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err)
+                    dq[6 * leg : 6 * leg + 6] = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err)
                 step = np.linalg.norm(dq)
                 if step > 0.2:
                     dq *= 0.2 / step
@@ -150,8 +153,9 @@ class WholeBodyStandIn:
     def leg_posture(self, height: float) -> np.ndarray:
         """Leg joint targets [rad] (`LEG_JOINTS` order) that put the feet flat under the hips
         with the pelvis `height` [m] above the floor (linear interpolation in the table)."""
-        return np.array([np.interp(height, self._heights, self._postures[:, i])
-                         for i in range(self._postures.shape[1])])
+        return np.array(
+            [np.interp(height, self._heights, self._postures[:, i]) for i in range(self._postures.shape[1])]
+        )
 
     # -- running -----------------------------------------------------------------------
     def reset(self, cmd: WholeBodyCommand, *, xy: tuple[float, float] = (0.0, 0.0), yaw: float = 0.0) -> None:

@@ -18,8 +18,13 @@ if TYPE_CHECKING:
 
 # Names are imported on first use, so that a light submodule (`hmc_app.teleop.heartbeat`,
 # which `hmc --help` reads its default from) does not load mink, viser and the simulator.
-_WHERE = {"TeleopEngine": "engine", "OPERATOR_RATE": "engine", "OperatorState": "operator_state",
-          "FORCE_AXES": "operator_state", "MODES": "operator_state"}
+_WHERE = {
+    "TeleopEngine": "engine",
+    "OPERATOR_RATE": "engine",
+    "OperatorState": "operator_state",
+    "FORCE_AXES": "operator_state",
+    "MODES": "operator_state",
+}
 
 
 def __getattr__(name: str):

@@ -57,10 +57,20 @@ class TeleopApp:
     logo, favicon, page scripts; default `hmc_app.teleop.web_assets.web_assets_dir()`),
     checked before anything starts (`WebAssetError`)."""
 
-    def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
-                 robot_xml: str | None = None, host: str = "127.0.0.1", port: int = 8080,
-                 recordings: str = "recordings", drive_without_client: bool = False,
-                 stale_after: float = STALE_AFTER, web_assets: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        task: str = "wipe_table",
+        *,
+        variation: str = "seen",
+        seed: int = 0,
+        robot_xml: str | None = None,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        recordings: str = "recordings",
+        drive_without_client: bool = False,
+        stale_after: float = STALE_AFTER,
+        web_assets: str | Path | None = None,
+    ) -> None:
         self.assets = load_web_assets(web_assets)
         self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
         self.recording = RecordingControl(self.engine, recordings)
@@ -129,8 +139,12 @@ class TeleopApp:
         self.link.connect(client.client_id)
         cid = client.client_id
         run_page_script(client, script_call(self.assets.heartbeat_js, page_script_config(cid)))
-        t = threading.Thread(target=run_heartbeat, name=f"hmc-heartbeat-{cid}", daemon=True,
-                             args=(client, self.link, self._stop, lambda: cid in self.server.get_clients()))
+        t = threading.Thread(
+            target=run_heartbeat,
+            name=f"hmc-heartbeat-{cid}",
+            daemon=True,
+            args=(client, self.link, self._stop, lambda: cid in self.server.get_clients()),
+        )
         t.start()
 
     def _on_disconnect(self, client) -> None:
@@ -218,31 +232,44 @@ class TeleopApp:
         ctrl = e.session.controller.status
         task = self._last_task
         link = self.link.status()
-        lines = [f"**{e.task_name}** ({e.variation}, seed {e.seed}) | t = {e.sim.time:.1f} s | "
-                 f"controller: **{ctrl.mode}** | tabs: {link.tabs}, {link.text()}"]
+        lines = [
+            f"**{e.task_name}** ({e.variation}, seed {e.seed}) | t = {e.sim.time:.1f} s | "
+            f"controller: **{ctrl.mode}** | tabs: {link.tabs}, {link.text()}"
+        ]
         if task is not None:
             stages = " ".join(f"[{'x' if v else ' '}] {k}" for k, v in task.stages.items())
-            outcome = "**SUCCESS**" if task.success else (f"failure: {task.failure}" if task.failure else
-                                                         ("timed out" if task.timed_out else "in progress"))
+            outcome = (
+                "**SUCCESS**"
+                if task.success
+                else (
+                    f"failure: {task.failure}" if task.failure else ("timed out" if task.timed_out else "in progress")
+                )
+            )
             lines.append(f"{outcome} | {stages}")
         rt = e.runner.sim_rate
-        lines.append(f"rates: sim {rt:.0f} Hz ({rt * e.sim.control_dt:.2f}x real time), control {rt:.0f} Hz, "
-                     f"commands {e.command_rate.rate:.0f} Hz, IK {e.ik_time.rate:.0f} Hz "
-                     f"({1e3 * e.ik_seconds:.2f} ms), render {self.render_rate.rate:.0f} Hz")
+        lines.append(
+            f"rates: sim {rt:.0f} Hz ({rt * e.sim.control_dt:.2f}x real time), control {rt:.0f} Hz, "
+            f"commands {e.command_rate.rate:.0f} Hz, IK {e.ik_time.rate:.0f} Hz "
+            f"({1e3 * e.ik_seconds:.2f} ms), render {self.render_rate.rate:.0f} Hz"
+        )
         warn = []
         if rec is not None:
             temp = rec.state.motor_temperature
             hot = np.argsort(temp)[::-1][:3]
-            lines.append("hottest motors: " + ", ".join(f"{UPPER_BODY_JOINTS[i].replace('_joint', '')} {temp[i]:.0f} °C"
-                                                        for i in hot))
+            lines.append(
+                "hottest motors: "
+                + ", ".join(f"{UPPER_BODY_JOINTS[i].replace('_joint', '')} {temp[i]:.0f} °C" for i in hot)
+            )
         if ctrl.saturated.any():
             warn.append(f"⚠️ torque saturation: {saturation_text(ctrl.saturated)}")
         stalled = None if self.drive_without_client else link.warning(self.link.stale_after)
         if stalled:
             warn.append(stalled)
         if ctrl.mode.startswith("damping"):
-            warn.append("⚠️ arms in damping mode" + (" (press Release)" if "e-stop" in ctrl.mode else
-                                                    " (no commands: reconnect or wait)"))
+            warn.append(
+                "⚠️ arms in damping mode"
+                + (" (press Release)" if "e-stop" in ctrl.mode else " (no commands: reconnect or wait)")
+            )
         if e.runner.error:
             warn.append(f"❌ simulation stopped: {e.runner.error} (reset the scene)")
         if getattr(e, "last_error", None):
@@ -250,12 +277,21 @@ class TeleopApp:
         return "  \n".join(lines), "  \n".join(warn)
 
 
-def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, robot_xml: str | None = None,
-          host: str = "127.0.0.1", port: int = 8080, duration: float | None = None,
-          stale_after: float = STALE_AFTER) -> int:
+def serve(
+    task: str = "wipe_table",
+    *,
+    variation: str = "seen",
+    seed: int = 0,
+    robot_xml: str | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    duration: float | None = None,
+    stale_after: float = STALE_AFTER,
+) -> int:
     """Run the page until Ctrl-C (or for `duration` simulated seconds)."""
-    app = TeleopApp(task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port,
-                    stale_after=stale_after)
+    app = TeleopApp(
+        task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port, stale_after=stale_after
+    )
     app.start()
     print(f"hmc teleop: {task} ({variation}, seed {seed}) at {app.url}  (Ctrl-C stops)", flush=True)
     next_report = 1.0
@@ -277,8 +313,11 @@ def serve(task: str = "wipe_table", *, variation: str = "seen", seed: int = 0, r
                     if op is not None and last_actions is not None and last_actions[0] is op:
                         rate = f"  policy={op.actions - last_actions[1]} actions/s"  # per simulated second
                     last_actions = None if op is None else (op, op.actions)
-                    print(f"t={next_report:5.1f} s  success={'yes' if st.success else 'no'}  "
-                          f"failure={st.failure or '-'}  {stages}{rate}", flush=True)
+                    print(
+                        f"t={next_report:5.1f} s  success={'yes' if st.success else 'no'}  "
+                        f"failure={st.failure or '-'}  {stages}{rate}",
+                        flush=True,
+                    )
                 next_report += 1.0
     except KeyboardInterrupt:
         pass

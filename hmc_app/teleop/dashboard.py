@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 from hmc_app.teleop.operator_state import FORCE_AXES
 from hmc_app.teleop.recording import RecordingControl
+from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 
 __all__ = ["Dashboard", "MODE_LABELS", "TASKS", "FOLLOW_HOLD"]
 
@@ -37,8 +37,12 @@ FOLLOW_HOLD = 0.5
 #: The Policy tab's temporal-ensembling coefficient (ACT's m, as `hmc rollout --ensemble 0.01`).
 ENSEMBLE_COEFFICIENT = 0.01
 
-MODE_LABELS = {"position": "Position", "joint_impedance": "Joint impedance",
-               "cartesian_impedance": "Cartesian impedance", "hybrid": "Hybrid force-position"}
+MODE_LABELS = {
+    "position": "Position",
+    "joint_impedance": "Joint impedance",
+    "cartesian_impedance": "Cartesian impedance",
+    "hybrid": "Hybrid force-position",
+}
 TASKS = TASK_NAMES
 
 
@@ -71,8 +75,10 @@ class Dashboard:
             self.transition = gui.add_slider("Transition [s]", 0.0, 5.0, 0.1, op.transition_time)
             self._on_update(self.transition, lambda: app.engine.operator.set_transition_time(self.transition.value))
             self.direct = gui.add_checkbox("Direct weights", False)
-            self.weight_sliders = [gui.add_slider(f"g {MODE_LABELS[n]}", 0.0, 1.0, 0.01, float(op.weights[i]))
-                                   for i, n in enumerate(EXPERTS)]
+            self.weight_sliders = [
+                gui.add_slider(f"g {MODE_LABELS[n]}", 0.0, 1.0, 0.01, float(op.weights[i]))
+                for i, n in enumerate(EXPERTS)
+            ]
             for s in self.weight_sliders:
                 self._on_update(s, self._direct_weights)
             self._on_update(self.direct, self._direct_weights)
@@ -81,18 +87,30 @@ class Dashboard:
             self.gain_sliders = {}
             for h, side in enumerate(HANDS):
                 with gui.add_folder(f"{side.capitalize()} hand"):
-                    ks = gui.add_slider(f"{side} Cartesian stiffness [N/m]", 0.0, 2000.0, 10.0, float(op.cartesian_stiffness[h]))
-                    kd = gui.add_slider(f"{side} Cartesian damping [N s/m]", 0.0, 150.0, 1.0, float(op.cartesian_damping[h]))
-                    js = gui.add_slider(f"{side} joint stiffness [x default]", 0.0, 4.0, 0.05, float(op.joint_stiffness_scale[h]))
-                    jd = gui.add_slider(f"{side} joint damping [x default]", 0.0, 4.0, 0.05, float(op.joint_damping_scale[h]))
+                    ks = gui.add_slider(
+                        f"{side} Cartesian stiffness [N/m]", 0.0, 2000.0, 10.0, float(op.cartesian_stiffness[h])
+                    )
+                    kd = gui.add_slider(
+                        f"{side} Cartesian damping [N s/m]", 0.0, 150.0, 1.0, float(op.cartesian_damping[h])
+                    )
+                    js = gui.add_slider(
+                        f"{side} joint stiffness [x default]", 0.0, 4.0, 0.05, float(op.joint_stiffness_scale[h])
+                    )
+                    jd = gui.add_slider(
+                        f"{side} joint damping [x default]", 0.0, 4.0, 0.05, float(op.joint_damping_scale[h])
+                    )
                     self._on_update(ks, lambda h=h, s=ks: app.engine.operator.set_cartesian_gains(h, stiffness=s.value))
                     self._on_update(kd, lambda h=h, s=kd: app.engine.operator.set_cartesian_gains(h, damping=s.value))
-                    self._on_update(js, lambda h=h, s=js: app.engine.operator.set_joint_gains(h, stiffness_scale=s.value))
+                    self._on_update(
+                        js, lambda h=h, s=js: app.engine.operator.set_joint_gains(h, stiffness_scale=s.value)
+                    )
                     self._on_update(jd, lambda h=h, s=jd: app.engine.operator.set_joint_gains(h, damping_scale=s.value))
                     self.gain_sliders[side] = (ks, kd, js, jd)
         with tabs.add_tab("Force"):
-            gui.add_markdown("Hybrid force-position: force set-point along a pelvis-frame axis, per hand "
-                             "(0 N: the hybrid expert holds position on every axis).")
+            gui.add_markdown(
+                "Hybrid force-position: force set-point along a pelvis-frame axis, per hand "
+                "(0 N: the hybrid expert holds position on every axis)."
+            )
             self.force_widgets = {}
             for h, side in enumerate(HANDS):
                 f = gui.add_slider(f"{side} force [N]", 0.0, 40.0, 0.5, float(op.force[h]))
@@ -107,8 +125,10 @@ class Dashboard:
             self.vy = gui.add_slider("Base vy [m/s]", -0.5, 0.5, 0.01, 0.0)
             self.wz = gui.add_slider("Base yaw rate [rad/s]", -1.0, 1.0, 0.01, 0.0)
             self.stop_base = gui.add_button("Stop base")
-            self.waist = [gui.add_slider(f"Waist {n} [rad]", -lim, lim, 0.01, float(op.waist_rpy[i]))
-                          for i, (n, lim) in enumerate((("roll", 0.52), ("pitch", 0.52), ("yaw", 2.6)))]
+            self.waist = [
+                gui.add_slider(f"Waist {n} [rad]", -lim, lim, 0.01, float(op.waist_rpy[i]))
+                for i, (n, lim) in enumerate((("roll", 0.52), ("pitch", 0.52), ("yaw", 2.6)))
+            ]
             for s in (self.height, self.vx, self.vy, self.wz):
                 self._on_update(s, self._whole_body)
             for i, s in enumerate(self.waist):
@@ -116,11 +136,15 @@ class Dashboard:
             self._on_click(self.stop_base, self._stop_base)
             gui.add_markdown("The head gizmo steers the waist too.")
         with tabs.add_tab("Scene"):
-            self.task = gui.add_dropdown("Task", TASKS, initial_value=engine.task_name if engine.task_name in TASKS else TASKS[0])
+            self.task = gui.add_dropdown(
+                "Task", TASKS, initial_value=engine.task_name if engine.task_name in TASKS else TASKS[0]
+            )
             self.variation = gui.add_dropdown("Variation", VARIATIONS, initial_value=engine.variation)
             self.seed = gui.add_number("Seed", engine.seed, min=0, max=10**6, step=1)
             self.reset = gui.add_button("Reset scene")
-            self._on_click(self.reset, lambda: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value)))
+            self._on_click(
+                self.reset, lambda: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value))
+            )
             self.show_truth = gui.add_checkbox("Show true contact force (simulator)", False)
             self._on_update(self.show_truth, lambda: app.set_show_truth(self.show_truth.value))
         with tabs.add_tab("Record"):
@@ -128,18 +152,28 @@ class Dashboard:
         with tabs.add_tab("Policy"):
             models = _checkpoints()
             self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none in models/)",), disabled=not models)
-            self.policy_fresh = gui.add_checkbox("Start from the scene's initial state", True, disabled=not models,
-                                                 hint="reset the scene (same task, variation and seed) first, as "
-                                                      "hmc rollout does; off: take over from where the robot is")
-            self.policy_ensemble = gui.add_checkbox("Temporal ensembling (ACT, m = 0.01)", False, disabled=not models,
-                                                    hint="predict a chunk at every action and average what every "
-                                                         "chunk predicted for it (hmc rollout --ensemble 0.01); "
-                                                         "off: play each chunk whole")
+            self.policy_fresh = gui.add_checkbox(
+                "Start from the scene's initial state",
+                True,
+                disabled=not models,
+                hint="reset the scene (same task, variation and seed) first, as "
+                "hmc rollout does; off: take over from where the robot is",
+            )
+            self.policy_ensemble = gui.add_checkbox(
+                "Temporal ensembling (ACT, m = 0.01)",
+                False,
+                disabled=not models,
+                hint="predict a chunk at every action and average what every "
+                "chunk predicted for it (hmc rollout --ensemble 0.01); "
+                "off: play each chunk whole",
+            )
             self.policy_run = gui.add_button("Run policy", disabled=not models)
             self.policy_stop = gui.add_button("Stop policy (back to the gizmos)", disabled=True)
-            self.policy_status = gui.add_markdown("A policy drives the robot; the plots show its router weights "
-                                                  "and predicted stiffness." if models else
-                                                  "No checkpoint in models/: train one with `hmc train`.")
+            self.policy_status = gui.add_markdown(
+                "A policy drives the robot; the plots show its router weights and predicted stiffness."
+                if models
+                else "No checkpoint in models/: train one with `hmc train`."
+            )
             self._on_click(self.policy_run, self._run_policy)
             self._on_click(self.policy_stop, self._stop_policy)
         with gui.add_folder("Plots (last 10 s)"):
@@ -190,8 +224,9 @@ class Dashboard:
             engine = self.app.engine
             self.app.reset_scene(engine.task_name, engine.variation, engine.seed)
         try:
-            text = self.app.engine.start_policy(str(Path("models") / name),
-                                                ensemble=ENSEMBLE_COEFFICIENT if self.policy_ensemble.value else None)
+            text = self.app.engine.start_policy(
+                str(Path("models") / name), ensemble=ENSEMBLE_COEFFICIENT if self.policy_ensemble.value else None
+            )
         except Exception as exc:  # a broken checkpoint: say so on the page, keep teleoperating
             self.policy_status.content = f"Could not load {name}: {exc}"
             return
@@ -216,12 +251,19 @@ class Dashboard:
         self.rec_success = gui.add_button("Mark success", disabled=disabled, color="green")
         self.rec_failure = gui.add_button("Mark failure", disabled=disabled, color="orange")
         self.rec_download = gui.add_button("Download last recording", disabled=disabled)
-        self.rec_text = gui.add_markdown("Recording is unavailable: the recorder (hmc_app.record) is not installed."
-                                         if disabled else "Not recording. Files go to recordings/.")
+        self.rec_text = gui.add_markdown(
+            "Recording is unavailable: the recorder (hmc_app.record) is not installed."
+            if disabled
+            else "Not recording. Files go to recordings/."
+        )
         if disabled:
             return
-        self._on_click(self.rec_start, lambda: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`"))
-        self._on_click(self.rec_stop, lambda: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording."))
+        self._on_click(
+            self.rec_start, lambda: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`")
+        )
+        self._on_click(
+            self.rec_stop, lambda: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording.")
+        )
         self._on_click(self.rec_discard, lambda: self._rec(lambda: (rc.discard(), "Discarded.")[1]))
         self._on_click(self.rec_success, lambda: self._rec(lambda: (rc.mark(True), "Marked: success.")[1]))
         self._on_click(self.rec_failure, lambda: self._rec(lambda: (rc.mark(False), "Marked: failure.")[1]))
@@ -254,8 +296,9 @@ class Dashboard:
             self.app.engine.operator.set_direct_weights(w)
 
     def _whole_body(self) -> None:
-        self.app.engine.operator.set_whole_body(base_height=self.height.value, vx=self.vx.value, vy=self.vy.value,
-                                                yaw_rate=self.wz.value)
+        self.app.engine.operator.set_whole_body(
+            base_height=self.height.value, vx=self.vx.value, vy=self.vy.value, yaw_rate=self.wz.value
+        )
 
     def _stop_base(self) -> None:
         for s in (self.vx, self.vy, self.wz):
@@ -289,8 +332,11 @@ class Dashboard:
             self.warning.content = warning
         op = self.app.engine.operator
         w = op.weights
-        mode_text = ("direct weights" if op.direct else f"mode **{MODE_LABELS[op.mode]}**") + \
-            " | g = " + ", ".join(f"{x:.2f}" for x in w)
+        mode_text = (
+            ("direct weights" if op.direct else f"mode **{MODE_LABELS[op.mode]}**")
+            + " | g = "
+            + ", ".join(f"{x:.2f}" for x in w)
+        )
         if self.mode_text.content != mode_text:
             self.mode_text.content = mode_text
 

@@ -75,7 +75,9 @@ def _static_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[str,
             continue
         if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
             continue
-        out.append((f"g{g}", model.geom_size[g].copy(), data.geom_xpos[g].copy(), data.geom_xmat[g].reshape(3, 3).copy()))
+        out.append(
+            (f"g{g}", model.geom_size[g].copy(), data.geom_xpos[g].copy(), data.geom_xmat[g].reshape(3, 3).copy())
+        )
     return out
 
 
@@ -83,8 +85,15 @@ class TeleopEngine:
     """task, variation, seed, robot_xml: the scene (as `Simulation` takes them);
     realtime: pace the background loop to the wall clock."""
 
-    def __init__(self, task: str = "wipe_table", *, variation: str = "seen", seed: int = 0,
-                 robot_xml: str | None = None, realtime: bool = True) -> None:
+    def __init__(
+        self,
+        task: str = "wipe_table",
+        *,
+        variation: str = "seen",
+        seed: int = 0,
+        robot_xml: str | None = None,
+        realtime: bool = True,
+    ) -> None:
         self.robot_xml = robot_xml
         self.realtime = realtime
         self.lock = threading.RLock()  # held while the scene is rebuilt
@@ -118,15 +127,24 @@ class TeleopEngine:
             spec = load_robot_spec(self.robot_xml)
         else:
             spec = None
-        self.ik = ArmWaistIK(spec, dt=1.0 / OPERATOR_RATE,
-                             obstacles=tuple(IKObstacle(n, (float(size[0]), float(size[1]), float(size[2])))
-                                             for n, size, _, _ in boxes))
+        self.ik = ArmWaistIK(
+            spec,
+            dt=1.0 / OPERATOR_RATE,
+            obstacles=tuple(IKObstacle(n, (float(size[0]), float(size[1]), float(size[2]))) for n, size, _, _ in boxes),
+        )
         wb = self.sim.whole_body.command if hasattr(self.sim.whole_body, "command") else None
         old = previous
         self.operator = OperatorState(self.sim.task.initial_whole_body() if wb is None else wb)
         if old is not None:  # keep the operator's settings (not the targets) across a reset
-            for name in ("transition_time", "joint_stiffness_scale", "joint_damping_scale", "cartesian_stiffness",
-                         "cartesian_damping", "force", "force_axis"):
+            for name in (
+                "transition_time",
+                "joint_stiffness_scale",
+                "joint_damping_scale",
+                "cartesian_stiffness",
+                "cartesian_damping",
+                "force",
+                "force_axis",
+            ):
                 setattr(self.operator, name, getattr(old, name))
             if old.direct:
                 self.operator.set_direct_weights(old.weights)
@@ -142,8 +160,12 @@ class TeleopEngine:
         with self.lock:
             was_running = self.runner.running
             self.runner.stop()
-            self._build(task or self.task_name, variation or self.variation, self.seed if seed is None else seed,
-                        previous=self.operator)
+            self._build(
+                task or self.task_name,
+                variation or self.variation,
+                self.seed if seed is None else seed,
+                previous=self.operator,
+            )
             if was_running:
                 self.runner.start()
         for cb in self.on_rebuild:
@@ -196,8 +218,9 @@ class TeleopEngine:
             self.stop_policy(snap=False)
             # The simulation thread renders (it owns EGL) a frame every action's period; the
             # first action waits for a tick with a frame, so every action has one of its own.
-            op = PolicyOperator(policy, self.session, ensemble=m, camera_owner=POLICY_CAMERA_OWNER,
-                                frame_every_action=True)
+            op = PolicyOperator(
+                policy, self.session, ensemble=m, camera_owner=POLICY_CAMERA_OWNER, frame_every_action=True
+            )
             with self._policy_lock:
                 self.policy = op
         meta = read_meta(checkpoint)

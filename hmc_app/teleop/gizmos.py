@@ -45,10 +45,13 @@ class Gizmos:
     def __init__(self, server: viser.ViserServer, engine: TeleopEngine) -> None:
         self.engine = engine
         self._syncing = False
-        self.hands = [server.scene.add_transform_controls(f"/gizmos/{side}_hand", scale=0.18, depth_test=False,
-                                                          opacity=0.9) for side in ("left", "right")]
-        self.head = server.scene.add_transform_controls("/gizmos/head", scale=0.22, disable_axes=True,
-                                                        disable_sliders=True, depth_test=False, opacity=0.8)
+        self.hands = [
+            server.scene.add_transform_controls(f"/gizmos/{side}_hand", scale=0.18, depth_test=False, opacity=0.9)
+            for side in ("left", "right")
+        ]
+        self.head = server.scene.add_transform_controls(
+            "/gizmos/head", scale=0.22, disable_axes=True, disable_sliders=True, depth_test=False, opacity=0.8
+        )
         self.updates = 0  # gizmo events received (for the benchmark and tests)
         for h, handle in enumerate(self.hands):
             handle.on_update(lambda event, h=h: self._on_hand(h, getattr(event, "client_id", None)))

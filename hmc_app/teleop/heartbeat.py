@@ -46,8 +46,18 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["ControlLink", "LinkStatus", "PageReport", "run_heartbeat", "page_key", "page_script_config",
-           "HEARTBEAT_PERIOD", "STALE_AFTER", "HEARTBEAT_KEY", "FPS_WINDOW"]
+__all__ = [
+    "ControlLink",
+    "LinkStatus",
+    "PageReport",
+    "run_heartbeat",
+    "page_key",
+    "page_script_config",
+    "HEARTBEAT_PERIOD",
+    "STALE_AFTER",
+    "HEARTBEAT_KEY",
+    "FPS_WINDOW",
+]
 
 #: Seconds between heartbeat requests to each tab.
 HEARTBEAT_PERIOD = 0.2
@@ -136,12 +146,16 @@ class LinkStatus:
         if self.driving or not self.tabs:
             return None
         if self.controller is None:
-            return "⚠️ no tab in control (the controlling tab closed): commands stopped; any input in a tab takes control"
+            return (
+                "⚠️ no tab in control (the controlling tab closed): commands stopped; any input in a tab takes control"
+            )
         if self.silent_for is None:
             return None  # a page still loading: not a fault
-        return (f"⚠️ tab {self.controller} in control has not answered for {self.silent_for:.1f} s "
-                f"(stalled: more than {stale_after:.1f} s): commands stopped, the arms go to damping; it resumes "
-                f"when the tab answers again, or another tab takes control with any input")
+        return (
+            f"⚠️ tab {self.controller} in control has not answered for {self.silent_for:.1f} s "
+            f"(stalled: more than {stale_after:.1f} s): commands stopped, the arms go to damping; it resumes "
+            f"when the tab answers again, or another tab takes control with any input"
+        )
 
 
 class ControlLink:
@@ -182,8 +196,9 @@ class ControlLink:
             if self._controller == client_id:
                 self._controller = None
 
-    def answered(self, client_id: int, rtt: float | None = None, now: float | None = None, *,
-                 page: PageReport | None = None) -> None:
+    def answered(
+        self, client_id: int, rtt: float | None = None, now: float | None = None, *, page: PageReport | None = None
+    ) -> None:
         """A heartbeat answer from `client_id` (round trip `rtt` [s]), with its page's report
         if it has one. The page's frame rate is the frames drawn between the first report of
         a window and the first one `FPS_WINDOW` or more later, over that time."""
@@ -226,17 +241,23 @@ class ControlLink:
             tab = None if cid is None else self._tabs.get(cid)
             answer = None if tab is None else tab["answer"]
             page = None if tab is None else tab["page"]
-            return LinkStatus(self._live(cid, now), cid, None if answer is None else now - answer,
-                              None if tab is None else tab["rtt"], len(self._tabs),
-                              page_fps=None if tab is None else tab["fps"],
-                              page_visible=None if page is None else page.visible)
+            return LinkStatus(
+                self._live(cid, now),
+                cid,
+                None if answer is None else now - answer,
+                None if tab is None else tab["rtt"],
+                len(self._tabs),
+                page_fps=None if tab is None else tab["fps"],
+                page_visible=None if page is None else page.visible,
+            )
 
     def driving(self, now: float | None = None) -> bool:
         return self.status(now).driving
 
 
-def run_heartbeat(client, link: ControlLink, stop: threading.Event, connected: Callable[[], bool], *,
-                  period: float = HEARTBEAT_PERIOD) -> None:
+def run_heartbeat(
+    client, link: ControlLink, stop: threading.Event, connected: Callable[[], bool], *, period: float = HEARTBEAT_PERIOD
+) -> None:
     """Ask `client` (a viser `ClientHandle`) for its heartbeat key (`page_key`) every
     `period` seconds and report each answer, with the page's report in it, to `link`, until
     `stop` is set or `connected()` turns false. Runs on its own thread, one per tab: a tab

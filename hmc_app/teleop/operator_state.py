@@ -40,8 +40,12 @@ __all__ = ["OperatorState", "FORCE_AXES", "MODES"]
 
 MODES: tuple[str, ...] = EXPERTS
 FORCE_AXES: dict[str, tuple[float, float, float]] = {
-    "+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0),
-    "-y": (0.0, -1.0, 0.0), "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0),
+    "+x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "+z": (0.0, 0.0, 1.0),
+    "-z": (0.0, 0.0, -1.0),
 }
 _ROT_K = 10.0
 
@@ -85,7 +89,12 @@ class OperatorState:
         """World-frame palm target for hand 0 (left) or 1 (right): position (3,) [m], rotation (3, 3)."""
         p = np.asarray(position, dtype=float)
         r = np.asarray(rotation, dtype=float)
-        if hand not in (0, 1) or p.shape != (3,) or r.shape != (3, 3) or not (np.isfinite(p).all() and np.isfinite(r).all()):
+        if (
+            hand not in (0, 1)
+            or p.shape != (3,)
+            or r.shape != (3, 3)
+            or not (np.isfinite(p).all() and np.isfinite(r).all())
+        ):
             raise ConfigError("set_hand_target takes hand 0/1, a finite position (3,) and rotation (3, 3)")
         u, _, vt = np.linalg.svd(r)
         with self._lock:
@@ -156,7 +165,9 @@ class OperatorState:
             return int(np.argmax(self._w_to))
 
     # -- profiles ----------------------------------------------------------------------------
-    def set_joint_gains(self, hand: int, *, stiffness_scale: float | None = None, damping_scale: float | None = None) -> None:
+    def set_joint_gains(
+        self, hand: int, *, stiffness_scale: float | None = None, damping_scale: float | None = None
+    ) -> None:
         with self._lock:
             if stiffness_scale is not None:
                 self.joint_stiffness_scale[hand] = _checked(stiffness_scale, 0.0, 5.0, "joint stiffness scale")
@@ -203,12 +214,21 @@ class OperatorState:
             return ExpertProfiles(
                 joint_impedance=JointImpedanceProfile(ks, kd),
                 cartesian_impedance=CartesianImpedanceProfile(stiffness=k, damping=d),
-                hybrid=HybridForcePositionProfile(task_frame=frames, force_selection=sel, force=f, stiffness=k, damping=d),
+                hybrid=HybridForcePositionProfile(
+                    task_frame=frames, force_selection=sel, force=f, stiffness=k, damping=d
+                ),
             )
 
     # -- whole body --------------------------------------------------------------------------
-    def set_whole_body(self, *, base_height: float | None = None, vx: float | None = None, vy: float | None = None,
-                       yaw_rate: float | None = None, waist_rpy=None) -> None:
+    def set_whole_body(
+        self,
+        *,
+        base_height: float | None = None,
+        vx: float | None = None,
+        vy: float | None = None,
+        yaw_rate: float | None = None,
+        waist_rpy=None,
+    ) -> None:
         with self._lock:
             if base_height is not None:
                 self.base_height = _checked(base_height, *BASE_HEIGHT_RANGE, "base height [m]")
@@ -224,7 +244,9 @@ class OperatorState:
         with self._lock:
             vx, vy, wz = self.base_velocity
             r, p, y = self.waist_rpy
-            return WholeBodyCommand(float(vx), float(vy), float(wz), float(self.base_height), float(r), float(p), float(y))
+            return WholeBodyCommand(
+                float(vx), float(vy), float(wz), float(self.base_height), float(r), float(p), float(y)
+            )
 
 
 def _checked(value: float, lo: float, hi: float, what: str) -> float:

@@ -46,14 +46,31 @@ class Plots:
         self.buffers = {"weights": np.zeros((0, 4)), "forces": np.zeros((0, 4)), "stiffness": np.zeros((0, 4))}
         empty4 = (np.zeros(1),) + tuple(np.zeros(1) for _ in range(4))
         seconds = {"x": viser.uplot.Scale(time=False)}  # simulated seconds, not uPlot's default dates
-        self.weights = server.gui.add_uplot(empty4, _series(EXPERTS, _COLORS), title="blend weights", aspect=1.8,
-                                            scales={**seconds, "y": viser.uplot.Scale(auto=False, range=(0.0, 1.0))})
-        self.forces = server.gui.add_uplot(empty4, _series(("left est [N]", "right est [N]", "left true [N]", "right true [N]"),
-                                                           ("#ff7f0e", "#d62728", "#2ca02c", "#17becf"),
-                                                           (False, False, True, True)), title="palm forces", aspect=1.8,
-                                           scales=seconds)
-        self.stiffness = server.gui.add_uplot(empty4, _series(("left Kx [N/m]", "right Kx [N/m]", "left Kq x10", "right Kq x10"),
-                                                              _COLORS), title="stiffness", aspect=1.8, scales=seconds)
+        self.weights = server.gui.add_uplot(
+            empty4,
+            _series(EXPERTS, _COLORS),
+            title="blend weights",
+            aspect=1.8,
+            scales={**seconds, "y": viser.uplot.Scale(auto=False, range=(0.0, 1.0))},
+        )
+        self.forces = server.gui.add_uplot(
+            empty4,
+            _series(
+                ("left est [N]", "right est [N]", "left true [N]", "right true [N]"),
+                ("#ff7f0e", "#d62728", "#2ca02c", "#17becf"),
+                (False, False, True, True),
+            ),
+            title="palm forces",
+            aspect=1.8,
+            scales=seconds,
+        )
+        self.stiffness = server.gui.add_uplot(
+            empty4,
+            _series(("left Kx [N/m]", "right Kx [N/m]", "left Kq x10", "right Kq x10"), _COLORS),
+            title="stiffness",
+            aspect=1.8,
+            scales=seconds,
+        )
 
     def sample(self, rec: TickRecord) -> None:
         t = float(rec.state.time)
@@ -68,8 +85,12 @@ class Plots:
         true = np.linalg.norm(rec.palm_force_truth, axis=1)
         if rec.command is not None:
             p = rec.command.profiles
-            k = [p.cartesian_impedance.stiffness[0, 0], p.cartesian_impedance.stiffness[1, 0],
-                 10 * p.joint_impedance.stiffness[3], 10 * p.joint_impedance.stiffness[10]]
+            k = [
+                p.cartesian_impedance.stiffness[0, 0],
+                p.cartesian_impedance.stiffness[1, 0],
+                10 * p.joint_impedance.stiffness[3],
+                10 * p.joint_impedance.stiffness[10],
+            ]
         else:
             k = [np.nan] * 4
         rows = {"weights": w, "forces": np.concatenate([est, true]), "stiffness": np.asarray(k, dtype=float)}

@@ -104,9 +104,16 @@ class SimRunner:
     # -- snapshots ---------------------------------------------------------------------------
     def _read_snapshot(self, tick: int) -> SceneSnapshot:
         d = self.session.sim.data
-        return SceneSnapshot(tick, float(d.time), d.xpos.copy(), d.xquat.copy(), d.site_xpos[self._palm_sites].copy(),
-                             d.site_xmat[self._palm_sites].reshape(2, 3, 3).copy(), d.xpos[self._pelvis].copy(),
-                             d.xmat[self._pelvis].reshape(3, 3).copy())
+        return SceneSnapshot(
+            tick,
+            float(d.time),
+            d.xpos.copy(),
+            d.xquat.copy(),
+            d.site_xpos[self._palm_sites].copy(),
+            d.site_xmat[self._palm_sites].reshape(2, 3, 3).copy(),
+            d.xpos[self._pelvis].copy(),
+            d.xmat[self._pelvis].reshape(3, 3).copy(),
+        )
 
     def _take_snapshot(self, tick: int) -> None:
         snap = self._read_snapshot(tick)

@@ -61,8 +61,15 @@ def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
 class SceneView:
     """Builds the scene for `model` on `server` and poses it from `SceneSnapshot`s."""
 
-    def __init__(self, server: viser.ViserServer, model: mujoco.MjModel, snapshot: SceneSnapshot, *,
-                 root: str = "/scene", marker_geoms: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        model: mujoco.MjModel,
+        snapshot: SceneSnapshot,
+        *,
+        root: str = "/scene",
+        marker_geoms: np.ndarray | None = None,
+    ) -> None:
         self.server = server
         self.model = model
         self.root = root
@@ -73,10 +80,23 @@ class SceneView:
         self._marker_geoms = np.asarray(marker_geoms) if marker_geoms is not None else np.zeros(0, int)
         self._marker_state = np.zeros(len(self._marker_geoms), bool)
         self._build(snapshot)
-        self.estimate_arrows = server.scene.add_arrows(f"{root}/force_estimate", np.zeros((2, 2, 3)), _ESTIMATE_RGB,
-                                                       shaft_radius=0.006, head_radius=0.014, head_length=0.03)
-        self.truth_arrows = server.scene.add_arrows(f"{root}/force_truth", np.zeros((2, 2, 3)), _TRUTH_RGB,
-                                                    shaft_radius=0.004, head_radius=0.011, head_length=0.025, visible=False)
+        self.estimate_arrows = server.scene.add_arrows(
+            f"{root}/force_estimate",
+            np.zeros((2, 2, 3)),
+            _ESTIMATE_RGB,
+            shaft_radius=0.006,
+            head_radius=0.014,
+            head_length=0.03,
+        )
+        self.truth_arrows = server.scene.add_arrows(
+            f"{root}/force_truth",
+            np.zeros((2, 2, 3)),
+            _TRUTH_RGB,
+            shaft_radius=0.004,
+            head_radius=0.011,
+            head_length=0.025,
+            visible=False,
+        )
         self.labels = [server.scene.add_label(f"{root}/force_label_{h}", "", font_screen_scale=0.7) for h in range(2)]
         self.show_truth = False
 
@@ -89,8 +109,9 @@ class SceneView:
                 continue
             b = int(m.geom_bodyid[g])
             if b not in self.frames:
-                self.frames[b] = s.add_frame(f"{self.root}/body_{b}", show_axes=False,
-                                             position=snap.body_pos[b], wxyz=snap.body_quat[b])
+                self.frames[b] = s.add_frame(
+                    f"{self.root}/body_{b}", show_axes=False, position=snap.body_pos[b], wxyz=snap.body_quat[b]
+                )
                 if m.body_weldid[b] != 0 or m.body_mocapid[b] >= 0:
                     self.dynamic.append(b)
             name = f"{self.root}/body_{b}/geom_{g}"
@@ -105,7 +126,9 @@ class SceneView:
             elif t == mujoco.mjtGeom.mjGEOM_SPHERE:
                 h = s.add_icosphere(name, float(size[0]), rgb, opacity=opacity, **pose)
             elif t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-                h = s.add_icosphere(name, 1.0, rgb, scale=(float(size[0]), float(size[1]), float(size[2])), opacity=opacity, **pose)
+                h = s.add_icosphere(
+                    name, 1.0, rgb, scale=(float(size[0]), float(size[1]), float(size[2])), opacity=opacity, **pose
+                )
             elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
                 v, f = capsule_mesh(float(size[0]), float(size[1]))
                 h = s.add_mesh_simple(name, v, f, color=rgb, opacity=opacity, **pose)
@@ -114,16 +137,35 @@ class SceneView:
                 h = s.add_mesh_simple(name, v, f, color=rgb, opacity=opacity, flat_shading=True, **pose)
             elif t == mujoco.mjtGeom.mjGEOM_PLANE:
                 half = [float(size[0]) or 5.0, float(size[1]) or 5.0]
-                h = s.add_box(name, rgb, (2 * half[0], 2 * half[1], 0.002), position=m.geom_pos[g] - [0, 0, 0.001],
-                              wxyz=m.geom_quat[g].copy())
-                self._extra.append(s.add_grid(f"{self.root}/grid_{g}", width=2 * half[0], height=2 * half[1], cell_size=0.5,
-                           section_size=1.0, position=(0, 0, 0.001)))
+                h = s.add_box(
+                    name,
+                    rgb,
+                    (2 * half[0], 2 * half[1], 0.002),
+                    position=m.geom_pos[g] - [0, 0, 0.001],
+                    wxyz=m.geom_quat[g].copy(),
+                )
+                self._extra.append(
+                    s.add_grid(
+                        f"{self.root}/grid_{g}",
+                        width=2 * half[0],
+                        height=2 * half[1],
+                        cell_size=0.5,
+                        section_size=1.0,
+                        position=(0, 0, 0.001),
+                    )
+                )
             elif t == mujoco.mjtGeom.mjGEOM_MESH:
                 mid = int(m.geom_dataid[g])
                 va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
                 fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
-                h = s.add_mesh_simple(name, m.mesh_vert[va:va + vn].astype(np.float32),
-                                      m.mesh_face[fa:fa + fn].astype(np.uint32), color=rgb, opacity=opacity, **pose)
+                h = s.add_mesh_simple(
+                    name,
+                    m.mesh_vert[va : va + vn].astype(np.float32),
+                    m.mesh_face[fa : fa + fn].astype(np.uint32),
+                    color=rgb,
+                    opacity=opacity,
+                    **pose,
+                )
             else:
                 continue
             self.geom_handles[g] = h
@@ -145,13 +187,19 @@ class SceneView:
                 h.color = _ERASED_RGB if erased[i] else _rgb(self.model.geom_rgba[self._marker_geoms[i]])
         self._marker_state = erased.copy()
 
-    def update_forces(self, snap: SceneSnapshot, force_estimate_world: np.ndarray, force_truth_world: np.ndarray) -> None:
+    def update_forces(
+        self, snap: SceneSnapshot, force_estimate_world: np.ndarray, force_truth_world: np.ndarray
+    ) -> None:
         """Arrows at the palms: forces (2, 3) [N] in the world frame, the environment's force on each hand."""
         start = snap.palm_pos
-        self.estimate_arrows.points = np.stack([start, start + FORCE_SCALE * force_estimate_world], axis=1).astype(np.float32)
+        self.estimate_arrows.points = np.stack([start, start + FORCE_SCALE * force_estimate_world], axis=1).astype(
+            np.float32
+        )
         self.truth_arrows.visible = self.show_truth
         if self.show_truth:
-            self.truth_arrows.points = np.stack([start, start + FORCE_SCALE * force_truth_world], axis=1).astype(np.float32)
+            self.truth_arrows.points = np.stack([start, start + FORCE_SCALE * force_truth_world], axis=1).astype(
+                np.float32
+            )
         for h in range(2):
             est = float(np.linalg.norm(force_estimate_world[h]))
             text = f"{est:.1f} N"

@@ -95,17 +95,23 @@ class Theme:
         for name in ("logo", "favicon"):
             value = getattr(self, name)
             if Path(value).name != value or Path(value).suffix.lower() not in _MIME_TYPES:
-                raise WebAssetError(f"theme {name!r} must name an .svg or .png file in the assets folder, got {value!r}")
+                raise WebAssetError(
+                    f"theme {name!r} must name an .svg or .png file in the assets folder, got {value!r}"
+                )
         color = self.brand_color
-        if (not isinstance(color, tuple) or len(color) != 3
-                or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in color)):
+        if (
+            not isinstance(color, tuple)
+            or len(color) != 3
+            or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in color)
+        ):
             raise WebAssetError(f"theme 'brand_color' must be three integers 0-255, got {color!r}")
         for name in ("dark_mode", "show_share_button"):
             if not isinstance(getattr(self, name), bool):
                 raise WebAssetError(f"theme {name!r} must be true or false, got {getattr(self, name)!r}")
         if self.control_width not in _CONTROL_WIDTHS:
-            raise WebAssetError(f"theme 'control_width' must be one of {', '.join(_CONTROL_WIDTHS)}, "
-                                f"got {self.control_width!r}")
+            raise WebAssetError(
+                f"theme 'control_width' must be one of {', '.join(_CONTROL_WIDTHS)}, got {self.control_width!r}"
+            )
 
     @property
     def brand_hex(self) -> str:
@@ -130,8 +136,10 @@ class WebAssets:
 
     def page_script(self) -> str:
         """`page.js` called with the theme's title, favicon and colour."""
-        return script_call(self.page_js, {"title": self.theme.title, "faviconUrl": self.favicon_url,
-                                          "themeColor": self.theme.brand_hex})
+        return script_call(
+            self.page_js,
+            {"title": self.theme.title, "faviconUrl": self.favicon_url, "themeColor": self.theme.brand_hex},
+        )
 
 
 def _installed_dir() -> Path | None:
@@ -156,8 +164,10 @@ def web_assets_dir() -> Path:
     installed = _installed_dir()
     if installed is not None and (installed / THEME_FILE).is_file():
         return installed
-    raise WebAssetError(f"no web assets folder: neither {checkout} nor an installed "
-                        f"{'/'.join(_INSTALLED_FOLDER)} holds {THEME_FILE} (reinstall hmc_app)")
+    raise WebAssetError(
+        f"no web assets folder: neither {checkout} nor an installed "
+        f"{'/'.join(_INSTALLED_FOLDER)} holds {THEME_FILE} (reinstall hmc_app)"
+    )
 
 
 def _parse_color(value: Any) -> tuple[int, int, int]:
@@ -186,9 +196,14 @@ def load_theme(path: str | Path) -> Theme:
     missing = [f for f in fields if f not in data]
     unknown = sorted(set(data) - set(fields))
     if missing or unknown:
-        raise WebAssetError(f"theme file {path}: " + "; ".join(
-            ([f"missing {', '.join(missing)}"] if missing else []) + ([f"unknown {', '.join(unknown)}"] if unknown else [])
-        ) + f" (fields: {', '.join(fields)})")
+        raise WebAssetError(
+            f"theme file {path}: "
+            + "; ".join(
+                ([f"missing {', '.join(missing)}"] if missing else [])
+                + ([f"unknown {', '.join(unknown)}"] if unknown else [])
+            )
+            + f" (fields: {', '.join(fields)})"
+        )
     try:
         return Theme(**{**data, "brand_color": _parse_color(data["brand_color"])})
     except WebAssetError as exc:
@@ -230,9 +245,14 @@ def load_web_assets(root: str | Path | None = None) -> WebAssets:
     if not root.is_dir():
         raise WebAssetError(f"web assets folder {root} not found")
     theme = load_theme(root / THEME_FILE)
-    return WebAssets(root=root, theme=theme, logo_url=_data_url(root, theme.logo),
-                     favicon_url=_data_url(root, theme.favicon), page_js=_read_text(root, PAGE_SCRIPT),
-                     heartbeat_js=_read_text(root, HEARTBEAT_SCRIPT))
+    return WebAssets(
+        root=root,
+        theme=theme,
+        logo_url=_data_url(root, theme.logo),
+        favicon_url=_data_url(root, theme.favicon),
+        page_js=_read_text(root, PAGE_SCRIPT),
+        heartbeat_js=_read_text(root, HEARTBEAT_SCRIPT),
+    )
 
 
 def script_call(source: str, config: dict[str, Any]) -> str:
@@ -264,7 +284,11 @@ def apply_web_assets(server: viser.ViserServer, assets: WebAssets) -> bool:
     theme = assets.theme
     server.gui.set_panel_label(theme.panel_label)
     logo = TitlebarImage(image_url_light=assets.logo_url, image_url_dark=None, image_alt=theme.logo_alt, href=None)
-    server.gui.configure_theme(titlebar_content=TitlebarConfig(buttons=None, image=logo),
-                               control_width=theme.control_width, dark_mode=theme.dark_mode,
-                               show_share_button=theme.show_share_button, brand_color=theme.brand_color)
+    server.gui.configure_theme(
+        titlebar_content=TitlebarConfig(buttons=None, image=logo),
+        control_width=theme.control_width,
+        dark_mode=theme.dark_mode,
+        show_share_button=theme.show_share_button,
+        brand_color=theme.brand_color,
+    )
     return run_page_script(server, assets.page_script())

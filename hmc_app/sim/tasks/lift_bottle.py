@@ -69,8 +69,8 @@ from types import MappingProxyType
 import mujoco
 import numpy as np
 
-from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.errors import UnknownNameError
+from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 
 __all__ = [
@@ -154,22 +154,24 @@ HOLD_DURATION = 3.0
 #: Joint angles [rad] found offline by damped least-squares IK (mujoco.mj_jac at the
 #: capsule centre; the elbows pushed out in the null space to clear the torso capsule).
 #: Under the default hold gains the hands sag about 2 cm from it.
-PREGRASP_POSTURE: Mapping[str, float] = MappingProxyType({
-    "left_shoulder_pitch_joint": 0.0582,
-    "left_shoulder_roll_joint": 0.1566,
-    "left_shoulder_yaw_joint": -0.5541,
-    "left_elbow_joint": 0.3619,
-    "left_wrist_roll_joint": -0.0021,
-    "left_wrist_pitch_joint": -0.1094,
-    "left_wrist_yaw_joint": 0.7334,
-    "right_shoulder_pitch_joint": 0.0582,
-    "right_shoulder_roll_joint": -0.1566,
-    "right_shoulder_yaw_joint": 0.5541,
-    "right_elbow_joint": 0.3619,
-    "right_wrist_roll_joint": 0.0021,
-    "right_wrist_pitch_joint": -0.1094,
-    "right_wrist_yaw_joint": -0.7334,
-})
+PREGRASP_POSTURE: Mapping[str, float] = MappingProxyType(
+    {
+        "left_shoulder_pitch_joint": 0.0582,
+        "left_shoulder_roll_joint": 0.1566,
+        "left_shoulder_yaw_joint": -0.5541,
+        "left_elbow_joint": 0.3619,
+        "left_wrist_roll_joint": -0.0021,
+        "left_wrist_pitch_joint": -0.1094,
+        "left_wrist_yaw_joint": 0.7334,
+        "right_shoulder_pitch_joint": 0.0582,
+        "right_shoulder_roll_joint": -0.1566,
+        "right_shoulder_yaw_joint": 0.5541,
+        "right_elbow_joint": 0.3619,
+        "right_wrist_roll_joint": 0.0021,
+        "right_wrist_pitch_joint": -0.1094,
+        "right_wrist_yaw_joint": -0.7334,
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -278,17 +280,22 @@ class LiftBottle(Task):
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         p = self.params
         q = self._qadr
-        data.qpos[q:q + 3] = [p.x, p.y, TABLE_TOP_HEIGHT + BOTTLE_HEIGHT / 2]
-        data.qpos[q + 3:q + 7] = [1, 0, 0, 0]
-        data.qvel[self._dadr:self._dadr + 6] = 0.0
+        data.qpos[q : q + 3] = [p.x, p.y, TABLE_TOP_HEIGHT + BOTTLE_HEIGHT / 2]
+        data.qpos[q + 3 : q + 7] = [1, 0, 0, 0]
+        data.qvel[self._dadr : self._dadr + 6] = 0.0
         self._max_height = 0.0
         self._hold_since: float | None = None
         self._hold_time = 0.0
         self._squeeze_filtered = 0.0
         self._success = False
         self._failure: str | None = None
-        self._stages = {"contact_left": False, "contact_right": False, "contact_both": False,
-                        "lifted": False, "held": False}
+        self._stages = {
+            "contact_left": False,
+            "contact_right": False,
+            "contact_both": False,
+            "lifted": False,
+            "held": False,
+        }
         self._last_time = 0.0
 
     # -- ground truth ----------------------------------------------------------------
@@ -309,7 +316,7 @@ class LiftBottle(Task):
         centre = data.xpos[self._bottle_body]
         axis_z = data.xmat[self._bottle_body].reshape(3, 3)[:, 2]
         cos_t = float(np.clip(abs(axis_z[2]), 0.0, 1.0))
-        sin_t = float(np.sqrt(1.0 - cos_t ** 2))
+        sin_t = float(np.sqrt(1.0 - cos_t**2))
         lowest = centre[2] - (BOTTLE_HEIGHT / 2 * cos_t + self.params.radius * sin_t)
         return float(lowest - TABLE_TOP_HEIGHT), float(np.arccos(cos_t)), centre.copy()
 
@@ -331,10 +338,12 @@ class LiftBottle(Task):
         if self._squeeze_filtered > CRUSH_LIMIT:
             self._failure = "crushed"
             return
-        on_table = (TABLE_TOP_X[0] <= centre[0] <= TABLE_TOP_X[1]
-                    and TABLE_TOP_Y[0] <= centre[1] <= TABLE_TOP_Y[1])
-        if (tilt > TIPPED_ANGLE or (not on_table and height < 0.0)
-                or (self._max_height > LIFT_STARTED_HEIGHT and height < DROPPED_HEIGHT)):
+        on_table = TABLE_TOP_X[0] <= centre[0] <= TABLE_TOP_X[1] and TABLE_TOP_Y[0] <= centre[1] <= TABLE_TOP_Y[1]
+        if (
+            tilt > TIPPED_ANGLE
+            or (not on_table and height < 0.0)
+            or (self._max_height > LIFT_STARTED_HEIGHT and height < DROPPED_HEIGHT)
+        ):
             self._failure = "dropped"
             return
         if height >= LIFT_SUCCESS_HEIGHT:
@@ -351,9 +360,13 @@ class LiftBottle(Task):
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:
         squeeze, _, _ = self._contacts(model, data)
         height, tilt, _ = self._pose(data)
-        metrics = {"bottle_height": height, "squeeze_force": squeeze,
-                   "squeeze_force_filtered": self._squeeze_filtered,
-                   "hold_time": self._hold_time, "tilt": tilt}
+        metrics = {
+            "bottle_height": height,
+            "squeeze_force": squeeze,
+            "squeeze_force_filtered": self._squeeze_filtered,
+            "hold_time": self._hold_time,
+            "tilt": tilt,
+        }
         return TaskStatus(self._success, self._failure, dict(self._stages), metrics)
 
     def initial_arm_posture(self) -> dict[str, float]:

@@ -82,8 +82,8 @@ from types import MappingProxyType
 import mujoco
 import numpy as np
 
-from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.errors import UnknownNameError
+from hmc_app.sim.contacts import contact_force, contacts_between
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand
 
@@ -124,8 +124,7 @@ NOMINAL_Y = -0.12
 #: Offset ranges (min |value|, max |value|): dx [m], dy [m], yaw [rad]. Seen: within the
 #: box; unseen: outside it in every coordinate (random sign), hence disjoint from seen.
 SEEN_OFFSETS = MappingProxyType({"dx": (0.0, 0.03), "dy": (0.0, 0.03), "yaw": (0.0, np.radians(5.0))})
-UNSEEN_OFFSETS = MappingProxyType({"dx": (0.04, 0.06), "dy": (0.04, 0.08),
-                                   "yaw": (np.radians(7.0), np.radians(12.0))})
+UNSEEN_OFFSETS = MappingProxyType({"dx": (0.04, 0.06), "dy": (0.04, 0.08), "yaw": (np.radians(7.0), np.radians(12.0))})
 
 # -- cabinet and drawer [m], [kg], [N], [N s/m] ------------------------------------------
 #: Carcass depth (x), width (y), height (z).
@@ -138,10 +137,15 @@ _DRAWER_DEPTH = 0.36
 _DRAWER_HALF_WIDTH = 0.228
 _FRONT_THICKNESS = 0.02
 #: Geom masses [kg] of the drawer's parts: front, bottom, each side, back, bar, each standoff.
-_PART_MASS = MappingProxyType({"front": 1.0, "bottom": 0.6, "side": 0.35, "back": 0.3,
-                               "bar": 0.2, "standoff": 0.05})
-DRAWER_MASS = (_PART_MASS["front"] + _PART_MASS["bottom"] + 2 * _PART_MASS["side"] + _PART_MASS["back"]
-               + _PART_MASS["bar"] + 2 * _PART_MASS["standoff"])
+_PART_MASS = MappingProxyType({"front": 1.0, "bottom": 0.6, "side": 0.35, "back": 0.3, "bar": 0.2, "standoff": 0.05})
+DRAWER_MASS = (
+    _PART_MASS["front"]
+    + _PART_MASS["bottom"]
+    + 2 * _PART_MASS["side"]
+    + _PART_MASS["back"]
+    + _PART_MASS["bar"]
+    + 2 * _PART_MASS["standoff"]
+)
 DRAWER_TRAVEL = 0.35
 DRAWER_DAMPING = 5.0
 DRAWER_FRICTIONLOSS = 2.0
@@ -242,8 +246,13 @@ class OpenDrawer(Task):
         _box(cab, "cabinet_base", [0, -half_w, 0], [depth, half_w, _CAVITY_BOTTOM], _WOOD)
         _box(cab, "cabinet_side_left", [0, half_w - _PANEL, _CAVITY_BOTTOM], [depth, half_w, _CAVITY_TOP], _WOOD)
         _box(cab, "cabinet_side_right", [0, -half_w, _CAVITY_BOTTOM], [depth, -half_w + _PANEL, _CAVITY_TOP], _WOOD)
-        _box(cab, "cabinet_back", [depth - _PANEL, -half_w + _PANEL, _CAVITY_BOTTOM],
-             [depth, half_w - _PANEL, _CAVITY_TOP], _WOOD)
+        _box(
+            cab,
+            "cabinet_back",
+            [depth - _PANEL, -half_w + _PANEL, _CAVITY_BOTTOM],
+            [depth, half_w - _PANEL, _CAVITY_TOP],
+            _WOOD,
+        )
         _box(cab, "cabinet_top", [0, -half_w, _CAVITY_TOP], [depth, half_w, height], _WOOD)
 
         drawer = cab.add_body()
@@ -260,23 +269,65 @@ class OpenDrawer(Task):
         hw, t, dd = _DRAWER_HALF_WIDTH, _FRONT_THICKNESS, _DRAWER_DEPTH
         box_top = HANDLE_HEIGHT + 0.04  # drawer box sides are lower than the front panel
         _box(drawer, "drawer_front", [0, -hw, z0], [t, hw, z1], _DRAWER_WOOD, _PART_MASS["front"])
-        _box(drawer, "drawer_bottom", [t, -hw + 0.008, z0], [dd, hw - 0.008, z0 + 0.012], _DRAWER_WOOD,
-             _PART_MASS["bottom"])
-        _box(drawer, "drawer_side_left", [t, hw - 0.018, z0 + 0.012], [dd, hw - 0.008, box_top], _DRAWER_WOOD,
-             _PART_MASS["side"])
-        _box(drawer, "drawer_side_right", [t, -hw + 0.008, z0 + 0.012], [dd, -hw + 0.018, box_top],
-             _DRAWER_WOOD, _PART_MASS["side"])
-        _box(drawer, "drawer_back", [dd - 0.01, -hw + 0.018, z0 + 0.012], [dd, hw - 0.018, box_top],
-             _DRAWER_WOOD, _PART_MASS["back"])
+        _box(
+            drawer,
+            "drawer_bottom",
+            [t, -hw + 0.008, z0],
+            [dd, hw - 0.008, z0 + 0.012],
+            _DRAWER_WOOD,
+            _PART_MASS["bottom"],
+        )
+        _box(
+            drawer,
+            "drawer_side_left",
+            [t, hw - 0.018, z0 + 0.012],
+            [dd, hw - 0.008, box_top],
+            _DRAWER_WOOD,
+            _PART_MASS["side"],
+        )
+        _box(
+            drawer,
+            "drawer_side_right",
+            [t, -hw + 0.008, z0 + 0.012],
+            [dd, -hw + 0.018, box_top],
+            _DRAWER_WOOD,
+            _PART_MASS["side"],
+        )
+        _box(
+            drawer,
+            "drawer_back",
+            [dd - 0.01, -hw + 0.018, z0 + 0.012],
+            [dd, hw - 0.018, box_top],
+            _DRAWER_WOOD,
+            _PART_MASS["back"],
+        )
         # Handle: bar and standoffs on the robot's side of the front (-x of the cabinet frame).
         bz0, bz1 = HANDLE_HEIGHT - HANDLE_BAR_HEIGHT / 2, HANDLE_HEIGHT + HANDLE_BAR_HEIGHT / 2
         sw = SLOT_WIDTH / 2
-        _box(drawer, "drawer_handle_bar", [-SLOT_DEPTH - _BAR_DEPTH, -sw - _STANDOFF_WIDTH, bz0],
-             [-SLOT_DEPTH, sw + _STANDOFF_WIDTH, bz1], _METAL, _PART_MASS["bar"])
-        _box(drawer, "drawer_handle_standoff_left", [-SLOT_DEPTH, sw, bz0], [0, sw + _STANDOFF_WIDTH, bz1],
-             _METAL, _PART_MASS["standoff"])
-        _box(drawer, "drawer_handle_standoff_right", [-SLOT_DEPTH, -sw - _STANDOFF_WIDTH, bz0], [0, -sw, bz1],
-             _METAL, _PART_MASS["standoff"])
+        _box(
+            drawer,
+            "drawer_handle_bar",
+            [-SLOT_DEPTH - _BAR_DEPTH, -sw - _STANDOFF_WIDTH, bz0],
+            [-SLOT_DEPTH, sw + _STANDOFF_WIDTH, bz1],
+            _METAL,
+            _PART_MASS["bar"],
+        )
+        _box(
+            drawer,
+            "drawer_handle_standoff_left",
+            [-SLOT_DEPTH, sw, bz0],
+            [0, sw + _STANDOFF_WIDTH, bz1],
+            _METAL,
+            _PART_MASS["standoff"],
+        )
+        _box(
+            drawer,
+            "drawer_handle_standoff_right",
+            [-SLOT_DEPTH, -sw - _STANDOFF_WIDTH, bz0],
+            [0, -sw, bz1],
+            _METAL,
+            _PART_MASS["standoff"],
+        )
         slot = drawer.add_site()
         slot.name = "drawer_handle_slot"
         slot.type = mujoco.mjtGeom.mjGEOM_BOX
@@ -370,8 +421,10 @@ class OpenDrawer(Task):
         }
         failure = None
         if max_contact > CONTACT_FORCE_LIMIT:
-            failure = (f"excessive_contact_force: robot-cabinet contact force {max_contact:.0f} N "
-                       f"> {CONTACT_FORCE_LIMIT:.0f} N")
+            failure = (
+                f"excessive_contact_force: robot-cabinet contact force {max_contact:.0f} N "
+                f"> {CONTACT_FORCE_LIMIT:.0f} N"
+            )
         elif max_speed > DRAWER_SPEED_LIMIT:
             failure = f"drawer_yanked: drawer speed {max_speed:.2f} m/s > {DRAWER_SPEED_LIMIT:.1f} m/s"
         metrics = {
@@ -398,12 +451,14 @@ class OpenDrawer(Task):
 #: point stays > 3 cm above the bar top at every offset even after the arm sags under the
 #: hold gains, so the hand never rests on the handle at reset; it must still lift over the
 #: bar, turn fingers-down and drop into the slot.
-_PRE_REACH = MappingProxyType({
-    "right_shoulder_pitch_joint": 0.42,
-    "right_shoulder_roll_joint": -0.22,
-    "right_shoulder_yaw_joint": 0.31,
-    "right_elbow_joint": -0.6,
-    "right_wrist_roll_joint": -0.14,
-    "right_wrist_pitch_joint": -0.26,
-    "right_wrist_yaw_joint": -0.31,
-})
+_PRE_REACH = MappingProxyType(
+    {
+        "right_shoulder_pitch_joint": 0.42,
+        "right_shoulder_roll_joint": -0.22,
+        "right_shoulder_yaw_joint": 0.31,
+        "right_elbow_joint": -0.6,
+        "right_wrist_roll_joint": -0.14,
+        "right_wrist_pitch_joint": -0.26,
+        "right_wrist_yaw_joint": -0.31,
+    }
+)

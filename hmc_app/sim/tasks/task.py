@@ -7,19 +7,18 @@ x = y = 0 facing +x; task objects stand in front of it (x > 0).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
 
-from hmc_app.vocabulary import VARIATIONS
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.whole_body import WholeBodyCommand
+from hmc_app.vocabulary import VARIATIONS
 
 __all__ = ["Task", "TaskStatus", "TaskContext", "JointValues", "VARIATIONS"]
-
 
 
 class JointValues(Mapping):

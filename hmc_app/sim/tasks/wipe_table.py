@@ -245,8 +245,7 @@ class WipeTable(Task):
             leg.name = f"table_leg_{k}"
             leg.type = mujoco.mjtGeom.mjGEOM_BOX
             leg.size = [_LEG_HALF, _LEG_HALF, leg_len / 2]
-            leg.pos = [sx * (TABLE_DEPTH / 2 - _LEG_HALF), sy * _LEG_Y,
-                       -TABLE_THICKNESS / 2 - leg_len / 2]
+            leg.pos = [sx * (TABLE_DEPTH / 2 - _LEG_HALF), sy * _LEG_Y, -TABLE_THICKNESS / 2 - leg_len / 2]
             leg.rgba = [0.45, 0.35, 0.25, 1.0]
 
         centre = np.array(table.pos)
@@ -293,8 +292,7 @@ class WipeTable(Task):
         return dict(_RIGHT_ARM_POSTURE)
 
     # -- ground truth ----------------------------------------------------------------
-    def table_contacts(self, model: mujoco.MjModel,
-                       data: mujoco.MjData) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    def table_contacts(self, model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """Every contact of the table geom: (other geom id, contact point [m], force in the
         contact frame (normal, tangential 1, tangential 2) [N]) from mj_contactForce."""
         out = []
@@ -313,8 +311,9 @@ class WipeTable(Task):
             out.append((int(other), con.pos[i].copy(), f[:3].copy()))
         return out
 
-    def _point_speed_tangential(self, model: mujoco.MjModel, data: mujoco.MjData, body: int,
-                                point: np.ndarray) -> float:
+    def _point_speed_tangential(
+        self, model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray
+    ) -> float:
         mujoco.mj_jac(model, data, self._jacp, None, point, body)
         v = self._jacp @ data.qvel
         return float(np.hypot(v[0], v[1]))  # the table top's normal is +z
@@ -387,5 +386,6 @@ class WipeTable(Task):
             "slide_speed": self.slide_speed,
             "max_arm_temperature": max(self.max_arm_temperature, arm_t),
         }
-        return TaskStatus(success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure,
-                          stages=stages, metrics=metrics)
+        return TaskStatus(
+            success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure, stages=stages, metrics=metrics
+        )
