@@ -22,20 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
+from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
+
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 STALE_AFTER = 3.0  # [s] see the module docstring
 RATE_LIMIT_PER_TICK = 2.0  # [N m] per 2 ms tick (the controller's 1000 N m/s)
 
@@ -74,7 +63,7 @@ def app():
 @pytest.fixture(scope="module")
 def page(app):
     with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
         page.wait_for_selector("canvas", timeout=60_000)

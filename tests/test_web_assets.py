@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from hmc_app.errors import HmcError
+from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 from hmc_app.teleop.heartbeat import FPS_WINDOW, ControlLink, PageReport, page_key, page_script_config
 from hmc_app.teleop.web_assets import (
     HEARTBEAT_SCRIPT,
@@ -31,7 +32,6 @@ from hmc_app.teleop.web_assets import (
 
 ROOT = Path(__file__).resolve().parent.parent
 ASSETS = ROOT / "web_assets"
-CHROMIUM = "/usr/bin/chromium"
 
 
 def _free_port() -> int:
@@ -322,10 +322,9 @@ def browser_page(served_app):
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser check")
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
-    from tests.test_teleop_browser import ARGS
 
     with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         page = browser.new_page(viewport={"width": 1000, "height": 700})
         page.goto(served_app.url, wait_until="domcontentloaded", timeout=60_000)
         yield page

@@ -28,21 +28,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from PIL import Image
 
+from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
+
 ROOT = Path(__file__).resolve().parent.parent
-CHROMIUM = "/usr/bin/chromium"
-#: The launch flags of the browser test (tests/test_teleop_browser.py): headless, software WebGL.
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 #: Seconds without a heartbeat answer before the page counts as stalled: the page answers
 #: once per drawn frame, about one a second here (see tests/test_teleop_browser.py).
 STALE_AFTER = 3.0
@@ -100,7 +88,7 @@ def take(
     app = TeleopApp(task, port=_free_port(), stale_after=STALE_AFTER)
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
             try:
                 page = browser.new_page(viewport={"width": width, "height": height})
                 page.goto(app.url, wait_until="domcontentloaded", timeout=1e3 * timeout)
