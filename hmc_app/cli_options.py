@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import types
+import typing
 from collections.abc import Callable
 from typing import Any
 
@@ -35,7 +37,20 @@ def default_of(source: type | Callable[..., Any], name: str) -> Any:
     return param.default
 
 
-_TYPES: dict[str, type] = {"int": int, "float": float, "str": str}
+_TYPES: tuple[type, ...] = (int, float, str)
+
+
+def _option_type(config: type, name: str) -> tuple[type, tuple[Any, ...] | None]:
+    """The command-line type of field `name` (Optional unwrapped) and, for a `Literal`, its
+    values as the choices."""
+    hint = typing.get_type_hints(config)[name]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and len(args) == 1:
+        hint = args[0]
+    if typing.get_origin(hint) is typing.Literal:
+        values = typing.get_args(hint)
+        return type(values[0]), values
+    return hint, None
 
 
 def add_dataclass_options(
@@ -60,20 +75,20 @@ def add_dataclass_options(
         flag = "--" + (prefix + f.name).replace("_", "-")
         if f.name not in helps:
             raise TypeError(f"{config.__name__}.{f.name}: no help text for {flag}")
-        kind = str(f.type).replace(" | None", "").replace("None | ", "")
+        kind, literal_choices = _option_type(config, f.name)
         kw: dict[str, Any] = {"help": helps[f.name], "dest": prefix + f.name}
         if f.name in required:
             kw["required"] = True
         else:
             kw["default"] = default_of(config, f.name)
-        if kind == "bool":
+        if kind is bool:
             parser.add_argument(flag, action="store_true", **kw)
             continue
         if kind not in _TYPES:
             raise TypeError(f"{config.__name__}.{f.name}: type {f.type!r} has no command-line form")
-        kw["type"] = _TYPES[kind]
-        if f.name in choices:
-            kw["choices"] = choices[f.name]
+        kw["type"] = kind
+        if f.name in choices or literal_choices is not None:
+            kw["choices"] = choices.get(f.name, literal_choices)
         if f.name in metavars:
             kw["metavar"] = metavars[f.name]
         parser.add_argument(flag, **kw)

@@ -49,6 +49,7 @@ damping mode until `release()`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numba import njit, types
@@ -88,6 +89,7 @@ __all__ = [
     "MetaControllerConfig",
     "MetaController",
     "ControllerStatus",
+    "ControllerMode",
     "check_weights",
     "apply_safety",
 ]
@@ -108,6 +110,11 @@ def check_weights(weights) -> np.ndarray:
         raise ConfigError(f"weights must lie on the simplex (non-negative, sum 1); got {np.round(g, 4).tolist()}")
     g = np.clip(g, 0.0, None)
     return g / g.sum()
+
+
+#: What the controller is doing: "hold" (no command yet: the first posture, bumpless),
+#: "active" (following commands), "damping: watchdog" (commands stopped), "damping: e-stop".
+ControllerMode = Literal["hold", "active", "damping: watchdog", "damping: e-stop"]
 
 
 @dataclass(frozen=True)
@@ -152,7 +159,7 @@ class ControllerStatus:
     weights: the filtered weights in use; saturated / rate_limited: per joint this tick;
     non_finite: a non-finite torque was caught this tick."""
 
-    mode: str
+    mode: ControllerMode
     weights: np.ndarray
     saturated: np.ndarray
     rate_limited: np.ndarray
@@ -718,7 +725,7 @@ class MetaController:
         self._last_tau[:] = 0.0
         self._filtered_tau[:] = 0.0
         self._time = 0.0
-        self._mode = "hold"
+        self._mode: ControllerMode = "hold"
         self.observer.reset()
         self.hybrid_state.reset()
         self.status = ControllerStatus("hold", self._weights.copy(), np.zeros(_N, bool), np.zeros(_N, bool), False)

@@ -11,11 +11,9 @@ __all__ = ["register"]
 from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass
 from hmc_app.policy.bench import bench_policy
 from hmc_app.policy.config import (
-    LR_SCHEDULES,
     MAX_TIME_TOKEN,
     ROUTER_MODES,
     SIZES,
-    STAGES,
     TIME_FREQUENCIES,
     HMCPolicyConfig,
     TrainConfig,
@@ -77,7 +75,6 @@ def register(subparsers, bench_subparsers) -> None:
         TrainConfig,
         _TRAIN_HELP,
         required=("dataset", "out"),
-        choices={"stage": STAGES, "router": ROUTER_MODES, "lr_schedule": LR_SCHEDULES},
         metavars={
             "dataset": "DIR",
             "out": "RUN",

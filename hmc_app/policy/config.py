@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
+from typing import Literal, get_args
 
 from hmc_app.errors import ConfigError
 from hmc_app.vocabulary import EXPERTS
 
 __all__ = [
     "HMCPolicyConfig",
+    "RouterMode",
+    "Stage",
+    "LrSchedule",
+    "ModelSize",
     "ROUTER_MODES",
     "MAX_TIME_TOKEN",
     "LR_SCHEDULES",
@@ -29,19 +34,23 @@ __all__ = [
 #: mode switch); "position" always routes to the position expert (policies trained on
 #: position-only data, whose router never trained: stage-1 checkpoints, ACT vanilla, the
 #: stiff policy).
-ROUTER_MODES = ("soft", "argmax", "position")
+RouterMode = Literal["soft", "argmax", "position"]
+ROUTER_MODES: tuple[RouterMode, ...] = get_args(RouterMode)
 
 #: Training stages: "pretrain" (position-only data, no router), "finetune" (from a
 #: pretrained checkpoint, every head and the router), "scratch" (the fine-tuning objective
 #: from random weights).
-STAGES = ("pretrain", "finetune", "scratch")
+Stage = Literal["pretrain", "finetune", "scratch"]
+STAGES: tuple[Stage, ...] = get_args(Stage)
 
 #: Learning-rate schedules of a training run (`TrainConfig.lr_schedule`).
-LR_SCHEDULES = ("constant", "cosine")
+LrSchedule = Literal["constant", "cosine"]
+LR_SCHEDULES: tuple[LrSchedule, ...] = get_args(LrSchedule)
 
 #: Model sizes of `model_config`: "tiny" (tests and quick checks), "cpu" (two CPU cores),
 #: "gpu" (`HMCPolicyConfig.gpu()`).
-SIZES = ("tiny", "cpu", "gpu")
+ModelSize = Literal["tiny", "cpu", "gpu"]
+SIZES: tuple[ModelSize, ...] = get_args(ModelSize)
 
 #: Sinusoid frequencies of the time token that `hmc train --time-input` gives a new model.
 TIME_FREQUENCIES = 8
@@ -85,7 +94,7 @@ class HMCPolicyConfig:
     expert_masks: tuple[tuple[int, ...], ...] = ()
     wbc_dim: int = 7
     head_hidden: int = 256
-    router: str = "soft"
+    router: RouterMode = "soft"
     lambda_action: float = 1.0
     lambda_router: float = 0.1
     experts: tuple[str, ...] = EXPERTS
@@ -204,7 +213,7 @@ class TrainConfig:
 
     dataset: str
     out: str
-    stage: str = "finetune"
+    stage: Stage = "finetune"
     init: str | None = None
     steps: int = 2000
     batch_size: int = 32
@@ -218,11 +227,11 @@ class TrainConfig:
     threads: int = 0
     resume: bool = False
     quiet: bool = False
-    router: str | None = None
+    router: RouterMode | None = None
     lambda_router: float | None = None
     augment_shift: int = 0
     proprio_noise: float = 0.0
-    lr_schedule: str = "constant"
+    lr_schedule: LrSchedule = "constant"
 
     def __post_init__(self) -> None:
         if self.lr_schedule not in LR_SCHEDULES:

@@ -6,11 +6,12 @@ import importlib
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
+from hmc_app.vocabulary import TaskName
 
 __all__ = ["TASKS", "VARIATIONS", "Task", "TaskContext", "TaskStatus", "make_task", "task_class"]
 
 #: Task name -> "module:Class" (imported on first use).
-TASKS: dict[str, str] = {
+TASKS: dict[TaskName, str] = {
     "wipe_table": "hmc_app.sim.tasks.wipe_table:WipeTable",
     "lift_bottle": "hmc_app.sim.tasks.lift_bottle:LiftBottle",
     "open_drawer": "hmc_app.sim.tasks.open_drawer:OpenDrawer",
