@@ -20,6 +20,7 @@ import importlib
 import sys
 
 from hmc_app.bench import TICKS
+from hmc_app.bench.estimator_bench import bench_estimator
 from hmc_app.bench.teleop_bench import bench_teleop
 from hmc_app.cli_options import default_of
 from hmc_app.errors import ConfigError, HmcError
@@ -115,6 +116,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bt.add_argument("--task", default=default_of(bench_teleop, "task"), help="task scene (default %(default)s)")
 
+    be = bsub.add_parser(
+        "estimator",
+        help="palm-force estimate against the true contact force, in task contact",
+        description="Scripted episodes of each task, kind and variation: on the ticks where a hand's true contact "
+        "force is above 3 N, the median and 90th-percentile relative error of the estimated force vector, the "
+        "error along the contact normal, the conditioning of the palm Jacobian, and where the hybrid expert "
+        "presses, the true normal force against its set-point; then the bias at rest in each scene.",
+    )
+    be.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
+    be.add_argument("--kinds", default="multi,position", help="comma-separated expert kinds (default %(default)s)")
+    be.add_argument(
+        "--variation", default=",".join(VARIATIONS), help="comma-separated variation sets (default %(default)s)"
+    )
+    be.add_argument(
+        "--seeds",
+        type=int,
+        default=default_of(bench_estimator, "seeds"),
+        help="episodes per task, kind and variation: seeds 0 .. N-1 (default %(default)s)",
+    )
+    be.add_argument("--max-seconds", type=float, default=None, help="cap each episode's simulated time")
+
     ip = sub.add_parser(
         "info",
         help="describe the robot and the task scenes",
@@ -161,6 +183,8 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from hmc_app.sim.tasks import task_class
 
+    if args.bench == "estimator":
+        return _bench_estimator(args)
     if args.bench == "teleop":
         from hmc_app.bench.teleop_bench import format_teleop_bench
 
@@ -180,6 +204,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from hmc_app.bench.control_bench import bench_control, format_control_bench
 
         print(format_control_bench(bench_control(tasks, ticks=args.ticks)))
+    return 0
+
+
+def _bench_estimator(args: argparse.Namespace) -> int:
+    from hmc_app.bench.estimator_bench import format_estimator_bench, rest_bias
+    from hmc_app.demos.demos import _check
+
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    variations = [v.strip() for v in args.variation.split(",") if v.strip()]
+    for t in tasks:
+        for k in kinds:
+            for v in variations:
+                _check(t, k, v)  # unknown names fail here, before any episode
+    if args.seeds < 1:
+        raise ConfigError("--seeds must be at least 1")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise ConfigError(f"--max-seconds must be positive, got {args.max_seconds}")
+    rows = bench_estimator(tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds)
+    print(format_estimator_bench(rows, rest_bias(tasks)))
     return 0
 
 

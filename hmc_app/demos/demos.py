@@ -20,6 +20,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -105,13 +106,16 @@ def run_episode(
     listener: Callable | None = None,
     camera_every: int = 0,
     push: PushConfig | None = None,
+    on_session: Callable[[Any], object] | None = None,
 ) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
     [s] (default: the task's time limit); stop_on: end as soon as this stage flag is set
     (tests); listener: an extra `TickRecord` listener; camera_every: control ticks between
     head-camera images in the recording (0: none; 50: 10 Hz); push: random pushes on the
-    hands (None or force 0: none), drawn from the episode seed."""
+    hands (None or force 0: none), drawn from the episode seed; on_session: called once with
+    the episode's `ControlSession` before the first tick (benchmarks read its simulator's
+    ground truth)."""
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
@@ -129,6 +133,8 @@ def run_episode(
     )
     if listener is not None:
         session.listeners.append(listener)
+    if on_session is not None:
+        on_session(session)
     recorder = None
     path = None
     if out is not None and recorder_available():

@@ -253,6 +253,21 @@ class Simulation:
             out[0 if self._hand_geom_left[g] else 1] += on_robot
         return out
 
+    def palm_contact_normals(self) -> np.ndarray:
+        """Ground truth, not available on a real robot: per hand (left, right), the unit
+        contact normal [-] pointing into the hand, averaged over its contacts weighted by
+        their normal force (world frame); zeros for a hand without contact force."""
+        out = np.zeros((2, 3))
+        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
+        for i, g in zip(idx, robot_geoms):
+            f_contact = np.zeros(6)
+            mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
+            normal = self.data.contact.frame[i, :3]  # from geom1 to geom2
+            into_hand = normal if self.data.contact.geom[i, 1] == g else -normal
+            out[0 if self._hand_geom_left[g] else 1] += f_contact[0] * into_hand
+        norms = np.linalg.norm(out, axis=1, keepdims=True)
+        return np.divide(out, norms, out=np.zeros_like(out), where=norms > 1e-9)
+
     def upper_qpos(self) -> np.ndarray:
         return self.data.qpos[self._ix.qpos_upper].copy()
 

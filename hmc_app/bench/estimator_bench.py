@@ -1,0 +1,222 @@
+"""`hmc bench estimator`: the sensorless palm-force estimate against the simulator's contact
+forces, in the contacts the tasks make.
+
+For each task, scripted-expert kind, variation and seed, one scripted episode runs through
+the same control session as teleoperation. On every control tick where a hand's true
+contact force is above `CONTACT_FORCE` (3 N), the estimate (the environment's wrench on the
+palm, pelvis axes, `TickRecord.palm_wrench_estimate`) is turned into world axes with the
+IMU orientation and compared with the true force (world, `TickRecord.palm_force_truth`):
+
+    relative error   e = |f_est - f_true| / |f_true|            (median and 90th percentile)
+    normal error     e_n = |n . (f_est - f_true)|  [N]          (median), n the contact normal
+                                                                (`Simulation.palm_contact_normals`)
+
+with the smallest singular value of the 6 x 7 palm Jacobian over the arm (`HandKinematics`,
+the conditioning of the wrench solve) beside them. Where the hybrid expert presses (its
+blend weight at least 0.99 and a force set-point on the hand), the true normal force
+n . f_true is compared with the set-point's magnitude |S_f f_d|.
+
+The bias at rest: each task scene held in its initial posture (the page's starting posture)
+for `REST_SECONDS` after `SETTLE_SECONDS`, median |f_est| per hand, nothing touching.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmc_app.geometry import quaternion_wxyz_to_matrix
+from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
+
+__all__ = [
+    "EstimatorRow",
+    "RestBias",
+    "bench_estimator",
+    "rest_bias",
+    "format_estimator_bench",
+    "CONTACT_FORCE",
+]
+
+#: A hand is in contact on a tick where its true contact force exceeds this [N].
+CONTACT_FORCE = 3.0
+#: The hybrid expert counts as pressing where its blend weight is at least this.
+HYBRID_WEIGHT = 0.99
+#: [s] settling time, then measuring time, of the bias at rest.
+SETTLE_SECONDS = 0.5
+REST_SECONDS = 1.5
+_HYBRID = EXPERTS.index("hybrid")
+
+
+@dataclass(frozen=True)
+class EstimatorRow:
+    """One hand in one episode: contact ticks, mean true force [N], median / 90th percentile
+    relative error [-], median normal error [N], median smallest singular value of the palm
+    Jacobian in contact [-], and where the hybrid expert pressed: ticks, median set-point
+    [N] and median true normal force [N] (NaN where it did not)."""
+
+    task: str
+    kind: str
+    variation: str
+    seed: int
+    hand: str
+    success: bool
+    contact_ticks: int
+    mean_force: float
+    median_rel_error: float
+    p90_rel_error: float
+    median_normal_error: float
+    median_sigma_min: float
+    pressing_ticks: int = 0
+    setpoint: float = float("nan")
+    true_normal: float = float("nan")
+
+
+@dataclass(frozen=True)
+class RestBias:
+    """The estimate at rest, nothing touching: median |f_est| per hand [N]."""
+
+    task: str
+    bias: tuple[float, float]
+
+
+@dataclass
+class _Trace:
+    """Per contact tick, for one hand."""
+
+    true: list[float] = field(default_factory=list)
+    rel: list[float] = field(default_factory=list)
+    normal: list[float] = field(default_factory=list)
+    sigma: list[float] = field(default_factory=list)
+    setpoint: list[float] = field(default_factory=list)
+    true_normal: list[float] = field(default_factory=list)
+
+
+def _episode_rows(task: str, kind: str, variation: str, seed: int, max_time: float | None) -> list[EstimatorRow]:
+    from hmc_app.demos.demos import run_episode
+
+    traces = [_Trace(), _Trace()]
+    holder: dict[str, object] = {}
+
+    def on_session(session) -> None:
+        holder["session"] = session
+
+    def listener(rec) -> None:
+        session = holder["session"]
+        truth = rec.palm_force_truth
+        magnitude = np.linalg.norm(truth, axis=1)
+        if not (magnitude > CONTACT_FORCE).any():
+            return
+        rotation = quaternion_wxyz_to_matrix(rec.state.imu_quat)  # pelvis -> world
+        normals = session.sim.palm_contact_normals()  # type: ignore[attr-defined]
+        jacobian = session.controller.hands.jacobian  # type: ignore[attr-defined]
+        for h in range(2):
+            if magnitude[h] <= CONTACT_FORCE:
+                continue
+            estimate = rotation @ rec.palm_wrench_estimate[h, :3]
+            error = estimate - truth[h]
+            t = traces[h]
+            t.true.append(float(magnitude[h]))
+            t.rel.append(float(np.linalg.norm(error) / magnitude[h]))
+            t.normal.append(float(abs(normals[h] @ error)))
+            t.sigma.append(float(np.linalg.svd(jacobian[h], compute_uv=False)[-1]))
+            cmd = rec.command
+            if cmd is not None and rec.weights[_HYBRID] >= HYBRID_WEIGHT:
+                hy = cmd.profiles.hybrid
+                setpoint = float(np.linalg.norm(hy.force_selection[h] * hy.force[h]))
+                if setpoint > 0:
+                    t.setpoint.append(setpoint)
+                    t.true_normal.append(float(normals[h] @ truth[h]))
+
+    result = run_episode(task, kind, variation, seed, max_time=max_time, listener=listener, on_session=on_session)
+    rows = []
+    for h, t in enumerate(traces):
+        if not t.true:
+            continue
+        rows.append(
+            EstimatorRow(
+                task,
+                kind,
+                variation,
+                seed,
+                HANDS[h],
+                result.success,
+                len(t.true),
+                float(np.mean(t.true)),
+                float(np.median(t.rel)),
+                float(np.percentile(t.rel, 90)),
+                float(np.median(t.normal)),
+                float(np.median(t.sigma)),
+                len(t.setpoint),
+                float(np.median(t.setpoint)) if t.setpoint else float("nan"),
+                float(np.median(t.true_normal)) if t.true_normal else float("nan"),
+            )
+        )
+    return rows
+
+
+def bench_estimator(
+    tasks: tuple[str, ...] | list[str] = TASK_NAMES,
+    *,
+    kinds: tuple[str, ...] | list[str] = ("multi", "position"),
+    variations: tuple[str, ...] | list[str] = VARIATIONS,
+    seeds: int = 1,
+    max_time: float | None = None,
+) -> list[EstimatorRow]:
+    """One row per hand in contact per episode: every task x kind x variation x seed
+    (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]."""
+    rows: list[EstimatorRow] = []
+    for task in tasks:
+        for kind in kinds:
+            for variation in variations:
+                for seed in range(seeds):
+                    rows.extend(_episode_rows(task, kind, variation, seed, max_time))
+    return rows
+
+
+def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES) -> list[RestBias]:
+    """Each task scene held in its initial posture: the median estimate magnitude per hand."""
+    from hmc_app.demos.scripted_expert import COMMAND_EVERY
+    from hmc_app.session import ControlSession
+    from hmc_app.sim.simulation import Simulation
+
+    out = []
+    for task in tasks:
+        session = ControlSession(Simulation(task))
+        hold = session.hold_command()
+        dt = session.sim.control_dt
+        settle = int(round(SETTLE_SECONDS / dt))
+        samples = []
+        for tick in range(settle + int(round(REST_SECONDS / dt))):
+            if tick % COMMAND_EVERY == 0:  # a command stream, as an operator's, so the watchdog stays quiet
+                session.command(hold)
+            rec = session.step()
+            if rec.mode != "active":
+                raise RuntimeError(f"{task}: the controller left the hold ({rec.mode}) while the bias was measured")
+            if tick >= settle:
+                samples.append(np.linalg.norm(rec.palm_wrench_estimate[:, :3], axis=1))
+        median = np.median(np.array(samples), axis=0)
+        out.append(RestBias(task, (float(median[0]), float(median[1]))))
+    return out
+
+
+def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias]) -> str:
+    """The benchmark's table, as Markdown."""
+    lines = [
+        f"Palm-force estimate against the simulator's contact force, ticks with true force > {CONTACT_FORCE:g} N",
+        "",
+        "| task | kind | variation | seed | hand | success | contact ticks | mean true force [N] | median rel. error "
+        "| p90 rel. error | median normal error [N] | median sigma_min(J) | hybrid set-point [N] | true normal [N] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        pressing = f"{r.setpoint:.1f} | {r.true_normal:.1f} ({r.pressing_ticks} ticks)" if r.pressing_ticks else "- | -"
+        lines.append(
+            f"| {r.task} | {r.kind} | {r.variation} | {r.seed} | {r.hand} | {'yes' if r.success else 'no'} "
+            f"| {r.contact_ticks} | {r.mean_force:.1f} | {100 * r.median_rel_error:.0f} % "
+            f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {r.median_sigma_min:.4f} | {pressing} |"
+        )
+    lines += ["", "Bias at rest (initial posture held, nothing touching): median |f_est| [N]", ""]
+    lines += ["| task | left | right |", "|---|---|---|"]
+    lines += [f"| {b.task} | {b.bias[0]:.3f} | {b.bias[1]:.3f} |" for b in rest]
+    return "\n".join(lines)

@@ -1,0 +1,50 @@
+"""`hmc bench estimator` and the contact-normal ground truth it reads, on real task contact."""
+
+import math
+
+import numpy as np
+
+from hmc_app.bench.estimator_bench import CONTACT_FORCE, bench_estimator, format_estimator_bench, rest_bias
+
+
+def test_the_contact_normal_of_a_palm_pressing_on_the_table_points_up_into_the_hand():
+    from hmc_app.demos.demos import run_episode
+
+    seen: list[np.ndarray] = []
+    holder = {}
+
+    def listener(rec) -> None:
+        f = rec.palm_force_truth[1]
+        if np.linalg.norm(f) > 5.0:
+            n = holder["session"].sim.palm_contact_normals()[1]
+            seen.append(n)
+            # the table pushes the hand up: the force on the hand has a positive normal component
+            assert n @ f > 0
+
+    run_episode(
+        "wipe_table",
+        "multi",
+        "seen",
+        0,
+        max_time=6.0,
+        listener=listener,
+        on_session=lambda s: holder.__setitem__("session", s),
+    )
+    assert len(seen) > 100
+    normals = np.array(seen)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-9)
+    assert np.median(normals[:, 2]) > 0.95  # the table top is horizontal
+
+
+def test_the_benchmark_measures_a_squeeze_and_the_bias_at_rest():
+    rows = bench_estimator(["lift_bottle"], kinds=["multi"], variations=["seen"], seeds=1, max_time=4.0)
+    assert {r.hand for r in rows} == {"left", "right"}
+    for r in rows:
+        assert r.contact_ticks > 100 and r.mean_force > CONTACT_FORCE
+        for v in (r.median_rel_error, r.p90_rel_error, r.median_normal_error, r.median_sigma_min):
+            assert math.isfinite(v) and v >= 0
+        assert r.pressing_ticks == 0 and math.isnan(r.setpoint)  # the squeeze is Cartesian impedance
+    rest = rest_bias(["lift_bottle"])
+    assert all(0 <= b < 1.0 for b in rest[0].bias)
+    text = format_estimator_bench(rows, rest)
+    assert "| lift_bottle | multi | seen | 0 | left |" in text and "Bias at rest" in text
