@@ -20,7 +20,7 @@ import importlib
 import sys
 
 from hmc_app.bench import TICKS
-from hmc_app.bench.estimator_bench import bench_estimator
+from hmc_app.bench.estimator_bench import SOLVES, bench_estimator
 from hmc_app.bench.teleop_bench import bench_teleop
 from hmc_app.cli_options import default_of
 from hmc_app.errors import ConfigError, HmcError
@@ -136,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes per task, kind and variation: seeds 0 .. N-1 (default %(default)s)",
     )
     be.add_argument("--max-seconds", type=float, default=None, help="cap each episode's simulated time")
+    be.add_argument(
+        "--solve",
+        default=default_of(bench_estimator, "solve"),
+        choices=SOLVES,
+        help="the estimate measured: controller (the one the controller uses), or joint (both palms from all 17 "
+        "residuals with a force prior, hmc_app.control.force_estimator.joint_palm_wrenches); default %(default)s",
+    )
 
     ip = sub.add_parser(
         "info",
@@ -222,8 +229,10 @@ def _bench_estimator(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds must be at least 1")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise ConfigError(f"--max-seconds must be positive, got {args.max_seconds}")
-    rows = bench_estimator(tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds)
-    print(format_estimator_bench(rows, rest_bias(tasks)))
+    rows = bench_estimator(
+        tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds, solve=args.solve
+    )
+    print(format_estimator_bench(rows, rest_bias(tasks), args.solve))
     return 0
 
 

@@ -48,3 +48,24 @@ def test_the_benchmark_measures_a_squeeze_and_the_bias_at_rest():
     assert all(0 <= b < 1.0 for b in rest[0].bias)
     text = format_estimator_bench(rows, rest)
     assert "| lift_bottle | multi | seen | 0 | left |" in text and "Bias at rest" in text
+
+
+def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_misses():
+    """The wipe presses with the arm near straight (the arm-only 6 x 7 solve is nearly
+    singular there); solving both palms from all 17 residuals, the waist's included, with a
+    force prior recovers the true force. Before 4.5 s the wrist has not yet touched the thigh."""
+    common = dict(kinds=["multi"], variations=["seen"], seeds=1, max_time=4.5)
+    (joint,) = bench_estimator(["wipe_table"], solve="joint", **common)
+    (arm_only,) = bench_estimator(["wipe_table"], solve="controller", **common)
+    assert joint.contact_ticks > 500 and joint.median_sigma_min < 0.01  # the singular band
+    assert joint.self_contact_share == 0.0
+    assert joint.median_rel_error < 0.15 and joint.median_normal_error < 2.0
+    assert joint.median_rel_error < arm_only.median_rel_error / 3
+
+
+def test_the_joint_solve_keeps_the_bimanual_squeeze_right():
+    """The whole episode: the elbows rest on the torso while the hands close in (self-contact,
+    which no palm solve can separate), then the held bottle is read to a few per cent."""
+    rows = bench_estimator(["lift_bottle"], kinds=["multi"], variations=["seen"], solve="joint")
+    assert {r.hand for r in rows} == {"left", "right"}
+    assert all(r.success and r.self_contact_share < 0.3 and r.median_rel_error < 0.05 for r in rows)

@@ -16,6 +16,16 @@ the conditioning of the wrench solve) beside them. Where the hybrid expert press
 blend weight at least 0.99 and a force set-point on the hand), the true normal force
 n . f_true is compared with the set-point's magnitude |S_f f_d|.
 
+`solve="joint"` measures `hmc_app.control.force_estimator.joint_palm_wrenches` instead of
+the controller's own estimate: on the same ticks, from the controller's observer residual
+and the palm Jacobians over the whole upper body (a pinocchio model updated with the tick's
+state). The estimate the controller uses, records and shows stays its own.
+
+Beside the errors, the self-contact column is the share of the contact ticks on which that
+side's arm (shoulder to hand) presses on another part of the robot with more than
+`CONTACT_FORCE` (the simulator's normal forces, summed): a load on the arm's joints that no
+palm-wrench solve can tell from a palm force.
+
 The bias at rest: each task scene held in its initial posture (the page's starting posture)
 for `REST_SECONDS` after `SETTLE_SECONDS`, median |f_est| per hand, nothing touching.
 """
@@ -26,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 
@@ -36,6 +47,7 @@ __all__ = [
     "rest_bias",
     "format_estimator_bench",
     "CONTACT_FORCE",
+    "SOLVES",
 ]
 
 #: A hand is in contact on a tick where its true contact force exceeds this [N].
@@ -46,13 +58,16 @@ HYBRID_WEIGHT = 0.99
 SETTLE_SECONDS = 0.5
 REST_SECONDS = 1.5
 _HYBRID = EXPERTS.index("hybrid")
+#: Which estimate is measured (see the module docstring).
+SOLVES = ("controller", "joint")
 
 
 @dataclass(frozen=True)
 class EstimatorRow:
     """One hand in one episode: contact ticks, mean true force [N], median / 90th percentile
     relative error [-], median normal error [N], median smallest singular value of the palm
-    Jacobian in contact [-], and where the hybrid expert pressed: ticks, median set-point
+    Jacobian in contact [-], the share of contact ticks with the arm pressing on the robot
+    itself [-], and where the hybrid expert pressed: ticks, median set-point
     [N] and median true normal force [N] (NaN where it did not)."""
 
     task: str
@@ -67,6 +82,7 @@ class EstimatorRow:
     p90_rel_error: float
     median_normal_error: float
     median_sigma_min: float
+    self_contact_share: float = 0.0
     pressing_ticks: int = 0
     setpoint: float = float("nan")
     true_normal: float = float("nan")
@@ -88,18 +104,59 @@ class _Trace:
     rel: list[float] = field(default_factory=list)
     normal: list[float] = field(default_factory=list)
     sigma: list[float] = field(default_factory=list)
+    self_contact: list[float] = field(default_factory=list)
     setpoint: list[float] = field(default_factory=list)
     true_normal: list[float] = field(default_factory=list)
 
 
-def _episode_rows(task: str, kind: str, variation: str, seed: int, max_time: float | None) -> list[EstimatorRow]:
+def _arm_geoms(model) -> np.ndarray:
+    """(2, ngeom) masks of the geoms of each arm, shoulder to hand."""
+    out = np.zeros((2, model.ngeom), dtype=bool)
+    for h, side in enumerate(HANDS):
+        root = model.body(f"{side}_shoulder_pitch_link").id
+        bodies = {root}
+        for b in range(root + 1, model.nbody):
+            if model.body_parentid[b] in bodies:
+                bodies.add(b)
+        out[h] = np.isin(model.geom_bodyid, list(bodies))
+    return out
+
+
+def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
+    """Per arm, the total normal force [N] of its contacts with other parts of the robot."""
+    import mujoco
+
+    m, d = sim.model, sim.data
+    robot = m.body_rootid[m.geom_bodyid] == m.body("pelvis").id
+    out = np.zeros(2)
+    f = np.zeros(6)
+    for i in range(d.ncon):
+        g1, g2 = d.contact.geom[i]
+        if d.contact.efc_address[i] < 0 or not (robot[g1] and robot[g2]):
+            continue
+        for h in range(2):
+            if arm_geoms[h, g1] != arm_geoms[h, g2]:  # one side on this arm, the other elsewhere on the robot
+                mujoco.mj_contactForce(m, d, i, f)
+                out[h] += abs(f[0])
+    return out
+
+
+def _episode_rows(
+    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: str = "controller"
+) -> list[EstimatorRow]:
+    from hmc_app.control.force_estimator import joint_palm_wrenches
     from hmc_app.demos.demos import run_episode
+    from hmc_app.robot.robot_model import RobotModel
+    from hmc_app.vocabulary import PALM_SITES
 
     traces = [_Trace(), _Trace()]
     holder: dict[str, object] = {}
 
     def on_session(session) -> None:
         holder["session"] = session
+        holder["arms"] = _arm_geoms(session.sim.model)
+        if solve == "joint":
+            holder["model"] = RobotModel(session.sim.model)
 
     def listener(rec) -> None:
         session = holder["session"]
@@ -110,16 +167,24 @@ def _episode_rows(task: str, kind: str, variation: str, seed: int, max_time: flo
         rotation = quaternion_wxyz_to_matrix(rec.state.imu_quat)  # pelvis -> world
         normals = session.sim.palm_contact_normals()  # type: ignore[attr-defined]
         jacobian = session.controller.hands.jacobian  # type: ignore[attr-defined]
+        self_contact = _self_contact(session.sim, holder["arms"])  # type: ignore[attr-defined, arg-type]
+        wrench = rec.palm_wrench_estimate
+        if solve == "joint":
+            model = holder["model"]
+            model.update(rec.state.q, rec.state.dq, rec.state.imu_quat)  # type: ignore[attr-defined]
+            full = np.stack([model.frame_jacobian(p) for p in PALM_SITES])  # type: ignore[attr-defined]
+            wrench = joint_palm_wrenches(session.controller.observer.residual, full)  # type: ignore[attr-defined]
         for h in range(2):
             if magnitude[h] <= CONTACT_FORCE:
                 continue
-            estimate = rotation @ rec.palm_wrench_estimate[h, :3]
+            estimate = rotation @ wrench[h, :3]
             error = estimate - truth[h]
             t = traces[h]
             t.true.append(float(magnitude[h]))
             t.rel.append(float(np.linalg.norm(error) / magnitude[h]))
             t.normal.append(float(abs(normals[h] @ error)))
             t.sigma.append(float(np.linalg.svd(jacobian[h], compute_uv=False)[-1]))
+            t.self_contact.append(float(self_contact[h]))
             cmd = rec.command
             if cmd is not None and rec.weights[_HYBRID] >= HYBRID_WEIGHT:
                 hy = cmd.profiles.hybrid
@@ -147,6 +212,7 @@ def _episode_rows(task: str, kind: str, variation: str, seed: int, max_time: flo
                 float(np.percentile(t.rel, 90)),
                 float(np.median(t.normal)),
                 float(np.median(t.sigma)),
+                float(np.mean(np.array(t.self_contact) > CONTACT_FORCE)),
                 len(t.setpoint),
                 float(np.median(t.setpoint)) if t.setpoint else float("nan"),
                 float(np.median(t.true_normal)) if t.true_normal else float("nan"),
@@ -162,15 +228,19 @@ def bench_estimator(
     variations: tuple[str, ...] | list[str] = VARIATIONS,
     seeds: int = 1,
     max_time: float | None = None,
+    solve: str = "controller",
 ) -> list[EstimatorRow]:
     """One row per hand in contact per episode: every task x kind x variation x seed
-    (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]."""
+    (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]; solve:
+    "controller" (the controller's estimate) or "joint" (`joint_palm_wrenches`)."""
+    if solve not in SOLVES:
+        raise ConfigError(f"solve must be one of {', '.join(SOLVES)}, got {solve!r}")
     rows: list[EstimatorRow] = []
     for task in tasks:
         for kind in kinds:
             for variation in variations:
                 for seed in range(seeds):
-                    rows.extend(_episode_rows(task, kind, variation, seed, max_time))
+                    rows.extend(_episode_rows(task, kind, variation, seed, max_time, solve))
     return rows
 
 
@@ -200,23 +270,30 @@ def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES) -> list[RestBias]
     return out
 
 
-def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias]) -> str:
+def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = "controller") -> str:
     """The benchmark's table, as Markdown."""
     lines = [
-        f"Palm-force estimate against the simulator's contact force, ticks with true force > {CONTACT_FORCE:g} N",
+        f"Palm-force estimate ({solve}) against the simulator's contact force, ticks with true force "
+        f"> {CONTACT_FORCE:g} N",
         "",
         "| task | kind | variation | seed | hand | success | contact ticks | mean true force [N] | median rel. error "
-        "| p90 rel. error | median normal error [N] | median sigma_min(J) | hybrid set-point [N] | true normal [N] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| p90 rel. error | median normal error [N] | median sigma_min(J) | self-contact | hybrid set-point [N] "
+        "| true normal [N] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pressing = f"{r.setpoint:.1f} | {r.true_normal:.1f} ({r.pressing_ticks} ticks)" if r.pressing_ticks else "- | -"
         lines.append(
             f"| {r.task} | {r.kind} | {r.variation} | {r.seed} | {r.hand} | {'yes' if r.success else 'no'} "
             f"| {r.contact_ticks} | {r.mean_force:.1f} | {100 * r.median_rel_error:.0f} % "
-            f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {r.median_sigma_min:.4f} | {pressing} |"
+            f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {r.median_sigma_min:.4f} "
+            f"| {100 * r.self_contact_share:.0f} % | {pressing} |"
         )
-    lines += ["", "Bias at rest (initial posture held, nothing touching): median |f_est| [N]", ""]
+    lines += [
+        "",
+        "Bias at rest (the controller's estimate; initial posture held, nothing touching): median |f_est| [N]",
+        "",
+    ]
     lines += ["| task | left | right |", "|---|---|---|"]
     lines += [f"| {b.task} | {b.bias[0]:.3f} | {b.bias[1]:.3f} |" for b in rest]
     return "\n".join(lines)

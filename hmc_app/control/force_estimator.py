@@ -24,6 +24,21 @@ pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm's joints):
 F_ext is the wrench the environment applies to the palm; the force the palm exerts on the
 environment is -F_ext[:3]. A dead-band is not applied: the bias at rest is what the model
 error leaves (under 1 N on the simulated G1).
+
+Where it fails: with the arm near straight (elbow about 1.3-1.6 rad, the wipe's and the
+drawer's postures) the 6 x 7 Jacobian is nearly singular (smallest singular value about
+0.002): a palm force along the arm makes almost no torque at the arm's joints, and the
+damped solve reads it as a palm moment. `joint_palm_wrenches` is the alternative solve:
+both hands' wrenches at once from all 17 residuals, the waist's included (a force along the
+arm still turns the waist), with a Tikhonov prior that prefers a force to a moment where the
+two look alike:
+
+    [F_l; F_r] = argmin |A F - r|^2 + |Lambda F|^2 = (A^T A + Lambda^2)^-1 A^T r,
+    A = [J_l^T  J_r^T] (17 x 12, each J over the waist and its own arm, zero on the other
+    arm's columns),  Lambda = diag(lambda_f I3, lambda_m I3) per hand.
+
+Neither solve knows about contacts elsewhere on the robot: an elbow pressed on the torso or a
+wrist on a thigh loads the same joints, and both read it as a palm wrench.
 """
 
 from __future__ import annotations
@@ -31,11 +46,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
+from hmc_app.control.hand_kinematics import ARM_INDEX, ARM_START, HandKinematics
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
 
-__all__ = ["MomentumObserver", "palm_wrenches", "palm_wrenches_into", "observer_step"]
+__all__ = ["MomentumObserver", "palm_wrenches", "palm_wrenches_into", "observer_step", "joint_palm_wrenches"]
 
 
 class MomentumObserver:
@@ -113,3 +128,27 @@ def palm_wrenches_into(residual, jt_pinv, arm_start, out):
             for c in range(7):
                 acc += jt_pinv[h, r, c] * residual[c0 + c]
             out[h, r] = acc
+
+
+def joint_palm_wrenches(
+    residual: np.ndarray,
+    jacobians: np.ndarray,
+    *,
+    force_damping: float = 0.01,
+    moment_damping: float = 0.1,
+) -> np.ndarray:
+    """(2, 6) external wrench on each palm (force [N], moment [N m], pelvis axes) from all 17
+    observer residuals at once (see the module docstring). residual (17,) [N m] in
+    `UPPER_BODY_JOINTS` order; jacobians (2, 6, 17): each palm's Jacobian over the upper
+    body (rows linear [m/rad], angular [1], pelvis axes, at the palm site), whose other-arm
+    columns are ignored; force_damping lambda_f [m], moment_damping lambda_m [1]: the prior's
+    weights (a larger lambda_m explains more of an ambiguous residual as a force)."""
+    r = np.asarray(residual, dtype=float)
+    a = np.zeros((r.shape[0], 12))
+    for h in range(2):
+        jt = np.asarray(jacobians[h], dtype=float).T.copy()  # 17 x 6
+        jt[ARM_INDEX[1 - h]] = 0.0  # this hand's wrench does not reach the other arm's joints
+        a[:, 6 * h : 6 * h + 6] = jt
+    prior = np.tile(np.r_[np.full(3, force_damping**2), np.full(3, moment_damping**2)], 2)
+    wrenches = np.linalg.solve(a.T @ a + np.diag(prior), a.T @ r)
+    return wrenches.reshape(2, 6)
