@@ -140,8 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--solve",
         default=default_of(bench_estimator, "solve"),
         choices=SOLVES,
-        help="the estimate measured: controller (the one the controller uses), or joint (both palms from all 17 "
-        "residuals with a force prior, hmc_app.control.force_estimator.joint_palm_wrenches); default %(default)s",
+        help="the controller's palm-wrench solve in these episodes: arm (each palm from its arm's 7 torques) or "
+        "joint (both palms from all 17, the waist's included, with a force prior); default %(default)s",
     )
 
     ip = sub.add_parser(
@@ -232,7 +232,7 @@ def _bench_estimator(args: argparse.Namespace) -> int:
     rows = bench_estimator(
         tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds, solve=args.solve
     )
-    print(format_estimator_bench(rows, rest_bias(tasks), args.solve))
+    print(format_estimator_bench(rows, rest_bias(tasks, solve=args.solve), args.solve))
     return 0
 
 

@@ -21,6 +21,7 @@ from hmc_app.control import (
     PositionProfile,
     check_weights,
 )
+from hmc_app.control.meta_controller import PALM_WRENCH_SOLVES
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import RIGHT_ARM_JOINTS, UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.g1_description import build_g1_spec
@@ -158,20 +159,21 @@ def test_cartesian_impedance_apparent_stiffness_matches_the_command(stiffness):
         rig.run(0.8, command)
 
 
-def _table_rig() -> Rig:
+def _table_rig(config: MetaControllerConfig = MetaControllerConfig()) -> Rig:
     probe = Simulation(ArmScene(TABLE_POSE, waist_pitch=0.3))
     mujoco.mj_kinematics(probe.model, probe.data)
     g = probe.model.geom("right_hand_collision").id
     centre, axis = probe.data.geom_xpos[g], probe.data.geom_xmat[g].reshape(3, 3)[:, 2]
     radius, half = probe.model.geom_size[g][:2]
     lowest = min((centre + s * half * axis)[2] for s in (-1, 1)) - radius
-    return Rig(ArmScene(TABLE_POSE, table_top=lowest - 0.015, waist_pitch=0.3))
+    return Rig(ArmScene(TABLE_POSE, table_top=lowest - 0.015, waist_pitch=0.3), config)
 
 
-def test_hybrid_force_control_presses_the_set_force_while_sliding():
+@pytest.mark.parametrize("solve", PALM_WRENCH_SOLVES)
+def test_hybrid_force_control_presses_the_set_force_while_sliding(solve):
     """f_d = 15 N down on a table while the palm slides 10 cm: the simulator's contact
-    force stays within 10 % of f_d in steady state."""
-    rig = _table_rig()
+    force stays within 10 % of f_d in steady state, with either palm-wrench solve."""
+    rig = _table_rig(MetaControllerConfig(palm_wrench_solve=solve))
     m = rig.sim.model
     table = np.arange(m.ngeom) == m.geom("table").id
     robot_geoms = m.body_rootid[m.geom_bodyid] == m.body("pelvis").id
@@ -202,11 +204,12 @@ def test_hybrid_force_control_presses_the_set_force_while_sliding():
         assert abs(mean - 15.0) < 1.5, f"normal force {mean:.1f} N in {window}"
 
 
+@pytest.mark.parametrize("solve", PALM_WRENCH_SOLVES)
 @pytest.mark.parametrize(
     "posture", [REACH, dict(zip(RIGHT_ARM_JOINTS, [-0.43, -0.16, 0.08, -0.45, 1.13, -0.38, -0.95]))]
 )
-def test_estimated_palm_force_matches_a_static_push(posture):
-    rig = Rig(ArmScene(posture))
+def test_estimated_palm_force_matches_a_static_push(posture, solve):
+    rig = Rig(ArmScene(posture), MetaControllerConfig(palm_wrench_solve=solve))
     profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
     command = lambda s: (rig.start, profiles, _weights("joint_impedance"))  # noqa: E731
     rig.run(1.0, command)

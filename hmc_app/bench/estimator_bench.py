@@ -16,10 +16,9 @@ the conditioning of the wrench solve) beside them. Where the hybrid expert press
 blend weight at least 0.99 and a force set-point on the hand), the true normal force
 n . f_true is compared with the set-point's magnitude |S_f f_d|.
 
-`solve="joint"` measures `hmc_app.control.force_estimator.joint_palm_wrenches` instead of
-the controller's own estimate: on the same ticks, from the controller's observer residual
-and the palm Jacobians over the whole upper body (a pinocchio model updated with the tick's
-state). The estimate the controller uses, records and shows stays its own.
+`solve` is the controller's `palm_wrench_solve` for the episodes ("arm" or "joint", see
+`hmc_app.control.force_estimator`): the estimate measured is the one the controller uses in
+that run, so with "joint" the hybrid expert's force loop closes on the joint solve too.
 
 Beside the errors, the self-contact column is the share of the contact ticks on which that
 side's arm (shoulder to hand) presses on another part of the robot with more than
@@ -58,8 +57,8 @@ HYBRID_WEIGHT = 0.99
 SETTLE_SECONDS = 0.5
 REST_SECONDS = 1.5
 _HYBRID = EXPERTS.index("hybrid")
-#: Which estimate is measured (see the module docstring).
-SOLVES = ("controller", "joint")
+#: Which estimate is measured: the controller's `palm_wrench_solve` (see the module docstring).
+SOLVES = ("arm", "joint")
 
 
 @dataclass(frozen=True)
@@ -142,12 +141,10 @@ def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
 
 
 def _episode_rows(
-    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: str = "controller"
+    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: str = "arm"
 ) -> list[EstimatorRow]:
-    from hmc_app.control.force_estimator import joint_palm_wrenches
+    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.demos import run_episode
-    from hmc_app.robot.robot_model import RobotModel
-    from hmc_app.vocabulary import PALM_SITES
 
     traces = [_Trace(), _Trace()]
     holder: dict[str, object] = {}
@@ -155,8 +152,6 @@ def _episode_rows(
     def on_session(session) -> None:
         holder["session"] = session
         holder["arms"] = _arm_geoms(session.sim.model)
-        if solve == "joint":
-            holder["model"] = RobotModel(session.sim.model)
 
     def listener(rec) -> None:
         session = holder["session"]
@@ -169,11 +164,6 @@ def _episode_rows(
         jacobian = session.controller.hands.jacobian  # type: ignore[attr-defined]
         self_contact = _self_contact(session.sim, holder["arms"])  # type: ignore[attr-defined, arg-type]
         wrench = rec.palm_wrench_estimate
-        if solve == "joint":
-            model = holder["model"]
-            model.update(rec.state.q, rec.state.dq, rec.state.imu_quat)  # type: ignore[attr-defined]
-            full = np.stack([model.frame_jacobian(p) for p in PALM_SITES])  # type: ignore[attr-defined]
-            wrench = joint_palm_wrenches(session.controller.observer.residual, full)  # type: ignore[attr-defined]
         for h in range(2):
             if magnitude[h] <= CONTACT_FORCE:
                 continue
@@ -193,7 +183,16 @@ def _episode_rows(
                     t.setpoint.append(setpoint)
                     t.true_normal.append(float(normals[h] @ truth[h]))
 
-    result = run_episode(task, kind, variation, seed, max_time=max_time, listener=listener, on_session=on_session)
+    result = run_episode(
+        task,
+        kind,
+        variation,
+        seed,
+        max_time=max_time,
+        listener=listener,
+        on_session=on_session,
+        controller=MetaControllerConfig(palm_wrench_solve=solve),  # type: ignore[arg-type]
+    )
     rows = []
     for h, t in enumerate(traces):
         if not t.true:
@@ -228,11 +227,11 @@ def bench_estimator(
     variations: tuple[str, ...] | list[str] = VARIATIONS,
     seeds: int = 1,
     max_time: float | None = None,
-    solve: str = "controller",
+    solve: str = "arm",
 ) -> list[EstimatorRow]:
     """One row per hand in contact per episode: every task x kind x variation x seed
     (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]; solve:
-    "controller" (the controller's estimate) or "joint" (`joint_palm_wrenches`)."""
+    the controller's `palm_wrench_solve`, "arm" or "joint"."""
     if solve not in SOLVES:
         raise ConfigError(f"solve must be one of {', '.join(SOLVES)}, got {solve!r}")
     rows: list[EstimatorRow] = []
@@ -244,15 +243,18 @@ def bench_estimator(
     return rows
 
 
-def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES) -> list[RestBias]:
-    """Each task scene held in its initial posture: the median estimate magnitude per hand."""
+def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: str = "arm") -> list[RestBias]:
+    """Each task scene held in its initial posture: the median estimate magnitude per hand,
+    with the controller's `palm_wrench_solve` = solve."""
+    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.scripted_expert import COMMAND_EVERY
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
     out = []
     for task in tasks:
-        session = ControlSession(Simulation(task))
+        config = MetaControllerConfig(palm_wrench_solve=solve)  # type: ignore[arg-type]
+        session = ControlSession(Simulation(task), config=config)
         hold = session.hold_command()
         dt = session.sim.control_dt
         settle = int(round(SETTLE_SECONDS / dt))
@@ -270,10 +272,10 @@ def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES) -> list[RestBias]
     return out
 
 
-def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = "controller") -> str:
+def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = "arm") -> str:
     """The benchmark's table, as Markdown."""
     lines = [
-        f"Palm-force estimate ({solve}) against the simulator's contact force, ticks with true force "
+        f"Palm-force estimate (palm_wrench_solve={solve}) against the simulator's contact force, ticks with true force "
         f"> {CONTACT_FORCE:g} N",
         "",
         "| task | kind | variation | seed | hand | success | contact ticks | mean true force [N] | median rel. error "
@@ -291,7 +293,7 @@ def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve
         )
     lines += [
         "",
-        "Bias at rest (the controller's estimate; initial posture held, nothing touching): median |f_est| [N]",
+        "Bias at rest (initial posture held, nothing touching): median |f_est| [N]",
         "",
     ]
     lines += ["| task | left | right |", "|---|---|---|"]

@@ -46,11 +46,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hmc_app.control.hand_kinematics import ARM_INDEX, ARM_START, HandKinematics
+from hmc_app.control.hand_kinematics import ARM_INDEX, ARM_START, WAIST_COLUMNS, HandKinematics
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
 
-__all__ = ["MomentumObserver", "palm_wrenches", "palm_wrenches_into", "observer_step", "joint_palm_wrenches"]
+__all__ = [
+    "MomentumObserver",
+    "palm_wrenches",
+    "palm_wrenches_into",
+    "observer_step",
+    "joint_palm_wrenches",
+    "joint_palm_wrenches_into",
+    "joint_prior",
+    "FORCE_DAMPING",
+    "MOMENT_DAMPING",
+    "JOINT_WORK",
+]
 
 
 class MomentumObserver:
@@ -130,25 +141,88 @@ def palm_wrenches_into(residual, jt_pinv, arm_start, out):
             out[h, r] = acc
 
 
+#: The joint solve's prior: lambda_f [m] on each palm force, lambda_m [1] on each palm moment.
+FORCE_DAMPING = 0.01
+MOMENT_DAMPING = 0.1
+#: Size of `joint_palm_wrenches_into`'s scratch array (a 12 x 13 augmented system).
+JOINT_WORK = 12 * 13
+
+
+def joint_prior(force_damping: float = FORCE_DAMPING, moment_damping: float = MOMENT_DAMPING) -> np.ndarray:
+    """The diagonal of Lambda^2 (12,) in the unknowns' order (left force, left moment, right
+    force, right moment)."""
+    return np.tile(np.r_[np.full(3, force_damping**2), np.full(3, moment_damping**2)], 2)
+
+
 def joint_palm_wrenches(
     residual: np.ndarray,
     jacobians: np.ndarray,
     *,
-    force_damping: float = 0.01,
-    moment_damping: float = 0.1,
+    force_damping: float = FORCE_DAMPING,
+    moment_damping: float = MOMENT_DAMPING,
 ) -> np.ndarray:
     """(2, 6) external wrench on each palm (force [N], moment [N m], pelvis axes) from all 17
     observer residuals at once (see the module docstring). residual (17,) [N m] in
     `UPPER_BODY_JOINTS` order; jacobians (2, 6, 17): each palm's Jacobian over the upper
     body (rows linear [m/rad], angular [1], pelvis axes, at the palm site), whose other-arm
     columns are ignored; force_damping lambda_f [m], moment_damping lambda_m [1]: the prior's
-    weights (a larger lambda_m explains more of an ambiguous residual as a force)."""
-    r = np.asarray(residual, dtype=float)
-    a = np.zeros((r.shape[0], 12))
-    for h in range(2):
-        jt = np.asarray(jacobians[h], dtype=float).T.copy()  # 17 x 6
-        jt[ARM_INDEX[1 - h]] = 0.0  # this hand's wrench does not reach the other arm's joints
-        a[:, 6 * h : 6 * h + 6] = jt
-    prior = np.tile(np.r_[np.full(3, force_damping**2), np.full(3, moment_damping**2)], 2)
-    wrenches = np.linalg.solve(a.T @ a + np.diag(prior), a.T @ r)
-    return wrenches.reshape(2, 6)
+    weights (a larger lambda_m explains more of an ambiguous residual as a force). The same
+    compiled solve as the controller's tick (`joint_palm_wrenches_into`)."""
+    jac = np.asarray(jacobians, dtype=float)
+    arm = np.ascontiguousarray(np.stack([jac[h][:, ARM_INDEX[h]] for h in range(2)]))
+    waist = np.ascontiguousarray(jac[:, :, WAIST_COLUMNS])
+    out = np.empty((2, 6))
+    joint_palm_wrenches_into(
+        np.ascontiguousarray(residual, dtype=float),
+        arm,
+        waist,
+        ARM_START,
+        joint_prior(force_damping, moment_damping),
+        np.empty(JOINT_WORK),
+        out,
+    )
+    return out
+
+
+@njit(cache=True)
+def joint_palm_wrenches_into(residual, arm_jacobian, waist_jacobian, arm_start, prior, work, out):
+    """out (2, 6) = both palms' wrenches from the 17 residuals: the normal equations
+    (A^T A + diag(prior)) F = A^T r, A's block of hand h being its waist columns
+    (waist_jacobian[h], 6 x 3, on the waist's rows) and its arm columns (arm_jacobian[h],
+    6 x 7, on its arm's rows), solved by Gaussian elimination on the symmetric positive
+    definite 12 x 12 system (work: JOINT_WORK scratch)."""
+    n = 12
+    m = work.reshape(n, n + 1)
+    for a in range(n):
+        ha, ka = a // 6, a % 6
+        for b in range(n):
+            hb, kb = b // 6, b % 6
+            acc = 0.0
+            for i in range(3):  # the waist carries both hands' loads
+                acc += waist_jacobian[ha, ka, i] * waist_jacobian[hb, kb, i]
+            if ha == hb:
+                for c in range(7):
+                    acc += arm_jacobian[ha, ka, c] * arm_jacobian[ha, kb, c]
+            m[a, b] = acc
+        m[a, a] += prior[a]
+        acc = 0.0
+        for i in range(3):
+            acc += waist_jacobian[ha, ka, i] * residual[i]
+        c0 = arm_start[ha]
+        for c in range(7):
+            acc += arm_jacobian[ha, ka, c] * residual[c0 + c]
+        m[a, n] = acc
+    for p in range(n):  # no pivoting needed: the matrix is positive definite
+        inv = 1.0 / m[p, p]
+        for r in range(p + 1, n):
+            f = m[r, p] * inv
+            if f != 0.0:
+                for c in range(p, n + 1):
+                    m[r, c] -= f * m[p, c]
+    for p in range(n - 1, -1, -1):
+        acc = m[p, n]
+        for c in range(p + 1, n):
+            acc -= m[p, c] * m[c, n]
+        m[p, n] = acc / m[p, p]
+    for a in range(n):
+        out[a // 6, a % 6] = m[a, n]

@@ -49,20 +49,28 @@ damping mode until `release()`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
-from hmc_app.control.force_estimator import MomentumObserver, observer_step, palm_wrenches_into
+from hmc_app.control.force_estimator import (
+    JOINT_WORK,
+    MomentumObserver,
+    joint_palm_wrenches_into,
+    joint_prior,
+    observer_step,
+    palm_wrenches_into,
+)
 from hmc_app.control.hand_kinematics import (
     ARM_INDEX,
     ARM_START,
     HAND_WORK,
     LAMBDA2_ESTIMATOR,
     LAMBDA2_NULLSPACE,
+    WAIST_COLUMNS,
     HandKinematics,
     hand_terms_one,
 )
@@ -90,6 +98,8 @@ __all__ = [
     "MetaController",
     "ControllerStatus",
     "ControllerMode",
+    "PalmWrenchSolve",
+    "PALM_WRENCH_SOLVES",
     "check_weights",
     "apply_safety",
 ]
@@ -111,6 +121,10 @@ def check_weights(weights) -> np.ndarray:
     g = np.clip(g, 0.0, None)
     return g / g.sum()
 
+
+#: How the observer residual becomes palm wrenches (`MetaControllerConfig.palm_wrench_solve`).
+PalmWrenchSolve = Literal["arm", "joint"]
+PALM_WRENCH_SOLVES: tuple[PalmWrenchSolve, ...] = get_args(PalmWrenchSolve)
 
 #: What the controller is doing: "hold" (no command yet: the first posture, bumpless),
 #: "active" (following commands), "damping: watchdog" (commands stopped), "damping: e-stop".
@@ -134,7 +148,10 @@ class ExpertProfiles:
 class MetaControllerConfig:
     """torque_cutoff_hz [Hz]; torque_rate_limit [N m/s]; watchdog_timeout [s];
     damping_kd [N m s/rad]; parameter_time_constant [s]; observer_gain [1/s];
-    hard_switch: use the argmax expert only (baselines, ablation)."""
+    hard_switch: use the argmax expert only (baselines, ablation); palm_wrench_solve: how the
+    observer residual becomes palm wrenches, "arm" (each palm from its arm's 7 torques) or
+    "joint" (both palms from all 17, the waist's included, with a force prior; see
+    `hmc_app.control.force_estimator`)."""
 
     torque_cutoff_hz: float = 60.0
     torque_rate_limit: float = 1000.0
@@ -143,8 +160,14 @@ class MetaControllerConfig:
     parameter_time_constant: float = 0.05
     observer_gain: float = 40.0
     hard_switch: bool = False
+    palm_wrench_solve: PalmWrenchSolve = "arm"
 
     def __post_init__(self) -> None:
+        if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
+            raise ConfigError(
+                f"MetaControllerConfig.palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, "
+                f"got {self.palm_wrench_solve!r}"
+            )
         for name in ("torque_cutoff_hz", "torque_rate_limit", "watchdog_timeout", "damping_kd", "observer_gain"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
@@ -257,6 +280,11 @@ _TICK_FIELDS = (
     "palm_wrench",
     "palm_force",
     "beta",
+    # the joint wrench solve: each palm's waist columns, their support, the prior, scratch
+    "waist_jacobian",
+    "waist_support",
+    "wrench_prior",
+    "wrench_work",
     # targets (the current `ControlTargets`' arrays)
     "q_d",
     "dq_d",
@@ -315,7 +343,7 @@ def _set_targets(ws, q_d, dq_d, palm_position, palm_rotation, palm_velocity):
 
 
 # params entries
-_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP, _P_HARD_SWITCH = range(6)
+_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP, _P_HARD_SWITCH, _P_JOINT_WRENCH = range(7)
 # tick actions
 _BLEND, _RESUME, _DAMP = 0, 1, 2
 # tick result bits
@@ -376,6 +404,20 @@ def _kinematics(ws, q, dq, quat):
             ws.rotation[h],
             ws.jacobian[h],
         )
+        if ws.params[_P_JOINT_WRENCH] != 0.0:  # the palm's waist columns, for the joint wrench solve
+            frame_pose_jacobian(
+                ws.frame_joint[h],
+                ws.frame_rotation[h],
+                ws.frame_translation[h],
+                WAIST_COLUMNS,
+                ws.waist_support[h],
+                ws.rb_rotation,
+                ws.rb_origin,
+                ws.rb_axis,
+                ws.position[h],
+                ws.rotation[h],
+                ws.waist_jacobian[h],
+            )
         c0 = ws.arm_start[h]
         hand_terms_one(
             ws.jacobian[h],
@@ -423,7 +465,12 @@ def _tick(ws, q, dq, tau_measured, quat, action):
         params[_P_OBSERVER_GAIN],
         dt,
     )
-    palm_wrenches_into(ws.residual, ws.jt_pinv, ws.arm_start, ws.palm_wrench)
+    if params[_P_JOINT_WRENCH] != 0.0:
+        joint_palm_wrenches_into(
+            ws.residual, ws.jacobian, ws.waist_jacobian, ws.arm_start, ws.wrench_prior, ws.wrench_work, ws.palm_wrench
+        )
+    else:
+        palm_wrenches_into(ws.residual, ws.jt_pinv, ws.arm_start, ws.palm_wrench)
     if action == _DAMP:
         bad = _safety(ws.gravity, ws.last_tau, ws.limits, max_step, ws.tau_out, ws.flags[0], ws.flags[1])
         ws.filtered_tau[:] = ws.tau_out
@@ -612,7 +659,7 @@ class MetaController:
         v = self._gains.views
         pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
         placeholder = ControlTargets(np.zeros(_N))
-        params = np.zeros(6)
+        params = np.zeros(7)
         params[[_P_DT, _P_OBSERVER_GAIN, _P_ALPHA_TAU, _P_ALPHA_PARAM, _P_MAX_STEP]] = (
             self.dt,
             obs.gain,
@@ -621,6 +668,7 @@ class MetaController:
             self._max_step,
         )
         params[_P_HARD_SWITCH] = 1.0 if self.config.hard_switch else 0.0
+        params[_P_JOINT_WRENCH] = 1.0 if self.config.palm_wrench_solve == "joint" else 0.0
         return _tick_state(
             parent=tree.parent,
             joint_rotation=tree.joint_rotation,
@@ -662,6 +710,10 @@ class MetaController:
             palm_wrench=self.palm_wrench,
             palm_force=np.zeros((2, 3)),
             beta=np.zeros(_N),
+            waist_jacobian=np.zeros((2, 6, 3)),
+            waist_support=frame_support(tree, WAIST_COLUMNS),
+            wrench_prior=joint_prior(),
+            wrench_work=np.zeros(JOINT_WORK),
             q_d=placeholder.q_d,
             dq_d=placeholder.dq_d,
             palm_position=placeholder.palm_position,

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from hmc_app.control import EXPERTS
+from hmc_app.control.meta_controller import MetaControllerConfig
 from hmc_app.demos.hand_pushes import HandPushes, PushConfig
 from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
@@ -107,6 +108,7 @@ def run_episode(
     camera_every: int = 0,
     push: PushConfig | None = None,
     on_session: Callable[[Any], object] | None = None,
+    controller: MetaControllerConfig | None = None,
 ) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
@@ -115,14 +117,14 @@ def run_episode(
     head-camera images in the recording (0: none; 50: 10 Hz); push: random pushes on the
     hands (None or force 0: none), drawn from the episode seed; on_session: called once with
     the episode's `ControlSession` before the first tick (benchmarks read its simulator's
-    ground truth)."""
+    ground truth); controller: the HMC-Controller's configuration (default: its defaults)."""
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
     _check(task, kind, variation)
     wall0 = time.perf_counter()
     sim = Simulation(task, variation=variation, seed=seed)
-    session = ControlSession(sim, camera_every=camera_every)
+    session = ControlSession(sim, camera_every=camera_every, config=controller or MetaControllerConfig())
     expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale)
     modality_ticks = np.zeros(4, dtype=int)
     session.listeners.append(
