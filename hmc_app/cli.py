@@ -25,6 +25,7 @@ from hmc_app.bench.teleop_bench import bench_teleop
 from hmc_app.cli_options import default_of
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.headless import use_egl_without_display
+from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT, is_loopback
 from hmc_app.teleop.heartbeat import STALE_AFTER
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
@@ -66,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
         "scene, recording, live plots). Prints the task status once a simulated second.",
     )
     add_scene_args(tp)
-    tp.add_argument("--host", default="127.0.0.1", help="address to serve on (default %(default)s, this machine only)")
-    tp.add_argument("--port", type=int, default=8080, help="port to serve on (default %(default)s)")
+    tp.add_argument("--host", default=DEFAULT_HOST, help="address to serve on (default %(default)s, this machine only)")
+    tp.add_argument("--port", type=int, default=DEFAULT_PORT, help="port to serve on (default %(default)s)")
     tp.add_argument(
         "--duration",
         type=float,
@@ -168,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_teleop(args: argparse.Namespace) -> int:
     from hmc_app.teleop.app import serve
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
+    if not is_loopback(args.host):
         print(
             f"hmc: warning: serving on {args.host}: anyone who can reach port {args.port} can drive the robot",
             file=sys.stderr,

@@ -35,6 +35,7 @@ import numpy as np
 import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
 from hmc_app.teleop.gizmos import Gizmos
@@ -64,8 +65,8 @@ class TeleopApp:
         variation: str = "seen",
         seed: int = 0,
         robot_xml: str | None = None,
-        host: str = "127.0.0.1",
-        port: int = 8080,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
         recordings: str = "recordings",
         drive_without_client: bool = False,
         stale_after: float = STALE_AFTER,
@@ -283,8 +284,8 @@ def serve(
     variation: str = "seen",
     seed: int = 0,
     robot_xml: str | None = None,
-    host: str = "127.0.0.1",
-    port: int = 8080,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
     duration: float | None = None,
     stale_after: float = STALE_AFTER,
 ) -> int:
