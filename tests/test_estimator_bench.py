@@ -54,9 +54,12 @@ def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_
     """The wipe presses with the arm near straight (the arm-only 6 x 7 solve is nearly
     singular there); solving both palms from all 17 residuals, the waist's included, with a
     force prior recovers the true force. Before 4.5 s the wrist has not yet touched the thigh."""
-    common = dict(kinds=["multi"], variations=["seen"], seeds=1, max_time=4.5)
-    (joint,) = bench_estimator(["wipe_table"], solve="joint", **common)
-    (arm_only,) = bench_estimator(["wipe_table"], solve="arm", **common)
+
+    def run(solve: str):
+        (row,) = bench_estimator(["wipe_table"], kinds=["multi"], variations=["seen"], max_time=4.5, solve=solve)
+        return row
+
+    joint, arm_only = run("joint"), run("arm")
     assert joint.contact_ticks > 500 and joint.median_sigma_min < 0.01  # the singular band
     assert joint.self_contact_share == 0.0
     assert joint.median_rel_error < 0.15 and joint.median_normal_error < 2.0
