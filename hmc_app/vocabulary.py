@@ -23,6 +23,8 @@ __all__ = [
     "PALM_SITES",
     "ExpertKind",
     "EXPERT_KINDS",
+    "PalmWrenchSolve",
+    "PALM_WRENCH_SOLVES",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -50,3 +52,10 @@ PALM_SITES: Final[tuple[str, str]] = ("left_palm", "right_palm")
 #: (experts switched by phase) or "compliant" (one soft Cartesian impedance throughout).
 ExpertKind = Literal["position", "multi", "compliant"]
 EXPERT_KINDS: Final[tuple[ExpertKind, ...]] = get_args(ExpertKind)
+
+#: How the controller turns its observer's joint residuals into palm wrenches: "arm" (each
+#: palm from its own arm's 7 torques) or "joint" (both palms from all 17, the waist's
+#: included); see `hmc_app.control.force_estimator`. It defines what the recorded estimate
+#: and a policy's proprioception mean.
+PalmWrenchSolve = Literal["arm", "joint"]
+PALM_WRENCH_SOLVES: Final[tuple[PalmWrenchSolve, ...]] = get_args(PalmWrenchSolve)

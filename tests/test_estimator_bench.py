@@ -5,6 +5,7 @@ import math
 import numpy as np
 
 from hmc_app.bench.estimator_bench import CONTACT_FORCE, bench_estimator, format_estimator_bench, rest_bias
+from hmc_app.vocabulary import PalmWrenchSolve
 
 
 def test_the_contact_normal_of_a_palm_pressing_on_the_table_points_up_into_the_hand():
@@ -55,7 +56,7 @@ def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_
     singular there); solving both palms from all 17 residuals, the waist's included, with a
     force prior recovers the true force. Before 4.5 s the wrist has not yet touched the thigh."""
 
-    def run(solve: str):
+    def run(solve: PalmWrenchSolve):
         (row,) = bench_estimator(["wipe_table"], kinds=["multi"], variations=["seen"], max_time=4.5, solve=solve)
         return row
 

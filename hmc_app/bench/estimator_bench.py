@@ -32,12 +32,13 @@ for `REST_SECONDS` after `SETTLE_SECONDS`, median |f_est| per hand, nothing touc
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
-from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
+from hmc_app.vocabulary import EXPERTS, HANDS, PALM_WRENCH_SOLVES, TASK_NAMES, VARIATIONS, PalmWrenchSolve
 
 __all__ = [
     "EstimatorRow",
@@ -58,7 +59,7 @@ SETTLE_SECONDS = 0.5
 REST_SECONDS = 1.5
 _HYBRID = EXPERTS.index("hybrid")
 #: Which estimate is measured: the controller's `palm_wrench_solve` (see the module docstring).
-SOLVES = ("arm", "joint")
+SOLVES = PALM_WRENCH_SOLVES
 
 
 @dataclass(frozen=True)
@@ -141,13 +142,13 @@ def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
 
 
 def _episode_rows(
-    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: str = "arm"
+    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: PalmWrenchSolve = "arm"
 ) -> list[EstimatorRow]:
     from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.demos import run_episode
 
     traces = [_Trace(), _Trace()]
-    holder: dict[str, object] = {}
+    holder: dict[str, Any] = {}
 
     def on_session(session) -> None:
         holder["session"] = session
@@ -160,9 +161,9 @@ def _episode_rows(
         if not (magnitude > CONTACT_FORCE).any():
             return
         rotation = quaternion_wxyz_to_matrix(rec.state.imu_quat)  # pelvis -> world
-        normals = session.sim.palm_contact_normals()  # type: ignore[attr-defined]
-        jacobian = session.controller.hands.jacobian  # type: ignore[attr-defined]
-        self_contact = _self_contact(session.sim, holder["arms"])  # type: ignore[attr-defined, arg-type]
+        normals = session.sim.palm_contact_normals()
+        jacobian = session.controller.hands.jacobian
+        self_contact = _self_contact(session.sim, holder["arms"])
         wrench = rec.palm_wrench_estimate
         for h in range(2):
             if magnitude[h] <= CONTACT_FORCE:
@@ -191,7 +192,7 @@ def _episode_rows(
         max_time=max_time,
         listener=listener,
         on_session=on_session,
-        controller=MetaControllerConfig(palm_wrench_solve=solve),  # type: ignore[arg-type]
+        controller=MetaControllerConfig(palm_wrench_solve=solve),
     )
     rows = []
     for h, t in enumerate(traces):
@@ -227,7 +228,7 @@ def bench_estimator(
     variations: tuple[str, ...] | list[str] = VARIATIONS,
     seeds: int = 1,
     max_time: float | None = None,
-    solve: str = "arm",
+    solve: PalmWrenchSolve = "arm",
 ) -> list[EstimatorRow]:
     """One row per hand in contact per episode: every task x kind x variation x seed
     (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]; solve:
@@ -243,7 +244,7 @@ def bench_estimator(
     return rows
 
 
-def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: str = "arm") -> list[RestBias]:
+def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: PalmWrenchSolve = "arm") -> list[RestBias]:
     """Each task scene held in its initial posture: the median estimate magnitude per hand,
     with the controller's `palm_wrench_solve` = solve."""
     from hmc_app.control.meta_controller import MetaControllerConfig
@@ -253,7 +254,7 @@ def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: str = "
 
     out = []
     for task in tasks:
-        config = MetaControllerConfig(palm_wrench_solve=solve)  # type: ignore[arg-type]
+        config = MetaControllerConfig(palm_wrench_solve=solve)
         session = ControlSession(Simulation(task), config=config)
         hold = session.hold_command()
         dt = session.sim.control_dt

@@ -49,7 +49,7 @@ damping mode until `release()`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Literal
 
 import numpy as np
 from numba import njit, types
@@ -89,7 +89,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.vocabulary import EXPERTS, PALM_SITES
+from hmc_app.vocabulary import EXPERTS, PALM_SITES, PALM_WRENCH_SOLVES, PalmWrenchSolve
 
 __all__ = [
     "EXPERTS",
@@ -121,10 +121,6 @@ def check_weights(weights) -> np.ndarray:
     g = np.clip(g, 0.0, None)
     return g / g.sum()
 
-
-#: How the observer residual becomes palm wrenches (`MetaControllerConfig.palm_wrench_solve`).
-PalmWrenchSolve = Literal["arm", "joint"]
-PALM_WRENCH_SOLVES: tuple[PalmWrenchSolve, ...] = get_args(PalmWrenchSolve)
 
 #: What the controller is doing: "hold" (no command yet: the first posture, bumpless),
 #: "active" (following commands), "damping: watchdog" (commands stopped), "damping: e-stop".
