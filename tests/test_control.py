@@ -228,6 +228,37 @@ def test_estimated_palm_force_matches_a_static_push(posture, solve):
         rig.run(0.6, command)
 
 
+#: The wipe's pressing posture (right arm near straight, waist pitched 0.39 rad): the 6 x 7
+#: palm Jacobian over the arm is nearly singular there.
+WIPE_PRESS_POSE = dict(zip(RIGHT_ARM_JOINTS, [-0.191, -0.304, -0.919, 1.425, 0.6, -0.937, 1.063]))
+
+
+def test_in_the_wipes_singular_posture_the_joint_solve_reads_pushes_along_and_across_the_arm():
+    """Static pushes at the palm in the posture where the arm-only solve cannot tell a force
+    from a moment: the joint solve (all 17 residuals) gets each within 15 % and 10 deg,
+    pressing down as on the table and along and across the forearm."""
+    rig = Rig(ArmScene(WIPE_PRESS_POSE, waist_pitch=0.387), MetaControllerConfig(palm_wrench_solve="joint"))
+    profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
+    command = lambda s: (rig.start, profiles, _weights("joint_impedance"))  # noqa: E731
+    rig.run(1.0, command)
+    sigma = np.linalg.svd(rig.mc.hands.jacobian[1], compute_uv=False)[-1]
+    assert sigma < 0.01, f"not the singular band: sigma_min {sigma:.4f}"
+    assert np.linalg.norm(rig.mc.palm_wrench[1, :3]) < 1.0
+    forearm = rig.sim.data.site("right_palm").xpos - rig.sim.data.body("right_elbow_link").xpos
+    forearm /= np.linalg.norm(forearm)
+    across = np.cross(forearm, [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+    for applied in (15.0 * np.array([0.0, 0.0, 1.0]), 15.0 * forearm, -15.0 * forearm, 15.0 * across):
+        rig.run(1.0, command, rig.push_palm(applied))
+        estimate = rig.mc.palm_wrench[1, :3]
+        error = np.linalg.norm(estimate - applied)
+        angle = np.degrees(np.arccos(np.clip(estimate @ applied / (np.linalg.norm(estimate) * 15.0), -1, 1)))
+        assert error <= 0.15 * 15.0, f"{applied}: estimated {estimate}"
+        assert angle <= 10.0, f"{applied}: direction off by {angle:.1f} deg"
+        rig.sim.data.qfrc_applied[:] = 0.0
+        rig.run(0.6, command)
+
+
 # -- blending and switching ---------------------------------------------------------------
 
 
