@@ -259,6 +259,20 @@ def test_in_the_wipes_singular_posture_the_joint_solve_reads_pushes_along_and_ac
         rig.run(0.6, command)
 
 
+def test_the_conditioning_flags_the_arm_solve_in_the_wipes_posture_and_not_the_joint_solve():
+    from hmc_app.control.force_estimator import WELL_CONDITIONED
+
+    def conditioning(posture, solve, waist_pitch=0.0):
+        rig = Rig(ArmScene(posture, waist_pitch=waist_pitch), MetaControllerConfig(palm_wrench_solve=solve))
+        profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
+        rig.run(0.1, lambda s: (rig.start, profiles, _weights("joint_impedance")))
+        return rig.mc.palm_wrench_conditioning()[1]
+
+    assert conditioning(WIPE_PRESS_POSE, "arm", 0.387) < WELL_CONDITIONED
+    assert conditioning(WIPE_PRESS_POSE, "joint", 0.387) > WELL_CONDITIONED
+    assert conditioning(REACH, "arm") > WELL_CONDITIONED
+
+
 # -- blending and switching ---------------------------------------------------------------
 
 

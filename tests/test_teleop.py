@@ -477,6 +477,25 @@ def test_dashboard_sliders_follow_the_blend_and_the_waist_without_feeding_back()
         app.server.stop()
 
 
+def test_the_force_label_says_when_the_estimate_is_unreliable_and_not_in_the_default_posture():
+    from hmc_app.control.force_estimator import WELL_CONDITIONED
+
+    app = _app()
+    try:
+        app.engine.advance(0.2)
+        app.render_once(status=False, plots=False)
+        conditioning = app.engine.session.controller.palm_wrench_conditioning()
+        assert (conditioning > WELL_CONDITIONED).all()  # the page's starting posture is well conditioned
+        assert not any("unreliable" in label.text for label in app.scene_view.labels)
+        snap = app.engine.snapshot()
+        forces = np.array([[0.0, 0.0, 5.0], [0.0, 0.0, 12.0]])
+        app.scene_view.update_forces(snap, forces, forces, np.array([0.1, 0.002]))
+        left, right = (label.text for label in app.scene_view.labels)
+        assert left == "5.0 N" and "unreliable" in right and "0.002" in right
+    finally:
+        app.server.stop()
+
+
 def test_a_rate_meter_reads_zero_once_its_events_stop():
     """The status line's rates (IK, commands, render): a meter whose events stopped (the IK
     while a policy drives) reads 0 after its window, not its last rate."""

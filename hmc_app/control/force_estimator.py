@@ -61,6 +61,7 @@ __all__ = [
     "FORCE_DAMPING",
     "MOMENT_DAMPING",
     "JOINT_WORK",
+    "WELL_CONDITIONED",
 ]
 
 
@@ -141,6 +142,12 @@ def palm_wrenches_into(residual, jt_pinv, arm_start, out):
             out[h, r] = acc
 
 
+#: The smallest singular value [-] of the Jacobian a palm wrench is solved through
+#: (`MetaController.palm_wrench_conditioning`) below which the estimate is flagged as
+#: unreliable. In scripted task contact (`hmc bench estimator`) the arm-only solve's median
+#: error was 63-93 % at 0.0015-0.023 and 1-16 % at 0.044-0.095; the joint solve's 6 x 10
+#: Jacobian stayed above 0.059 in every task.
+WELL_CONDITIONED = 0.03
 #: The joint solve's prior: lambda_f [m] on each palm force, lambda_m [1] on each palm moment.
 FORCE_DAMPING = 0.01
 MOMENT_DAMPING = 0.1

@@ -645,6 +645,7 @@ class MetaController:
         self._tau_out = np.zeros(_N)
         self._flags = np.zeros((2, _N), dtype=np.bool_)
         self._weights_used = np.zeros(len(EXPERTS))
+        self._waist_jacobian = np.zeros((2, 6, 3))  # each palm's waist columns (joint solve)
         self._ws = self._bind()
         self.reset()
 
@@ -706,7 +707,7 @@ class MetaController:
             palm_wrench=self.palm_wrench,
             palm_force=np.zeros((2, 3)),
             beta=np.zeros(_N),
-            waist_jacobian=np.zeros((2, 6, 3)),
+            waist_jacobian=self._waist_jacobian,
             waist_support=frame_support(tree, WAIST_COLUMNS),
             wrench_prior=joint_prior(),
             wrench_work=np.zeros(JOINT_WORK),
@@ -801,6 +802,18 @@ class MetaController:
             c(targets.palm_rotation, dtype=float),
             c(targets.palm_velocity, dtype=float),
         )
+
+    def palm_wrench_conditioning(self) -> np.ndarray:
+        """Per hand (2,), the smallest singular value [-] of the Jacobian its palm wrench was
+        solved through at the last tick: the palm's 6 x 7 over its arm (palm_wrench_solve
+        "arm") or 6 x 10 over the waist and its arm ("joint"). Below
+        `force_estimator.WELL_CONDITIONED` a palm force and a palm moment look alike in the
+        joint torques and the estimate is not to be trusted."""
+        if self.config.palm_wrench_solve == "joint":
+            jac = np.concatenate([self._waist_jacobian, self.hands.jacobian], axis=2)
+        else:
+            jac = self.hands.jacobian
+        return np.linalg.svd(jac, compute_uv=False)[:, -1]
 
     def estop(self) -> None:
         """Damping mode until `release()`."""

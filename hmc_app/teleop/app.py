@@ -219,7 +219,9 @@ class TeleopApp:
                 if rec is not None:
                     r = snap.pelvis_rot
                     est_world = rec.palm_wrench_estimate[:, :3] @ r.T
-                    view.update_forces(snap, est_world, rec.palm_force_truth)
+                    view.update_forces(
+                        snap, est_world, rec.palm_force_truth, e.session.controller.palm_wrench_conditioning()
+                    )
                 erased = getattr(e.sim.task, "erased", None)
                 view.update_markers(None if erased is None else np.asarray(erased).copy())
             self.render_rate.tick()

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 import viser
 
+from hmc_app.control.force_estimator import WELL_CONDITIONED
 from hmc_app.teleop.runner import SceneSnapshot
 
 __all__ = ["SceneView", "revolution_mesh", "capsule_mesh", "cylinder_mesh", "FORCE_SCALE"]
@@ -188,9 +189,16 @@ class SceneView:
         self._marker_state = erased.copy()
 
     def update_forces(
-        self, snap: SceneSnapshot, force_estimate_world: np.ndarray, force_truth_world: np.ndarray
+        self,
+        snap: SceneSnapshot,
+        force_estimate_world: np.ndarray,
+        force_truth_world: np.ndarray,
+        conditioning: np.ndarray | None = None,
     ) -> None:
-        """Arrows at the palms: forces (2, 3) [N] in the world frame, the environment's force on each hand."""
+        """Arrows at the palms: forces (2, 3) [N] in the world frame, the environment's force on
+        each hand. conditioning (2,): `MetaController.palm_wrench_conditioning`; below
+        `WELL_CONDITIONED` the label says the estimate is unreliable instead of showing a
+        confident number."""
         start = snap.palm_pos
         self.estimate_arrows.points = np.stack([start, start + FORCE_SCALE * force_estimate_world], axis=1).astype(
             np.float32
@@ -203,6 +211,8 @@ class SceneView:
         for h in range(2):
             est = float(np.linalg.norm(force_estimate_world[h]))
             text = f"{est:.1f} N"
+            if conditioning is not None and conditioning[h] < WELL_CONDITIONED:
+                text = f"~{est:.0f} N? unreliable: arm near singular (sigma {conditioning[h]:.3f})"
             if self.show_truth:
                 err = float(np.linalg.norm(force_estimate_world[h] - force_truth_world[h]))
                 text += f" | true {np.linalg.norm(force_truth_world[h]):.1f} N, err {err:.1f} N"
