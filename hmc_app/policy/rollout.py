@@ -32,6 +32,7 @@ from hmc_app.control import (
     ExpertProfiles,
     HybridForcePositionProfile,
     JointImpedanceProfile,
+    MetaControllerConfig,
     PositionProfile,
 )
 from hmc_app.dataset.action_layout import ACTION_LAYOUT, rotation_from_6d
@@ -295,7 +296,13 @@ class RolloutResult:
 
 
 def rollout_operator(
-    policy: HMCPolicy, sim, *, rate: float = 25.0, execute: int | None = None, ensemble: float | None = None
+    policy: HMCPolicy,
+    sim,
+    *,
+    rate: float = 25.0,
+    execute: int | None = None,
+    ensemble: float | None = None,
+    controller: MetaControllerConfig | None = None,
 ) -> PolicyOperator:
     """A fresh `ControlSession` on `sim` and the `PolicyOperator` that drives it.
 
@@ -303,8 +310,9 @@ def rollout_operator(
     actions; every action when ensembling), so the head camera renders at that rate, on the
     ticks the predictions fall on (see `PolicyOperator.step`): each chunk sees a frame of
     its own tick, as a dataset sample does, at a fraction of the cost of rendering every
-    action."""
-    return PolicyOperator(policy, ControlSession(sim), rate=rate, execute=execute, ensemble=ensemble)
+    action. controller: the HMC-Controller's configuration (default: its defaults)."""
+    session = ControlSession(sim, config=controller or MetaControllerConfig())
+    return PolicyOperator(policy, session, rate=rate, execute=execute, ensemble=ensemble)
 
 
 def run_rollout(
@@ -318,14 +326,16 @@ def run_rollout(
     ensemble: float | None = None,
     max_seconds: float | None = None,
     record_to: str | None = None,
+    controller: MetaControllerConfig | None = None,
 ) -> RolloutResult:
     """One episode of `policy` on a task scene until success, failure or the time limit;
     `execute`: chunk steps played before the policy predicts again (default: the chunk);
-    `ensemble`: temporal ensembling instead (see `PolicyOperator`)."""
+    `ensemble`: temporal ensembling instead (see `PolicyOperator`); `controller`: the
+    HMC-Controller's configuration (default: its defaults)."""
     from hmc_app.sim.simulation import Simulation
 
     sim = Simulation(task, variation=variation, seed=seed)
-    operator = rollout_operator(policy, sim, rate=rate, execute=execute, ensemble=ensemble)
+    operator = rollout_operator(policy, sim, rate=rate, execute=execute, ensemble=ensemble, controller=controller)
     session = operator.session
     recorder = None
     if record_to is not None:
