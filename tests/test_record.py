@@ -125,6 +125,19 @@ def test_events_and_metadata_round_trip(recorded):
     assert S.EXPERTS == EXPERTS
 
 
+def test_the_metadata_says_how_the_recorded_palm_wrenches_were_solved(recorded, tmp_path):
+    from hmc_app.control import MetaControllerConfig
+
+    assert read_episode(recorded[0]).meta["palm_wrench_solve"] == "arm"  # the controller's default
+    session = ControlSession(Simulation("lift_bottle"), config=MetaControllerConfig(palm_wrench_solve="joint"))
+    rec = EpisodeRecorder(tmp_path / "joint.mcap", meta=EpisodeMeta.from_session(session)).attach(session)
+    session.command(session.hold_command())
+    for _ in range(60):
+        session.step()
+    ep = read_episode(rec.close())
+    assert ep.meta["palm_wrench_solve"] == "joint"
+
+
 def test_head_camera_images_decode_back_to_what_was_rendered(recorded):
     path, ticks, rec = recorded
     ep = read_episode(path)

@@ -151,7 +151,9 @@ class EpisodeMeta:
 
     @classmethod
     def from_session(cls, session, **kw) -> EpisodeMeta:
-        """Metadata of a `ControlSession`'s scene (task, variation, seed, hashes, rates)."""
+        """Metadata of a `ControlSession`'s scene (task, variation, seed, hashes, rates), and
+        how its controller solves the palm wrenches it records (``palm_wrench_solve``, in
+        `extra`: what ``/control/palm_wrench_estimate`` means)."""
         sim = session.sim
         base = dict(
             task=sim.task.name,
@@ -161,6 +163,7 @@ class EpisodeMeta:
             scene_sha256=scene_description_hash(sim.spec),
             control_dt=sim.control_dt,
             camera_every=session.camera_every,
+            palm_wrench_solve=session.controller.config.palm_wrench_solve,
         )
         base.update(kw)
         return cls.from_dict(base)
