@@ -126,7 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
         "presses, the true normal force against its set-point; then the bias at rest in each scene.",
     )
     be.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
-    be.add_argument("--kinds", default="multi,position", help="comma-separated expert kinds (default %(default)s)")
+    be.add_argument(
+        "--kinds",
+        default=",".join(default_of(bench_estimator, "kinds")),
+        help="comma-separated expert kinds (default %(default)s)",
+    )
     be.add_argument(
         "--variation", default=",".join(VARIATIONS), help="comma-separated variation sets (default %(default)s)"
     )
