@@ -25,10 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 TICKS = 500  # 1 s at 500 Hz
 
 
-def _record(folder: Path, name: str, task: str, schedule, *, success: bool = True) -> Path:
+def _record(folder: Path, name: str, task: str, schedule, *, success: bool = True, solve: str = "arm") -> Path:
     """Record `TICKS` ticks of `task`; `schedule(i, hold)` gives the command streamed at tick i
-    (every 10th tick, as an operator at 50 Hz), with joint targets drifting so they change."""
-    session = ControlSession(Simulation(task), camera_every=20)
+    (every 10th tick, as an operator at 50 Hz), with joint targets drifting so they change;
+    solve: the controller's palm-wrench solve."""
+    from hmc_app.control import MetaControllerConfig
+
+    config = MetaControllerConfig(palm_wrench_solve=solve)  # pyright: ignore[reportArgumentType]
+    session = ControlSession(Simulation(task), camera_every=20, config=config)
     hold = session.hold_command()
     rec = EpisodeRecorder(
         name, folder=folder, meta=EpisodeMeta.from_session(session, operator="test"), chunk_seconds=0.25
@@ -411,3 +415,13 @@ def test_cli_builds_a_dataset_and_reports_user_mistakes_in_one_line(recordings, 
         assert r.returncode == 2, (args, r.stderr)
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("hmc: error:") and msg in lines[0], r.stderr
+
+
+def test_a_dataset_keeps_its_recordings_palm_wrench_solve_and_refuses_to_mix_two(recordings, built, tmp_path):
+    assert built.meta["palm_wrench_solve"] == "arm" and {e["palm_wrench_solve"] for e in built.episodes} == {"arm"}
+    joint = _record(tmp_path, "joint", "lift_bottle", _position, solve="joint")
+    ds = D.load_dataset(D.build_dataset([joint], tmp_path / "joint_ds", image_size=16))
+    assert ds.meta["palm_wrench_solve"] == "joint"
+    with pytest.raises(D.DatasetError, match="mix palm-wrench solves"):
+        D.build_dataset([recordings[0], joint], tmp_path / "mixed", image_size=16)
+    assert not (tmp_path / "mixed").exists()

@@ -746,3 +746,23 @@ def test_table_one_gives_the_wipes_mean_erased_fraction():
     table = table_seen_unseen(rows)
     assert table[0] == ["Method", "Wipe Seen", "Wipe Seen Erased", "Wipe Unseen", "Wipe Unseen Erased"]
     assert table[1] == ["v", "50", "60", "-", "-"]
+
+
+def test_a_policy_carries_its_datasets_palm_wrench_solve_into_its_rollouts(dataset, tmp_path):
+    """The wrenches in the proprioception mean what the data's controller solved: the policy
+    config takes the dataset's solve, a rollout plays it under that solve, and a dataset of
+    another solve is refused for finetuning."""
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+    from hmc_app.policy.rollout import rollout_operator
+    from hmc_app.policy.train import policy_config_for
+    from hmc_app.sim.simulation import Simulation
+
+    ds = load_dataset(dataset)
+    assert policy_config_for(ds, model_config("tiny")).palm_wrench_solve == "arm"
+    joint = HMCPolicy(policy_config_for(ds, model_config("tiny")).replace(palm_wrench_solve="joint"))
+    operator = rollout_operator(joint, Simulation("lift_bottle"))
+    assert operator.session.controller.config.palm_wrench_solve == "joint"
+    save_checkpoint(tmp_path / "joint", joint)
+    with pytest.raises(ConfigError, match="palm wrenches of the 'joint' solve"):
+        train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(tmp_path / "joint"), steps=1), None)

@@ -187,6 +187,8 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
             "stages": result.get("stages", {}),
             "closed_cleanly": ep.closed_cleanly,
             "position_only": s.position_only,
+            # recordings made before the key existed all used the arm-only solve
+            "palm_wrench_solve": meta.get("palm_wrench_solve") or "arm",
             "length": n,
             "t_start": float(arrays["time"][0]),
             "t_end": float(arrays["time"][-1]),
@@ -235,6 +237,12 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         total += n
     if total == 0:
         raise DatasetError("no samples: none of the recordings holds an operator command")
+    solves = sorted({e["palm_wrench_solve"] for e in episodes})
+    if len(solves) > 1:
+        raise DatasetError(
+            f"the recordings mix palm-wrench solves ({', '.join(solves)}): their estimated palm wrenches, part of the "
+            "proprioception, mean different things; build one dataset per solve"
+        )
 
     shapes: dict[str, tuple[int, ...]] = {}
     for name, (dtype, per, _) in ARRAYS.items():
@@ -265,6 +273,7 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         "chunk_size": s.chunk,
         "position_only": s.position_only,
         "recover": s.recover,
+        "palm_wrench_solve": solves[0],
         "router_filter": {
             "kind": "first-order low-pass of the modality one-hot, run forward at the control rate",
             "time_constant_s": s.router_tau,

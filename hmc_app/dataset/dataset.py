@@ -70,7 +70,8 @@ On disk
 A directory with one ``<array>.npy`` per array above (plain NumPy format, opened with
 ``np.load(mmap_mode='r')``) and ``meta.json``: ``format`` ("hmc-dataset"),
 ``schema_version``, build settings (rate_hz, image_size, chunk_size, router_filter,
-position_only, recover), ``arrays`` (dtype, shape, description), ``experts``,
+position_only, recover), ``palm_wrench_solve`` (the recordings' one solve, "arm" or
+"joint"), ``arrays`` (dtype, shape, description), ``experts``,
 ``action_layout`` (name, group, shape, offset, size, unit, source per field),
 ``proprio_layout``, ``episodes`` (file, task, variation, seed, success, stages,
 closed_cleanly, position_only, recording_schema_version, start/end sample offsets, ...),

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Literal, get_args
 
 from hmc_app.errors import ConfigError
-from hmc_app.vocabulary import EXPERTS
+from hmc_app.vocabulary import EXPERTS, PALM_WRENCH_SOLVES, PalmWrenchSolve
 
 __all__ = [
     "HMCPolicyConfig",
@@ -78,7 +78,9 @@ class HMCPolicyConfig:
     the same hand positions going +y and -y; without it the L1-optimal action there is to
     stand still); time_token: with time_input, the number of sinusoid frequencies of a
     Fourier encoding of that time, fed to the trunk as a token of its own (0: none, the time
-    is only a proprioception entry; see `HMCPolicy.time_features`)."""
+    is only a proprioception entry; see `HMCPolicy.time_features`); palm_wrench_solve: how
+    the controller solved the palm wrenches of the training data's proprioception (the
+    dataset's; a rollout plays the policy under the same solve)."""
 
     image_size: int = 96
     vis_grid: int = 4
@@ -101,9 +103,14 @@ class HMCPolicyConfig:
     single_head: bool = False
     time_input: bool = False
     time_token: int = 0
+    palm_wrench_solve: PalmWrenchSolve = "arm"
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
+        if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
+            raise ConfigError(
+                f"palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, got {self.palm_wrench_solve!r}"
+            )
         positive = (
             "image_size",
             "vis_grid",

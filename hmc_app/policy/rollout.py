@@ -310,8 +310,10 @@ def rollout_operator(
     actions; every action when ensembling), so the head camera renders at that rate, on the
     ticks the predictions fall on (see `PolicyOperator.step`): each chunk sees a frame of
     its own tick, as a dataset sample does, at a fraction of the cost of rendering every
-    action. controller: the HMC-Controller's configuration (default: its defaults)."""
-    session = ControlSession(sim, config=controller or MetaControllerConfig())
+    action. controller: the HMC-Controller's configuration (default: its defaults, with the
+    palm-wrench solve the policy was trained on)."""
+    config = controller or MetaControllerConfig(palm_wrench_solve=policy.config.palm_wrench_solve)
+    session = ControlSession(sim, config=config)
     return PolicyOperator(policy, session, rate=rate, execute=execute, ensemble=ensemble)
 
 
@@ -331,7 +333,8 @@ def run_rollout(
     """One episode of `policy` on a task scene until success, failure or the time limit;
     `execute`: chunk steps played before the policy predicts again (default: the chunk);
     `ensemble`: temporal ensembling instead (see `PolicyOperator`); `controller`: the
-    HMC-Controller's configuration (default: its defaults)."""
+    HMC-Controller's configuration (default: its defaults, with the policy's palm-wrench
+    solve)."""
     from hmc_app.sim.simulation import Simulation
 
     sim = Simulation(task, variation=variation, seed=seed)

@@ -80,7 +80,14 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
         image_size=int(image),
         wbc_dim=int(ds.arrays["whole_body"].shape[1]),
         action_names=tuple(layout.names),
+        palm_wrench_solve=dataset_palm_wrench_solve(ds),
     )
+
+
+def dataset_palm_wrench_solve(ds) -> str:
+    """How the palm wrenches of dataset `ds`'s proprioception were solved (datasets built
+    before the key: the arm-only solve, the only one then)."""
+    return str(ds.meta.get("palm_wrench_solve", "arm"))
 
 
 def episode_time(ds, indices: np.ndarray) -> np.ndarray:
@@ -223,6 +230,11 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
         if cfg.lambda_router is not None:
             model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
+    if model.config.palm_wrench_solve != dataset_palm_wrench_solve(ds):
+        raise ConfigError(
+            f"the model reads palm wrenches of the {model.config.palm_wrench_solve!r} solve, the dataset holds "
+            f"{dataset_palm_wrench_solve(ds)!r} ones: train on a dataset recorded with the same solve"
+        )
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(
             f"the model predicts {model.config.action_dim} action entries, the dataset has {ds.layout.size}"

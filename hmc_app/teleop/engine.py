@@ -43,6 +43,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.control import EXPERTS, ControlTargets
+from hmc_app.errors import ConfigError
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.session import ControlSession, OperatorCommand
@@ -214,6 +215,12 @@ class TeleopEngine:
 
         m = ensemble_coefficient(ensemble, None)  # a bad coefficient fails before the policy loads
         policy = load_policy(checkpoint)
+        solve = self.session.controller.config.palm_wrench_solve
+        if policy.config.palm_wrench_solve != solve:  # its proprioception would mean something else
+            raise ConfigError(
+                f"{Path(checkpoint).name} was trained on palm wrenches of the {policy.config.palm_wrench_solve!r} "
+                f"solve; this page's controller uses {solve!r}"
+            )
         with self.lock:
             self.stop_policy(snap=False)
             # The simulation thread renders (it owns EGL) a frame every action's period; the
