@@ -58,7 +58,6 @@ def add_dataclass_options(
     config: type,
     helps: dict[str, str],
     *,
-    choices: dict[str, Any] | None = None,
     metavars: dict[str, str] | None = None,
     required: tuple[str, ...] = (),
     exclude: tuple[str, ...] = (),
@@ -66,9 +65,9 @@ def add_dataclass_options(
 ) -> None:
     """One ``--<prefix><field-name>`` option per field of the dataclass `config` (but those
     in `exclude`): its type and default are the field's (a bool is a switch), its help is
-    ``helps[name]``, where ``%(default)s`` shows the default. `required` fields have no
-    default. `parse_dataclass` reads the options back."""
-    choices, metavars = choices or {}, metavars or {}
+    ``helps[name]``, where ``%(default)s`` shows the default; a `Literal` field's values are
+    its choices. `required` fields have no default. `parse_dataclass` reads the options back."""
+    metavars = metavars or {}
     for f in dataclasses.fields(config):
         if f.name in exclude:
             continue
@@ -87,8 +86,8 @@ def add_dataclass_options(
         if kind not in _TYPES:
             raise TypeError(f"{config.__name__}.{f.name}: type {f.type!r} has no command-line form")
         kw["type"] = kind
-        if f.name in choices or literal_choices is not None:
-            kw["choices"] = choices.get(f.name, literal_choices)
+        if literal_choices is not None:
+            kw["choices"] = literal_choices
         if f.name in metavars:
             kw["metavar"] = metavars[f.name]
         parser.add_argument(flag, **kw)

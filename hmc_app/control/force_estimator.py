@@ -28,7 +28,8 @@ error leaves (under 1 N on the simulated G1).
 Where it fails: with the arm near straight (elbow about 1.3-1.6 rad, the wipe's and the
 drawer's postures) the 6 x 7 Jacobian is nearly singular (smallest singular value about
 0.002): a palm force along the arm makes almost no torque at the arm's joints, and the
-damped solve reads it as a palm moment. `joint_palm_wrenches` is the alternative solve:
+damped solve reads it as a palm moment. The alternative solve,
+`MetaControllerConfig(palm_wrench_solve="joint")` (`joint_palm_wrenches_into` in the tick):
 both hands' wrenches at once from all 17 residuals, the waist's included (a force along the
 arm still turns the waist), with a Tikhonov prior that prefers a force to a moment where the
 two look alike:
@@ -46,7 +47,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hmc_app.control.hand_kinematics import ARM_INDEX, ARM_START, WAIST_COLUMNS, HandKinematics
+from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
 from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
 
@@ -55,7 +56,6 @@ __all__ = [
     "palm_wrenches",
     "palm_wrenches_into",
     "observer_step",
-    "joint_palm_wrenches",
     "joint_palm_wrenches_into",
     "joint_prior",
     "FORCE_DAMPING",
@@ -159,36 +159,6 @@ def joint_prior(force_damping: float = FORCE_DAMPING, moment_damping: float = MO
     """The diagonal of Lambda^2 (12,) in the unknowns' order (left force, left moment, right
     force, right moment)."""
     return np.tile(np.r_[np.full(3, force_damping**2), np.full(3, moment_damping**2)], 2)
-
-
-def joint_palm_wrenches(
-    residual: np.ndarray,
-    jacobians: np.ndarray,
-    *,
-    force_damping: float = FORCE_DAMPING,
-    moment_damping: float = MOMENT_DAMPING,
-) -> np.ndarray:
-    """(2, 6) external wrench on each palm (force [N], moment [N m], pelvis axes) from all 17
-    observer residuals at once (see the module docstring). residual (17,) [N m] in
-    `UPPER_BODY_JOINTS` order; jacobians (2, 6, 17): each palm's Jacobian over the upper
-    body (rows linear [m/rad], angular [1], pelvis axes, at the palm site), whose other-arm
-    columns are ignored; force_damping lambda_f [m], moment_damping lambda_m [1]: the prior's
-    weights (a larger lambda_m explains more of an ambiguous residual as a force). The same
-    compiled solve as the controller's tick (`joint_palm_wrenches_into`)."""
-    jac = np.asarray(jacobians, dtype=float)
-    arm = np.ascontiguousarray(np.stack([jac[h][:, ARM_INDEX[h]] for h in range(2)]))
-    waist = np.ascontiguousarray(jac[:, :, WAIST_COLUMNS])
-    out = np.empty((2, 6))
-    joint_palm_wrenches_into(
-        np.ascontiguousarray(residual, dtype=float),
-        arm,
-        waist,
-        ARM_START,
-        joint_prior(force_damping, moment_damping),
-        np.empty(JOINT_WORK),
-        out,
-    )
-    return out
 
 
 @njit(cache=True)

@@ -79,6 +79,7 @@ from hmc_app.control.joint_impedance import JointImpedanceProfile, joint_impedan
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP, PositionProfile, position_torque
 from hmc_app.control.rigid_body import (
     RigidBodyTerms,
+    frame_jacobian_columns,
     frame_pose_jacobian,
     frame_support,
     gravity_in_pelvis,
@@ -401,18 +402,8 @@ def _kinematics(ws, q, dq, quat):
             ws.jacobian[h],
         )
         if ws.params[_P_JOINT_WRENCH] != 0.0:  # the palm's waist columns, for the joint wrench solve
-            frame_pose_jacobian(
-                ws.frame_joint[h],
-                ws.frame_rotation[h],
-                ws.frame_translation[h],
-                WAIST_COLUMNS,
-                ws.waist_support[h],
-                ws.rb_rotation,
-                ws.rb_origin,
-                ws.rb_axis,
-                ws.position[h],
-                ws.rotation[h],
-                ws.waist_jacobian[h],
+            frame_jacobian_columns(
+                ws.position[h], WAIST_COLUMNS, ws.waist_support[h], ws.rb_origin, ws.rb_axis, ws.waist_jacobian[h]
             )
         c0 = ws.arm_start[h]
         hand_terms_one(

@@ -39,7 +39,14 @@ from numba import njit
 
 from hmc_app.robot.robot_model import GRAVITY, KinematicTree
 
-__all__ = ["RigidBodyTerms", "rigid_body_terms", "frame_pose_jacobian", "gravity_in_pelvis", "frame_support"]
+__all__ = [
+    "RigidBodyTerms",
+    "rigid_body_terms",
+    "frame_pose_jacobian",
+    "frame_jacobian_columns",
+    "gravity_in_pelvis",
+    "frame_support",
+]
 
 
 def frame_support(tree: KinematicTree, columns: np.ndarray) -> np.ndarray:
@@ -280,13 +287,21 @@ def frame_pose_jacobian(
                 + rotation[joint, a, 1] * frame_rotation[1, b]
                 + rotation[joint, a, 2] * frame_rotation[2, b]
             )
+    frame_jacobian_columns(position_out, columns, support, origin, world_axis, jacobian_out)
+
+
+@njit(cache=True)
+def frame_jacobian_columns(position, columns, support, origin, world_axis, jacobian_out):
+    """The 6 x len(columns) Jacobian (LOCAL_WORLD_ALIGNED) of a frame at `position` over the
+    joints `columns` (support[c] = 0 zeroes a column that does not move the frame): linear
+    rows axis x (position - joint origin), angular rows the axis."""
     for k in range(columns.shape[0]):
         j = columns[k]
         s = support[k]
         ax0, ax1, ax2 = world_axis[j, 0] * s, world_axis[j, 1] * s, world_axis[j, 2] * s
-        r0 = position_out[0] - origin[j, 0]
-        r1 = position_out[1] - origin[j, 1]
-        r2 = position_out[2] - origin[j, 2]
+        r0 = position[0] - origin[j, 0]
+        r1 = position[1] - origin[j, 1]
+        r2 = position[2] - origin[j, 2]
         jacobian_out[0, k] = ax1 * r2 - ax2 * r1
         jacobian_out[1, k] = ax2 * r0 - ax0 * r2
         jacobian_out[2, k] = ax0 * r1 - ax1 * r0

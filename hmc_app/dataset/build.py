@@ -58,18 +58,33 @@ def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def _check_inputs(files: list[Path], recover: bool) -> None:
-    """Fail on the first unusable file before any building starts."""
+def _check_inputs(files: list[Path], recover: bool) -> str:
+    """Fail on the first unusable file, or on recordings of two palm-wrench solves, before
+    any building starts; returns the recordings' one solve."""
     from hmc_app.record import check_recording
 
+    solves: set[str] = set()
     for p in files:
         report = check_recording(p)  # RecordingError (an HmcError) for missing / not MCAP / foreign files
+        solves.add(_palm_wrench_solve(report.meta))
         if not report.closed_cleanly and not recover:
             raise DatasetError(
                 f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
                 f"pass --recover (recover=True) to use its {report.chunks} complete chunks, "
                 f"or leave it out"
             )
+    if len(solves) > 1:
+        raise DatasetError(
+            f"the recordings mix palm-wrench solves ({', '.join(sorted(solves))}): their estimated palm wrenches, part "
+            "of the proprioception, mean different things; build one dataset per solve"
+        )
+    return solves.pop()
+
+
+def _palm_wrench_solve(meta: dict) -> str:
+    """A recording's palm-wrench solve; recordings made before the key existed all used the
+    arm-only solve."""
+    return meta.get("palm_wrench_solve") or "arm"
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -120,7 +135,7 @@ def build_dataset(
     files = collect_recordings(recordings)
     out = Path(out)
     _check_out(out, overwrite)
-    _check_inputs(files, recover)
+    solve = _check_inputs(files, recover)
     settings = SampleSettings(
         float(rate),
         int(image_size),
@@ -134,7 +149,7 @@ def build_dataset(
 
     tmp = staging_folder(out)
     try:
-        _build_into(tmp, files, settings, log, workers)
+        _build_into(tmp, files, settings, solve, log, workers)
         move_into_place(tmp, out, holds=is_dataset)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -187,8 +202,7 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
             "stages": result.get("stages", {}),
             "closed_cleanly": ep.closed_cleanly,
             "position_only": s.position_only,
-            # recordings made before the key existed all used the arm-only solve
-            "palm_wrench_solve": meta.get("palm_wrench_solve") or "arm",
+            "palm_wrench_solve": _palm_wrench_solve(meta),
             "length": n,
             "t_start": float(arrays["time"][0]),
             "t_end": float(arrays["time"][-1]),
@@ -215,7 +229,9 @@ def _read_parts(jobs: list, workers: int):
         pool.shutdown(cancel_futures=True)
 
 
-def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[str], None], workers: int = 1) -> None:
+def _build_into(
+    tmp: Path, files: list[Path], s: SampleSettings, solve: str, log: Callable[[str], None], workers: int = 1
+) -> None:
     parts = tmp / "parts"
     parts.mkdir()
     stats = DatasetStats()
@@ -237,12 +253,6 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         total += n
     if total == 0:
         raise DatasetError("no samples: none of the recordings holds an operator command")
-    solves = sorted({e["palm_wrench_solve"] for e in episodes})
-    if len(solves) > 1:
-        raise DatasetError(
-            f"the recordings mix palm-wrench solves ({', '.join(solves)}): their estimated palm wrenches, part of the "
-            "proprioception, mean different things; build one dataset per solve"
-        )
 
     shapes: dict[str, tuple[int, ...]] = {}
     for name, (dtype, per, _) in ARRAYS.items():
@@ -273,7 +283,7 @@ def _build_into(tmp: Path, files: list[Path], s: SampleSettings, log: Callable[[
         "chunk_size": s.chunk,
         "position_only": s.position_only,
         "recover": s.recover,
-        "palm_wrench_solve": solves[0],
+        "palm_wrench_solve": solve,
         "router_filter": {
             "kind": "first-order low-pass of the modality one-hot, run forward at the control rate",
             "time_constant_s": s.router_tau,

@@ -238,19 +238,24 @@ class Simulation:
             return TaskStatus(s.success, s.failure, s.stages, s.metrics, timed_out=True)
         return s
 
+    def _hand_contacts(self):
+        """The active contacts between a hand and the world: (contact index, hand 0/1, +1 where
+        the hand is the contact's geom2, else -1) of each; the contact frame's normal points
+        from geom1 to geom2, so the sign turns it into the hand."""
+        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
+        hands = np.where(self._hand_geom_left[robot_geoms], 0, 1)
+        signs = np.where(self.data.contact.geom[idx, 1] == robot_geoms, 1.0, -1.0)
+        return zip(idx, hands, signs)
+
     def true_palm_forces(self) -> np.ndarray:
         """Ground truth, not available on a real robot: the total contact force [N] the
         environment applies to each hand (left, right), summed over the contacts of the
         bodies from the wrist-roll link outward, world frame."""
         out = np.zeros((2, 3))
-        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
-        for i, g in zip(idx, robot_geoms):
-            f_contact = np.zeros(6)
+        f_contact = np.zeros(6)
+        for i, h, sign in self._hand_contacts():
             mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
-            frame = self.data.contact.frame[i].reshape(3, 3)
-            f_world = frame.T @ f_contact[:3]  # force of geom1 on geom2 (contact normal from geom1 to geom2)
-            on_robot = f_world if self.data.contact.geom[i, 1] == g else -f_world
-            out[0 if self._hand_geom_left[g] else 1] += on_robot
+            out[h] += sign * (self.data.contact.frame[i].reshape(3, 3).T @ f_contact[:3])
         return out
 
     def palm_contact_normals(self) -> np.ndarray:
@@ -258,13 +263,10 @@ class Simulation:
         contact normal [-] pointing into the hand, averaged over its contacts weighted by
         their normal force (world frame); zeros for a hand without contact force."""
         out = np.zeros((2, 3))
-        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
-        for i, g in zip(idx, robot_geoms):
-            f_contact = np.zeros(6)
+        f_contact = np.zeros(6)
+        for i, h, sign in self._hand_contacts():
             mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
-            normal = self.data.contact.frame[i, :3]  # from geom1 to geom2
-            into_hand = normal if self.data.contact.geom[i, 1] == g else -normal
-            out[0 if self._hand_geom_left[g] else 1] += f_contact[0] * into_hand
+            out[h] += f_contact[0] * sign * self.data.contact.frame[i, :3]
         norms = np.linalg.norm(out, axis=1, keepdims=True)
         return np.divide(out, norms, out=np.zeros_like(out), where=norms > 1e-9)
 
