@@ -145,8 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--solve",
         default=default_of(bench_estimator, "solve"),
         choices=SOLVES,
-        help="the controller's palm-wrench solve in these episodes: arm (each palm from its arm's 7 torques) or "
-        "joint (both palms from all 17, the waist's included, with a force prior); default %(default)s",
+        help="the controller's palm-wrench solve in these episodes: joint (both palms from all 17 torques, the "
+        "waist's included, with a force prior) or arm (each palm from its arm's 7); default %(default)s",
     )
 
     ip = sub.add_parser(

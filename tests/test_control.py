@@ -48,9 +48,19 @@ class ArmScene(EmptyScene):
     """The empty scene with a chosen right-arm posture and, optionally, a table whose top
     lies `table_gap` below the right hand's lowest point."""
 
-    def __init__(self, posture, *, table_top: float | None = None, waist_pitch: float = 0.0) -> None:
+    def __init__(
+        self,
+        posture,
+        *,
+        table_top: float | None = None,
+        waist_pitch: float = 0.0,
+        table_xy: tuple[float, float] = (0.40, -0.15),
+        table_half: float = 0.3,
+    ) -> None:
         self._posture = posture
         self._table_top = table_top
+        self._table_xy = table_xy
+        self._table_half = table_half
         super().__init__(whole_body=WholeBodyCommand(waist_pitch=waist_pitch))
 
     def build(self, spec) -> None:
@@ -58,11 +68,11 @@ class ArmScene(EmptyScene):
             return
         body = spec.worldbody.add_body()
         body.name = "table"
-        body.pos = [0.40, -0.15, self._table_top - 0.02]
+        body.pos = [*self._table_xy, self._table_top - 0.02]
         g = body.add_geom()
         g.name = "table"
         g.type = mujoco.mjtGeom.mjGEOM_BOX
-        g.size = [0.3, 0.3, 0.02]
+        g.size = [self._table_half, self._table_half, 0.02]
         g.friction = [0.3, 0.005, 0.0001]
         g.priority = 1
 
@@ -159,14 +169,36 @@ def test_cartesian_impedance_apparent_stiffness_matches_the_command(stiffness):
         rig.run(0.8, command)
 
 
-def _table_rig(config: MetaControllerConfig = MetaControllerConfig()) -> Rig:
-    probe = Simulation(ArmScene(TABLE_POSE, waist_pitch=0.3))
+def _table_rig(
+    config: MetaControllerConfig = MetaControllerConfig(),
+    posture=TABLE_POSE,
+    waist_pitch: float = 0.3,
+    side: str = "right",
+) -> Rig:
+    """`posture` with a table top 1.5 cm below the `side` hand's lowest point (a 12 cm
+    square under the hand for the left hand or a posture other than `TABLE_POSE`)."""
+    probe = Simulation(ArmScene(posture, waist_pitch=waist_pitch))
     mujoco.mj_kinematics(probe.model, probe.data)
-    g = probe.model.geom("right_hand_collision").id
+    g = probe.model.geom(f"{side}_hand_collision").id
     centre, axis = probe.data.geom_xpos[g], probe.data.geom_xmat[g].reshape(3, 3)[:, 2]
     radius, half = probe.model.geom_size[g][:2]
     lowest = min((centre + s * half * axis)[2] for s in (-1, 1)) - radius
-    return Rig(ArmScene(TABLE_POSE, table_top=lowest - 0.015, waist_pitch=0.3), config)
+    if posture is TABLE_POSE and side == "right":
+        scene = ArmScene(posture, table_top=lowest - 0.015, waist_pitch=waist_pitch)
+    else:  # small, so that it stays clear of the legs under a low hand
+        scene = ArmScene(
+            posture, table_top=lowest - 0.015, waist_pitch=waist_pitch, table_xy=tuple(centre[:2]), table_half=0.06
+        )
+    return Rig(scene, config)
+
+
+def _mirrored(right_posture: dict[str, float]) -> dict[str, float]:
+    """The left arm's mirror image of a right-arm posture (roll and yaw joints change sign)."""
+    out = {}
+    for name, q in right_posture.items():
+        sign = -1.0 if ("roll" in name or "yaw" in name) else 1.0
+        out[name.replace("right_", "left_")] = sign * q
+    return out
 
 
 @pytest.mark.parametrize("solve", PALM_WRENCH_SOLVES)
@@ -257,6 +289,34 @@ def test_in_the_wipes_singular_posture_the_joint_solve_reads_pushes_along_and_ac
         assert angle <= 10.0, f"{applied}: direction off by {angle:.1f} deg"
         rig.sim.data.qfrc_applied[:] = 0.0
         rig.run(0.6, command)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_hybrid_presses_the_set_force_on_a_table_where_the_arm_is_singular(side):
+    """The wipe's pressing posture, the arm near straight (its palm Jacobian's smallest
+    singular value under 0.01): pressing 15 N down with the default (joint) solve, the
+    simulator's normal force on the table is within 15 % of the set-point, with either hand."""
+    posture = WIPE_PRESS_POSE if side == "right" else _mirrored(WIPE_PRESS_POSE)
+    rig = _table_rig(MetaControllerConfig(), posture, 0.387, side)
+    h = ("left", "right").index(side)
+    sigma = np.linalg.svd(rig.mc.hands.jacobian[h], compute_uv=False)[-1]
+    assert sigma < 0.01, f"not the singular band: sigma_min {sigma:.4f}"
+    m = rig.sim.model
+    table = np.arange(m.ngeom) == m.geom("table").id
+    robot_geoms = m.body_rootid[m.geom_bodyid] == m.body("pelvis").id
+    assert len(contacts_between(rig.sim.data, robot_geoms, table)[0]) == 0, "the table touches the robot at rest"
+    profiles = ExpertProfiles(hybrid=HybridForcePositionProfile.pressing(side, [0.0, 0.0, -1.0], 15.0))
+    normal: list[tuple[float, float]] = []
+
+    def measure(sim):
+        idx, _ = contacts_between(sim.data, robot_geoms, table)
+        normal.append((sim.time, sum(contact_force(m, sim.data, i)[0] for i in idx)))
+
+    rig.run(3.0, lambda s: (rig.start, profiles, _weights("hybrid")), measure)
+    t, f = np.array(normal).T
+    mean = f[t >= t[0] + 1.5].mean()
+    print(f"{side}: normal force {mean:.2f} N, sigma_min {sigma:.4f}")
+    assert abs(mean - 15.0) <= 0.15 * 15.0, f"{side}: normal force {mean:.1f} N for 15 N"
 
 
 def test_the_conditioning_flags_the_arm_solve_in_the_wipes_posture_and_not_the_joint_solve():
@@ -563,7 +623,7 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
     from hmc_app.control.joint_impedance import joint_impedance_torque
     from hmc_app.control.position_controller import position_torque
 
-    rig = Rig(ArmScene(REACH))
+    rig = Rig(ArmScene(REACH), MetaControllerConfig(palm_wrench_solve="arm"))  # the solve with a pinocchio path
     ref_model = RobotModel(rig.sim.model)
     ref_hands, ref_obs = HandKinematics(), MomentumObserver(N)
     mc = rig.mc

@@ -128,7 +128,7 @@ def test_events_and_metadata_round_trip(recorded):
 def test_the_metadata_says_how_the_recorded_palm_wrenches_were_solved(recorded, tmp_path):
     from hmc_app.control import MetaControllerConfig
 
-    assert read_episode(recorded[0]).meta["palm_wrench_solve"] == "arm"  # the controller's default
+    assert read_episode(recorded[0]).meta["palm_wrench_solve"] == "joint"  # the controller's default
     session = ControlSession(Simulation("lift_bottle"), config=MetaControllerConfig(palm_wrench_solve="joint"))
     rec = EpisodeRecorder(tmp_path / "joint.mcap", meta=EpisodeMeta.from_session(session)).attach(session)
     session.command(session.hold_command())

@@ -188,6 +188,32 @@ def test_policy_mode_drives_the_robot_and_hands_back_to_the_gizmos(random_checkp
     )
 
 
+def test_policy_mode_reads_palm_wrenches_as_the_policy_was_trained_to(random_checkpoint):
+    """The page's controller solves the palm wrenches jointly; a policy trained on the
+    arm-only solve gets that solve while it drives (the tick's wrenches are the arm solve's
+    of the same residual), the page's own comes back when it stops, and during a recording
+    (whose metadata names one solve) such a policy is refused."""
+    from hmc_app.control.force_estimator import palm_wrenches
+
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    engine.advance(0.1)
+    controller = engine.session.controller
+    assert controller.config.palm_wrench_solve == "joint"
+    with pytest.raises(ConfigError, match="stop the recording"):
+        engine.start_policy(random_checkpoint, recording=True)
+    assert engine.policy is None and controller.config.palm_wrench_solve == "joint"
+    engine.start_policy(random_checkpoint)  # trained on "arm" wrenches
+    assert controller.config.palm_wrench_solve == "arm"
+    engine.advance(0.2)
+    arm = palm_wrenches(controller.observer.residual, controller.hands)
+    np.testing.assert_allclose(controller.palm_wrench, arm, atol=1e-9)
+    engine.stop_policy()
+    assert controller.config.palm_wrench_solve == "joint"
+    engine.advance(0.2)
+    arm = palm_wrenches(controller.observer.residual, controller.hands)
+    assert np.abs(controller.palm_wrench - arm).max() > 1e-6  # the joint solve again
+
+
 def test_policy_mode_can_ensemble_chunks_and_refuses_a_bad_coefficient(random_checkpoint):
     """With temporal ensembling the page's policy predicts a chunk at every action, each
     from a frame of its own, and the played action averages overlapping predictions."""

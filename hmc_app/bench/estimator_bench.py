@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from hmc_app.cli_options import default_of
+from hmc_app.control.meta_controller import MetaControllerConfig
 from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.vocabulary import EXPERTS, HANDS, PALM_WRENCH_SOLVES, TASK_NAMES, VARIATIONS, PalmWrenchSolve
@@ -60,6 +62,7 @@ REST_SECONDS = 1.5
 _HYBRID = EXPERTS.index("hybrid")
 #: Which estimate is measured: the controller's `palm_wrench_solve` (see the module docstring).
 SOLVES = PALM_WRENCH_SOLVES
+_DEFAULT_SOLVE: PalmWrenchSolve = default_of(MetaControllerConfig, "palm_wrench_solve")
 
 
 @dataclass(frozen=True)
@@ -142,9 +145,8 @@ def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
 
 
 def _episode_rows(
-    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: PalmWrenchSolve = "arm"
+    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: PalmWrenchSolve = _DEFAULT_SOLVE
 ) -> list[EstimatorRow]:
-    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.demos import run_episode
 
     traces = [_Trace(), _Trace()]
@@ -228,11 +230,11 @@ def bench_estimator(
     variations: tuple[str, ...] | list[str] = VARIATIONS,
     seeds: int = 1,
     max_time: float | None = None,
-    solve: PalmWrenchSolve = "arm",
+    solve: PalmWrenchSolve = _DEFAULT_SOLVE,
 ) -> list[EstimatorRow]:
     """One row per hand in contact per episode: every task x kind x variation x seed
     (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]; solve:
-    the controller's `palm_wrench_solve`, "arm" or "joint"."""
+    the controller's `palm_wrench_solve`, "joint" (its default) or "arm"."""
     if solve not in SOLVES:
         raise ConfigError(f"solve must be one of {', '.join(SOLVES)}, got {solve!r}")
     rows: list[EstimatorRow] = []
@@ -244,10 +246,11 @@ def bench_estimator(
     return rows
 
 
-def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: PalmWrenchSolve = "arm") -> list[RestBias]:
+def rest_bias(
+    tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: PalmWrenchSolve = _DEFAULT_SOLVE
+) -> list[RestBias]:
     """Each task scene held in its initial posture: the median estimate magnitude per hand,
     with the controller's `palm_wrench_solve` = solve."""
-    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.scripted_expert import COMMAND_EVERY
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
@@ -273,7 +276,7 @@ def rest_bias(tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: PalmWre
     return out
 
 
-def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = "arm") -> str:
+def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = _DEFAULT_SOLVE) -> str:
     """The benchmark's table, as Markdown."""
     lines = [
         f"Palm-force estimate (palm_wrench_solve={solve}) against the simulator's contact force, ticks with true force "

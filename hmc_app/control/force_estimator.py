@@ -16,30 +16,43 @@ robot-side model (in the meta-controller's tick from its compiled rigid-body pas
 `MomentumObserver.update` takes them from a pinocchio `RobotModel`). Everything is
 computed from RobotState only.
 
-Wrench at each palm: the arm's share of r maps to the palm through the damped
-pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm's joints):
+Wrench at each palm, the contact model. Each hand is assumed to be touched at its palm
+site only, by one wrench (force and moment); nothing else on the robot touches anything. Two
+solves turn r into those wrenches (`MetaControllerConfig.palm_wrench_solve`):
+
+* "joint" (the default; `joint_palm_wrenches_into` in the tick): both hands' wrenches at
+  once from all 17 residuals, the waist's included (a force along a straight arm still turns
+  the waist), with a Tikhonov prior that prefers a force to a moment where the two look alike:
+
+    [F_l; F_r] = argmin |A F - r|^2 + |Lambda F|^2 = (A^T A + Lambda^2)^-1 A^T r,
+    A = [J_l^T  J_r^T] (17 x 12, each J over the waist and its own arm, zero on the other
+    arm's columns),  Lambda = diag(lambda_f I3, lambda_m I3) per hand
+    (lambda_f = `FORCE_DAMPING`, lambda_m = `MOMENT_DAMPING`).
+
+* "arm" (the solve of policies trained before the joint one): each palm from its arm's 7
+  residuals through the damped pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm):
 
     F_ext = (J J^T + lambda^2 I)^-1 J r_arm         (lambda^2 = 1e-4, `HandKinematics`)
 
 F_ext is the wrench the environment applies to the palm; the force the palm exerts on the
 environment is -F_ext[:3]. A dead-band is not applied: the bias at rest is what the model
-error leaves (under 1 N on the simulated G1).
+error leaves (under 0.01 N on the simulated G1).
 
-Where it fails: with the arm near straight (elbow about 1.3-1.6 rad, the wipe's and the
-drawer's postures) the 6 x 7 Jacobian is nearly singular (smallest singular value about
-0.002): a palm force along the arm makes almost no torque at the arm's joints, and the
-damped solve reads it as a palm moment. The alternative solve,
-`MetaControllerConfig(palm_wrench_solve="joint")` (`joint_palm_wrenches_into` in the tick):
-both hands' wrenches at once from all 17 residuals, the waist's included (a force along the
-arm still turns the waist), with a Tikhonov prior that prefers a force to a moment where the
-two look alike:
+Where it fails (measured by `hmc bench estimator`, tables in docs/benchmarks.md):
 
-    [F_l; F_r] = argmin |A F - r|^2 + |Lambda F|^2 = (A^T A + Lambda^2)^-1 A^T r,
-    A = [J_l^T  J_r^T] (17 x 12, each J over the waist and its own arm, zero on the other
-    arm's columns),  Lambda = diag(lambda_f I3, lambda_m I3) per hand.
-
-Neither solve knows about contacts elsewhere on the robot: an elbow pressed on the torso or a
-wrist on a thigh loads the same joints, and both read it as a palm wrench.
+* Contacts elsewhere on the robot: an elbow pressed on the torso or a wrist on a thigh loads
+  the same joints, and both solves read it as a palm wrench (the 90th percentiles of several
+  hundred per cent in the squeeze and the wipe before their scripts kept those clear).
+* The arm near straight (elbow about 1.3-1.6 rad): the 6 x 7 Jacobian is nearly singular
+  (smallest singular value about 0.002), a palm force along the arm makes almost no torque
+  at the arm's joints, and the arm solve reads it as a palm moment (median errors of
+  60-90 % in that band). The joint solve reads it through the waist; `palm_wrench_conditioning`
+  reports each solve's conditioning, and the page labels the arrow unreliable below
+  `WELL_CONDITIONED`.
+* Several contacts on one hand away from the palm site (the drawer's hand wedged between the
+  handle bar and the cabinet): their moments about the palm site are real, the prior shrinks
+  them, and part of the force is misread; small forces (a few N, the drawer's pull) carry the
+  observer's model error of a few tenths of a newton, 10-20 % of them.
 """
 
 from __future__ import annotations

@@ -48,6 +48,7 @@ damping mode until `release()`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -146,9 +147,9 @@ class MetaControllerConfig:
     """torque_cutoff_hz [Hz]; torque_rate_limit [N m/s]; watchdog_timeout [s];
     damping_kd [N m s/rad]; parameter_time_constant [s]; observer_gain [1/s];
     hard_switch: use the argmax expert only (baselines, ablation); palm_wrench_solve: how the
-    observer residual becomes palm wrenches, "arm" (each palm from its arm's 7 torques) or
-    "joint" (both palms from all 17, the waist's included, with a force prior; see
-    `hmc_app.control.force_estimator`)."""
+    observer residual becomes palm wrenches, "joint" (both palms from all 17 torques, the
+    waist's included, with a force prior) or "arm" (each palm from its arm's 7, the solve of
+    policies trained before the joint one; see `hmc_app.control.force_estimator`)."""
 
     torque_cutoff_hz: float = 60.0
     torque_rate_limit: float = 1000.0
@@ -157,7 +158,7 @@ class MetaControllerConfig:
     parameter_time_constant: float = 0.05
     observer_gain: float = 40.0
     hard_switch: bool = False
-    palm_wrench_solve: PalmWrenchSolve = "arm"
+    palm_wrench_solve: PalmWrenchSolve = "joint"
 
     def __post_init__(self) -> None:
         if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
@@ -401,10 +402,10 @@ def _kinematics(ws, q, dq, quat):
             ws.rotation[h],
             ws.jacobian[h],
         )
-        if ws.params[_P_JOINT_WRENCH] != 0.0:  # the palm's waist columns, for the joint wrench solve
-            frame_jacobian_columns(
-                ws.position[h], WAIST_COLUMNS, ws.waist_support[h], ws.rb_origin, ws.rb_axis, ws.waist_jacobian[h]
-            )
+        # the palm's waist columns: the joint wrench solve and the hybrid expert's force
+        frame_jacobian_columns(
+            ws.position[h], WAIST_COLUMNS, ws.waist_support[h], ws.rb_origin, ws.rb_axis, ws.waist_jacobian[h]
+        )
         c0 = ws.arm_start[h]
         hand_terms_one(
             ws.jacobian[h],
@@ -522,6 +523,7 @@ def _tick(ws, q, dq, tau_measured, quat, action):
         ws.palm_velocity,
         ws.gravity,
         ws.jacobian,
+        ws.waist_jacobian,
         ws.twist,
         ws.nullspace,
         ws.error,
@@ -637,6 +639,7 @@ class MetaController:
         self._flags = np.zeros((2, _N), dtype=np.bool_)
         self._weights_used = np.zeros(len(EXPERTS))
         self._waist_jacobian = np.zeros((2, 6, 3))  # each palm's waist columns (joint solve)
+        self._work = np.zeros((7, 7))
         self._ws = self._bind()
         self.reset()
 
@@ -657,6 +660,7 @@ class MetaController:
         )
         params[_P_HARD_SWITCH] = 1.0 if self.config.hard_switch else 0.0
         params[_P_JOINT_WRENCH] = 1.0 if self.config.palm_wrench_solve == "joint" else 0.0
+        self._params = params
         return _tick_state(
             parent=tree.parent,
             joint_rotation=tree.joint_rotation,
@@ -745,7 +749,7 @@ class MetaController:
             params=params,
             tau_out=self._tau_out,
             flags=self._flags,
-            work=np.zeros((7, 7)),
+            work=self._work,
             hand_work=np.zeros(HAND_WORK),
         )
 
@@ -793,6 +797,13 @@ class MetaController:
             c(targets.palm_rotation, dtype=float),
             c(targets.palm_velocity, dtype=float),
         )
+
+    def set_palm_wrench_solve(self, solve: PalmWrenchSolve) -> None:
+        """Solve the palm wrenches with `solve` ("joint" or "arm") from the next tick on.
+        The observer's residual carries over and neither solve keeps state, so the
+        estimate does not jump beyond the difference between the two solves."""
+        self.config = dataclasses.replace(self.config, palm_wrench_solve=solve)  # validates
+        self._params[_P_JOINT_WRENCH] = 1.0 if solve == "joint" else 0.0
 
     def palm_wrench_conditioning(self) -> np.ndarray:
         """Per hand (2,), the smallest singular value [-] of the Jacobian its palm wrench was

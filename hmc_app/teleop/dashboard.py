@@ -225,7 +225,9 @@ class Dashboard:
             self.app.reset_scene(engine.task_name, engine.variation, engine.seed)
         try:
             text = self.app.engine.start_policy(
-                str(Path("models") / name), ensemble=ENSEMBLE_COEFFICIENT if self.policy_ensemble.value else None
+                str(Path("models") / name),
+                ensemble=ENSEMBLE_COEFFICIENT if self.policy_ensemble.value else None,
+                recording=self.app.recording.recording,
             )
         except Exception as exc:  # a broken checkpoint: say so on the page, keep teleoperating
             self.policy_status.content = f"Could not load {name}: {exc}"

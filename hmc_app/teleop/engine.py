@@ -51,6 +51,7 @@ from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import waist_joint_targets
 from hmc_app.teleop.operator_state import OperatorState
 from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
+from hmc_app.vocabulary import PalmWrenchSolve
 
 if TYPE_CHECKING:  # torch loads only when policy mode starts
     from hmc_app.policy.rollout import PolicyOperator
@@ -106,6 +107,7 @@ class TeleopEngine:
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
         self.policy: PolicyOperator | None = None  # while policy mode is on
+        self._page_solve: PalmWrenchSolve | None = None  # the controller's own solve, while a policy's is in use
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self._build(task, variation, seed, previous=None)
@@ -205,24 +207,31 @@ class TeleopEngine:
         return (pos_w - x_wp) @ r_wp, np.einsum("ji,hjk->hik", r_wp, rot_w)
 
     # -- policy mode ------------------------------------------------------------------------
-    def start_policy(self, checkpoint: str, *, ensemble: float | None = None) -> str:
+    def start_policy(self, checkpoint: str, *, ensemble: float | None = None, recording: bool = False) -> str:
         """Let the policy at `checkpoint` drive the robot (the gizmos stop commanding); the
         head camera is rendered at the policy's rate. `ensemble`: ACT's temporal ensembling
         coefficient (a chunk predicted at every action, as `hmc rollout --ensemble`; None:
-        each chunk is played whole). Returns a one-line description."""
+        each chunk is played whole). The controller solves the palm wrenches as the policy
+        was trained to read them (its `palm_wrench_solve`) until `stop_policy`; `recording`:
+        a recording is running, whose metadata names the page's solve, so a policy of another
+        solve is refused. Returns a one-line description."""
         from hmc_app.policy.checkpoint import load_policy, read_meta
         from hmc_app.policy.rollout import PolicyOperator, ensemble_coefficient
 
         m = ensemble_coefficient(ensemble, None)  # a bad coefficient fails before the policy loads
         policy = load_policy(checkpoint)
-        solve = self.session.controller.config.palm_wrench_solve
-        if policy.config.palm_wrench_solve != solve:  # its proprioception would mean something else
+        controller = self.session.controller
+        solve = policy.config.palm_wrench_solve
+        if solve != controller.config.palm_wrench_solve and recording:
             raise ConfigError(
-                f"{Path(checkpoint).name} was trained on palm wrenches of the {policy.config.palm_wrench_solve!r} "
-                f"solve; this page's controller uses {solve!r}"
+                f"{Path(checkpoint).name} reads palm wrenches of the {solve!r} solve and this recording holds "
+                f"{controller.config.palm_wrench_solve!r} ones: stop the recording first"
             )
         with self.lock:
             self.stop_policy(snap=False)
+            # The policy's proprioception means what it meant in training: its own solve.
+            self._page_solve = controller.config.palm_wrench_solve
+            controller.set_palm_wrench_solve(solve)
             # The simulation thread renders (it owns EGL) a frame every action's period; the
             # first action waits for a tick with a frame, so every action has one of its own.
             op = PolicyOperator(
@@ -243,6 +252,9 @@ class TeleopEngine:
             with self._policy_lock:  # no policy action after this
                 self.policy = None
             op.close()  # its camera request only: a recording keeps its images
+            if self._page_solve is not None:
+                self.session.controller.set_palm_wrench_solve(self._page_solve)
+                self._page_solve = None
             if snap:
                 self.snap_to_hands()
 
