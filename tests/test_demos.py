@@ -80,7 +80,7 @@ def test_a_compliant_episode_runs_only_the_cartesian_impedance_expert_to_the_end
 
 def test_multi_expert_weights_move_smoothly_between_experts():
     records = []
-    run_episode("wipe_table", "multi", "seen", 0, stop_on="wiping_force", listener=records.append)
+    run_episode("wipe_table", "multi", "seen", 0, max_time=4.5, listener=records.append)  # crouch, approach, press
     w = np.array([r.command.weights for r in records if r.command is not None])
     steps = np.abs(np.diff(w, axis=0)).max(axis=1)
     assert steps.max() < 0.1  # a 0.4 s ramp at 50 Hz: 0.05 per command, never a jump

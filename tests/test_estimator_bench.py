@@ -51,25 +51,57 @@ def test_the_benchmark_measures_a_squeeze_and_the_bias_at_rest():
     assert "| lift_bottle | multi | seen | 0 | left |" in text and "Bias at rest" in text
 
 
+#: The floors the estimate must meet in task contact (median and 90th percentile relative
+#: error of the force vector, median error along the contact normal [N]).
+FLOORS = (0.15, 0.35, 2.0)
+
+
+def _meets_floors(row) -> bool:
+    measured = (row.median_rel_error, row.p90_rel_error, row.median_normal_error)
+    return all(value <= floor for value, floor in zip(measured, FLOORS))
+
+
+def test_the_wipe_presses_what_it_is_told_and_the_estimate_meets_its_floors():
+    """The scripted multi-expert wipe, seen and unseen, through its crouch, press and the
+    first raster lines (the inner ends, where a straight-ahead wrist pressed on the thigh):
+    no self-contact, the estimate within its floors, and under hybrid control the simulator's
+    normal force within 15 % of the 15 N set-point."""
+    rows = bench_estimator(["wipe_table"], kinds=["multi"], max_time=14.0)
+    assert {r.variation for r in rows} == {"seen", "unseen"}
+    for r in rows:
+        where = f"{r.variation}: {r}"
+        assert r.contact_ticks > 2000 and r.self_contact_share == 0.0, where
+        assert _meets_floors(r), where
+        assert r.pressing_ticks > 2000 and abs(r.true_normal - r.setpoint) <= 0.15 * r.setpoint, where
+
+
 def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_misses():
-    """The wipe presses with the arm near straight (the arm-only 6 x 7 solve is nearly
-    singular there); solving both palms from all 17 residuals, the waist's included, with a
-    force prior recovers the true force. Before 4.5 s the wrist has not yet touched the thigh."""
+    """The same press from the task's standing posture, before the crouch lowers the
+    shoulders: the arm is near straight (its 6 x 7 solve nearly singular), the arm-only
+    solve misses most of the force, the joint solve (all 17 residuals, the waist's
+    included, with a force prior) reads it."""
+    import hmc_app.demos.wipe_table_expert as wipe
 
     def run(solve: PalmWrenchSolve):
         (row,) = bench_estimator(["wipe_table"], kinds=["multi"], variations=["seen"], max_time=4.5, solve=solve)
         return row
 
-    joint, arm_only = run("joint"), run("arm")
+    crouch = wipe.CROUCH
+    wipe.CROUCH = 0.0
+    try:
+        joint, arm_only = run("joint"), run("arm")
+    finally:
+        wipe.CROUCH = crouch
     assert joint.contact_ticks > 500 and joint.median_sigma_min < 0.01  # the singular band
     assert joint.self_contact_share == 0.0
     assert joint.median_rel_error < 0.15 and joint.median_normal_error < 2.0
     assert joint.median_rel_error < arm_only.median_rel_error / 3
 
 
-def test_the_joint_solve_keeps_the_bimanual_squeeze_right():
-    """The whole episode: the elbows rest on the torso while the hands close in (self-contact,
-    which no palm solve can separate), then the held bottle is read to a few per cent."""
-    rows = bench_estimator(["lift_bottle"], kinds=["multi"], variations=["seen"], solve="joint")
+def test_the_bimanual_squeeze_keeps_its_elbows_off_the_torso_and_meets_the_floors():
+    """The whole episode, both hands: the hands turned inward keep the elbows off the
+    torso's sides, so the squeeze, the lift and the hold are read within the floors."""
+    rows = bench_estimator(["lift_bottle"], kinds=["multi"], variations=["seen"])
     assert {r.hand for r in rows} == {"left", "right"}
-    assert all(r.success and r.self_contact_share < 0.3 and r.median_rel_error < 0.05 for r in rows)
+    for r in rows:
+        assert r.success and r.self_contact_share == 0.0 and _meets_floors(r), r

@@ -2,7 +2,11 @@
 
 Perception (privileged, noisy): the bottle's centre (x, y, z, each axis with
 `PERCEPTION_NOISE`) and its radius (with `RADIUS_NOISE` = 3 mm: a bottle's width is easy to
-see). The hands keep the pre-grasp orientation (capsules parallel to the bottle's sides).
+see). The hands keep the pre-grasp orientation (capsules parallel to the bottle's sides),
+turned about the vertical by `HAND_YAW` = 0.3 rad, fingers toward the midline: with the
+forearms straight ahead the elbows pressed on the torso's sides for a fifth of the squeeze
+(6-15 N, a load on the arm joints that no palm-force estimate can tell from a squeeze);
+turned, they stay clear.
 
 Script (same waypoints for all kinds; the capsule centres are placed, the palm targets
 follow from the robot's own kinematics):
@@ -28,6 +32,7 @@ import numpy as np
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
 from hmc_app.control.cartesian_impedance import default_cartesian_damping
 from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.geometry import rotation_z
 from hmc_app.session import ControlSession
 
 __all__ = [
@@ -40,6 +45,7 @@ __all__ = [
     "SQUEEZE_DEPTH_COMPLIANT",
     "LIFT",
     "RADIUS_NOISE",
+    "HAND_YAW",
 ]
 
 GAP = 0.03  # [m]
@@ -52,6 +58,8 @@ SQUEEZE_FORCE = SQUEEZE_STIFFNESS * SQUEEZE_DEPTH_MULTI
 SQUEEZE_DEPTH_COMPLIANT = compliant_depth(SQUEEZE_FORCE)
 LIFT = 0.16  # [m]
 RADIUS_NOISE = 0.003  # [m]
+#: Each hand turned about the vertical by this [rad], fingers toward the body's midline.
+HAND_YAW = 0.3
 #: While lifting the operator corrects the hands' height only (they watch the bottle rise).
 _HEIGHT = (False, False, True)
 
@@ -81,9 +89,13 @@ class LiftBottleExpert(ScriptedExpert):
 
     def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
         c, r = self.estimate["bottle_center"], self.estimate["radius"]
-        offsets = _capsule_offsets(session)
         capsule_radius = session.sim.model.geom_size[session.sim.model.geom("right_hand_collision").id][0]
         rot = start.palm_rotation.copy()
+        offsets = _capsule_offsets(session)
+        for h, sign in enumerate((-1.0, 1.0)):
+            yaw = rotation_z(sign * HAND_YAW)  # fingers toward the midline, elbows out
+            rot[h] = yaw @ rot[h]
+            offsets[h] = yaw @ offsets[h]
 
         def palms(lateral: float, dz: float = 0.0) -> np.ndarray:
             """Palm targets putting the capsule centres `lateral` [m] from the bottle axis."""

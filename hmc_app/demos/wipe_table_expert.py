@@ -1,13 +1,27 @@
 """Scripted expert for Wipe Table: press the right palm on the table and raster over the marks.
 
 Perception (privileged, noisy): the table-top height and the marker region's centre, each
-axis with `PERCEPTION_NOISE` (scripted_expert). The hand keeps its initial orientation
-(flat, pointing +x); the script knows from the robot's own kinematics where the hand
-capsule touches relative to the palm site.
+axis with `PERCEPTION_NOISE` (scripted_expert), and the table's near edge. The hand stays
+flat; the script knows from the robot's own kinematics where the hand capsule touches
+relative to the palm site.
+
+Posture. Standing at the task's initial height with the waist leaning 0.4 rad, the right
+arm must reach nearly straight down to the table for the raster's nearer lines: the elbow
+then sits in the G1's singular band (1.3-1.6 rad, the upper arm and forearm in line), where
+the arm can neither push down with its joints nor tell a palm force from a palm moment in
+its torques. So the operator first crouches by `CROUCH` = 6 cm, which keeps the elbow near
+0.7-1.2 rad over the whole region. And the hand turns about the vertical as it moves
+inward, from `HAND_YAW` = 0.3 rad at the outer end of a line to 1.2 rad at the inner end
+(pelvis y from `YAW_Y`), fingers toward the body's midline, so the forearm comes in from
+outside and the wrist stays off the right thigh (held straight, it pressed on the hip for a
+sixth to a third of the contact time). Raster lines stay `EDGE_MARGIN` = 3 cm inside the
+table's near edge.
 
 Script (all kinds share the waypoints):
 
-1. ``approach``: palm over the first raster line, `HOVER` = 3 cm above the estimated touch
+0. ``crouch``: the pelvis lowers by `CROUCH` over `CROUCH_TIME` while the palm rises by
+   `HOVER` above its height over the floor (multi: Cartesian impedance).
+1. ``approach``: palm over the first raster line, `HOVER` = 4 cm above the estimated touch
    height (multi: Cartesian impedance, modality 2).
 2. ``press``: down onto the table. multi: hybrid force-position, `PRESS_FORCE` = 15 N along
    -z (pelvis frame), x-y held by stiffness, blended in over 0.4 s; position: the position
@@ -28,6 +42,8 @@ and the soft spring sits in between (the error changes the force by K times the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from hmc_app.control import (
@@ -37,11 +53,18 @@ from hmc_app.control import (
     HybridForcePositionProfile,
 )
 from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.geometry import rotation_z
 from hmc_app.session import ControlSession
-from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS
+from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS, TABLE_NEAR_EDGE_X
+from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 
 __all__ = [
     "WipeTableExpert",
+    "CROUCH",
+    "CROUCH_TIME",
+    "HAND_YAW",
+    "YAW_Y",
+    "EDGE_MARGIN",
     "PRESS_FORCE",
     "PRESS_DEPTH",
     "COMPLIANT_PRESS_DEPTH",
@@ -56,11 +79,18 @@ PRESS_FORCE = 15.0  # [N]
 PRESS_DEPTH = 0.01  # [m]
 #: Compliant kind: palm target depth below the estimated touch height [m], K d = PRESS_FORCE.
 COMPLIANT_PRESS_DEPTH = compliant_depth(PRESS_FORCE)
-HOVER = 0.03  # [m]
+HOVER = 0.04  # [m]
 RASTER_LINES = 7
 RASTER_SPACING = 0.025  # [m]: 15 cm of lines over the 12 cm region, for the noise and the contact point wandering along the tilted hand
 RASTER_HALF_Y = MARKER_COLS * CELL_SIZE / 2 + 0.02  # [m]
 WIPE_SPEED = 0.08  # [m/s]
+EDGE_MARGIN = 0.03  # [m], raster lines at least this far inside the table's near edge
+CROUCH = 0.06  # [m] of pelvis height
+CROUCH_TIME = 0.5  # [s]
+#: Hand yaw about the pelvis z axis [rad] at the contact point's pelvis y = YAW_Y [m]
+#: (outer, inner), linear in between and held beyond.
+HAND_YAW = (0.3, 1.2)
+YAW_Y = (-0.32, -0.14)
 _HAND = 1  # right
 
 
@@ -91,19 +121,32 @@ class WipeTableExpert(ScriptedExpert):
         top_world = p.table_height + n[2]
         centre_world = np.array([p.region_center[0] + n[0], p.region_center[1] + n[1], top_world])
         centre = self.world_to_pelvis(session, centre_world)
-        return {"region_center": centre, "table_top": float(centre[2])}
+        edge = self.world_to_pelvis(session, [TABLE_NEAR_EDGE_X, 0.0, top_world])
+        return {"region_center": centre, "table_top": float(centre[2]), "near_edge_x": float(edge[0])}
 
     def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
         est = self.estimate
         offset = _hand_contact_offset(session)
         rot = start.palm_rotation.copy()
+
+        def yaw_at(y: float) -> np.ndarray:
+            return rotation_z(float(np.interp(y, YAW_Y, HAND_YAW)))
+
+        stand = session.sim.task.initial_whole_body()
+        crouched = dataclasses.replace(stand, base_height=max(BASE_HEIGHT_RANGE[0], stand.base_height - CROUCH))
+        drop = stand.base_height - crouched.base_height  # the table rises by this in the pelvis frame
         left = start.palm_position[0].copy()
         centre = est["region_center"]
 
         def palm_at(x: float, y: float, z_above_touch: float) -> np.ndarray:
             pos = np.array([left, np.zeros(3)])
-            pos[_HAND] = np.array([x, y, centre[2] + z_above_touch]) - offset
+            pos[_HAND] = np.array([x, y, centre[2] + drop + z_above_touch]) - yaw_at(y) @ offset
             return pos
+
+        def rot_at(y: float) -> np.ndarray:
+            out = rot.copy()
+            out[_HAND] = yaw_at(y) @ rot[_HAND]
+            return out
 
         cart = ExpertProfiles(cartesian_impedance=CartesianImpedanceProfile.uniform(400.0, 10.0))
         k_xy = np.array([800.0, 800.0, 800.0, 10.0, 10.0, 10.0])
@@ -117,31 +160,53 @@ class WipeTableExpert(ScriptedExpert):
         press = ExpertProfiles(cartesian_impedance=cart.cartesian_impedance, hybrid=hybrid)
         z_contact = {"position": -PRESS_DEPTH, "compliant": -COMPLIANT_PRESS_DEPTH}.get(self.kind, 0.0)
         xs = centre[0] + (np.arange(RASTER_LINES) - (RASTER_LINES - 1) / 2) * RASTER_SPACING
+        xs = np.maximum(xs, est["near_edge_x"] + EDGE_MARGIN)
         y0, y1 = centre[1] - RASTER_HALF_Y, centre[1] + RASTER_HALF_Y
+        held = start.palm_position.copy()
+        # The palm rises by the pelvis drop and the hover height (relative to the pelvis), so
+        # that it clears the table while the pelvis, faster than the palm's target, lowers.
+        held[_HAND, 2] += drop + HOVER
         segs = [
-            Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot, "cartesian_impedance", cart),
-            Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot, "hybrid", press, correct=False),
+            Segment("crouch", CROUCH_TIME, held, rot, "cartesian_impedance", cart, whole_body=crouched, correct=False),
+            Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot_at(y0), "cartesian_impedance", cart),
+            Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot_at(y0), "hybrid", press, correct=False),
         ]
         line_time = (y1 - y0) / WIPE_SPEED
+        y_end = y0
         for k, x in enumerate(xs):
             ya, yb = (y0, y1) if k % 2 == 0 else (y1, y0)
+            y_end = yb
             if k > 0:
                 segs.append(
                     Segment(
-                        f"shift_{k}", 0.6, palm_at(x, ya, z_contact), rot, "hybrid", press, blend=0.0, correct=False
+                        f"shift_{k}",
+                        0.6,
+                        palm_at(x, ya, z_contact),
+                        rot_at(ya),
+                        "hybrid",
+                        press,
+                        blend=0.0,
+                        correct=False,
                     )
                 )
             segs.append(
                 Segment(
-                    f"wipe_{k}", line_time, palm_at(x, yb, z_contact), rot, "hybrid", press, blend=0.0, correct=False
+                    f"wipe_{k}",
+                    line_time,
+                    palm_at(x, yb, z_contact),
+                    rot_at(yb),
+                    "hybrid",
+                    press,
+                    blend=0.0,
+                    correct=False,
                 )
             )
         segs.append(
             Segment(
                 "lift",
                 1.5,
-                palm_at(xs[-1], segs[-1].palm_position[_HAND][1] + offset[1], HOVER),
-                rot,
+                palm_at(xs[-1], y_end, HOVER),
+                rot_at(y_end),
                 "cartesian_impedance",
                 press,
             )
