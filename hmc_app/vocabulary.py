@@ -25,6 +25,7 @@ __all__ = [
     "EXPERT_KINDS",
     "PalmWrenchSolve",
     "PALM_WRENCH_SOLVES",
+    "DEFAULT_PALM_WRENCH_SOLVE",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -59,3 +60,5 @@ EXPERT_KINDS: Final[tuple[ExpertKind, ...]] = get_args(ExpertKind)
 #: and a policy's proprioception mean.
 PalmWrenchSolve = Literal["arm", "joint"]
 PALM_WRENCH_SOLVES: Final[tuple[PalmWrenchSolve, ...]] = get_args(PalmWrenchSolve)
+#: The controller's solve unless configured otherwise (`MetaControllerConfig.palm_wrench_solve`).
+DEFAULT_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "joint"

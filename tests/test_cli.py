@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -82,3 +83,14 @@ def test_bench_policy_measures_the_time_token_configuration_and_rejects_a_bad_on
     assert timed["size"] == "tiny, time token 8" and timed["params"] > plain["params"]  # the token's MLP
     bad = _hmc("bench", "policy", "--size", "tiny", "--time-frequencies", "17")
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("hmc: error: --time-frequencies")
+
+
+def test_the_cli_picks_the_gl_backend_before_anything_imports_mujoco():
+    """MuJoCo reads MUJOCO_GL when it is first imported: `hmc` sets EGL for a machine
+    without a display at import, so nothing the CLI module imports may load MuJoCo first
+    (the head camera of `hmc eval`'s and `hmc demos`' workers would fall back to GLFW)."""
+    code = "import sys, hmc_app.cli; print(sorted(m for m in ('mujoco', 'pinocchio', 'numba') if m in sys.modules))"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout

@@ -36,11 +36,17 @@ from typing import Any
 
 import numpy as np
 
-from hmc_app.cli_options import default_of
-from hmc_app.control.meta_controller import MetaControllerConfig
 from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
-from hmc_app.vocabulary import EXPERTS, HANDS, PALM_WRENCH_SOLVES, TASK_NAMES, VARIATIONS, PalmWrenchSolve
+from hmc_app.vocabulary import (
+    DEFAULT_PALM_WRENCH_SOLVE,
+    EXPERTS,
+    HANDS,
+    PALM_WRENCH_SOLVES,
+    TASK_NAMES,
+    VARIATIONS,
+    PalmWrenchSolve,
+)
 
 __all__ = [
     "EstimatorRow",
@@ -62,7 +68,7 @@ REST_SECONDS = 1.5
 _HYBRID = EXPERTS.index("hybrid")
 #: Which estimate is measured: the controller's `palm_wrench_solve` (see the module docstring).
 SOLVES = PALM_WRENCH_SOLVES
-_DEFAULT_SOLVE: PalmWrenchSolve = default_of(MetaControllerConfig, "palm_wrench_solve")
+_DEFAULT_SOLVE: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 
 
 @dataclass(frozen=True)
@@ -147,6 +153,7 @@ def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
 def _episode_rows(
     task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: PalmWrenchSolve = _DEFAULT_SOLVE
 ) -> list[EstimatorRow]:
+    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.demos import run_episode
 
     traces = [_Trace(), _Trace()]
@@ -251,6 +258,7 @@ def rest_bias(
 ) -> list[RestBias]:
     """Each task scene held in its initial posture: the median estimate magnitude per hand,
     with the controller's `palm_wrench_solve` = solve."""
+    from hmc_app.control.meta_controller import MetaControllerConfig
     from hmc_app.demos.scripted_expert import COMMAND_EVERY
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation

@@ -91,7 +91,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.vocabulary import EXPERTS, PALM_SITES, PALM_WRENCH_SOLVES, PalmWrenchSolve
+from hmc_app.vocabulary import DEFAULT_PALM_WRENCH_SOLVE, EXPERTS, PALM_SITES, PALM_WRENCH_SOLVES, PalmWrenchSolve
 
 __all__ = [
     "EXPERTS",
@@ -158,7 +158,7 @@ class MetaControllerConfig:
     parameter_time_constant: float = 0.05
     observer_gain: float = 40.0
     hard_switch: bool = False
-    palm_wrench_solve: PalmWrenchSolve = "joint"
+    palm_wrench_solve: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 
     def __post_init__(self) -> None:
         if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
