@@ -7,8 +7,8 @@ force-controlled (s_i = 1) or position-controlled (s_i = 0):
     f_cmd = f_d + kf (f_d - f) + ki  integral (f_d - f) dt      (force law along S_f)
     w_lin = S_p (Kx e_p + Dx (v_d - v)) + S_f (f_cmd - Df v)
     w_rot = Kr e_r + Dr (w_d - w)
-    tau   = J^T [w_lin, w_rot] + J_w^T S_f (f_cmd - Df v) + tau_gravity(q)
-            (+ the waist hold and null-space posture of the Cartesian expert)
+    tau   = J^T [w_lin, w_rot] + tau_gravity(q)  (+ the waist hold and null-space posture of the
+            Cartesian expert)
 
 f is the force the palm exerts on the environment, from the sensorless estimator; f_d the
 set-point in the task frame [N]. The paper writes the force term as S_f (f_d - f); here
@@ -16,13 +16,6 @@ f_d is fed forward and the error closes the loop through a proportional gain kf 
 integral gain ki [1/s] (clamped to +/- `integral_limit` [N] against wind-up, integrated only
 while the expert is in use), so the steady-state force matches the set-point rather than
 settling at half of it. Df [N s/m] damps motion along the force axes.
-
-J is the palm's 6 x 7 Jacobian over its arm, J_w its 6 x 3 Jacobian over the waist: the
-force part is pressed by the waist as well as the arm, since near the arm's singular band
-(elbow about 1.3-1.6 rad, the arm nearly straight) J^T maps a force along the arm to almost
-no joint torque, and an arm-only force command is partly lost there (from the wipe task's
-standing posture the table received 10.7-12.5 N of a 15 N set-point with the arm alone,
-12.2-14.5 N with the waist too).
 """
 
 from __future__ import annotations
@@ -154,7 +147,6 @@ def hybrid_torque(
     palm_velocity,
     tau_gravity,
     jacobian,
-    waist_jacobian,
     twist,
     nullspace,
     error,
@@ -178,9 +170,8 @@ def hybrid_torque(
 ):
     """out = the torque [N m] for the 17 upper-body joints. palm_force (2, 3): estimated
     force each palm exerts on the environment, pelvis frame [N]. scalars: (force_gain,
-    force_integral_gain, force_damping, integral_limit). jacobian (2, 6, 7): each palm's
-    Jacobian over its arm; waist_jacobian (2, 6, 3): over the waist. integral (2, 3) is
-    updated in place while `active`. work: (7, 7) scratch."""
+    force_integral_gain, force_damping, integral_limit). integral (2, 3) is updated in place
+    while `active`. work: (7, 7) scratch."""
     kf, ki, df, limit = scalars[0], scalars[1], scalars[2], scalars[3]
     bound = limit / max(ki, 1e-9)
     for i in range(q.shape[0]):
@@ -226,16 +217,6 @@ def hybrid_torque(
             wrench[a] = acc
         for a in range(3, 6):
             wrench[a] = stiffness[h, a] * error[h, a] + damping[h, a] * (palm_velocity[h, a] - twist[h, a])
-        for a in range(3):  # the force part S_f (f_cmd - Df v), which the waist applies too
-            acc = 0.0
-            for b in range(3):
-                acc += s_f[a, b] * (f_cmd[b] - df * twist[h, b])
-            f_d[a] = acc
-        for i in range(3):
-            acc = 0.0
-            for a in range(3):
-                acc += waist_jacobian[h, a, i] * f_d[a]
-            out[i] += acc
         arm_torque_into(
             out,
             arm_start[h],

@@ -402,10 +402,10 @@ def _kinematics(ws, q, dq, quat):
             ws.rotation[h],
             ws.jacobian[h],
         )
-        # the palm's waist columns: the joint wrench solve and the hybrid expert's force
-        frame_jacobian_columns(
-            ws.position[h], WAIST_COLUMNS, ws.waist_support[h], ws.rb_origin, ws.rb_axis, ws.waist_jacobian[h]
-        )
+        if ws.params[_P_JOINT_WRENCH] != 0.0:  # the palm's waist columns, for the joint wrench solve
+            frame_jacobian_columns(
+                ws.position[h], WAIST_COLUMNS, ws.waist_support[h], ws.rb_origin, ws.rb_axis, ws.waist_jacobian[h]
+            )
         c0 = ws.arm_start[h]
         hand_terms_one(
             ws.jacobian[h],
@@ -523,7 +523,6 @@ def _tick(ws, q, dq, tau_measured, quat, action):
         ws.palm_velocity,
         ws.gravity,
         ws.jacobian,
-        ws.waist_jacobian,
         ws.twist,
         ws.nullspace,
         ws.error,
