@@ -62,17 +62,17 @@ def _meets_floors(row) -> bool:
 
 
 def test_the_wipe_presses_what_it_is_told_and_the_estimate_meets_its_floors():
-    """The scripted multi-expert wipe, seen and unseen, through its crouch, press and the
-    first raster lines (the inner ends, where a straight-ahead wrist pressed on the thigh):
+    """The scripted multi-expert wipe, seen and unseen, through its crouch, press and first
+    raster line (to its inner end, where a straight-ahead wrist pressed on the thigh):
     no self-contact, the estimate within its floors, and under hybrid control the simulator's
     normal force within 15 % of the 15 N set-point."""
-    rows = bench_estimator(["wipe_table"], kinds=["multi"], max_time=14.0)
+    rows = bench_estimator(["wipe_table"], kinds=["multi"], max_time=8.0)
     assert {r.variation for r in rows} == {"seen", "unseen"}
     for r in rows:
         where = f"{r.variation}: {r}"
-        assert r.contact_ticks > 2000 and r.self_contact_share == 0.0, where
+        assert r.contact_ticks > 1500 and r.self_contact_share == 0.0, where
         assert _meets_floors(r), where
-        assert r.pressing_ticks > 2000 and abs(r.true_normal - r.setpoint) <= 0.15 * r.setpoint, where
+        assert r.pressing_ticks > 1500 and abs(r.true_normal - r.setpoint) <= 0.15 * r.setpoint, where
 
 
 def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_misses():

@@ -41,18 +41,23 @@ error leaves (under 0.01 N on the simulated G1).
 Where it fails (measured by `hmc bench estimator`, tables in docs/benchmarks.md):
 
 * Contacts elsewhere on the robot: an elbow pressed on the torso or a wrist on a thigh loads
-  the same joints, and both solves read it as a palm wrench (the 90th percentiles of several
-  hundred per cent in the squeeze and the wipe before their scripts kept those clear).
+  the same joints, and both solves read it as a palm wrench (90th percentiles of several
+  hundred per cent in the squeeze and the wipe where the scripts let an elbow or a wrist
+  touch).
 * The arm near straight (elbow about 1.3-1.6 rad): the 6 x 7 Jacobian is nearly singular
   (smallest singular value about 0.002), a palm force along the arm makes almost no torque
   at the arm's joints, and the arm solve reads it as a palm moment (median errors of
   60-90 % in that band). The joint solve reads it through the waist; `palm_wrench_conditioning`
   reports each solve's conditioning, and the page labels the arrow unreliable below
   `WELL_CONDITIONED`.
-* Several contacts on one hand away from the palm site (the drawer's hand wedged between the
-  handle bar and the cabinet): their moments about the palm site are real, the prior shrinks
-  them, and part of the force is misread; small forces (a few N, the drawer's pull) carry the
-  observer's model error of a few tenths of a newton, 10-20 % of them.
+* Fast-changing forces: the residual is the external torque low-passed at K_o, so a
+  force that changes within tens of milliseconds (sliding, a latch letting go, a hand
+  hitting an edge) is read late; in the scripted wipe the estimate is within 1-2 % of the
+  true force low-passed the same way, and that lag is most of its 4-5 % median error.
+* A moving base: the robot-side model is fixed at the pelvis and knows only its orientation,
+  so the pelvis's own acceleration reads as a palm force (0.4 N median, up to 4 N, for the
+  drawer task's 9 cm/s step back with nothing touched), which is 10-20 % of the drawer's
+  2-4 N pull.
 """
 
 from __future__ import annotations
