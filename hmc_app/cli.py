@@ -22,7 +22,7 @@ import sys
 from hmc_app.bench import TICKS
 from hmc_app.bench.estimator_bench import SOLVES, bench_estimator
 from hmc_app.bench.teleop_bench import bench_teleop
-from hmc_app.cli_options import default_of
+from hmc_app.cli_options import default_of, split_names
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.headless import use_egl_without_display
 from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT, is_loopback
@@ -203,7 +203,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         task_class(args.task)
         print(format_teleop_bench(bench_teleop(task=args.task)))
         return 0
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    tasks = split_names(args.tasks)
     for t in tasks:
         task_class(t)  # unknown names fail here, before any timing
     if args.ticks < 1:
@@ -223,9 +223,9 @@ def _bench_estimator(args: argparse.Namespace) -> int:
     from hmc_app.bench.estimator_bench import format_estimator_bench, rest_bias
     from hmc_app.demos.demos import _check
 
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
-    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
-    variations = [v.strip() for v in args.variation.split(",") if v.strip()]
+    tasks = split_names(args.tasks)
+    kinds = split_names(args.kinds)
+    variations = split_names(args.variation)
     for t in tasks:
         for k in kinds:
             for v in variations:

@@ -15,7 +15,13 @@ import typing
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["default_of", "add_dataclass_options", "parse_dataclass"]
+__all__ = ["default_of", "add_dataclass_options", "parse_dataclass", "split_names"]
+
+
+def split_names(text: str) -> list[str]:
+    """The names of a comma-separated option value (``"wipe_table, lift_bottle"``), blanks
+    dropped."""
+    return [name.strip() for name in text.split(",") if name.strip()]
 
 
 def default_of(source: type | Callable[..., Any], name: str) -> Any:

@@ -26,6 +26,7 @@ __all__ = [
     "PalmWrenchSolve",
     "PALM_WRENCH_SOLVES",
     "DEFAULT_PALM_WRENCH_SOLVE",
+    "UNNAMED_PALM_WRENCH_SOLVE",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -62,3 +63,6 @@ PalmWrenchSolve = Literal["arm", "joint"]
 PALM_WRENCH_SOLVES: Final[tuple[PalmWrenchSolve, ...]] = get_args(PalmWrenchSolve)
 #: The controller's solve unless configured otherwise (`MetaControllerConfig.palm_wrench_solve`).
 DEFAULT_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "joint"
+#: The solve of a recording, dataset or checkpoint that does not name one: made before the
+#: joint solve existed, when the arm-only solve was the only one.
+UNNAMED_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "arm"

@@ -638,7 +638,6 @@ class MetaController:
         self._flags = np.zeros((2, _N), dtype=np.bool_)
         self._weights_used = np.zeros(len(EXPERTS))
         self._waist_jacobian = np.zeros((2, 6, 3))  # each palm's waist columns (joint solve)
-        self._work = np.zeros((7, 7))
         self._ws = self._bind()
         self.reset()
 
@@ -748,7 +747,7 @@ class MetaController:
             params=params,
             tau_out=self._tau_out,
             flags=self._flags,
-            work=self._work,
+            work=np.zeros((7, 7)),
             hand_work=np.zeros(HAND_WORK),
         )
 

@@ -27,6 +27,7 @@ from hmc_app.dataset.episode_samples import SampleSettings, episode_samples
 from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
 from hmc_app.dataset.statistics import DatasetStats
 from hmc_app.errors import ConfigError, DatasetError
+from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = ["build_dataset", "collect_recordings"]
 
@@ -84,7 +85,7 @@ def _check_inputs(files: list[Path], recover: bool) -> str:
 def _palm_wrench_solve(meta: dict) -> str:
     """A recording's palm-wrench solve; recordings made before the key existed all used the
     arm-only solve."""
-    return meta.get("palm_wrench_solve") or "arm"
+    return meta.get("palm_wrench_solve") or UNNAMED_PALM_WRENCH_SOLVE
 
 
 def _check_out(out: Path, overwrite: bool) -> None:

@@ -173,34 +173,19 @@ class WipeTableExpert(ScriptedExpert):
         ]
         line_time = (y1 - y0) / WIPE_SPEED
         y_end = y0
+
+        def in_contact(name: str, duration: float, x: float, y: float) -> Segment:
+            """A hybrid segment sliding on the table to contact point (x, y)."""
+            return Segment(
+                name, duration, palm_at(x, y, z_contact), rot_at(y), "hybrid", press, blend=0.0, correct=False
+            )
+
         for k, x in enumerate(xs):
             ya, yb = (y0, y1) if k % 2 == 0 else (y1, y0)
             y_end = yb
             if k > 0:
-                segs.append(
-                    Segment(
-                        f"shift_{k}",
-                        0.6,
-                        palm_at(x, ya, z_contact),
-                        rot_at(ya),
-                        "hybrid",
-                        press,
-                        blend=0.0,
-                        correct=False,
-                    )
-                )
-            segs.append(
-                Segment(
-                    f"wipe_{k}",
-                    line_time,
-                    palm_at(x, yb, z_contact),
-                    rot_at(yb),
-                    "hybrid",
-                    press,
-                    blend=0.0,
-                    correct=False,
-                )
-            )
+                segs.append(in_contact(f"shift_{k}", 0.6, x, ya))
+            segs.append(in_contact(f"wipe_{k}", line_time, x, yb))
         segs.append(
             Segment(
                 "lift",

@@ -8,7 +8,7 @@ import os
 
 __all__ = ["register"]
 
-from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass
+from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass, split_names
 from hmc_app.policy.bench import bench_policy
 from hmc_app.policy.config import (
     MAX_TIME_TOKEN,
@@ -295,8 +295,8 @@ def _eval(args: argparse.Namespace) -> int:
     from hmc_app.policy.evaluate import parse_variant, read_trials, write_tables
     from hmc_app.sim.tasks import TASKS, VARIATIONS
 
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
-    variations = [v.strip() for v in args.variation.split(",") if v.strip()]
+    tasks = split_names(args.tasks)
+    variations = split_names(args.variation)
     for t in tasks:
         if t not in TASKS:
             raise ConfigError(f"unknown task {t!r}; valid: {', '.join(TASKS)}")

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Literal, get_args
 
 from hmc_app.errors import ConfigError
-from hmc_app.vocabulary import EXPERTS, PALM_WRENCH_SOLVES, PalmWrenchSolve
+from hmc_app.vocabulary import EXPERTS, PALM_WRENCH_SOLVES, UNNAMED_PALM_WRENCH_SOLVE, PalmWrenchSolve
 
 __all__ = [
     "HMCPolicyConfig",
@@ -103,7 +103,7 @@ class HMCPolicyConfig:
     single_head: bool = False
     time_input: bool = False
     time_token: int = 0
-    palm_wrench_solve: PalmWrenchSolve = "arm"
+    palm_wrench_solve: PalmWrenchSolve = UNNAMED_PALM_WRENCH_SOLVE
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:

@@ -34,6 +34,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
 from hmc_app.policy.config import LR_SCHEDULES, HMCPolicyConfig, TrainConfig
 from hmc_app.policy.hmc_policy import HMCPolicy
+from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = [
     "TrainConfig",
@@ -87,7 +88,7 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
 def dataset_palm_wrench_solve(ds) -> str:
     """How the palm wrenches of dataset `ds`'s proprioception were solved (datasets built
     before the key: the arm-only solve, the only one then)."""
-    return str(ds.meta.get("palm_wrench_solve", "arm"))
+    return str(ds.meta.get("palm_wrench_solve", UNNAMED_PALM_WRENCH_SOLVE))
 
 
 def episode_time(ds, indices: np.ndarray) -> np.ndarray:
