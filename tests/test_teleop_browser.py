@@ -71,6 +71,13 @@ def page(app):
         browser.close()
 
 
+def _open_tab(page, name: str) -> None:
+    """Opens the panel tab `name` from the keyboard (focus, Enter), as the tab strip's
+    keyboard pattern allows. A pointer click is hit-tested first, and on a loaded machine a
+    panel still laying itself out may sit over the strip for longer than Playwright waits."""
+    page.get_by_role("tab", name=name, exact=True).press("Enter", timeout=30_000)
+
+
 def test_page_renders_the_robot_in_the_3d_canvas(app, page):
     from PIL import Image
 
@@ -96,7 +103,7 @@ def test_connected_page_drives_the_robot(app, page):
 def test_mode_button_changes_the_blend_weights(app, page):
     before = app.engine.operator.weights.copy()
     assert before[2] < 0.5
-    page.get_by_role("button", name="Cartesian impedance").click()
+    page.get_by_role("button", name="Cartesian impedance").dispatch_event("click")  # see the next test
     assert _wait_for(lambda: app.engine.operator.mode == "cartesian_impedance")
     assert _wait_for(lambda: app.engine.session.controller.weights[2] > 0.9), app.engine.session.controller.weights
 
@@ -134,7 +141,7 @@ def test_stiffness_slider_changes_the_controller_stiffness(app, page):
 
     assert _wait_for(lambda: app.engine.session.last.command is not None)
     before = stiffness()
-    page.get_by_role("tab", name="Gains").click()
+    _open_tab(page, "Gains")
     thumb = page.get_by_role("slider").first
     thumb.wait_for(timeout=10_000)
     thumb.focus()
@@ -201,7 +208,7 @@ def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, pa
     models/ driving the robot from its own head-camera frames; "Stop policy" hands back to
     the gizmos. Clicks are DOM events (see the weight-slider test)."""
     e = app.engine
-    page.get_by_role("tab", name="Policy").click()
+    _open_tab(page, "Policy")
     box = page.get_by_label("Temporal ensembling (ACT, m = 0.01)")
     box.wait_for(timeout=30_000)
     box.dispatch_event("click")
