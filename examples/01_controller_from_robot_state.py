@@ -70,6 +70,7 @@ def main() -> None:
         tau=model.gravity_torques().copy(),
         imu_quat=imu_quat,
         imu_gyro=np.zeros(3),
+        imu_acc=np.array([0.0, 0.0, 9.81]),  # standing still: the accelerometer reads -g
         motor_temperature=np.full(n, 35.0),
     )
 

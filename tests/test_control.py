@@ -3,6 +3,8 @@ stiffness, hybrid force control, the sensorless force estimator, blending, safet
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -436,7 +438,7 @@ def _hand_built_state(rng: np.random.Generator, *, nan: bool = False) -> RobotSt
     if nan:
         q[rng.integers(N)] = np.nan
     quat = np.array([1.0, 0.0, 0.0, 0.0])
-    return RobotState(0.0, UPPER_BODY_JOINTS, q, dq, tau, quat, np.zeros(3), np.full(N, 30.0))
+    return RobotState(0.0, UPPER_BODY_JOINTS, q, dq, tau, quat, np.zeros(3), np.array([0, 0, 9.81]), np.full(N, 30.0))
 
 
 def test_the_controller_runs_from_a_hand_built_state_without_any_simulator():
@@ -576,6 +578,7 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
             q,
             dq,
             w.gravity_vector,
+            np.zeros(3),  # a fixed pelvis, as pinocchio's model
             w.rotation,
             w.origin,
             w.world_axis,
@@ -613,6 +616,96 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
             np.testing.assert_allclose(jac, model.frame_jacobian(palm)[:, ARM_INDEX[h]], rtol=0, atol=1e-12)
 
 
+def test_the_momentum_terms_of_a_turning_pelvis_match_mujocos_floating_base():
+    """With the pelvis turning at w (its free joint's angular velocity), the compiled terms'
+    momentum_gen equals the joint rows of MuJoCo's M(q) qvel, and coriolis_t_dq equals
+    dT/dq (T the kinetic energy 1/2 qvel^T M qvel, by central differences), for the full
+    floating-base robot: the observer's terms when the base rocks."""
+    from hmc_app.control.rigid_body import RigidBodyTerms, rigid_body_terms
+
+    m = build_g1_spec().compile()
+    d = mujoco.MjData(m)
+    model = RobotModel(m)
+    tree = model.kinematic_tree(("left_palm", "right_palm"))
+    w = RigidBodyTerms(tree)
+    dofs = np.array([m.joint(j).dofadr[0] for j in UPPER_BODY_JOINTS])
+    qpos_adr = np.array([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS])
+    rng = np.random.default_rng(3)
+
+    def kinetic_energy(qpos, qvel):
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        out = np.zeros(m.nv)
+        mujoco.mj_mulM(m, d, out, qvel)
+        return 0.5 * qvel @ out, out
+
+    for _ in range(3):
+        q, dq, root_w = rng.uniform(-1.0, 1.0, N), rng.uniform(-2, 2, N), rng.uniform(-1.5, 1.5, 3)
+        qpos, qvel = np.zeros(m.nq), np.zeros(m.nv)
+        qpos[3] = 1.0  # the pelvis at the origin, unrotated: its frame is the tree's
+        qpos[qpos_adr], qvel[dofs], qvel[3:6] = q, dq, root_w
+        _, mqvel = kinetic_energy(qpos, qvel)
+        rigid_body_terms(
+            tree.parent,
+            tree.joint_rotation,
+            tree.joint_translation,
+            tree.axis,
+            tree.mass,
+            tree.lever,
+            tree.inertia,
+            tree.armature,
+            q,
+            dq,
+            np.array([0.0, 0.0, -9.81]),
+            root_w,
+            w.rotation,
+            w.origin,
+            w.world_axis,
+            w.velocity,
+            w.momentum,
+            w.mass_moment,
+            w.subtree_mass,
+            w.gravity,
+            w.momentum_gen,
+            w.coriolis_t_dq,
+        )
+        model.update(q, dq)
+        assert np.abs(mqvel[dofs] - model.mass_matrix() @ dq).max() > 0.1  # the pelvis's turn counts
+        np.testing.assert_allclose(w.momentum_gen, mqvel[dofs], rtol=0, atol=1e-9)
+        h, dt_dq = 1e-6, np.zeros(N)
+        for i, adr in enumerate(qpos_adr):
+            plus, minus = qpos.copy(), qpos.copy()
+            plus[adr] += h
+            minus[adr] -= h
+            dt_dq[i] = (kinetic_energy(plus, qvel)[0] - kinetic_energy(minus, qvel)[0]) / (2 * h)
+        assert np.abs(dt_dq[:3]).max() > 0.05  # the waist's row, zero on a fixed pelvis, is not here
+        np.testing.assert_allclose(w.coriolis_t_dq, dt_dq, rtol=0, atol=1e-6)
+
+
+def test_a_base_that_drives_back_and_stops_is_not_read_as_contact():
+    """The whole-body stand-in drives the base back at 0.4 m/s and stops; the pelvis
+    accelerates and rocks (0.5 rad/s of pitch rate). Nothing touches the hands (the
+    simulator's hand contact force is zero throughout), so the estimate should stay near
+    zero: without the gyro and accelerometer terms its 90th percentile is 10-14 N."""
+    from hmc_app.session import ControlSession
+
+    sim = Simulation("open_drawer", seed=0)
+    session = ControlSession(sim)
+    hold, wb = session.hold_command(), sim.task.initial_whole_body()
+    estimates = []
+    for vx, seconds in ((0.0, 0.3), (-0.4, 1.0), (0.0, 1.0)):
+        command = dataclasses.replace(hold, whole_body=dataclasses.replace(wb, vx=vx))
+        for k in range(round(seconds / sim.control_dt)):
+            if k % 10 == 0:
+                session.command(command)
+            rec = session.step()
+            assert not rec.palm_force_truth.any()
+            estimates.append(np.linalg.norm(rec.palm_wrench_estimate[:, :3], axis=1).max())
+    assert sim.data.qpos[0] < -0.3  # the base did move back
+    estimates = np.array(estimates)
+    assert np.median(estimates) < 0.5 and np.percentile(estimates, 90) < 2.5, np.percentile(estimates, [50, 90])
+
+
 def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
     """Closed loop with a push on the right palm: every tick, the controller's palm terms,
     observer residual, palm wrenches and the joint-space and Cartesian expert torques equal
@@ -632,7 +725,9 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
     weights = np.array([0.2, 0.3, 0.3, 0.2])
     push = rig.push_palm(np.array([5.0, -8.0, 12.0]))
     for k in range(300):
-        state = rig.robot.read()
+        # The pinocchio path's model has a fixed pelvis: the pelvis's turn (the gyro), which
+        # only the compiled terms take, is left out here and checked against MuJoCo above.
+        state = dataclasses.replace(rig.robot.read(), imu_gyro=np.zeros(3))
         if k > 0:
             assert mc._targets is not None
             mc.set_command(mc._targets, ExpertProfiles(), weights)
@@ -645,7 +740,7 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
         assert t is not None
         ref_model.update(state.q, state.dq, state.imu_quat)
         ref_hands.update(ref_model, state.dq, t.palm_position, t.palm_rotation)
-        ref_obs.update(ref_model, state.dq, state.tau, mc.dt)
+        ref_obs.update(ref_model, state.dq, state.tau, mc.dt, state.imu_acc)
         for name in ("position", "rotation", "jacobian", "twist", "jt_pinv", "nullspace", "error"):
             np.testing.assert_allclose(
                 getattr(mc.hands, name), getattr(ref_hands, name), rtol=0, atol=1e-9, err_msg=name

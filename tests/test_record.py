@@ -73,7 +73,7 @@ def test_recorded_episode_matches_the_ticks_of_the_same_run(recorded):
     assert ep.closed_cleanly and len(ep.state) == len(ticks) == 500
     stack = lambda f: np.array([f(r) for r in ticks])  # noqa: E731
     assert np.array_equal(ep.state.time, stack(lambda r: r.state.time))
-    for name in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"):
+    for name in ("q", "dq", "tau", "imu_quat", "imu_gyro", "imu_acc", "motor_temperature"):
         assert np.array_equal(ep.state[name], stack(lambda r, name=name: getattr(r.state, name))), name
     for name in ("q_d", "dq_d", "kp", "kd", "tau_ff"):
         assert np.array_equal(ep.motor[name], stack(lambda r, name=name: getattr(r.motor, name))), name

@@ -71,6 +71,7 @@ from hmc_app.robot.robot_model import RobotModel
 
 __all__ = [
     "MomentumObserver",
+    "apparent_gravity_into",
     "palm_wrenches",
     "palm_wrenches_into",
     "observer_step",
@@ -108,11 +109,17 @@ class MomentumObserver:
         self._p0[:] = 0.0
         self._primed[0] = False
 
-    def update(self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by dt [s] with measured joint velocities dq and applied torques tau."""
+    def update(
+        self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float, imu_acc: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Advance by dt [s] with measured joint velocities dq and applied torques tau. With
+        the accelerometer's specific force imu_acc [m/s^2, pelvis frame], gravity is the
+        apparent one, -imu_acc, so the pelvis's own acceleration is not read as contact."""
         dq = np.ascontiguousarray(dq, dtype=float)
         p = model.mass_matrix() @ dq
-        beta = model.gravity_torques() - model.coriolis_matrix().T @ dq
+        use_acc = imu_acc is not None and bool(np.isfinite(imu_acc).all())
+        gravity = model.field_torques(-np.asarray(imu_acc)) if use_acc else model.gravity_torques()
+        beta = gravity - model.coriolis_matrix().T @ dq
         observer_step(
             p,
             beta,
@@ -139,6 +146,23 @@ def observer_step(p, beta, tau, p0, primed, integral, residual, gain, dt):
         integral[i] += (tau[i] - beta[i] + residual[i]) * dt
     for i in range(p.shape[0]):
         residual[i] = gain * (p[i] - p0[i] - integral[i])
+
+
+@njit(cache=True)
+def apparent_gravity_into(acc, w, w_prev, imu_offset, dt, out):
+    """out = g - a_o [m/s^2, pelvis frame]: the apparent gravity at the pelvis origin of a
+    pelvis accelerating at a_o, from the accelerometer's specific force at the IMU, which
+    sits at r = imu_offset from the origin of a rigid pelvis turning at w (the gyro):
+    f = a_o + alpha x r + w x (w x r) - g, so g - a_o = -(f - alpha x r - w x (w x r)),
+    alpha = (w - w_prev) / dt. The observer integrates this term, so the difference quotient
+    adds no noise of its own: its integral is the gyro's change times r."""
+    r0, r1, r2 = imu_offset[0], imu_offset[1], imu_offset[2]
+    w0, w1, w2 = w[0], w[1], w[2]
+    al0, al1, al2 = (w0 - w_prev[0]) / dt, (w1 - w_prev[1]) / dt, (w2 - w_prev[2]) / dt
+    c0, c1, c2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
+    out[0] = -(acc[0] - (al1 * r2 - al2 * r1) - (w1 * c2 - w2 * c1))
+    out[1] = -(acc[1] - (al2 * r0 - al0 * r2) - (w2 * c0 - w0 * c2))
+    out[2] = -(acc[2] - (al0 * r1 - al1 * r0) - (w0 * c1 - w1 * c0))
 
 
 def palm_wrenches(residual: np.ndarray, hands: HandKinematics) -> np.ndarray:

@@ -60,6 +60,7 @@ from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, carte
 from hmc_app.control.force_estimator import (
     JOINT_WORK,
     MomentumObserver,
+    apparent_gravity_into,
     joint_palm_wrenches_into,
     joint_prior,
     observer_step,
@@ -84,11 +85,12 @@ from hmc_app.control.rigid_body import (
     frame_pose_jacobian,
     frame_support,
     gravity_in_pelvis,
+    gravity_torque,
     rigid_body_terms,
 )
 from hmc_app.control.targets import ControlTargets
 from hmc_app.errors import ConfigError
-from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
+from hmc_app.robot.g1_constants import IMU_IN_PELVIS, UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.vocabulary import DEFAULT_PALM_WRENCH_SOLVE, EXPERTS, PALM_SITES, PALM_WRENCH_SOLVES, PalmWrenchSolve
@@ -260,6 +262,11 @@ _TICK_FIELDS = (
     "momentum_gen",
     "coriolis_t_dq",
     "gravity_vector",
+    "apparent_gravity",
+    "root_w",
+    "last_w",
+    "imu_offset",
+    "observer_gravity",
     # palm terms (`HandKinematics`) and the damping of the two pseudo-inverses
     "position",
     "rotation",
@@ -362,9 +369,15 @@ def _all_finite(q, dq, quat):
 
 
 @njit(cache=True)
-def _kinematics(ws, q, dq, quat):
-    """Step 1 of the tick: rigid-body terms, palm poses, Jacobians and palm terms."""
+def _kinematics(ws, q, dq, quat, gyro):
+    """Step 1 of the tick: rigid-body terms, palm poses, Jacobians and palm terms. gyro (the
+    pelvis's angular velocity) enters the momentum observer's terms only; a non-finite
+    reading counts as a pelvis at rest."""
     gravity_in_pelvis(quat, ws.gravity_vector)
+    if _finite(gyro):
+        ws.root_w[:] = gyro
+    else:
+        ws.root_w[:] = 0.0
     rigid_body_terms(
         ws.parent,
         ws.joint_rotation,
@@ -377,6 +390,7 @@ def _kinematics(ws, q, dq, quat):
         q,
         dq,
         ws.gravity_vector,
+        ws.root_w,
         ws.rb_rotation,
         ws.rb_origin,
         ws.rb_axis,
@@ -425,7 +439,7 @@ def _kinematics(ws, q, dq, quat):
 
 
 @njit(cache=True)
-def _tick(ws, q, dq, tau_measured, quat, action):
+def _tick(ws, q, dq, tau_measured, quat, gyro, acc, action):
     """The whole tick (steps 1-5) in one compiled call. action: _BLEND, _RESUME (blend,
     the filter restarting from the last sent torque) or _DAMP (the damping fallback's
     gravity torque). Writes ws.tau_out and ws.flags; returns _BAD when a non-finite torque
@@ -439,9 +453,24 @@ def _tick(ws, q, dq, tau_measured, quat, action):
     n = q.shape[0]
     dt = params[_P_DT]
     # 1. robot model, palm terms, momentum observer, palm wrenches
-    _kinematics(ws, q, dq, quat)
+    _kinematics(ws, q, dq, quat, gyro)
+    # The observer sees the pelvis move: its rotation (the gyro) in the momentum terms and
+    # its acceleration in the apparent gravity (from the accelerometer), so a base that
+    # steps or sways reads as no contact. The experts compensate the IMU orientation's
+    # gravity (a noisy accelerometer has no place in a feed-forward torque). A non-finite
+    # accelerometer reading falls back to the latter.
+    if not ws.primed[0]:
+        ws.last_w[:] = ws.root_w  # no angular acceleration from before a reset
+    if _finite(acc):
+        apparent_gravity_into(acc, ws.root_w, ws.last_w, ws.imu_offset, dt, ws.apparent_gravity)
+        gravity_torque(
+            ws.rb_origin, ws.rb_axis, ws.rb_mass_moment, ws.rb_subtree_mass, ws.apparent_gravity, ws.observer_gravity
+        )
+    else:
+        ws.observer_gravity[:] = ws.gravity
     for i in range(n):
-        ws.beta[i] = ws.gravity[i] - ws.coriolis_t_dq[i]
+        ws.beta[i] = ws.observer_gravity[i] - ws.coriolis_t_dq[i]
+    ws.last_w[:] = ws.root_w
     observer_step(
         ws.momentum_gen,
         ws.beta,
@@ -684,6 +713,11 @@ class MetaController:
             momentum_gen=rb.momentum_gen,
             coriolis_t_dq=rb.coriolis_t_dq,
             gravity_vector=rb.gravity_vector,
+            apparent_gravity=np.zeros(3),
+            root_w=np.zeros(3),
+            last_w=np.zeros(3),
+            imu_offset=np.array(IMU_IN_PELVIS),
+            observer_gravity=np.zeros(_N),
             position=h.position,
             rotation=h.rotation,
             jacobian=h.jacobian,
@@ -837,7 +871,7 @@ class MetaController:
 
     # -- the tick --------------------------------------------------------------------------
     def _bumpless_start(self, state: RobotState) -> None:
-        _kinematics(self._ws, state.q, state.dq, state.imu_quat)
+        _kinematics(self._ws, state.q, state.dq, state.imu_quat, state.imu_gyro)
         self._use_targets(
             ControlTargets(state.q.copy(), np.zeros(_N), self.hands.position.copy(), self.hands.rotation.copy())
         )
@@ -861,7 +895,7 @@ class MetaController:
                 action = _DAMP
             elif self._mode.startswith("damping"):
                 action = _RESUME
-        code = _tick(self._ws, state.q, state.dq, state.tau, state.imu_quat, action)
+        code = _tick(self._ws, state.q, state.dq, state.tau, state.imu_quat, state.imu_gyro, state.imu_acc, action)
         if code & _STATE_BAD:
             # A corrupt reading: nothing can be computed from it. The tick repeated the last
             # torque (through the safety stage); say so. The next good reading resumes.

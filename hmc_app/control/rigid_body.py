@@ -24,7 +24,7 @@ S . f = a . (f_ang - o x f_lin), the moment of f about the joint axis.
   motion of both velocities and inertias, so only the velocity v_par(i) of joint i's parent
   body, which the subtree does not carry along, enters:
   (C^T dq)_i = dT/dq_i = -S_i . (v_par(i) x* H_i), with (v, w) x* (f, n) = (w x f, w x n + v x f).
-  It is zero for a joint on the (fixed) pelvis.
+  For a joint on the pelvis, v_par is the pelvis's own velocity: zero on a fixed base.
 * Gravity: g_i = -a_i . ((sum_b m_b c_b - m_i o_i) x g) over the subtree, m_i its mass and
   g the gravity vector in the pelvis frame: the torque that holds the subtree against its
   weight.
@@ -45,6 +45,7 @@ __all__ = [
     "frame_pose_jacobian",
     "frame_jacobian_columns",
     "gravity_in_pelvis",
+    "gravity_torque",
     "frame_support",
 ]
 
@@ -119,6 +120,7 @@ def rigid_body_terms(
     q,
     dq,
     gvec,
+    root_w,
     rotation,
     origin,
     world_axis,
@@ -132,7 +134,13 @@ def rigid_body_terms(
 ):
     """Fill the per-joint kinematics and the outputs gravity (g), momentum_gen (M dq) and
     coriolis_t_dq (C^T dq) for joint angles q, velocities dq and gravity vector gvec (pelvis
-    frame). Arrays as in `RigidBodyTerms` / `KinematicTree`."""
+    frame). Arrays as in `RigidBodyTerms` / `KinematicTree`.
+
+    root_w [rad/s, pelvis frame] is the pelvis's own angular velocity (the IMU's gyro): the
+    root then moves with the spatial velocity (0, root_w) at its origin, every body velocity
+    carries it, and momentum_gen and coriolis_t_dq are the joint rows of the floating-base
+    terms (the momentum observer's, with the pelvis's linear acceleration taken as part of
+    gvec). Zero gives the fixed-base terms; gravity and the frame terms do not depend on it."""
     n = q.shape[0]
     r0 = np.empty((3, 3))
     rq = np.empty((3, 3))
@@ -180,7 +188,7 @@ def rigid_body_terms(
         _cross_into(origin[i, 0], origin[i, 1], origin[i, 2], ax0, ax1, ax2, tmp, 0)
         for a in range(3):
             velocity[i, a] = tmp[a] * dq[i] + (velocity[pa, a] if pa >= 0 else 0.0)
-            velocity[i, 3 + a] = world_axis[i, a] * dq[i] + (velocity[pa, 3 + a] if pa >= 0 else 0.0)
+            velocity[i, 3 + a] = world_axis[i, a] * dq[i] + (velocity[pa, 3 + a] if pa >= 0 else root_w[a])
         # Joint i's bodies: centre of mass c, momentum at the origin L = m (v + w x c),
         # K = R I R^T w + c x L.
         m = mass[i]
@@ -234,26 +242,40 @@ def rigid_body_terms(
         if pa >= 0:
             vl0, vl1, vl2 = velocity[pa, 0], velocity[pa, 1], velocity[pa, 2]
             w0, w1, w2 = velocity[pa, 3], velocity[pa, 4], velocity[pa, 5]
-            _cross_into(w0, w1, w2, h0, h1, h2, cw, 0)  # f_lin = w x L
-            _cross_into(w0, w1, w2, momentum[i, 3], momentum[i, 4], momentum[i, 5], tmp, 0)
-            f3 = tmp[0]
-            f4 = tmp[1]
-            f5 = tmp[2]
-            _cross_into(vl0, vl1, vl2, h0, h1, h2, tmp, 0)
-            f3 += tmp[0]  # f_ang = w x K + v x L
-            f4 += tmp[1]
-            f5 += tmp[2]
-            _cross_into(o0, o1, o2, cw[0], cw[1], cw[2], tmp, 0)
-            coriolis_t_dq[i] = -(ax0 * (f3 - tmp[0]) + ax1 * (f4 - tmp[1]) + ax2 * (f5 - tmp[2]))
-        else:
-            coriolis_t_dq[i] = 0.0
-        # g_i = -a . ((sum m c - m o) x g)
+        else:  # the root: (0, root_w)
+            vl0, vl1, vl2 = 0.0, 0.0, 0.0
+            w0, w1, w2 = root_w[0], root_w[1], root_w[2]
+        _cross_into(w0, w1, w2, h0, h1, h2, cw, 0)  # f_lin = w x L
+        _cross_into(w0, w1, w2, momentum[i, 3], momentum[i, 4], momentum[i, 5], tmp, 0)
+        f3 = tmp[0]
+        f4 = tmp[1]
+        f5 = tmp[2]
+        _cross_into(vl0, vl1, vl2, h0, h1, h2, tmp, 0)
+        f3 += tmp[0]  # f_ang = w x K + v x L
+        f4 += tmp[1]
+        f5 += tmp[2]
+        _cross_into(o0, o1, o2, cw[0], cw[1], cw[2], tmp, 0)
+        coriolis_t_dq[i] = -(ax0 * (f3 - tmp[0]) + ax1 * (f4 - tmp[1]) + ax2 * (f5 - tmp[2]))
+    gravity_torque(origin, world_axis, mass_moment, subtree_mass, gvec, gravity)
+
+
+@njit(cache=True)
+def gravity_torque(origin, world_axis, mass_moment, subtree_mass, gvec, out):
+    """out_i = -a_i . ((sum m c - m o_i) x gvec) [N m]: the torque that holds each joint's
+    subtree against the acceleration field gvec [m/s^2, pelvis frame], from the subtree sums
+    of a `rigid_body_terms` pass. Linear in gvec, so any field costs one more pass: the
+    gravity of the IMU's orientation, or the apparent gravity in an accelerating pelvis
+    (minus the accelerometer's specific force)."""
+    g0, g1, g2 = gvec[0], gvec[1], gvec[2]
+    for i in range(out.shape[0]):
         ms = subtree_mass[i]
-        d0 = mass_moment[i, 0] - ms * o0
-        d1 = mass_moment[i, 1] - ms * o1
-        d2 = mass_moment[i, 2] - ms * o2
-        _cross_into(d0, d1, d2, gvec[0], gvec[1], gvec[2], tmp, 0)
-        gravity[i] = -(ax0 * tmp[0] + ax1 * tmp[1] + ax2 * tmp[2])
+        d0 = mass_moment[i, 0] - ms * origin[i, 0]
+        d1 = mass_moment[i, 1] - ms * origin[i, 1]
+        d2 = mass_moment[i, 2] - ms * origin[i, 2]
+        c0 = d1 * g2 - d2 * g1
+        c1 = d2 * g0 - d0 * g2
+        c2 = d0 * g1 - d1 * g0
+        out[i] = -(world_axis[i, 0] * c0 + world_axis[i, 1] * c1 + world_axis[i, 2] * c2)
 
 
 @njit(cache=True)

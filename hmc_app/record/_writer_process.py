@@ -133,8 +133,8 @@ class _EpisodeWriter:
             cols["tick"][:, 0].astype(int).tolist(),
             cols["modality"][:, 0].astype(int).tolist(),
         )
-        q, dq, tau, quat, gyro, temp = (
-            cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature")
+        q, dq, tau, quat, gyro, acc, temp = (
+            cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "imu_acc", "motor_temperature")
         )
         q_d, dq_d, kp, kd, tau_ff = (cols[k] for k in ("q_d", "dq_d", "kp", "kd", "tau_ff"))
         weights, wrench, truth = cols["weights"].tolist(), cols["wrench"], cols["force_truth"]
@@ -152,6 +152,7 @@ class _EpisodeWriter:
                         "tau": tau[i],
                         "imu_quat": quat[i],
                         "imu_gyro": gyro[i],
+                        "imu_acc": acc[i],
                         "motor_temperature": temp[i],
                     }
                 ),

@@ -134,7 +134,7 @@ class Episode:
     recovered_chunks: complete chunks read.
 
     Per-tick series (one message per control tick): state (q, dq, tau, imu_quat, imu_gyro,
-    motor_temperature), motor (q_d, dq_d, kp, kd, tau_ff), status (tick, weights (N, 4),
+    imu_acc where recorded, motor_temperature), motor (q_d, dq_d, kp, kd, tau_ff), status (tick, weights (N, 4),
     mode, modality), wrench_estimate (left, right (N, 6)), force_truth (left, right (N, 3)).
     On-change series: command (modality, weights, q_d, dq_d, palm_position (N, 2, 3),
     palm_rotation (N, 2, 3, 3), palm_velocity (N, 2, 6); the palm pose from

@@ -139,8 +139,11 @@ ROBOT_STATE = _obj(
         "tau": {"type": "array", "items": _NUM, "description": f"applied joint torque after clamping [N m], {_J}"},
         "imu_quat": _vec(4, "pelvis orientation (w, x, y, z), gravity-aligned frame"),
         "imu_gyro": _vec(3, "pelvis angular velocity in the pelvis frame [rad/s]"),
+        "imu_acc": _vec(3, "pelvis accelerometer, specific force a - g in the pelvis frame [m/s^2]"),
         "motor_temperature": {"type": "array", "items": _NUM, "description": f"winding temperature [deg C], {_J}"},
     },
+    # imu_acc is absent from recordings made before it was recorded
+    required=["time", "q", "dq", "tau", "imu_quat", "imu_gyro", "motor_temperature"],
 )
 
 MOTOR_COMMAND = _obj(

@@ -150,6 +150,8 @@ KNEES_BENT_QPOS = MappingProxyType(
 )
 
 HEAD_CAMERA = "head_camera"
+#: The pelvis IMU's position in the pelvis frame [m] (as in Unitree's description).
+IMU_IN_PELVIS = (0.04525, 0.0, -0.08339)
 
 
 def torque_limits(joints: tuple[str, ...] = ALL_JOINTS) -> np.ndarray:

@@ -33,6 +33,7 @@ from hmc_app.robot.g1_constants import (
     HEAD_CAMERA,
     HOME_PELVIS_HEIGHT,
     HOME_QPOS,
+    IMU_IN_PELVIS,
     JOINT_MOTOR,
 )
 
@@ -339,9 +340,8 @@ _PELVIS = _Inertial(
     principal_inertia=(0.010549, 0.0093089, 0.0079184),
 )
 
-#: Palm site 0.08 m along x of the wrist-yaw link; IMU site in the pelvis.
+#: Palm site 0.08 m along x of the wrist-yaw link.
 _PALM_OFFSET = (0.08, 0.0, 0.0)
-_IMU_IN_PELVIS = (0.04525, 0.0, -0.08339)
 _HEAD_CENTRE_IN_TORSO = (0.0, 0.0, 0.43)
 
 #: Body pairs whose capsules overlap by construction at the joints.
@@ -494,7 +494,7 @@ def build_g1_spec() -> mujoco.MjSpec:
     _add_visual_box(pelvis, "pelvis_visual", [0, 0, -0.06], [0.05, 0.11, 0.05], _DARK)
     imu = pelvis.add_site()
     imu.name = "imu_in_pelvis"
-    imu.pos = _IMU_IN_PELVIS
+    imu.pos = IMU_IN_PELVIS
     imu.size = [0.01, 0, 0]
 
     bodies = {"pelvis": pelvis}
@@ -560,7 +560,7 @@ def equip_g1_spec(spec: mujoco.MjSpec) -> None:
     if spec.site("imu_in_pelvis") is None:
         imu = pelvis.add_site()
         imu.name = "imu_in_pelvis"
-        imu.pos = _IMU_IN_PELVIS
+        imu.pos = IMU_IN_PELVIS
         imu.size = [0.01, 0, 0]
     for side in ("left", "right"):
         if spec.site(f"{side}_palm") is None:

@@ -25,7 +25,8 @@ class RobotState:
     time: [s] since the episode began. q, dq, tau: joint angle [rad], velocity [rad/s] and
     the torque actually applied after clamping [N m], for `joints`. imu_quat: pelvis
     orientation (w, x, y, z) in a gravity-aligned frame; imu_gyro: pelvis angular velocity
-    in the pelvis frame [rad/s]. motor_temperature: winding temperature per joint [deg C].
+    in the pelvis frame [rad/s]; imu_acc: the pelvis accelerometer's specific force a - g in
+    the pelvis frame [m/s^2], (0, 0, 9.81) standing still and upright. motor_temperature: winding temperature per joint [deg C].
     rgb: head-camera image (H, W, 3) uint8 when asked for, else None.
     """
 
@@ -36,6 +37,7 @@ class RobotState:
     tau: np.ndarray
     imu_quat: np.ndarray
     imu_gyro: np.ndarray
+    imu_acc: np.ndarray
     motor_temperature: np.ndarray
     rgb: np.ndarray | None = None
 

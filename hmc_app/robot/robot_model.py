@@ -223,6 +223,17 @@ class RobotModel:
         (cached per `update`; do not modify the returned array)."""
         return self._gravity
 
+    def field_torques(self, field: np.ndarray) -> np.ndarray:
+        """The joint torques [N m] that hold the upper body still in the uniform acceleration
+        field `field` [m/s^2, pelvis frame] instead of gravity: the apparent gravity g - a in a
+        pelvis accelerating at a, which is minus the accelerometer's specific force."""
+        saved = self.model.gravity.linear.copy()
+        self.model.gravity.linear = np.asarray(field, dtype=float)
+        try:
+            return pin.computeGeneralizedGravity(self.model, self.data, self._q).copy()
+        finally:
+            self.model.gravity.linear = saved
+
     def mass_matrix(self) -> np.ndarray:
         """Joint-space inertia M(q) in [kg m^2], armature included (symmetric)."""
         if self._mass is None:

@@ -30,6 +30,7 @@ class SimRobot(RobotInterface):
         m = sim.model
         self._quat_adr = m.sensor_adr[m.sensor("imu_quat").id]
         self._gyro_adr = m.sensor_adr[m.sensor("imu_gyro").id]
+        self._acc_adr = m.sensor_adr[m.sensor("imu_acc").id]
 
     def read(self, *, camera: bool = False) -> RobotState:
         sim = self.sim
@@ -42,6 +43,7 @@ class SimRobot(RobotInterface):
             tau=sim.upper_torque(),
             imu_quat=d.sensordata[self._quat_adr : self._quat_adr + 4].copy(),
             imu_gyro=d.sensordata[self._gyro_adr : self._gyro_adr + 3].copy(),
+            imu_acc=d.sensordata[self._acc_adr : self._acc_adr + 3].copy(),
             motor_temperature=sim.upper_temperature(),
             rgb=self.render_head_camera() if camera else None,
         )
