@@ -21,6 +21,7 @@ import sys
 
 from hmc_app.bench import TICKS
 from hmc_app.bench.estimator_bench import SOLVES, bench_estimator
+from hmc_app.bench.pipeline_bench import bench_pipeline
 from hmc_app.bench.teleop_bench import bench_teleop
 from hmc_app.cli_options import default_of, split_names
 from hmc_app.errors import ConfigError, HmcError
@@ -149,6 +150,18 @@ def build_parser() -> argparse.ArgumentParser:
         "waist's included, with a force prior) or arm (each palm from its arm's 7); default %(default)s",
     )
 
+    bpl = bsub.add_parser(
+        "pipeline",
+        help="where a scripted episode's time goes, per tick, against mj_step",
+        description="One recorded scripted episode per task (seed 0, seen): each part of the loop (controller, "
+        "whole body, task, ground truth, robot read, head camera, recorder, operator) per control tick and as a "
+        "ratio to mj_step in the same run; the episode's real-time factor without and with the head camera at "
+        "25 Hz; the recording's size and read time per robot-second.",
+    )
+    bpl.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
+    bpl.add_argument("--kind", default=default_of(bench_pipeline, "kind"), help="expert kind (default %(default)s)")
+    bpl.add_argument("--max-seconds", type=float, default=None, help="cap each episode's simulated time")
+
     ip = sub.add_parser(
         "info",
         help="describe the robot and the task scenes",
@@ -197,6 +210,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.bench == "estimator":
         return _bench_estimator(args)
+    if args.bench == "pipeline":
+        return _bench_pipeline(args)
     if args.bench == "teleop":
         from hmc_app.bench.teleop_bench import format_teleop_bench
 
@@ -221,7 +236,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _bench_estimator(args: argparse.Namespace) -> int:
     from hmc_app.bench.estimator_bench import format_estimator_bench, rest_bias
-    from hmc_app.demos.demos import _check
+    from hmc_app.demos.demos import check_episode_names
 
     tasks = split_names(args.tasks)
     kinds = split_names(args.kinds)
@@ -229,7 +244,7 @@ def _bench_estimator(args: argparse.Namespace) -> int:
     for t in tasks:
         for k in kinds:
             for v in variations:
-                _check(t, k, v)  # unknown names fail here, before any episode
+                check_episode_names(t, k, v)  # unknown names fail here, before any episode
     if args.seeds < 1:
         raise ConfigError("--seeds must be at least 1")
     if args.max_seconds is not None and not args.max_seconds > 0:
@@ -238,6 +253,19 @@ def _bench_estimator(args: argparse.Namespace) -> int:
         tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds, solve=args.solve
     )
     print(format_estimator_bench(rows, rest_bias(tasks, solve=args.solve), args.solve))
+    return 0
+
+
+def _bench_pipeline(args: argparse.Namespace) -> int:
+    from hmc_app.bench.pipeline_bench import format_pipeline_bench
+    from hmc_app.demos.demos import check_episode_names
+
+    tasks = split_names(args.tasks)
+    for t in tasks:
+        check_episode_names(t, args.kind, "seen")  # unknown names fail here, before any episode
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise ConfigError(f"--max-seconds must be positive, got {args.max_seconds}")
+    print(format_pipeline_bench(bench_pipeline(tasks, kind=args.kind, max_time=args.max_seconds)))
     return 0
 
 

@@ -73,10 +73,10 @@ def register(subparsers, bench_subparsers) -> None:
 
 def cmd_demos(args: argparse.Namespace) -> int:
     from hmc_app.cli_options import parse_dataclass
-    from hmc_app.demos.demos import _check, recorder_available, run_demos
+    from hmc_app.demos.demos import check_episode_names, recorder_available, run_demos
     from hmc_app.demos.hand_pushes import PushConfig
 
-    _check(args.task, args.experts, args.variation)
+    check_episode_names(args.task, args.experts, args.variation)
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
     if args.workers < 1:

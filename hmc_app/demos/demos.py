@@ -31,7 +31,15 @@ from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.sim.tasks import TASKS, VARIATIONS
 
-__all__ = ["EXPERT_CLASSES", "EpisodeResult", "make_expert", "run_episode", "run_demos", "recorder_available"]
+__all__ = [
+    "EXPERT_CLASSES",
+    "EpisodeResult",
+    "check_episode_names",
+    "make_expert",
+    "run_episode",
+    "run_demos",
+    "recorder_available",
+]
 
 #: Task name -> "module:Class" of its scripted expert.
 EXPERT_CLASSES: dict[str, str] = {
@@ -69,7 +77,8 @@ class EpisodeResult:
     pushes: int = 0
 
 
-def _check(task: str, kind: str, variation: str) -> None:
+def check_episode_names(task: str, kind: str, variation: str) -> None:
+    """Raises `UnknownNameError` naming the valid choices for an unknown task, kind or variation."""
     if task not in TASKS:
         raise UnknownNameError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
     if kind not in KINDS:
@@ -121,7 +130,7 @@ def run_episode(
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
-    _check(task, kind, variation)
+    check_episode_names(task, kind, variation)
     wall0 = time.perf_counter()
     sim = Simulation(task, variation=variation, seed=seed)
     session = ControlSession(sim, camera_every=camera_every, config=controller or MetaControllerConfig())
@@ -268,7 +277,7 @@ def run_demos(
 ) -> list[EpisodeResult]:
     """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) in `workers` processes,
     with a progress bar on stderr, each with `push` (see `run_episode`). Results in seed order."""
-    _check(task, kind, variation)
+    check_episode_names(task, kind, variation)
     if episodes < 1:
         raise ConfigError("--episodes must be at least 1")
     if workers < 1:

@@ -110,6 +110,8 @@ class Simulation:
         )
         self.control_dt = CONTROL_DT
         self._substeps = max(1, int(round(CONTROL_DT / m.opt.timestep)))
+        #: The physics step, mujoco.mj_step(model, data); `hmc bench pipeline` times it here.
+        self.physics_step = mujoco.mj_step
         self.episode_end: str | None = None
         self.reset()
 
@@ -203,7 +205,7 @@ class Simulation:
             self._legs_height = self.whole_body.height
         for _ in range(self._substeps):
             self.task.before_step(m, d)
-            mujoco.mj_step(m, d)
+            self.physics_step(m, d)
         self.thermal.step(d.actuator_force if self._act_in_order else d.actuator_force[self._act_all], self.control_dt)
         self._check_stability()
         self.task.after_step(m, d, self.context())
