@@ -111,7 +111,7 @@ def test_holding_still_for_one_second_is_quiet(variation, seed):
     for _ in range(500):
         sim.step()
     assert sum(d.warning[i].number for i in range(len(d.warning))) == 0
-    assert task.table_contacts(m, d) == []  # nothing of the robot touches the table
+    assert task.table_contacts(sim.contacts) == []  # nothing of the robot touches the table
     palm = d.site_xpos[m.site("right_palm").id]
     # The default hold gains let the arm and torso sag a little under gravity, no more.
     assert np.linalg.norm(palm - palm_start) < 0.04
@@ -156,7 +156,7 @@ class _HandDriver:
             f_down = down(t) if callable(down) else down
             d.xfrc_applied[b, :3] = [300 * e[0] - 20 * vel[3], 300 * e[1] - 20 * vel[4], -f_down]
             sim.step()
-            for g, pos, f in _wipe(sim).table_contacts(sim.model, d):
+            for g, pos, f in _wipe(sim).table_contacts(sim.contacts):
                 if g == sim.model.geom("right_hand_collision").id:
                     self.contacts.append((pos[:2].copy(), float(f[0])))
 

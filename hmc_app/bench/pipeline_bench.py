@@ -10,7 +10,8 @@ figures compare across machines. The parts:
 * whole body: the lower-body stand-in's step and leg targets;
 * thermal: the motor winding model;
 * task: the task's own per-step hooks and its status (success checks and metrics);
-* ground truth: the true palm contact forces;
+* ground truth: the contact table of each step (the task reads it too) and the true palm
+  contact forces;
 * robot read: `RobotInterface.read` (the state's copies), without the camera;
 * head camera: rendering the head-camera image (every 20th tick, 25 Hz, averaged over all ticks);
 * recorder: the recorder's per-tick hand-over (its writer runs in its own process);
@@ -133,6 +134,7 @@ def _instrument(clock: _StageClock, session: Any) -> None:
         clock.wrap(sim.task, attr, "task")
     clock.wrap(sim, "task_status", "task")
     clock.wrap(sim, "true_palm_forces", "ground truth")
+    clock.wrap(sim.contacts, "refresh", "ground truth")  # the contact table the task and the truth read
     clock.wrap(session.robot, "read", "robot read")
     clock.wrap(session.robot, "render_head_camera", "head camera")
     step = session.step

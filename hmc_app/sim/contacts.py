@@ -1,13 +1,24 @@
-"""Ground-truth contact queries on MjData, vectorised over the contact list (a task checks
-them every control tick, so a Python loop over all foot contacts would cost more than the
-physics step)."""
+"""Ground-truth contact queries on MjData.
+
+`ContactTable` reads the active contacts of one state once: their geom pairs, points,
+frames and forces, in one compiled pass over MuJoCo's contact list. The simulator refreshes
+it after every step, and everything that asks about contacts in that state (the task's
+checks and metrics, the true palm forces, the contact normals) reads the same table instead
+of scanning the list again. `contacts_between` and `contact_force` are the same queries
+straight from MjData and `mujoco.mj_contactForce`, for code that holds no table.
+
+Conventions (MuJoCo's): a contact's frame has the normal as its first row, pointing from
+geom1 to geom2; its force, in that frame (normal, tangential 1, tangential 2) [N], is the
+force geom1 applies to geom2; world-frame forces here are that force on geom2.
+"""
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
-__all__ = ["contacts_between", "contact_force"]
+__all__ = ["ContactTable", "contacts_between", "contact_force"]
 
 _EMPTY = np.zeros(0, dtype=int)
 
@@ -35,3 +46,139 @@ def contact_force(model: mujoco.MjModel, data: mujoco.MjData, index: int, out: n
     f = np.zeros(6) if out is None else out
     mujoco.mj_contactForce(model, data, int(index), f)
     return f[:3]
+
+
+class ContactTable:
+    """The active contacts (those with constraint rows) of one MjData state, row k for
+    contact `index[k]` of `data.contact`: geom (n, 2) ids, pos (n, 3) [m], frame (n, 3, 3)
+    (rows: normal, tangent 1, tangent 2), force (n, 3) in the contact frame [N] (what
+    `mj_contactForce` gives) and force_world (n, 3), the force on geom2 [N, world frame].
+    The arrays are views of preallocated buffers, valid until the next `refresh`."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self._elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+        self._alloc(64)
+        self.n = 0
+        self._f6 = np.zeros(6)
+
+    def _alloc(self, size: int) -> None:
+        self._index = np.zeros(size, dtype=np.int64)
+        self._geom = np.zeros((size, 2), dtype=np.int64)
+        self._pos = np.zeros((size, 3))
+        self._frame = np.zeros((size, 3, 3))
+        self._force = np.zeros((size, 3))
+        self._force_world = np.zeros((size, 3))
+        self._rows = np.zeros(size, dtype=np.int64)
+        self._side = np.zeros(size, dtype=np.int64)
+
+    def refresh(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Read the contacts of `data`'s current state."""
+        ncon = data.ncon
+        if ncon > self._index.shape[0]:
+            self._alloc(2 * ncon)
+        if ncon == 0:
+            self.n = 0
+            return
+        con = data.contact
+        self.n = _fill(
+            con.geom[:ncon],
+            con.efc_address[:ncon],
+            con.dim[:ncon],
+            con.pos[:ncon],
+            con.frame[:ncon],
+            data.efc_force,
+            self._elliptic,
+            self._index,
+            self._geom,
+            self._pos,
+            self._frame,
+            self._force,
+            self._force_world,
+        )
+        if not self._elliptic:  # a pyramidal cone's forces need MuJoCo's conversion
+            for k in range(self.n):
+                mujoco.mj_contactForce(model, data, int(self._index[k]), self._f6)
+                self._force[k] = self._f6[:3]
+                self._force_world[k] = self._frame[k].T @ self._f6[:3]
+
+    @property
+    def index(self) -> np.ndarray:
+        return self._index[: self.n]
+
+    @property
+    def geom(self) -> np.ndarray:
+        return self._geom[: self.n]
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self._pos[: self.n]
+
+    @property
+    def frame(self) -> np.ndarray:
+        return self._frame[: self.n]
+
+    @property
+    def force(self) -> np.ndarray:
+        return self._force[: self.n]
+
+    @property
+    def force_world(self) -> np.ndarray:
+        return self._force_world[: self.n]
+
+    def between(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows of contacts between a geom of set A and a geom of set B (boolean masks
+        over geom ids), in contact order: (rows, the A-side geom id of each, +1 where that
+        geom is the contact's geom2 (the world force is on it) else -1). The arrays are
+        valid until the next call."""
+        k = _between(self._geom, self.n, geoms_a, geoms_b, self._rows, self._side)
+        rows = self._rows[:k]
+        a_geom = np.where(self._side[:k] > 0, self._geom[rows, 1], self._geom[rows, 0])
+        return rows, a_geom, self._side[:k].astype(float)
+
+
+@njit(cache=True)
+def _fill(
+    geom, efc_address, dim, pos, frame, efc_force, elliptic, index, out_geom, out_pos, out_frame, out_force, out_world
+):
+    k = 0
+    for i in range(geom.shape[0]):
+        adr = efc_address[i]
+        if adr < 0:
+            continue
+        index[k] = i
+        out_geom[k, 0] = geom[i, 0]
+        out_geom[k, 1] = geom[i, 1]
+        for a in range(3):
+            out_pos[k, a] = pos[i, a]
+            for b in range(3):
+                out_frame[k, a, b] = frame[i, 3 * a + b]
+        if elliptic:
+            # mj_contactForce's elliptic case: the constraint force rows, in the contact frame
+            f0 = efc_force[adr]
+            f1 = efc_force[adr + 1] if dim[i] > 1 else 0.0
+            f2 = efc_force[adr + 2] if dim[i] > 1 else 0.0
+        else:
+            f0 = f1 = f2 = 0.0  # filled by the caller
+        out_force[k, 0] = f0
+        out_force[k, 1] = f1
+        out_force[k, 2] = f2
+        for a in range(3):
+            out_world[k, a] = frame[i, a] * f0 + frame[i, 3 + a] * f1 + frame[i, 6 + a] * f2
+        k += 1
+    return k
+
+
+@njit(cache=True)
+def _between(geom, n, geoms_a, geoms_b, rows, side):
+    k = 0
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if geoms_a[g1] and geoms_b[g2]:
+            rows[k] = r
+            side[k] = -1
+            k += 1
+        elif geoms_a[g2] and geoms_b[g1]:
+            rows[k] = r
+            side[k] = 1
+            k += 1
+    return k

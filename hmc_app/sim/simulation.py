@@ -26,7 +26,7 @@ from hmc_app.robot.g1_constants import (
 )
 from hmc_app.robot.robot_interface import MotorCommand
 from hmc_app.robot.robot_xml import load_robot_spec
-from hmc_app.sim.contacts import contacts_between
+from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.motor_thermal import MotorThermalModel
 from hmc_app.sim.scene import PELVIS_TARGET, build_scene
 from hmc_app.sim.tasks import make_task
@@ -105,8 +105,11 @@ class Simulation:
         self.whole_body = WholeBodyStandIn(m)
         self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
         self.task.bind(m)
+        #: The contacts of the current state, read once after each step, at reset and by
+        #: `task_status` (which may follow a state posed by hand).
+        self.contacts = ContactTable(m)
         self._context = TaskContext(
-            0.0, JointValues(ALL_JOINTS, self.thermal.temperature), self.thermal.params.overheat
+            0.0, JointValues(ALL_JOINTS, self.thermal.temperature), self.thermal.params.overheat, self.contacts
         )
         self.control_dt = CONTROL_DT
         self._substeps = max(1, int(round(CONTROL_DT / m.opt.timestep)))
@@ -135,6 +138,7 @@ class Simulation:
         d.mocap_quat[self._mocap] = quat
         self.task.reset(m, d)
         mujoco.mj_forward(m, d)
+        self.contacts.refresh(m, d)
         self.thermal.reset()
         self.episode_end = None
         self._outcome: TaskStatus | None = None
@@ -206,6 +210,7 @@ class Simulation:
         for _ in range(self._substeps):
             self.task.before_step(m, d)
             self.physics_step(m, d)
+        self.contacts.refresh(m, d)
         self.thermal.step(d.actuator_force if self._act_in_order else d.actuator_force[self._act_all], self.control_dt)
         self._check_stability()
         self.task.after_step(m, d, self.context())
@@ -231,6 +236,7 @@ class Simulation:
         later ones carry that success and failure (stages and metrics stay live), so a
         drawer pushed too hard after it opened, or a table wiped after a failure, does not
         change what happened. `reset()` clears it."""
+        self.contacts.refresh(self.model, self.data)  # MjData may have been posed since the last step
         s = self.task.status(self.model, self.data, self.context())
         if self._outcome is not None:
             s = TaskStatus(self._outcome.success, self._outcome.failure, s.stages, s.metrics)
@@ -240,24 +246,22 @@ class Simulation:
             return TaskStatus(s.success, s.failure, s.stages, s.metrics, timed_out=True)
         return s
 
-    def _hand_contacts(self):
-        """The active contacts between a hand and the world: (contact index, hand 0/1, +1 where
-        the hand is the contact's geom2, else -1) of each; the contact frame's normal points
-        from geom1 to geom2, so the sign turns it into the hand."""
-        idx, robot_geoms = contacts_between(self.data, self._hand_geom_any, self._not_robot_geom)
-        hands = np.where(self._hand_geom_left[robot_geoms], 0, 1)
-        signs = np.where(self.data.contact.geom[idx, 1] == robot_geoms, 1.0, -1.0)
-        return zip(idx, hands, signs)
+    def _hand_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contact table's rows between a hand and the world: (rows, hand 0/1, +1 where
+        the hand is the contact's geom2, else -1); the contact frame's normal points from
+        geom1 to geom2, so the sign turns it into the hand."""
+        rows, robot_geoms, signs = self.contacts.between(self._hand_geom_any, self._not_robot_geom)
+        return rows, np.where(self._hand_geom_left[robot_geoms], 0, 1), signs
 
     def true_palm_forces(self) -> np.ndarray:
         """Ground truth, not available on a real robot: the total contact force [N] the
         environment applies to each hand (left, right), summed over the contacts of the
-        bodies from the wrist-roll link outward, world frame."""
+        bodies from the wrist-roll link outward, world frame (the contacts as of the last
+        step, reset or `task_status`)."""
         out = np.zeros((2, 3))
-        f_contact = np.zeros(6)
-        for i, h, sign in self._hand_contacts():
-            mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
-            out[h] += sign * (self.data.contact.frame[i].reshape(3, 3).T @ f_contact[:3])
+        rows, hands, signs = self._hand_contacts()
+        if len(rows):
+            np.add.at(out, hands, signs[:, None] * self.contacts.force_world[rows])
         return out
 
     def palm_contact_normals(self) -> np.ndarray:
@@ -265,10 +269,10 @@ class Simulation:
         contact normal [-] pointing into the hand, averaged over its contacts weighted by
         their normal force (world frame); zeros for a hand without contact force."""
         out = np.zeros((2, 3))
-        f_contact = np.zeros(6)
-        for i, h, sign in self._hand_contacts():
-            mujoco.mj_contactForce(self.model, self.data, int(i), f_contact)
-            out[h] += f_contact[0] * sign * self.data.contact.frame[i, :3]
+        rows, hands, signs = self._hand_contacts()
+        if len(rows):
+            t = self.contacts
+            np.add.at(out, hands, (t.force[rows, 0] * signs)[:, None] * t.frame[rows, 0])
         norms = np.linalg.norm(out, axis=1, keepdims=True)
         return np.divide(out, norms, out=np.zeros_like(out), where=norms > 1e-9)
 

@@ -70,7 +70,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.errors import UnknownNameError
-from hmc_app.sim.contacts import contact_force, contacts_between
+from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 
 __all__ = [
@@ -267,7 +267,6 @@ class LiftBottle(Task):
             hand = model.body(f"{side}_wrist_roll_link").id
             bodies = {b for b in range(model.nbody) if self._in_subtree(model, b, hand)}
             self._hand_geom[side] = np.array([model.geom_bodyid[g] in bodies for g in range(model.ngeom)])
-        self._force6 = np.zeros(6)
 
     @staticmethod
     def _in_subtree(model: mujoco.MjModel, body: int, root: int) -> bool:
@@ -299,15 +298,16 @@ class LiftBottle(Task):
         self._last_time = 0.0
 
     # -- ground truth ----------------------------------------------------------------
-    def _contacts(self, model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, bool, bool]:
+    def _contacts(self, contacts: ContactTable) -> tuple[float, bool, bool]:
         """Squeeze force [N] (sum of the normal forces of robot-bottle contacts) and
         whether the left and right hands touch the bottle."""
-        squeeze, left, right = 0.0, False, False
-        idx, robot_geoms = contacts_between(data, self._robot_geom, self._is_bottle_geom)
-        for i, other in zip(idx, robot_geoms):
-            squeeze += abs(float(contact_force(model, data, i, self._force6)[0]))
-            left = left or bool(self._hand_geom["left"][other])
-            right = right or bool(self._hand_geom["right"][other])
+        squeeze = 0.0
+        rows, robot_geoms, _ = contacts.between(self._robot_geom, self._is_bottle_geom)
+        normal = contacts.force[:, 0]
+        for r in rows:
+            squeeze += abs(float(normal[r]))
+        left = bool(self._hand_geom["left"][robot_geoms].any())
+        right = bool(self._hand_geom["right"][robot_geoms].any())
         return squeeze, left, right
 
     def _pose(self, data: mujoco.MjData) -> tuple[float, float, np.ndarray]:
@@ -321,7 +321,7 @@ class LiftBottle(Task):
         return float(lowest - TABLE_TOP_HEIGHT), float(np.arccos(cos_t)), centre.copy()
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
-        squeeze, left, right = self._contacts(model, data)
+        squeeze, left, right = self._contacts(ctx.contacts)
         dt = max(0.0, ctx.time - self._last_time)
         self._last_time = ctx.time
         alpha = dt / (CRUSH_FILTER_TIMECONST + dt) if dt > 0 else 0.0
@@ -358,7 +358,7 @@ class LiftBottle(Task):
             self._hold_time = 0.0
 
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:
-        squeeze, _, _ = self._contacts(model, data)
+        squeeze, _, _ = self._contacts(ctx.contacts)
         height, tilt, _ = self._pose(data)
         metrics = {
             "bottle_height": height,

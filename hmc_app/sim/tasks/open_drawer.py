@@ -83,7 +83,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.errors import UnknownNameError
-from hmc_app.sim.contacts import contact_force, contacts_between
+from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand
 
@@ -356,7 +356,6 @@ class OpenDrawer(Task):
         robot_root = model.body_rootid[model.body("pelvis").id]
         self._task_geom = np.isin(model.geom_bodyid, list(task_bodies))
         self._robot_geom = model.body_rootid[model.geom_bodyid] == robot_root
-        self._wrench = np.zeros(6)
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         data.qpos[self._qadr] = 0.0
@@ -374,7 +373,7 @@ class OpenDrawer(Task):
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
         self._hand_inserted = self._hand_inserted or self._hand_in_slot(data)
         self._pulled = self._pulled or self._opening(data) > PULLED_OPENING
-        self._max_contact_force = max(self._max_contact_force, self._contact_force(model, data))
+        self._max_contact_force = max(self._max_contact_force, self._contact_force(ctx.contacts))
         self._max_speed = max(self._max_speed, abs(float(data.qvel[self._dof])))
 
     # -- ground truth --------------------------------------------------------------------
@@ -402,17 +401,18 @@ class OpenDrawer(Task):
                 return False
         return True
 
-    def _contact_force(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
-        """Sum of normal forces [N] of robot-cabinet/drawer contacts in `data.contact`."""
+    def _contact_force(self, contacts: ContactTable) -> float:
+        """Sum of normal forces [N] of robot-cabinet/drawer contacts in the current state."""
         total = 0.0
-        idx, _ = contacts_between(data, self._robot_geom, self._task_geom)
-        for i in idx:
-            total += abs(float(contact_force(model, data, i, self._wrench)[0]))
+        rows, _, _ = contacts.between(self._robot_geom, self._task_geom)
+        normal = contacts.force[:, 0]
+        for r in rows:
+            total += abs(float(normal[r]))
         return total
 
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:
         opening = self._opening(data)
-        contact = self._contact_force(model, data)
+        contact = self._contact_force(ctx.contacts)
         max_contact = max(self._max_contact_force, contact)
         max_speed = max(self._max_speed, abs(float(data.qvel[self._dof])))
         stages = {

@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.errors import UnknownNameError
+from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.whole_body import WholeBodyCommand
 from hmc_app.vocabulary import VARIATIONS
 
@@ -49,11 +50,13 @@ class JointValues(Mapping):
 class TaskContext:
     """What the simulator knows beyond MjData that a task's checks may use:
     time [s] since reset and the motor temperatures [deg C] by joint name (a live view),
-    with the over-temperature limit [deg C]."""
+    with the over-temperature limit [deg C], and the contacts of the current state (read
+    once per step by the simulator; query them here rather than scanning MjData again)."""
 
     time: float
     motor_temperature: JointValues
     overheat_limit: float
+    contacts: ContactTable
 
 
 @dataclass(frozen=True)

@@ -72,6 +72,7 @@ import numpy as np
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.robot.g1_constants import ARM_JOINTS
+from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
 
@@ -204,6 +205,8 @@ class WipeTable(Task):
         self.cell_centers = np.array([(x, y) for x in rows for y in cols])
         self.erased = np.zeros(len(self.cell_centers), dtype=bool)
         self._table_geom = -1
+        self._is_table = np.zeros(0, dtype=bool)
+        self._any_geom = np.zeros(0, dtype=bool)
         self._hand_geoms: tuple[int, int] = (-1, -1)
         self._arm_joints = ARM_JOINTS
         self._arm_index: np.ndarray | None = None  # arm joints' places in ctx.motor_temperature
@@ -264,6 +267,8 @@ class WipeTable(Task):
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._table_geom = model.geom(TABLE_GEOM).id
+        self._is_table = np.arange(model.ngeom) == self._table_geom
+        self._any_geom = np.ones(model.ngeom, dtype=bool)
         self._hand_geoms = tuple(model.geom(n).id for n in HAND_GEOMS)
         self._hand_bodies = tuple(int(model.geom_bodyid[g]) for g in self._hand_geoms)
         self.marker_geom_ids = np.array([model.geom(f"marker_{i}").id for i in range(len(self.cell_centers))])
@@ -292,24 +297,14 @@ class WipeTable(Task):
         return dict(_RIGHT_ARM_POSTURE)
 
     # -- ground truth ----------------------------------------------------------------
-    def table_contacts(self, model: mujoco.MjModel, data: mujoco.MjData) -> list[tuple[int, np.ndarray, np.ndarray]]:
-        """Every contact of the table geom: (other geom id, contact point [m], force in the
-        contact frame (normal, tangential 1, tangential 2) [N]) from mj_contactForce."""
-        out = []
-        n = data.ncon
-        if n == 0:
-            return out
-        con = data.contact
-        g1, g2 = con.geom1[:n], con.geom2[:n]
-        # Vectorised pick of the table's contacts; excluded/inactive ones have no force row.
-        touches = (g1 == self._table_geom) | (g2 == self._table_geom)
-        mine = np.flatnonzero(touches & (con.efc_address[:n] >= 0))
-        f = np.zeros(6)
-        for i in mine:
-            other = g2[i] if g1[i] == self._table_geom else g1[i]
-            mujoco.mj_contactForce(model, data, int(i), f)
-            out.append((int(other), con.pos[i].copy(), f[:3].copy()))
-        return out
+    def table_contacts(self, contacts: ContactTable) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """Every contact of the table geom in `contacts` (the simulator's table of the
+        current state): (other geom id, contact point [m], force in the contact frame
+        (normal, tangential 1, tangential 2) [N])."""
+        rows, _, signs = contacts.between(self._is_table, self._any_geom)
+        geom, pos, force = contacts.geom, contacts.pos, contacts.force
+        # side +1: the table is geom2, the other geom is geom1
+        return [(int(geom[r, 0] if s > 0 else geom[r, 1]), pos[r].copy(), force[r].copy()) for r, s in zip(rows, signs)]
 
     def _point_speed_tangential(
         self, model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray
@@ -324,7 +319,7 @@ class WipeTable(Task):
         self.erased |= np.hypot(d[:, 0], d[:, 1]) <= WIPE_RADIUS
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
-        contacts = self.table_contacts(model, data)
+        contacts = self.table_contacts(ctx.contacts)
         total = float(sum(np.linalg.norm(f) for _, _, f in contacts))
         self.max_force = max(self.max_force, total)
         self._over_force_ticks = self._over_force_ticks + 1 if total > EXCESSIVE_FORCE else 0
