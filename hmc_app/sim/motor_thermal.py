@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from hmc_app.errors import ConfigError
 
@@ -64,13 +65,19 @@ class MotorThermalModel:
         p = self.params
         if dt != self._dt:
             self._dt, self._alpha = dt, 1.0 - np.exp(-dt / p.time_constant)
-        target = np.square(tau / self._tau_cont)
-        target *= p.rise_at_continuous
-        target += p.ambient
-        target -= self.temperature
-        target *= self._alpha
-        self.temperature += target  # in place: views of this array stay valid
+        # in place: views of the temperature array stay valid
+        _exact_step(
+            self.temperature, np.asarray(tau, dtype=float), self._tau_cont, p.rise_at_continuous, p.ambient, self._alpha
+        )
 
     def overheated(self) -> np.ndarray:
         """Boolean mask of motors at or above the over-temperature limit."""
         return self.temperature >= self.params.overheat
+
+
+@njit(cache=True)
+def _exact_step(temperature, tau, tau_cont, rise, ambient, alpha):
+    """T += alpha (rise (tau / tau_cont)^2 + ambient - T), per motor, in place."""
+    for i in range(temperature.shape[0]):
+        x = tau[i] / tau_cont[i]
+        temperature[i] += alpha * (x * x * rise + ambient - temperature[i])
