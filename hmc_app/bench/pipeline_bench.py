@@ -15,6 +15,8 @@ figures compare across machines. The parts:
 * robot read: `RobotInterface.read` (the state's copies), without the camera;
 * head camera: rendering the head-camera image (every 20th tick, 25 Hz, averaged over all ticks);
 * recorder: the recorder's per-tick hand-over (its writer runs in its own process);
+* recorder close: the wait at the episode's end for the writer to catch up and finish the
+  file, spread over the episode's ticks;
 * other listeners and session: the rest of `ControlSession.step`;
 * operator and episode loop: everything outside `ControlSession.step` (the scripted
   expert's script and IK at 50 Hz, the episode loop).
@@ -48,6 +50,7 @@ STAGES = (
     "robot read",
     "head camera",
     "recorder",
+    "recorder close",
     "other listeners and session",
     "operator and episode loop",
 )
@@ -150,7 +153,7 @@ def _instrument(clock: _StageClock, session: Any) -> None:
                 recorder = getattr(fn, "__self__", None)
                 if isinstance(recorder, EpisodeRecorder):
                     session.listeners[i] = clock.timed("recorder", fn)
-                    clock.wrap(recorder, "close", "recorder")  # the last flush, after the loop
+                    clock.wrap(recorder, "close", "recorder close")
                 else:
                     session.listeners[i] = clock.timed("other listeners and session", fn)
             wrapped.append(True)
