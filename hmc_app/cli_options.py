@@ -15,7 +15,34 @@ import typing
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["default_of", "add_dataclass_options", "parse_dataclass", "split_names"]
+__all__ = ["default_of", "add_dataclass_options", "parse_dataclass", "split_names", "add_backend_options", "backend_of"]
+
+
+def add_backend_options(parser) -> None:
+    """--backend and --address: where the jobs run (`hmc_app.job_runner`); --workers is the
+    command's own."""
+    from hmc_app.job_runner import BACKENDS, Backend
+
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=default_of(Backend, "name"),
+        help="where the jobs run: local worker processes, or Ray tasks (default %(default)s)",
+    )
+    parser.add_argument(
+        "--address",
+        default=default_of(Backend, "address"),
+        metavar="ADDR",
+        help="the Ray cluster to submit to (auto, or ray://HOST:10001); without it --backend ray starts a local "
+        "Ray instance with --workers CPUs",
+    )
+
+
+def backend_of(args) -> Any:
+    """The `Backend` of parsed --backend, --address and --workers."""
+    from hmc_app.job_runner import Backend
+
+    return Backend(args.backend, args.workers, args.address)
 
 
 def split_names(text: str) -> list[str]:

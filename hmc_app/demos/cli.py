@@ -24,7 +24,7 @@ _PUSH_HELP = {
 
 
 def register(subparsers, bench_subparsers) -> None:
-    from hmc_app.cli_options import add_dataclass_options
+    from hmc_app.cli_options import add_backend_options, add_dataclass_options
     from hmc_app.demos.hand_pushes import PushConfig
     from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_STIFFNESS
     from hmc_app.vocabulary import EXPERT_KINDS, TASK_NAMES, VARIATIONS
@@ -67,20 +67,20 @@ def register(subparsers, bench_subparsers) -> None:
         exclude=("start",),
         metavars={"force": "N", "rate": "HZ", "duration": "S"},
     )
+    add_backend_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
-    from hmc_app.cli_options import parse_dataclass
+    from hmc_app.cli_options import backend_of, parse_dataclass
     from hmc_app.demos.demos import check_episode_names, recorder_available, run_demos
     from hmc_app.demos.hand_pushes import PushConfig
 
     check_episode_names(args.task, args.experts, args.variation)
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    backend = backend_of(args)
     if args.camera_every < 0:
         raise ConfigError(f"--camera-every must be >= 0, got {args.camera_every}")
     if args.seed < 0:
@@ -97,14 +97,15 @@ def cmd_demos(args: argparse.Namespace) -> int:
         args.variation,
         args.episodes,
         out=args.out,
-        workers=args.workers,
         seed=args.seed,
         progress=not args.no_progress,
         camera_every=args.camera_every,
         push=push,
+        backend=backend,
     )
     print(format_rates(results))
-    print(f"  wall time {time.perf_counter() - t0:.1f} s with {args.workers} worker(s)")
+    where = f"{args.workers} worker(s)" if backend.name == "local" else f"Ray ({backend.address or 'local instance'})"
+    print(f"  wall time {time.perf_counter() - t0:.1f} s on {where}")
     return 0
 
 

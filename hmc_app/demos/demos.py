@@ -13,11 +13,9 @@ the fraction of episodes that reached it.
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +27,7 @@ from hmc_app.control.meta_controller import MetaControllerConfig
 from hmc_app.demos.hand_pushes import HandPushes, PushConfig
 from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
+from hmc_app.job_runner import Backend, run_jobs
 from hmc_app.sim.tasks import TASKS, VARIATIONS
 
 __all__ = [
@@ -274,47 +273,33 @@ def run_demos(
     progress: bool = True,
     camera_every: int = 0,
     push: PushConfig | None = None,
+    backend: Backend | None = None,
 ) -> list[EpisodeResult]:
-    """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) in `workers` processes,
-    with a progress bar on stderr, each with `push` (see `run_episode`). Results in seed order."""
+    """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) on `backend` (default:
+    `workers` local processes; see `hmc_app.job_runner`), with a progress bar on stderr,
+    each with `push` (see `run_episode`). Results in seed order."""
     check_episode_names(task, kind, variation)
     if episodes < 1:
         raise ConfigError("--episodes must be at least 1")
-    if workers < 1:
-        raise ConfigError("--workers must be at least 1")
-    from tqdm import tqdm
-
     if camera_every < 0:
         raise ConfigError("--camera-every must be >= 0")
+    backend = backend or Backend("local", workers)
+    from tqdm import tqdm
+
     jobs = [
         (task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push)
         for i in range(episodes)
     ]
     bar = tqdm(total=episodes, desc=f"{task} {kind} {variation}", unit="ep", disable=not progress, file=sys.stderr)
-    results: list[EpisodeResult] = []
+    done: list[EpisodeResult] = []
+
+    def tick(result: EpisodeResult) -> None:
+        done.append(result)
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(r.success for r in done)}/{len(done)}")
+
     try:
-        if workers == 1:
-            for job in jobs:
-                results.append(_worker(job))
-                bar.update(1)
-                bar.set_postfix(success=f"{sum(r.success for r in results)}/{len(results)}")
-        else:
-            env_threads = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-            for k in env_threads:  # one core per worker: BLAS threads would oversubscribe
-                os.environ[k] = "1"
-            try:
-                with ProcessPoolExecutor(max_workers=min(workers, episodes)) as pool:
-                    futures = [pool.submit(_worker, job) for job in jobs]
-                    for fut in as_completed(futures):
-                        results.append(fut.result())
-                        bar.update(1)
-                        bar.set_postfix(success=f"{sum(r.success for r in results)}/{len(results)}")
-            finally:
-                for k, v in env_threads.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
+        results = run_jobs(_worker, jobs, backend, on_result=tick)
     finally:
         bar.close()
     return sorted(results, key=lambda r: r.seed)

@@ -8,7 +8,14 @@ import os
 
 __all__ = ["register"]
 
-from hmc_app.cli_options import add_dataclass_options, default_of, parse_dataclass, split_names
+from hmc_app.cli_options import (
+    add_backend_options,
+    add_dataclass_options,
+    backend_of,
+    default_of,
+    parse_dataclass,
+    split_names,
+)
 from hmc_app.policy.bench import bench_policy
 from hmc_app.policy.config import (
     MAX_TIME_TOKEN,
@@ -158,6 +165,7 @@ def register(subparsers, bench_subparsers) -> None:
     ep.add_argument(
         "--workers", type=int, default=default_of(evaluate, "workers"), help="worker processes (default %(default)s)"
     )
+    add_backend_options(ep)
     ep.add_argument(
         "--out",
         default="eval_results",
@@ -318,9 +326,9 @@ def _eval(args: argparse.Namespace) -> int:
         variations,
         trials=args.trials,
         seed0=args.seed0,
-        workers=args.workers,
         max_seconds=args.max_seconds,
         done=earlier if args.resume else None,
+        backend=backend_of(args),
         execute=args.execute,
         ensemble=args.ensemble,
     )

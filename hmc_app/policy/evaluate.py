@@ -19,12 +19,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from hmc_app.errors import ConfigError
+from hmc_app.job_runner import Backend, run_jobs
 
 __all__ = [
     "Variant",
@@ -174,9 +173,11 @@ def evaluate(
     done: list[dict] | None = None,
     execute: int | None = None,
     ensemble: float | None = None,
+    backend: Backend | None = None,
 ) -> list[dict]:
-    """Every variant on every task and variation, `trials` seeds each; trials in `done`
-    (rows of an earlier `trials.csv`) that match a planned one are reused. `execute` and
+    """Every variant on every task and variation, `trials` seeds each, on `backend`
+    (default: `workers` local processes; see `hmc_app.job_runner`); trials in `done` (rows
+    of an earlier `trials.csv`) that match a planned one are reused. `execute` and
     `ensemble` choose how chunks are played (see `hmc_app.policy.rollout.PolicyOperator`)."""
     prints = {v.checkpoint: weights_fingerprint(v.checkpoint) for v in variants}  # hashed once, not per trial
     planned = [
@@ -198,18 +199,13 @@ def evaluate(
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc="eval", unit="trial")
-    if workers <= 1:
-        for job in jobs:
-            results.append(_trial(job))
-            bar.update(1) if bar else None
-    else:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for res in pool.map(_trial, jobs):
-                results.append(res)
-                bar.update(1) if bar else None
-    if bar:
-        bar.close()
+    try:
+        results = run_jobs(
+            _trial, jobs, backend or Backend("local", workers), on_result=lambda _: bar.update(1) if bar else None
+        )
+    finally:
+        if bar:
+            bar.close()
     fresh = iter(results)
     return [row if row is not None else next(fresh) for row in found.values()]  # found: planned order
 
