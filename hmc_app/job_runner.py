@@ -7,7 +7,8 @@ returns their results in the list's order, whichever backend ran them, so the ta
 files made from them are the same for the same seeds:
 
 * ``local`` (the default, no extra dependency): `workers` processes on this machine
-  (`concurrent.futures.ProcessPoolExecutor`), or this process itself for one worker;
+  (`concurrent.futures.ProcessPoolExecutor`, spawned), or this process itself for one
+  worker;
 * ``ray``: one Ray task per job, each asking for one CPU, submitted to the cluster at
   `address` (as `ray.init` takes it: ``auto`` for the cluster this machine belongs to,
   ``ray://HOST:10001`` for a remote head node) or, without an address, to a Ray instance
@@ -20,6 +21,7 @@ In both, a job's BLAS and OpenMP pools are held to one thread: one job, one core
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -91,7 +93,10 @@ def _run_local_pool(fn, jobs, workers: int, on_result) -> list:
         os.environ[k] = "1"
     out: list[Any] = [None] * len(jobs)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        # Spawned, not forked: a fork of a process that runs threads (a Ray client's, the
+        # software renderer's, a recorder's) can inherit a held lock and hang.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
             futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
             for fut in as_completed(futures):
                 out[futures[fut]] = fut.result()

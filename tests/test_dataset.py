@@ -315,18 +315,18 @@ def test_a_parallel_build_is_the_serial_build(recordings, tmp_path):
         D.build_dataset(files, tmp_path / "bad", workers=0)
 
 
-def test_a_failing_parallel_build_leaves_nothing_behind(recordings, tmp_path, monkeypatch):
-    real = B.episode_samples
-
-    def flaky(ep, s):  # the worker processes are forked: they see this too
-        if ep.path.name == Path(recordings[1]).name:
-            raise D.DatasetError("disk on fire")
-        return real(ep, s)
-
-    monkeypatch.setattr(B, "episode_samples", flaky)
-    with pytest.raises(D.DatasetError, match="disk on fire"):
-        D.build_dataset(recordings, tmp_path / "ds", image_size=16, workers=2)
-    assert list(tmp_path.iterdir()) == []
+def test_a_failing_parallel_build_leaves_nothing_behind(recordings, tmp_path):
+    """A worker process fails on the second of three recordings (cut short, as by a crash): the build
+    says which and why, and leaves no dataset or parts behind."""
+    cut = tmp_path / "inputs" / "crashed.mcap"
+    cut.parent.mkdir()
+    data = Path(recordings[1]).read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(D.DatasetError, match=r"crashed\.mcap: the recording was not closed cleanly"):
+        D.build_dataset([recordings[0], cut, recordings[1]], out / "ds", image_size=16, workers=2)
+    assert list(out.iterdir()) == []
 
 
 def test_a_rebuild_replaces_a_dataset_only_with_overwrite(recordings, tmp_path):

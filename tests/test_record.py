@@ -593,3 +593,46 @@ def test_reader_reads_a_null_number_as_nan():
     )
     d = s.fields["metrics.d"]
     assert d.dtype == float and d[0] == 1.5 and np.isnan(d[1])
+
+
+def test_the_chunk_reader_cuts_the_same_records_as_the_mcap_library(recorded):
+    """Every chunk of a real recording: the scan's own message cutting gives the records the
+    mcap library's `breakup_chunk` gives; a damaged chunk fails its CRC."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from hmc_app.record.mcap_scan import READ_ERRORS, _chunk_records
+
+    path, _, _ = recorded
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks
+    total = 0
+    for chunk in chunks:
+        ours, theirs = _chunk_records(chunk), breakup_chunk(chunk, validate_crc=True)
+        assert ours == theirs
+        total += len(ours)
+    assert total > 2500  # 500 ticks of five channels, and more
+    bad = chunks[0]
+    damaged = bytearray(bad.data)
+    damaged[len(damaged) // 2] ^= 0xFF
+    with pytest.raises(READ_ERRORS):
+        _chunk_records(dataclasses.replace(bad, data=bytes(damaged)))
+
+
+def test_reader_fields_keep_their_types_on_the_columnar_path():
+    """Flat messages of one shape take the fast path: floats, ints, strings and bools keep
+    their types, a null in an array is NaN, and a field missing from one message is NaN."""
+    from hmc_app.record.episode_reader import _series
+
+    flat = [b'{"time":0.0,"tick":0,"mode":"active","q":[1.0,2.0],"ok":true}']
+    flat.append(b'{"time":0.002,"tick":1,"mode":"damping","q":[3.0,null],"ok":false}')
+    s = _series(Path("x.mcap"), "/t", flat)
+    assert s.fields["time"].dtype == float and s.fields["tick"].dtype.kind == "i"
+    assert s.fields["mode"].tolist() == ["active", "damping"] and s.fields["ok"].tolist() == [True, False]
+    q = s.fields["q"]
+    assert q.dtype == float and q.shape == (2, 2) and q[1, 0] == 3.0 and np.isnan(q[1, 1])
+    ragged = _series(Path("x.mcap"), "/t", [b'{"time":0.0,"a":1.0}', b'{"time":0.1}'])
+    assert np.isnan(ragged.fields["a"][1])
+    with pytest.raises(RecordingError, match="changes shape between messages"):
+        _series(Path("x.mcap"), "/t", [b'{"time":0.0,"q":[1.0]}', b'{"time":0.1,"q":[1.0,2.0]}'])

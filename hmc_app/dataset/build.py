@@ -221,9 +221,11 @@ def _read_parts(jobs: list, workers: int):
     if workers <= 1 or len(jobs) <= 1:
         yield from map(_read_part, jobs)
         return
+    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)))
+    # spawned, not forked: a fork of a threaded process can inherit a held lock and hang
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"))
     try:
         yield from pool.map(_read_part, jobs)
     finally:

@@ -27,6 +27,7 @@ from hmc_app.policy.config import (
     model_config,
 )
 from hmc_app.policy.evaluate import evaluate
+from hmc_app.policy.rollout_bench import bench_rollouts
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 _TRAIN_HELP = {
@@ -207,6 +208,43 @@ def register(subparsers, bench_subparsers) -> None:
         "bottle model)",
     )
     bp.set_defaults(func=_bench)
+
+    br = bench_subparsers.add_parser(
+        "rollout",
+        help="evaluation throughput: one seeded trial per checkpoint",
+        description="One trial of each checkpoint as hmc eval runs it (one process, torch on one thread): its "
+        "simulated and wall time, real-time factor, the network's share, and trials per minute per core.",
+    )
+    br.add_argument(
+        "--models",
+        nargs="+",
+        default=None,
+        metavar="TASK=CKPT",
+        help="checkpoints and their tasks (default: the shipped models, each on the task its name ends with)",
+    )
+    br.add_argument(
+        "--seed", type=int, default=default_of(bench_rollouts, "seed"), help="trial seed (default %(default)s)"
+    )
+    br.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
+    br.set_defaults(func=_bench_rollout)
+
+
+def _bench_rollout(args: argparse.Namespace) -> int:
+    from hmc_app.errors import ConfigError
+    from hmc_app.policy.rollout_bench import format_rollout_bench
+    from hmc_app.sim.tasks import TASKS
+
+    models = None
+    if args.models:
+        models = []
+        for text in args.models:
+            task, sep, path = text.partition("=")
+            if not sep or task not in TASKS:
+                raise ConfigError(f"--models takes TASK=CKPT with TASK one of {', '.join(TASKS)}; got {text!r}")
+            models.append((task, path))
+    _check_max_seconds(args.max_seconds)
+    print(format_rollout_bench(bench_rollouts(models, seed=args.seed, max_seconds=args.max_seconds)))
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import orjson
 from mcap.records import Message
 
 from hmc_app.geometry import quaternion_xyzw_to_matrix
@@ -198,27 +199,58 @@ def _flatten(msg: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]
             yield prefix + k, v
 
 
-def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
+def _columns(messages: list[dict[str, Any]]) -> dict[str, list]:
+    """Flattened fields (`_flatten`) as columns, None where a message lacks one."""
     columns: dict[str, list] = {}
-    n = 0
-    for i, raw in enumerate(payloads):
-        try:
-            msg = json.loads(raw)
-            if not isinstance(msg, dict):
-                raise ValueError("not a JSON object")
-        except ValueError as exc:
-            raise RecordingError(f"{path}: message {i} on {topic} is not valid JSON ({exc})") from None
+    for n, msg in enumerate(messages):
         for k, v in _flatten(msg):
             col = columns.get(k)
             if col is None:
                 col = columns[k] = [None] * n
             col.append(v)
-        n += 1
         for col in columns.values():
-            if len(col) < n:
+            if len(col) < n + 1:
                 col.append(None)
+    return columns
+
+
+def _loads(raw: bytes) -> Any:
+    """One JSON message: orjson, or the standard library for the NaN and Infinity literals
+    that orjson refuses and `json` once wrote."""
+    try:
+        return orjson.loads(raw)
+    except orjson.JSONDecodeError:
+        return json.loads(raw)
+
+
+def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
+    messages = []
+    for i, raw in enumerate(payloads):
+        try:
+            msg = _loads(raw)
+            if not isinstance(msg, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            raise RecordingError(f"{path}: message {i} on {topic} is not valid JSON ({exc})") from None
+        messages.append(msg)
+    keys = messages[0].keys() if messages else {}.keys()
+    if all(m.keys() == keys for m in messages) and not any(type(v) is dict for m in messages for v in m.values()):
+        # every message has the same flat fields (the 500 Hz channels): a column per field
+        columns = {k: [m[k] for m in messages] for k in keys}
+    else:
+        columns = _columns(messages)
     fields: dict[str, np.ndarray] = {}
     for k, col in columns.items():
+        first = col[0] if col else None
+        try:
+            # numbers, arrays of one shape, strings or flags, done in C (a float's dtype given:
+            # numpy's type discovery over nested lists costs more than the conversion)
+            arr = np.array(col, dtype=float) if type(first) is float or type(first) is list else np.asarray(col)
+        except (ValueError, TypeError):
+            arr = None  # arrays that change shape, or nulls (NaN) among the numbers: see below
+        if arr is not None and arr.dtype != object:
+            fields[k] = arr
+            continue
         if all(isinstance(v, str) for v in col):
             arr = np.array(col, dtype=str)
         elif (

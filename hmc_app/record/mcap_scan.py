@@ -4,15 +4,18 @@ chunk, the metadata, and what was wrong with the rest (`read_episode` and
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from hmc_app.record import schema as S
 from hmc_app.record.episode_meta import RecordingError
@@ -90,7 +93,7 @@ def scan_file(path: str | Path) -> McapScan:
                 out.profile = rec.profile
             elif isinstance(rec, Chunk):
                 try:
-                    inner = breakup_chunk(rec, validate_crc=True)
+                    inner = _chunk_records(rec)
                 except READ_ERRORS:
                     out.bad_chunks += 1
                     continue
@@ -108,6 +111,41 @@ def scan_file(path: str | Path) -> McapScan:
     if not out.footer and not out.truncated:
         out.truncated = True
         out.problem = "the file ends without the MCAP footer"
+    return out
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list:
+    """The Schema, Channel and Message records of a chunk, as `breakup_chunk` gives them:
+    the library decompresses the chunk and checks its CRC, and reads the schemas and
+    channels; the messages, nearly all of a chunk's records, are cut from the bytes here
+    (the library's reader costs some 20 us a message, 2700 messages per robot-second)."""
+    stream, length = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(length)
+    if len(data) != length:
+        raise EOFError("the chunk's records are shorter than its uncompressed size")
+    view = memoryview(data)
+    out: list = []
+    pos = 0
+    while pos < length:
+        opcode, size = _RECORD_HEAD.unpack_from(data, pos)
+        start, pos = pos + _RECORD_HEAD.size, pos + _RECORD_HEAD.size + size
+        if pos > length:
+            raise EOFError("a record runs past the end of its chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+            payload = bytes(view[start + _MESSAGE_HEAD.size : pos])
+            out.append(
+                Message(
+                    channel_id=channel_id, log_time=log_time, data=payload, publish_time=publish_time, sequence=sequence
+                )
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            record = (Channel if opcode == Opcode.CHANNEL else Schema).read(ReadDataStream(io.BytesIO(data[start:pos])))
+            out.append(record)
     return out
 
 
