@@ -222,6 +222,7 @@ def run_episode(
     success = failure is None and status.success
     if recorder is not None:
         path = str(recorder.close(success=success, stages=dict(status.stages)))
+    session.robot.close()  # the head camera's GL context, now, not when another episode's is current
     return EpisodeResult(
         task,
         kind,

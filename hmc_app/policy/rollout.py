@@ -358,6 +358,7 @@ def run_rollout(
     finally:
         if recorder is not None:
             recorder.close(success=status.success, stages=status.stages)
+        session.robot.close()  # the head camera's GL context, now, not when another trial's is current
     ms = 1e3 * float(np.mean(operator.inference_seconds)) if operator.inference_seconds else 0.0
     return RolloutResult(
         task,
