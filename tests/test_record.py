@@ -171,6 +171,7 @@ def test_record_check_reports_channels_counts_and_a_clean_close(recorded):
 
 # -- crashes -----------------------------------------------------------------------------------
 _CRASHER = textwrap.dedent("""
+    import copy
     import sys
     from hmc_app.record import EpisodeRecorder, EpisodeMeta
     from hmc_app.session import ControlSession
@@ -179,9 +180,10 @@ _CRASHER = textwrap.dedent("""
     s = ControlSession(Simulation("lift_bottle"))
     cmd = s.hold_command()
     rec = EpisodeRecorder(sys.argv[1], meta=EpisodeMeta.from_session(s), chunk_seconds=0.2).attach(s)
-    s.command(cmd)
     i = 0
     while True:
+        if i % 10 == 0:  # a new command at 50 Hz, as the page and the scripted experts send them
+            s.command(copy.copy(cmd))
         s.step()
         i += 1
         if i == 1000:

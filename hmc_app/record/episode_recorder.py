@@ -180,6 +180,7 @@ class EpisodeRecorder:
         self._pending: list = []  # this block's items, in order, handed over with it
         self._events: collections.deque = collections.deque()  # from any thread; drained by the loop
         self._n = 0
+        self._unsent = 0  # ticks taken since the last hand-over
         self._closed = False
         self._failed = False
         self._session = None
@@ -272,7 +273,11 @@ class EpisodeRecorder:
         self._modes.append(rec.mode)
         self._n += 1
         self.ticks += 1
-        if self._n == self.block_ticks:
+        self._unsent += 1
+        # Counted since the last hand-over, not in the block: a command closes the block's
+        # rows early (to keep ticks and commands in order), and at 50 Hz commands would
+        # otherwise keep every tick in memory until close, none of it crash-safe on disk.
+        if self._unsent >= self.block_ticks:
             self._hand_over()
 
     def _start_layout(self, rec) -> np.ndarray:
@@ -319,6 +324,7 @@ class EpisodeRecorder:
     def _hand_over(self) -> None:
         """Send this block's items to the writer as one queue item."""
         self._flush_block()
+        self._unsent = 0
         if self._pending:
             items, self._pending = self._pending, []
             self._send(("batch", items))
