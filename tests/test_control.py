@@ -552,7 +552,6 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
         frame_pose_jacobian,
         frame_support,
         gravity_in_pelvis,
-        rigid_body_terms,
     )
 
     model = RobotModel(build_g1_spec().compile())
@@ -566,30 +565,7 @@ def test_compiled_rigid_body_terms_match_the_pinocchio_model():
         quat = np.array([1.0, 0, 0, 0]) if k == 0 else rng.normal(size=4) * (1.0 if k < 5 else 1.3)  # last: not unit
         model.update(q, dq, quat)
         gravity_in_pelvis(quat, w.gravity_vector)
-        rigid_body_terms(
-            tree.parent,
-            tree.joint_rotation,
-            tree.joint_translation,
-            tree.axis,
-            tree.mass,
-            tree.lever,
-            tree.inertia,
-            tree.armature,
-            q,
-            dq,
-            w.gravity_vector,
-            np.zeros(3),  # a fixed pelvis, as pinocchio's model
-            w.rotation,
-            w.origin,
-            w.world_axis,
-            w.velocity,
-            w.momentum,
-            w.mass_moment,
-            w.subtree_mass,
-            w.gravity,
-            w.momentum_gen,
-            w.coriolis_t_dq,
-        )
+        w.compute(tree, q, dq)  # a fixed pelvis, as pinocchio's model
         np.testing.assert_allclose(w.gravity, model.gravity_torques(), rtol=0, atol=1e-10)
         np.testing.assert_allclose(w.momentum_gen, model.mass_matrix() @ dq, rtol=0, atol=1e-10)
         ctdq = model.coriolis_matrix().T @ dq
@@ -621,7 +597,7 @@ def test_the_momentum_terms_of_a_turning_pelvis_match_mujocos_floating_base():
     momentum_gen equals the joint rows of MuJoCo's M(q) qvel, and coriolis_t_dq equals
     dT/dq (T the kinetic energy 1/2 qvel^T M qvel, by central differences), for the full
     floating-base robot: the observer's terms when the base rocks."""
-    from hmc_app.control.rigid_body import RigidBodyTerms, rigid_body_terms
+    from hmc_app.control.rigid_body import RigidBodyTerms
 
     m = build_g1_spec().compile()
     d = mujoco.MjData(m)
@@ -645,30 +621,8 @@ def test_the_momentum_terms_of_a_turning_pelvis_match_mujocos_floating_base():
         qpos[3] = 1.0  # the pelvis at the origin, unrotated: its frame is the tree's
         qpos[qpos_adr], qvel[dofs], qvel[3:6] = q, dq, root_w
         _, mqvel = kinetic_energy(qpos, qvel)
-        rigid_body_terms(
-            tree.parent,
-            tree.joint_rotation,
-            tree.joint_translation,
-            tree.axis,
-            tree.mass,
-            tree.lever,
-            tree.inertia,
-            tree.armature,
-            q,
-            dq,
-            np.array([0.0, 0.0, -9.81]),
-            root_w,
-            w.rotation,
-            w.origin,
-            w.world_axis,
-            w.velocity,
-            w.momentum,
-            w.mass_moment,
-            w.subtree_mass,
-            w.gravity,
-            w.momentum_gen,
-            w.coriolis_t_dq,
-        )
+        w.gravity_vector[:] = [0.0, 0.0, -9.81]
+        w.compute(tree, q, dq, root_w)
         model.update(q, dq)
         assert np.abs(mqvel[dofs] - model.mass_matrix() @ dq).max() > 0.1  # the pelvis's turn counts
         np.testing.assert_allclose(w.momentum_gen, mqvel[dofs], rtol=0, atol=1e-9)

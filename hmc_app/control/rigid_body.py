@@ -84,6 +84,34 @@ class RigidBodyTerms:
         self.coriolis_t_dq = np.zeros(n)
         self.gravity_vector = np.zeros(3)
 
+    def compute(self, tree: KinematicTree, q: np.ndarray, dq: np.ndarray, root_w: np.ndarray | None = None) -> None:
+        """`rigid_body_terms` of `tree` into these arrays, for gravity `gravity_vector` (set it
+        first) and the pelvis turning at `root_w` [rad/s] (default: a fixed pelvis)."""
+        rigid_body_terms(
+            tree.parent,
+            tree.joint_rotation,
+            tree.joint_translation,
+            tree.axis,
+            tree.mass,
+            tree.lever,
+            tree.inertia,
+            tree.armature,
+            np.ascontiguousarray(q, dtype=float),
+            np.ascontiguousarray(dq, dtype=float),
+            self.gravity_vector,
+            np.zeros(3) if root_w is None else np.ascontiguousarray(root_w, dtype=float),
+            self.rotation,
+            self.origin,
+            self.world_axis,
+            self.velocity,
+            self.momentum,
+            self.mass_moment,
+            self.subtree_mass,
+            self.gravity,
+            self.momentum_gen,
+            self.coriolis_t_dq,
+        )
+
 
 @njit(cache=True)
 def gravity_in_pelvis(quat, out):

@@ -58,7 +58,7 @@ class ContactTable:
     def __init__(self, model: mujoco.MjModel) -> None:
         self._elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
         self._alloc(64)
-        self.n = 0
+        self._set_rows(0)
         self._f6 = np.zeros(6)
 
     def _alloc(self, size: int) -> None:
@@ -71,16 +71,21 @@ class ContactTable:
         self._rows = np.zeros(size, dtype=np.int64)
         self._side = np.zeros(size, dtype=np.int64)
 
+    def _set_rows(self, n: int) -> None:
+        self.n = n
+        self.index, self.geom, self.pos = self._index[:n], self._geom[:n], self._pos[:n]
+        self.frame, self.force, self.force_world = self._frame[:n], self._force[:n], self._force_world[:n]
+
     def refresh(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Read the contacts of `data`'s current state."""
         ncon = data.ncon
         if ncon > self._index.shape[0]:
             self._alloc(2 * ncon)
         if ncon == 0:
-            self.n = 0
+            self._set_rows(0)
             return
         con = data.contact
-        self.n = _fill(
+        n = _fill(
             con.geom[:ncon],
             con.efc_address[:ncon],
             con.dim[:ncon],
@@ -95,35 +100,12 @@ class ContactTable:
             self._force,
             self._force_world,
         )
+        self._set_rows(n)
         if not self._elliptic:  # a pyramidal cone's forces need MuJoCo's conversion
-            for k in range(self.n):
+            for k in range(n):
                 mujoco.mj_contactForce(model, data, int(self._index[k]), self._f6)
                 self._force[k] = self._f6[:3]
                 self._force_world[k] = self._frame[k].T @ self._f6[:3]
-
-    @property
-    def index(self) -> np.ndarray:
-        return self._index[: self.n]
-
-    @property
-    def geom(self) -> np.ndarray:
-        return self._geom[: self.n]
-
-    @property
-    def pos(self) -> np.ndarray:
-        return self._pos[: self.n]
-
-    @property
-    def frame(self) -> np.ndarray:
-        return self._frame[: self.n]
-
-    @property
-    def force(self) -> np.ndarray:
-        return self._force[: self.n]
-
-    @property
-    def force_world(self) -> np.ndarray:
-        return self._force_world[: self.n]
 
     def between(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows of contacts between a geom of set A and a geom of set B (boolean masks
