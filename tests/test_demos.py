@@ -17,9 +17,9 @@ from hmc_app.sim.simulation import Simulation
 @pytest.mark.parametrize(
     "task, stage, modalities",
     [
-        ("wipe_table", "first_erased", {"cartesian_impedance", "hybrid"}),
-        ("lift_bottle", "lifted", {"cartesian_impedance"}),
-        ("open_drawer", "pulled", {"joint_impedance", "cartesian_impedance"}),
+        ("wipe_table", "first_erased", {"position", "hybrid"}),
+        ("lift_bottle", "lifted", {"position", "cartesian_impedance"}),
+        ("open_drawer", "pulled", {"position", "joint_impedance", "cartesian_impedance"}),
     ],
 )
 def test_a_multi_expert_episode_reaches_the_task_stage_on_a_seen_seed(task, stage, modalities):
@@ -80,12 +80,12 @@ def test_a_compliant_episode_runs_only_the_cartesian_impedance_expert_to_the_end
 
 def test_multi_expert_weights_move_smoothly_between_experts():
     records = []
-    run_episode("wipe_table", "multi", "seen", 0, max_time=4.5, listener=records.append)  # crouch, approach, press
+    run_episode("wipe_table", "multi", "seen", 0, max_time=4.5, listener=records.append)  # approach, press, wipe
     w = np.array([r.command.weights for r in records if r.command is not None])
     steps = np.abs(np.diff(w, axis=0)).max(axis=1)
     assert steps.max() < 0.1  # a 0.4 s ramp at 50 Hz: 0.05 per command, never a jump
-    assert (w[:, 2] > 0.99).any() and (w[:, 3] > 0.99).any()  # Cartesian approach, hybrid press
-    assert ((w[:, 2] > 0.2) & (w[:, 3] > 0.2)).any()  # a blend in between
+    assert (w[:, 0] > 0.99).any() and (w[:, 3] > 0.99).any()  # position approach, hybrid press
+    assert ((w[:, 0] > 0.2) & (w[:, 3] > 0.2)).any()  # a blend in between
 
 
 def _estimate(task: str, kind: str, seed: int) -> dict:

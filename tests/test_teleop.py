@@ -533,3 +533,33 @@ def test_a_rate_meter_reads_zero_once_its_events_stop():
     assert meter.rate_at(10.5) == pytest.approx(50.0)
     assert meter.rate_at(11.2) == pytest.approx(50.0)  # the events of the last second: 10.2 .. 10.5
     assert meter.rate_at(11.6) == 0.0
+
+
+def test_script_mode_plays_the_scripted_expert_on_the_page_and_records_its_phases(tmp_path):
+    """The page's Script tab: the task's multi-expert script lifts the bottle from the page's
+    session as `hmc demos` does, the status names its phase, and a recording made meanwhile
+    carries a phase event for every phase change."""
+    from hmc_app.record import read_episode
+    from hmc_app.teleop.recording import RecordingControl
+
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    rc = RecordingControl(engine, folder=tmp_path)
+    engine.on_phase.append(rc.phase_event)
+    rc.start("scripted")
+    assert engine.phase is None
+    assert "multi" in engine.start_script("multi")
+    engine.advance(6.0)
+    change, finished = engine.phase
+    assert [c.phase for c in engine.script.transitions] == ["reach", "squeeze", "lift", "hold"]
+    assert change.phase == "hold" and change.cause.startswith("moved") and not finished
+    status = engine.sim.task_status()
+    assert status.stages["lifted"], status  # ground truth: the bottle is up
+    assert engine.session.last.command is engine.last_command
+    saved = rc.stop()
+    events = [e for e in read_episode(saved).events if e.kind == "phase"]
+    assert [e.data["phase"] for e in events] == ["reach", "squeeze", "lift", "hold"]
+    assert events[0].data["expert"] == "position"
+    engine.stop_script()
+    assert engine.script is None and engine.phase is None
+    engine.advance(0.1)
+    assert engine.last_command.modality == engine.operator.modality  # the gizmos command again

@@ -12,7 +12,7 @@ from hmc_app.errors import ConfigError
 if TYPE_CHECKING:
     from hmc_app.demos.demos import EpisodeResult
 
-__all__ = ["register", "cmd_demos", "format_rates"]
+__all__ = ["register", "cmd_demos", "cmd_tables", "format_rates"]
 
 _PUSH_HELP = {
     "force": "peak force of random pushes on the hands [N] during each episode, DART-style data: the expert's labels "
@@ -71,6 +71,38 @@ def register(subparsers, bench_subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demos)
 
+    for name, what, default_out in (
+        (
+            "matrix",
+            "the phase-by-expert matrix: each phase of each task's multi-expert script run by each of the four "
+            "experts, the other phases as the script's phase table says",
+            "experiments/phase_matrix",
+        ),
+        (
+            "premise",
+            "the premise table: position-only, multi-expert and compliant-only scripts per task",
+            "experiments/premise",
+        ),
+    ):
+        t = subparsers.add_parser(
+            name,
+            help=what.split(":")[0],
+            description=f"Measure {what}, over seeded episodes per cell and variation; write {name}.md and "
+            f"{name}.csv to --out. Episodes are kept in --out/episodes.jsonl keyed by the code's hash: a rerun "
+            "runs only what is missing for the current code.",
+        )
+        t.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default: all)")
+        t.add_argument("--variations", default=",".join(VARIATIONS), help="comma-separated (default %(default)s)")
+        t.add_argument("--episodes", type=int, default=15, help="episodes per cell and variation (default %(default)s)")
+        t.add_argument("--seed", type=int, default=1000, help="seed of the first episode (default %(default)s)")
+        t.add_argument("--out", default=default_out, metavar="DIR", help="output folder (default %(default)s)")
+        t.add_argument("--workers", type=int, default=1, help="worker processes (default %(default)s)")
+        add_backend_options(t)
+        if name == "matrix":
+            t.add_argument("--phases", default=None, help="comma-separated phases to swap (default: every phase)")
+        t.add_argument("--no-progress", action="store_true", help="no progress bar")
+        t.set_defaults(func=cmd_tables, table=name)
+
 
 def cmd_demos(args: argparse.Namespace) -> int:
     from hmc_app.cli_options import backend_of, parse_dataclass
@@ -106,6 +138,50 @@ def cmd_demos(args: argparse.Namespace) -> int:
     print(format_rates(results))
     where = f"{args.workers} worker(s)" if backend.name == "local" else f"Ray ({backend.address or 'local instance'})"
     print(f"  wall time {time.perf_counter() - t0:.1f} s on {where}")
+    return 0
+
+
+def cmd_tables(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hmc_app.cli_options import backend_of
+    from hmc_app.demos import phase_matrix as pm
+    from hmc_app.vocabulary import VARIATIONS
+
+    tasks = pm.known_tasks(x for x in args.tasks.split(",") if x)
+    variations = [x for x in args.variations.split(",") if x]
+    for v in variations:
+        if v not in VARIATIONS:
+            raise ConfigError(f"unknown variation {v!r}; valid: {', '.join(VARIATIONS)}")
+    if not tasks or not variations:
+        raise ConfigError("--tasks and --variations must name at least one each")
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be at least 1, got {args.episodes}")
+    backend = backend_of(args)
+    phases = None
+    if args.table == "matrix" and args.phases is not None:
+        phases = [x for x in args.phases.split(",") if x]
+    if args.table == "matrix":
+        cells = pm.matrix_cells(tasks, variations, phases)
+    else:
+        cells = pm.premise_cells(tasks, variations)
+    t0 = time.perf_counter()
+    bar = tqdm(desc=args.table, unit="ep", disable=args.no_progress, file=sys.stderr)
+    try:
+        rows = pm.run_cells(
+            cells, args.episodes, args.out, seed=args.seed, backend=backend, on_result=lambda _row: bar.update(1)
+        )
+    finally:
+        bar.close()
+    if args.table == "matrix":
+        tables = pm.matrix_tables(rows, tasks, variations, phases)
+    else:
+        tables = pm.premise_tables(rows, tasks, variations)
+    md_path, csv_path = pm.write_tables(args.out, args.table, *tables)
+    print(md_path.read_text())
+    print(
+        f"wrote {md_path} and {csv_path} ({len(cells)} cells x {args.episodes} episodes) in {time.perf_counter() - t0:.0f} s"
+    )
     return 0
 
 

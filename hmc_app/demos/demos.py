@@ -13,9 +13,10 @@ the fraction of episodes that reached it.
 from __future__ import annotations
 
 import importlib
+import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ import numpy as np
 from hmc_app.control import EXPERTS
 from hmc_app.control.meta_controller import MetaControllerConfig
 from hmc_app.demos.hand_pushes import HandPushes, PushConfig
-from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, ScriptedExpert
+from hmc_app.demos.scripted_expert import COMMAND_EVERY, KINDS, PhaseChange, ScriptedExpert
 from hmc_app.errors import ConfigError, HmcError, SimulationInstabilityError, UnknownNameError
 from hmc_app.job_runner import Backend, run_jobs
 from hmc_app.sim.tasks import TASKS, VARIATIONS
@@ -34,6 +35,7 @@ __all__ = [
     "EXPERT_CLASSES",
     "EpisodeResult",
     "check_episode_names",
+    "expert_class",
     "make_expert",
     "run_episode",
     "run_demos",
@@ -57,7 +59,11 @@ class EpisodeResult:
     [s of simulated time]; wall [s]; path of the recording (None when not recorded);
     metrics: the task's final metrics; modality_ticks: control ticks per modality id;
     phases: the script's segments the episode entered, in order; script_finished: whether
-    the script played its last segment to the end; pushes: how many hand pushes started."""
+    the script played its last segment to the end; pushes: how many hand pushes started;
+    transitions: the script's phase changes (`PhaseChange`: time, phase, expert, cause);
+    phase_tracking: per phase entered, the mean distance [m] between the commanded and the
+    measured palm positions (both hands; over the phase's command ticks), the operator's
+    tracking error."""
 
     task: str
     kind: str
@@ -74,6 +80,16 @@ class EpisodeResult:
     phases: tuple[str, ...] = ()
     script_finished: bool = False
     pushes: int = 0
+    transitions: tuple[PhaseChange, ...] = ()
+    phase_tracking: dict[str, float] = field(default_factory=dict)
+
+    def phase_durations(self) -> dict[str, float]:
+        """Seconds [simulated] spent in each phase entered (the last one up to the episode's end)."""
+        out: dict[str, float] = {}
+        ends = [c.time for c in self.transitions[1:]] + [self.duration]
+        for change, end in zip(self.transitions, ends, strict=True):
+            out[change.phase] = out.get(change.phase, 0.0) + end - change.time
+        return out
 
 
 def check_episode_names(task: str, kind: str, variation: str) -> None:
@@ -86,12 +102,25 @@ def check_episode_names(task: str, kind: str, variation: str) -> None:
         raise UnknownNameError(f"unknown variation {variation!r}; valid: {', '.join(VARIATIONS)}")
 
 
-def make_expert(task: str, kind: str, *, seed: int = 0, noise_scale: float = 1.0) -> ScriptedExpert:
-    """The scripted expert of `task` of `kind` for episode `seed`."""
+def expert_class(task: str) -> type[ScriptedExpert]:
+    """The scripted expert class of `task` (its `PHASES` table without an episode)."""
     if task not in EXPERT_CLASSES:
         raise UnknownNameError(f"unknown task {task!r}; valid: {', '.join(EXPERT_CLASSES)}")
     module, cls = EXPERT_CLASSES[task].split(":")
-    return getattr(importlib.import_module(module), cls)(kind, seed=seed, noise_scale=noise_scale)
+    return getattr(importlib.import_module(module), cls)
+
+
+def make_expert(
+    task: str,
+    kind: str,
+    *,
+    seed: int = 0,
+    noise_scale: float = 1.0,
+    phase_experts: Mapping[str, str] | None = None,
+) -> ScriptedExpert:
+    """The scripted expert of `task` of `kind` for episode `seed` (phase_experts: see
+    `ScriptedExpert`)."""
+    return expert_class(task)(kind, seed=seed, noise_scale=noise_scale, phase_experts=phase_experts)
 
 
 def recorder_available() -> bool:
@@ -117,6 +146,7 @@ def run_episode(
     push: PushConfig | None = None,
     on_session: Callable[[Any], object] | None = None,
     controller: MetaControllerConfig | None = None,
+    phase_experts: Mapping[str, str] | None = None,
 ) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
@@ -125,7 +155,13 @@ def run_episode(
     head-camera images in the recording (0: none; 50: 10 Hz); push: random pushes on the
     hands (None or force 0: none), drawn from the episode seed; on_session: called once with
     the episode's `ControlSession` before the first tick (benchmarks read its simulator's
-    ground truth); controller: the HMC-Controller's configuration (default: its defaults)."""
+    ground truth); controller: the HMC-Controller's configuration (default: its defaults);
+    phase_experts: multi kind only, phases run by another expert than the task's phase
+    table says (see `ScriptedExpert`).
+
+    The recording carries the script's phase plan (metadata ``phase_plan``: JSON, per
+    phase its expert and the sensed event that ends it) and a ``phase`` event at every
+    phase change (phase, expert, cause)."""
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
@@ -133,7 +169,7 @@ def run_episode(
     wall0 = time.perf_counter()
     sim = Simulation(task, variation=variation, seed=seed)
     session = ControlSession(sim, camera_every=camera_every, config=controller or MetaControllerConfig())
-    expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale)
+    expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale, phase_experts=phase_experts)
     modality_ticks = np.zeros(4, dtype=int)
     session.listeners.append(
         lambda rec: modality_ticks.__setitem__(
@@ -145,6 +181,7 @@ def run_episode(
         session.listeners.append(listener)
     if on_session is not None:
         on_session(session)
+    expert.reset(session)
     recorder = None
     path = None
     if out is not None and recorder_available():
@@ -157,11 +194,16 @@ def run_episode(
             session,
             source="scripted",
             operator=f"{type(expert).__name__}:{kind}",
-            extra={"expert_kind": kind, "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale), **_push_meta(push)},
+            extra={
+                "expert_kind": kind,
+                "perception_noise_m": repr(PERCEPTION_NOISE * noise_scale),
+                "phase_plan": json.dumps(expert.plan()),
+                **({"phase_experts": json.dumps(expert.phase_experts)} if expert.phase_experts else {}),
+                **_push_meta(push),
+            },
         )
         recorder = EpisodeRecorder(path, meta=meta, overwrite=True)
         session.listeners.append(recorder.on_tick)
-    expert.reset(session)
     limit = sim.task.time_limit if max_time is None else min(max_time, sim.task.time_limit)
     pushes = HandPushes(push, seed, limit) if push is not None and push.enabled else None
     push_bodies = HandPushes.body_names(sim.model) if pushes is not None else ()
@@ -172,14 +214,24 @@ def run_episode(
     finished_at: float | None = None
     stopped = False
     last_modality = -1
+    logged = 0  # phase changes written as events
+    tracking: dict[str, list[float]] = {}  # phase -> [sum of errors, count]
     tick = 0
     try:
         while True:
             if tick % COMMAND_EVERY == 0:
-                cmd = expert.act(session, status.stages)
+                cmd = expert.act(session)
+                if recorder is not None:
+                    for change in expert.transitions[logged:]:
+                        recorder.event("phase", phase=change.phase, expert=change.expert, cause=change.cause)
+                logged = len(expert.transitions)
                 if recorder is not None and cmd.modality != last_modality:
                     recorder.event("mode", expert=EXPERTS[cmd.modality], phase=expert.phase)
                 last_modality = cmd.modality
+                err = np.linalg.norm(cmd.targets.palm_position - session.controller.hands.position, axis=1).mean()
+                acc = tracking.setdefault(expert.phase or "", [0.0, 0])
+                acc[0] += float(err)
+                acc[1] += 1
                 session.command(cmd)
                 if expert.finished and finished_at is None:
                     finished_at = sim.time
@@ -239,6 +291,8 @@ def run_episode(
         tuple(expert.phases),
         bool(expert.finished),
         n_pushes,
+        tuple(expert.transitions),
+        {k: v[0] / v[1] for k, v in tracking.items() if v[1]},
     )
 
 

@@ -12,7 +12,8 @@ Script (same waypoints for all kinds; the capsule centres are placed, the palm t
 follow from the robot's own kinematics):
 
 1. ``reach``: capsule centres beside the bottle at its mid-height, `GAP` = 3 cm outside
-   its sides (multi: Cartesian impedance).
+   its sides (multi: the position expert, free space); ends once both palms are within
+   `REACH_TOLERANCE` = 1.5 cm of their targets.
 2. ``squeeze``: both hands move in. multi: Cartesian impedance with `SQUEEZE_STIFFNESS` =
    300 N/m across the bottle and targets `SQUEEZE_DEPTH_MULTI` = 5 cm inside its surface,
    so each palm pushes about K d = 15 N (30 N of squeeze: twice the 20 N the heaviest,
@@ -22,7 +23,11 @@ follow from the robot's own kinematics):
    compliant: the one soft Cartesian impedance (`COMPLIANT_STIFFNESS` = 400 N/m on every
    axis) toward `SQUEEZE_DEPTH_COMPLIANT` = `SQUEEZE_FORCE` / K = 3.75 cm inside the
    surface, so each palm pushes the same K d = `SQUEEZE_FORCE` = 15 N as the multi kind.
-3. ``lift``: up `LIFT` = 16 cm (multi: `CARRY_STIFFNESS` = 600 N/m along x and z); 4. ``hold``: keep it there past the 3 s success hold.
+   Ends once each palm's estimated push toward the bottle reaches `SQUEEZE_SENSED` = 10 N
+   (held 0.1 s).
+3. ``lift``: up `LIFT` = 16 cm (multi: `CARRY_STIFFNESS` = 600 N/m along x and z); ends once
+   both palms have risen `LIFTED` = 0.8 `LIFT`.
+4. ``hold``: keep it there past the 3 s success hold.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ import numpy as np
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles
 from hmc_app.control.cartesian_impedance import default_cartesian_damping
-from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import Phase, ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.triggers import AllOf, Arrived, Contact, Moved
 from hmc_app.geometry import rotation_z
 from hmc_app.session import ControlSession
 
@@ -46,6 +52,9 @@ __all__ = [
     "LIFT",
     "RADIUS_NOISE",
     "HAND_YAW",
+    "REACH_TOLERANCE",
+    "SQUEEZE_SENSED",
+    "LIFTED",
 ]
 
 GAP = 0.03  # [m]
@@ -60,6 +69,13 @@ LIFT = 0.16  # [m]
 RADIUS_NOISE = 0.003  # [m]
 #: Each hand turned about the vertical by this [rad], fingers toward the body's midline.
 HAND_YAW = 0.3
+#: The reach ends once both palms are within this [m] of their targets.
+REACH_TOLERANCE = 0.015
+#: The squeeze ends once each palm's estimated push toward the bottle reaches this [N]
+#: (two thirds of the intended `SQUEEZE_FORCE`: the squeeze keeps building while the lift begins).
+SQUEEZE_SENSED = 10.0
+#: The lift ends once both palms have risen this much [m] (the bottle is off the table).
+LIFTED = 0.8 * LIFT
 #: While lifting the operator corrects the hands' height only (they watch the bottle rise).
 _HEIGHT = (False, False, True)
 
@@ -77,6 +93,12 @@ def _capsule_offsets(session: ControlSession) -> np.ndarray:
 
 class LiftBottleExpert(ScriptedExpert):
     task_name = "lift_bottle"
+    PHASES = (
+        Phase("reach", "position", "free-space approach: the capsules beside the bottle, GAP outside its sides"),
+        Phase("squeeze", "cartesian_impedance", "close on the bottle; the spring sets the squeeze, K d"),
+        Phase("lift", "cartesian_impedance", "raise it LIFT, squeezing on"),
+        Phase("hold", "cartesian_impedance", "keep it up past the task's hold time"),
+    )
 
     def perceive(self, session: ControlSession) -> dict:
         d = session.sim.data
@@ -109,14 +131,31 @@ class LiftBottleExpert(ScriptedExpert):
             )
         )
         depth = {
-            "multi": SQUEEZE_DEPTH_MULTI,
             "position": SQUEEZE_DEPTH_POSITION,
-            "compliant": SQUEEZE_DEPTH_COMPLIANT,
-        }[self.kind]
+            "cartesian_impedance": SQUEEZE_DEPTH_COMPLIANT if self.kind == "compliant" else SQUEEZE_DEPTH_MULTI,
+        }.get(self.expert_of("squeeze"), SQUEEZE_DEPTH_MULTI)
         touch = r + capsule_radius
+        # Each palm pushes toward the bottle's axis: the left (+y side) along -y, the right along +y.
+        squeezing = AllOf(
+            hold=0.1,
+            triggers=(
+                Contact(hand=0, direction=(0.0, -1.0, 0.0), force=SQUEEZE_SENSED),
+                Contact(hand=1, direction=(0.0, 1.0, 0.0), force=SQUEEZE_SENSED),
+            ),
+        )
+
+        def seg(name: str, duration: float, pos: np.ndarray, **kw) -> Segment:
+            return Segment(name, duration, pos, rot, self.expert_of(name), squeeze, **kw)
+
         return [
-            Segment("reach", 1.5, palms(touch + GAP), rot, "cartesian_impedance", squeeze),
-            Segment("squeeze", 1.5, palms(touch - depth), rot, "cartesian_impedance", squeeze, correct=False),
-            Segment("lift", 2.0, palms(touch - depth, LIFT), rot, "cartesian_impedance", squeeze, correct=_HEIGHT),
-            Segment("hold", 5.0, palms(touch - depth, LIFT), rot, "cartesian_impedance", squeeze, correct=_HEIGHT),
+            seg("reach", 1.5, palms(touch + GAP), until=Arrived(tolerance=REACH_TOLERANCE)),
+            seg("squeeze", 1.5, palms(touch - depth), correct=False, until=squeezing),
+            seg(
+                "lift",
+                2.0,
+                palms(touch - depth, LIFT),
+                correct=_HEIGHT,
+                until=Moved(direction=(0.0, 0.0, 1.0), distance=LIFTED),
+            ),
+            seg("hold", 5.0, palms(touch - depth, LIFT), correct=_HEIGHT),
         ]

@@ -5,30 +5,40 @@ height with `PERCEPTION_NOISE` per axis; yaw with `YAW_NOISE`). Waypoints are pl
 *estimated* cabinet frame (+x into the cabinet, the slot between the drawer front and the
 bar's inner face at x in [-SLOT_DEPTH, 0]) and mapped to the pelvis frame.
 
-Script:
+Script (phases; multi's expert in brackets):
 
-1. ``turn``: the hand pitches fingers-down and moves over the slot, `CLEARANCE` above the
-   bar (multi: Cartesian impedance).
-2. ``insert``: straight down until the palm is at the bar's height. multi: compliant
-   Cartesian impedance (`INSERT_STIFFNESS` = 150 N/m, soft rotation), so a hand that lands
-   on the bar's or the standoffs' edge slides off them into the 9 x 11 cm slot instead of
-   ramming them; position: the stiff position expert.
-3. ``hook``: toward the robot until the hand rests on the bar's inner face.
-4. ``pull``: along the drawer's axis, `PULL` = 0.30 m at `PULL_SPEED`. multi: Cartesian
-   impedance stiff along the pull (`PULL_STIFFNESS` = 1500 N/m: the 27 N that break the
-   latch cost 2 cm of lag, and the preload it releases accelerates the drawer to well
-   under 1 m/s) and soft across it (200-400 N/m, 5 N m/rad), ramped from the insertion
-   profile by the controller's parameter filter; position: the stiff position expert,
-   rigid in every direction, so a pull a few degrees off the drawer's axis (yaw noise, hand
-   tilt) wedges the hand against a standoff; compliant: the one soft Cartesian impedance
-   (`COMPLIANT_STIFFNESS` = 400 N/m on every axis) with the pull's end target led
-   `COMPLIANT_PULL_LEAD` = `COMPLIANT_PULL_FORCE` / K = 7.5 cm further, so the spring can
-   reach K d = 30 N, past the 27 N that break the latch (a soft operator must aim well
-   beyond where the drawer should go; once the latch lets go, the hand catches up and the
-   drawer runs toward its open stop).
-5. ``release``: hold.
+1. ``raise`` [position]: free space, the hand as it started, up to `RAISE_BELOW` below the
+   height over the bar and `RAISE_FRONT` in front of the slot, clear of the cabinet; ends
+   once within `RAISE_TOLERANCE`.
+2. ``reach`` [joint impedance on the IK's joint targets, half the stiff gains, gravity
+   compensated]: the hand pitches fingers-down and moves over the slot, `CLEARANCE` above
+   the bar. Near the cabinet, at the edge of the fingers-down workspace, the stiff position
+   expert follows the IK's compromise into the drawer front (over 150 N); a compliant joint
+   space brushes it. Ends once within `REACH_TOLERANCE`.
+3. ``insert`` [Cartesian impedance, `INSERT_STIFFNESS` = 150 N/m, soft rotation]: down
+   into the slot while circling its centre, so a hand that lands on the bar's or the
+   standoffs' edge slides off them into the 9 x 11 cm slot instead of ramming them; ends
+   once the palm has come down to within `IN_SLOT_MARGIN` of the slot's depth (the hand is
+   in the slot, not sitting on an edge).
+4. ``hook`` [the insertion's profile]: toward the robot until the palm feels the bar's inner
+   face (`HOOK_FORCE` toward the robot, or `HOOK_TIMEOUT`).
+5. ``unlatch`` [Cartesian impedance stiff along the pull, `PULL_STIFFNESS` = 1500 N/m: the
+   27 N that break the latch cost 2 cm of lag, and the preload it releases accelerates the
+   drawer to well under 1 m/s; soft across it (200-400 N/m, 5 N m/rad)]: the arm draws the
+   palm back `UNLATCH_TRAVEL`; ends once the palm has come back `UNLATCHED` = 2 cm (the
+   drawer past its 1 cm latch) or at `UNLATCH_TIMEOUT`.
+6. ``pull`` [the same]: the rest of the `PULL` = 0.30 m, the base stepping back.
+7. ``release`` [the same]: hold.
 
-The compliant kind runs every phase, the reach included, on that one Cartesian impedance.
+The position kind runs every phase on the stiff position expert, rigid in every direction,
+so a pull a few degrees off the drawer's axis (yaw noise, hand tilt) wedges the hand
+against a standoff. The compliant kind runs every phase on the one soft Cartesian
+impedance (`COMPLIANT_STIFFNESS` = 400 N/m on every axis) with the pull's targets led
+`COMPLIANT_PULL_LEAD` = `COMPLIANT_PULL_FORCE` / K = 7.5 cm further, so the spring can
+reach K d = 30 N, past the 27 N that break the latch (a soft operator must aim well beyond
+where the drawer should go; once the latch lets go, the hand catches up and the drawer
+runs toward its open stop).
+
 """
 
 from __future__ import annotations
@@ -40,7 +50,8 @@ import pinocchio as pin
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles, JointImpedanceProfile
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP
-from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import Phase, ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.triggers import Arrived, Contact, Moved
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
 
@@ -53,6 +64,16 @@ __all__ = [
     "PULL_STIFFNESS",
     "COMPLIANT_PULL_FORCE",
     "COMPLIANT_PULL_LEAD",
+    "REACH_TOLERANCE",
+    "RAISE_FRONT",
+    "RAISE_BELOW",
+    "RAISE_TOLERANCE",
+    "IN_SLOT_MARGIN",
+    "HOOK_FORCE",
+    "HOOK_TIMEOUT",
+    "UNLATCH_TRAVEL",
+    "UNLATCHED",
+    "UNLATCH_TIMEOUT",
 ]
 
 CLEARANCE = 0.04  # [m], hand capsule's lowest point above the bar top before the descent
@@ -70,9 +91,6 @@ PULL_STIFFNESS = 1500.0  # [N/m], along the pull
 #: lead [m] of the pull's end target that gives it on the one soft stiffness (F = K d).
 COMPLIANT_PULL_FORCE = 30.0
 COMPLIANT_PULL_LEAD = compliant_depth(COMPLIANT_PULL_FORCE)
-#: Free-space reach over the slot: joint impedance on the IK's joint targets (gravity-compensated,
-#: compliant if it brushes the cabinet; the Cartesian expert near the singular band falls short).
-REACH_EXPERT = "joint_impedance"
 #: Insertion search: the target circles the slot centre (radius [m], points per circle)
 #: while it descends, as a teleoperator wiggles a hand into a tight slot. With compliance
 #: the hand slides off an edge into the slot; a stiff hand rams the edges instead.
@@ -83,6 +101,26 @@ SEARCH_RADIUS = 0.012
 #: over it.
 SLOT_BIAS = 0.01
 SEARCH_POINTS = 8
+#: The raise brings the palm this far [m] in front of the slot (toward the robot) and this
+#: much [m] below the height over the bar, the hand still as it started (fingers forward),
+#: and ends once it is within RAISE_TOLERANCE [m] of there.
+RAISE_FRONT = 0.15
+RAISE_BELOW = 0.03
+RAISE_TOLERANCE = 0.03
+#: The reach ends once the palm is within this [m] of its target over the slot.
+REACH_TOLERANCE = 0.02
+#: The insertion ends once the palm has come down to within this [m] of the slot's depth
+#: (measured from where the descent began): the hand is in the slot, not sitting on an edge.
+IN_SLOT_MARGIN = 0.025
+#: The hook ends once the palm feels the bar's inner face: an estimated pull of this [N]
+#: toward the robot (the insertion's soft spring gives about 4 N there).
+HOOK_FORCE = 2.0
+HOOK_TIMEOUT = 1.5  # [s]
+#: The unlatching pull: the arm alone draws the palm back by UNLATCH_TRAVEL [m]; it ends once
+#: the palm has come back UNLATCHED [m] (the drawer past its 1 cm latch), or at UNLATCH_TIMEOUT [s].
+UNLATCH_TRAVEL = 0.05
+UNLATCHED = 0.02
+UNLATCH_TIMEOUT = 3.0
 _PULL_ROT = 5.0  # [N m/rad]
 _HAND = 1  # right
 _REACH_BELOW_PALM = 0.07 + 0.035  # [m], hand capsule's far end (plus radius) beyond the palm site
@@ -109,6 +147,15 @@ def _fingers_down(rot: np.ndarray) -> np.ndarray:
 
 class OpenDrawerExpert(ScriptedExpert):
     task_name = "open_drawer"
+    PHASES = (
+        Phase("raise", "position", "free space: the hand up in front of the drawer, clear of the cabinet"),
+        Phase("reach", "joint_impedance", "free-space reach: fingers down, over the slot, CLEARANCE above the bar"),
+        Phase("insert", "cartesian_impedance", "down into the slot, circling its centre, compliant on the edges"),
+        Phase("hook", "cartesian_impedance", "toward the robot until the hand rests on the bar's inner face"),
+        Phase("unlatch", "cartesian_impedance", "pull, stiff along the drawer, until it comes out past the latch"),
+        Phase("pull", "cartesian_impedance", "the rest of the pull, the base stepping back"),
+        Phase("release", "cartesian_impedance", "hold the open drawer"),
+    )
 
     def perceive(self, session: ControlSession) -> dict:
         p = session.sim.task.params
@@ -161,10 +208,40 @@ class OpenDrawerExpert(ScriptedExpert):
         # Pelvis-frame palm targets move with the base: stepping back pulls the drawer too.
         crouch = session.sim.task.initial_whole_body()
         retreat = dataclasses.replace(crouch, vx=-BASE_RETREAT / pull_time)
-        pull_end = hook_x - (PULL - BASE_RETREAT) - (COMPLIANT_PULL_LEAD if self.kind == "compliant" else 0.0)
-        pull_z = _INSERT_PALM_Z - (0.0 if self.kind == "position" else PULL_PRESS_DOWN)
+        lead = {"cartesian_impedance": COMPLIANT_PULL_LEAD if self.kind == "compliant" else 0.0}
+        unlatch_lead = lead.get(self.expert_of("unlatch"), 0.0)
+        pull_lead = lead.get(self.expert_of("pull"), 0.0)
+        unlatch_x = hook_x - UNLATCH_TRAVEL
+        pull_end = hook_x - (PULL - BASE_RETREAT)
+        # A rigid position hand cannot be pushed up and over the bar: it keeps the hook height.
+        press_down = {"position": 0.0}
+
+        def pull_z(phase: str) -> float:
+            return _INSERT_PALM_Z - press_down.get(self.expert_of(phase), PULL_PRESS_DOWN)
+
+        reach_expert = self.expert_of("reach")
+        insert_expert = self.expert_of("insert")
+        descent = above_z - _INSERT_PALM_Z
+        in_slot = Moved(hand=_HAND, direction=(0.0, 0.0, -1.0), distance=descent - IN_SLOT_MARGIN, hold=0.1)
         return [
-            Segment("turn", 2.5, palm(slot_x, above_z), rot, REACH_EXPERT, reach),
+            Segment(
+                "raise",
+                1.2,
+                palm(slot_x - RAISE_FRONT, above_z - RAISE_BELOW),
+                start.palm_rotation,
+                self.expert_of("raise"),
+                reach,
+                until=Arrived(hand=_HAND, tolerance=RAISE_TOLERANCE),
+            ),
+            Segment(
+                "reach",
+                1.5,
+                palm(slot_x, above_z),
+                rot,
+                reach_expert,
+                reach,
+                until=Arrived(hand=_HAND, tolerance=REACH_TOLERANCE),
+            ),
             *[
                 Segment(
                     f"insert_{k}",
@@ -175,20 +252,45 @@ class OpenDrawerExpert(ScriptedExpert):
                         dy=SEARCH_RADIUS * np.sin(a),
                     ),
                     rot,
-                    "cartesian_impedance",
+                    insert_expert,
                     insert,
                     correct=False,
+                    phase="insert",
+                    until=in_slot,
                 )
                 for k, a in enumerate(np.linspace(0, 2 * np.pi, SEARCH_POINTS, endpoint=False))
             ],
-            Segment("insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
-            Segment("hook", 0.8, palm(hook_x, _INSERT_PALM_Z), rot, "cartesian_impedance", insert, correct=False),
+            Segment(
+                "insert", 0.5, palm(slot_x, _INSERT_PALM_Z), rot, insert_expert, insert, correct=False, until=in_slot
+            ),
+            Segment(
+                "hook",
+                0.8,
+                palm(hook_x, _INSERT_PALM_Z),
+                rot,
+                self.expert_of("hook"),
+                insert,
+                correct=False,
+                until=Contact(hand=_HAND, direction=(-1.0, 0.0, 0.0), force=HOOK_FORCE, hold=0.1),
+                timeout=HOOK_TIMEOUT,
+            ),
+            Segment(
+                "unlatch",
+                UNLATCH_TRAVEL / PULL_SPEED,
+                palm(unlatch_x - unlatch_lead, pull_z("unlatch")),
+                rot,
+                self.expert_of("unlatch"),
+                pulling,
+                correct=False,
+                until=Moved(hand=_HAND, direction=(-1.0, 0.0, 0.0), distance=UNLATCHED),
+                timeout=UNLATCH_TIMEOUT,
+            ),
             Segment(
                 "pull",
                 pull_time,
-                palm(pull_end, pull_z),
+                palm(pull_end - pull_lead, pull_z("pull")),
                 rot,
-                "cartesian_impedance",
+                self.expert_of("pull"),
                 pulling,
                 correct=False,
                 whole_body=retreat,
@@ -196,9 +298,9 @@ class OpenDrawerExpert(ScriptedExpert):
             Segment(
                 "release",
                 1.0,
-                palm(pull_end, pull_z),
+                palm(pull_end - pull_lead, pull_z("pull")),
                 rot,
-                "cartesian_impedance",
+                self.expert_of("release"),
                 pulling,
                 correct=False,
                 whole_body=crouch,

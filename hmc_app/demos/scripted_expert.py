@@ -19,10 +19,13 @@ Three kinds (`KINDS`):
   default `PositionProfile`), joint targets from IK toward the noisy waypoints. Contact is
   made the only way a position interface can: by commanding the palm a little into the
   surface. This is the cheap, abundant kind of data.
-* ``multi``: switches experts by phase as a skilled operator would (each task says which);
-  the weights ramp linearly over `Segment.blend` seconds (default 0.4 s) from the previous
+* ``multi``: switches experts by phase as a skilled operator would: the position expert in
+  free space, then at contact the expert the contact needs. Each task's phase table
+  (`ScriptedExpert.PHASES`, rows of `Phase`) says which expert runs which phase; the
+  weights ramp linearly over `Segment.blend` seconds (default 0.4 s) from the previous
   expert to the next, and the modality id names the expert in charge from the start of the
-  ramp.
+  ramp. `phase_experts` hands single phases to another expert (the phase-by-expert
+  matrix, `hmc_app.demos.phase_matrix`).
 * ``compliant``: the Cartesian-impedance expert throughout (weights [0, 0, 1, 0], modality
   2) with one fixed profile for the whole episode, `COMPLIANT_PROFILE`:
   `COMPLIANT_STIFFNESS` = 400 N/m on every translational axis, `COMPLIANT_ROT_STIFFNESS` =
@@ -36,8 +39,14 @@ Three kinds (`KINDS`):
   which force (wipe: the hybrid set-point; bottle: the squeeze per palm; drawer: the pull
   that breaks the latch). Every segment's own expert and profiles are ignored.
 
-A script is a list of `Segment`s: each moves the palm targets from where the previous one
-ended to its own end pose with a minimum-jerk profile over its duration. In free-space
+A script is a list of `Segment`s (steps), each in a phase: each moves the palm targets
+from where the previous one ended to its own end pose with a minimum-jerk profile over its
+duration. Phases end on sensed events, not clocks (`hmc_app.demos.triggers`: the palm
+arrived, the estimated contact force reached, the palm moved so far): a step with a
+trigger `until` ends its whole phase when the trigger has held for its debounce time,
+whichever of the phase's steps it fires in; the phase's last step waits for it up to its
+`timeout`, the safety net. Every phase change is kept (`ScriptedExpert.transitions`:
+time, phase, expert, cause) and recorded as a ``phase`` event. In free-space
 segments (`correct=True`) the operator closes the loop visually: a correction offset
 integrates the palm's tracking error (measured by the robot's own kinematics) with a time
 constant of `CORRECTION_TIMECONST` = 0.4 s, bounded to 4 cm, and is added to the commanded
@@ -49,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -56,7 +66,15 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from hmc_app.control import EXPERTS, CartesianImpedanceProfile, ControlTargets, ExpertProfiles, PositionProfile
+from hmc_app.control import (
+    EXPERTS,
+    CartesianImpedanceProfile,
+    ControlTargets,
+    ExpertProfiles,
+    JointImpedanceProfile,
+    PositionProfile,
+)
+from hmc_app.demos.triggers import Sensed, Trigger
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_ROT_STIFFNESS, COMPLIANT_CARTESIAN_STIFFNESS
 from hmc_app.robot.ik import ArmWaistIK
@@ -67,6 +85,9 @@ from hmc_app.vocabulary import EXPERT_KINDS
 __all__ = [
     "KINDS",
     "Segment",
+    "Phase",
+    "PhaseChange",
+    "DEFAULT_TIMEOUT_MARGIN",
     "ScriptedExpert",
     "PERCEPTION_NOISE",
     "PERCEPTION_NOISE_CLIP",
@@ -90,6 +111,8 @@ PERCEPTION_NOISE_CLIP = 0.03
 YAW_NOISE = np.radians(1.5)
 #: Second entry of the noise generator's seed sequence (keeps it apart from the task's rng).
 NOISE_STREAM = 0x5C12
+#: A triggered step's default timeout: its planned duration plus this [s].
+DEFAULT_TIMEOUT_MARGIN = 2.0
 #: Control ticks between operator commands (50 Hz at the 500 Hz loop).
 COMMAND_EVERY = 10
 #: Time constant [s] of the operator's visual correction in free space, and its bound [m].
@@ -129,15 +152,18 @@ def pelvis_pose(session: ControlSession) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Segment:
-    """One phase of a script.
+    """One step of a script.
 
-    name: phase name (recorded in `ScriptedExpert.phase`); duration [s]; palm_position (2, 3)
-    and palm_rotation (2, 3, 3): palm targets (pelvis frame) reached at the segment's end;
-    expert: the expert in charge (an `EXPERTS` name); profiles: the full `ExpertProfiles` in
-    force; blend: weight ramp time [s] from the previous expert; whole_body: the lower-body
-    command (None: keep the previous one); correct: apply the operator's visual
-    correction (True: all axes; a (x, y, z) mask of pelvis axes: only those, e.g. the height
-    of a lifted object); stop_when: optional stage name that ends the segment early once reached.
+    name: step name; phase: the phase it belongs to (a row of the task's `PHASES` table;
+    default: `name`); duration [s]: time of the planned minimum-jerk motion; palm_position
+    (2, 3) and palm_rotation (2, 3, 3): palm targets (pelvis frame) reached at the motion's
+    end; expert: the expert in charge (an `EXPERTS` name); profiles: the full
+    `ExpertProfiles` in force; blend: weight ramp time [s] from the previous expert;
+    whole_body: the lower-body command (None: keep the previous one); correct: apply the
+    operator's visual correction (True: all axes; a (x, y, z) mask of pelvis axes: only
+    those, e.g. the height of a lifted object); until: the sensed event (`triggers.Trigger`)
+    that ends the step (None: the step ends when its motion does); timeout [s]: the safety
+    net, the time after which a step with a trigger ends anyway (default: duration + 2 s).
     """
 
     name: str
@@ -149,15 +175,53 @@ class Segment:
     blend: float = 0.4
     whole_body: WholeBodyCommand | None = None
     correct: bool | tuple[bool, bool, bool] = True
-    stop_when: str | None = None
+    until: Trigger | None = None
+    timeout: float | None = None
+    phase: str = ""
 
     def __post_init__(self) -> None:
         if self.expert not in EXPERTS:
             raise ConfigError(f"Segment.expert must be one of {', '.join(EXPERTS)}; got {self.expert!r}")
         if not self.duration > 0:
             raise ConfigError("Segment.duration must be positive")
+        if self.timeout is not None and not self.timeout >= self.duration:
+            raise ConfigError("Segment.timeout must be at least its duration")
         object.__setattr__(self, "palm_position", np.array(self.palm_position, dtype=float).reshape(2, 3))
         object.__setattr__(self, "palm_rotation", np.array(self.palm_rotation, dtype=float).reshape(2, 3, 3))
+        if not self.phase:
+            object.__setattr__(self, "phase", self.name)
+
+    @property
+    def deadline(self) -> float:
+        """Seconds after which the step ends whatever it senses."""
+        if self.until is None:
+            return self.duration
+        return self.timeout if self.timeout is not None else self.duration + DEFAULT_TIMEOUT_MARGIN
+
+
+@dataclass(frozen=True)
+class Phase:
+    """A row of a task's phase table: the phase's name, the expert the multi-expert script
+    gives it (`EXPERTS`), and what the phase is for (one line)."""
+
+    name: str
+    expert: str
+    purpose: str
+
+    def __post_init__(self) -> None:
+        if self.expert not in EXPERTS:
+            raise ConfigError(f"Phase.expert must be one of {', '.join(EXPERTS)}; got {self.expert!r}")
+
+
+@dataclass(frozen=True)
+class PhaseChange:
+    """The script entered `phase` at `time` [s of simulated time], run by `expert`, because
+    of `cause` (``"start"``, the previous phase's trigger, ``"motion done"`` or ``"timeout"``)."""
+
+    time: float
+    phase: str
+    expert: str
+    cause: str
 
 
 def _one_hot(expert: str) -> np.ndarray:
@@ -167,21 +231,45 @@ def _one_hot(expert: str) -> np.ndarray:
 
 
 class ScriptedExpert(ABC):
-    """Base of the per-task scripts. Subclasses set `task_name` and implement `perceive`
-    (the noisy privileged estimate) and `script` (the segments for this kind).
+    """Base of the per-task scripts. Subclasses set `task_name` and `PHASES` (the phase
+    table: which expert the multi-expert script gives each phase) and implement `perceive`
+    (the noisy privileged estimate) and `script` (the segments, built with `expert_of`).
 
-    kind: ``"position"``, ``"multi"`` or ``"compliant"``; seed: the episode seed (noise stream);
-    noise_scale: multiplies the perception noise (0: exact state, for debugging).
+    kind: ``"position"``, ``"multi"`` or ``"compliant"``; seed: the episode seed (noise
+    stream); noise_scale: multiplies the perception noise (0: exact state, for debugging);
+    phase_experts: for the multi kind, phases run by another expert than the table's
+    (phase name -> `EXPERTS` name; the phase-by-expert matrix). A phase given an expert
+    the table does not give it runs that expert's stock profile: the stiff default
+    `PositionProfile`, the one soft `COMPLIANT_PROFILE`, the default joint impedance, or
+    the hybrid profile the phase defines (its force set-point) where it has one.
     """
 
     task_name: ClassVar[str]
+    PHASES: ClassVar[tuple[Phase, ...]]
 
-    def __init__(self, kind: str, *, seed: int = 0, noise_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        kind: str,
+        *,
+        seed: int = 0,
+        noise_scale: float = 1.0,
+        phase_experts: Mapping[str, str] | None = None,
+    ) -> None:
         if kind not in KINDS:
             raise ConfigError(f"unknown expert kind {kind!r}; valid: {', '.join(KINDS)}")
         if not np.isfinite(noise_scale) or noise_scale < 0:
             raise ConfigError("noise_scale must be a non-negative number")
+        overrides = dict(phase_experts or {})
+        names = [p.name for p in self.PHASES]
+        for phase, expert in overrides.items():
+            if phase not in names:
+                raise ConfigError(f"{self.task_name} has no phase {phase!r}; phases: {', '.join(names)}")
+            if expert not in EXPERTS:
+                raise ConfigError(f"unknown expert {expert!r} for phase {phase!r}; valid: {', '.join(EXPERTS)}")
+        if overrides and kind != "multi":
+            raise ConfigError("phase_experts applies to the multi kind only")
         self.kind = kind
+        self.phase_experts = overrides
         self.seed = int(seed)
         self.noise_scale = float(noise_scale)
         self.rng = np.random.default_rng([self.seed, NOISE_STREAM])
@@ -190,8 +278,39 @@ class ScriptedExpert(ABC):
         self.phase: str | None = None
         #: Names of the segments entered so far, in order (every one, even one ended early).
         self.phases: list[str] = []
+        #: Every phase change of the episode, in order (`PhaseChange`).
+        self.transitions: list[PhaseChange] = []
         self.finished = False
         self.estimate: dict[str, Any] = {}  # per task: arrays [m] (pelvis frame) and scalars, by name
+
+    # -- the phase table -------------------------------------------------------------------
+    @classmethod
+    def phase_table(cls) -> dict[str, Phase]:
+        """The task's phases by name, in script order."""
+        return {p.name: p for p in cls.PHASES}
+
+    def expert_of(self, phase: str) -> str:
+        """The expert that runs `phase` in this episode (the kind's one expert, or the
+        table's unless `phase_experts` says otherwise)."""
+        single = self._single_expert()
+        if single is not None:
+            return single
+        table = self.phase_table()
+        if phase not in table:
+            raise ConfigError(f"{self.task_name} has no phase {phase!r}")
+        return self.phase_experts.get(phase, table[phase].expert)
+
+    def plan(self) -> list[dict[str, str]]:
+        """The episode's phase plan, for the recording: per phase (script order) its expert
+        and the sensed event that ends it (that of its last step)."""
+        rows: dict[str, dict[str, str]] = {}
+        for seg in self.segments:
+            rows[seg.phase] = {
+                "phase": seg.phase,
+                "expert": seg.expert,
+                "until": seg.until.describe() if seg.until is not None else f"motion done ({seg.duration:.2f} s)",
+            }
+        return list(rows.values())
 
     # -- noise ---------------------------------------------------------------------------
     def noise(self, size: int = 3) -> np.ndarray:
@@ -209,7 +328,8 @@ class ScriptedExpert(ABC):
 
     @abstractmethod
     def script(self, session: ControlSession, start: ControlTargets) -> list[Segment]:
-        """The segments of this episode for `self.kind`, from the start palm targets."""
+        """The segments of this episode, from the start palm targets (each segment's
+        expert: `expert_of` its phase)."""
 
     # -- running ---------------------------------------------------------------------------
     def reset(self, session: ControlSession) -> None:
@@ -222,9 +342,22 @@ class ScriptedExpert(ABC):
         self.segments = self.script(session, hold.targets)
         if not self.segments:
             raise ConfigError(f"{type(self).__name__} produced no segments")
+        table = self.phase_table()
+        for seg in self.segments:
+            if seg.phase not in table:
+                raise ConfigError(f"{type(self).__name__}: segment {seg.name!r} is in no phase of PHASES")
+        # A step waits for its trigger (up to its timeout) only as its phase's last step;
+        # earlier steps of a phase (a search pattern, raster lines) move on when their
+        # motion is done, and the trigger ends the whole phase whichever step it fires in.
+        self._last_of_phase = [
+            k + 1 == len(self.segments) or self.segments[k + 1].phase != seg.phase
+            for k, seg in enumerate(self.segments)
+        ]
         self._k = -1
         self._t0 = session.sim.time
         self._seg_start = self._t0
+        self._phase_start_position = session.controller.hands.position.copy()
+        self._held_since: float | None = None
         self._from_pos = hold.targets.palm_position.copy()
         self._from_rot = hold.targets.palm_rotation.copy()
         single = self._single_expert()  # None exactly for the multi kind
@@ -233,13 +366,22 @@ class ScriptedExpert(ABC):
         self._correction = np.zeros((2, 3))
         self.finished = False
         self.phases = []
-        self._advance(session.sim.time)
+        self.transitions = []
+        self._advance(session, "start")
 
-    def _advance(self, now: float) -> None:
+    def _advance(self, session: ControlSession, cause: str, whole_phase: bool = False) -> None:
+        """Enter the next step; whole_phase: skip the rest of the current phase first."""
+        now = session.sim.time
+        previous = None
         if self._k >= 0:
             seg = self.segments[self._k]
-            self._from_pos, self._from_rot = self._targets_at(seg, 1.0)
+            previous = seg.phase
+            # The next step starts from where this one's targets are now (a step cut short
+            # by its trigger hands over mid-motion, without a jump).
+            self._from_pos, self._from_rot = self._targets_at(seg, self._progress(now))
             self._weights_from = self._weights_now(now)
+            while whole_phase and not self._last_of_phase[self._k]:
+                self._k += 1
         self._k += 1
         if self._k >= len(self.segments):
             self._k = len(self.segments) - 1
@@ -247,25 +389,37 @@ class ScriptedExpert(ABC):
             return
         seg = self.segments[self._k]
         self._seg_start = now
-        self.phase = seg.name
+        self._held_since = None
+        self.phase = seg.phase
         self.phases.append(seg.name)
-        self._weights_to = _one_hot(self._expert(seg))
+        if seg.phase != previous:
+            self._phase_start_position = session.controller.hands.position.copy()
+            self.transitions.append(PhaseChange(now, seg.phase, seg.expert, cause))
+        self._weights_to = _one_hot(seg.expert)
         if seg.whole_body is not None:
             self._wb = seg.whole_body
+
+    def _progress(self, now: float) -> float:
+        seg = self.segments[self._k]
+        return min((now - self._seg_start) / seg.duration, 1.0)
 
     def _single_expert(self) -> str | None:
         """The one expert of a single-expert kind (None for ``multi``)."""
         return {"position": "position", "compliant": "cartesian_impedance"}.get(self.kind)
-
-    def _expert(self, seg: Segment) -> str:
-        return self._single_expert() or seg.expert
 
     def _profiles(self, seg: Segment) -> ExpertProfiles:
         if self.kind == "position":
             return dataclasses.replace(seg.profiles, position=PositionProfile())
         if self.kind == "compliant":
             return COMPLIANT_PROFILE
-        return seg.profiles
+        if seg.expert == self.phase_table()[seg.phase].expert:
+            return seg.profiles
+        stock = {
+            "position": {"position": PositionProfile()},
+            "cartesian_impedance": {"cartesian_impedance": COMPLIANT_PROFILE.cartesian_impedance},
+            "joint_impedance": {"joint_impedance": JointImpedanceProfile()},
+        }.get(seg.expert, {})
+        return dataclasses.replace(seg.profiles, **stock)
 
     def _weights_now(self, now: float) -> np.ndarray:
         seg = self.segments[self._k]
@@ -285,17 +439,46 @@ class ScriptedExpert(ABC):
             rot[h] = pin.exp3(a * rel) @ self._from_rot[h]
         return pos, rot
 
-    def act(self, session: ControlSession, stages: dict[str, bool] | None = None) -> OperatorCommand:
-        """The operator command for now (call every `COMMAND_EVERY` ticks). `stages`: the
-        latest task stage flags (for segments that end early on a stage)."""
-        now = session.sim.time
+    def sensed(self, session: ControlSession) -> Sensed:
+        """What the robot senses now, for the current step's trigger (`triggers.Sensed`)."""
         seg = self.segments[self._k]
-        while not self.finished and (
-            now - self._seg_start >= seg.duration - 1e-9 or (seg.stop_when and stages and stages.get(seg.stop_when))
-        ):
-            self._advance(now)
-            seg = self.segments[self._k]
-        s = 1.0 if self.finished else (now - self._seg_start) / seg.duration
+        c = session.controller
+        return Sensed(
+            palm_position=c.hands.position.copy(),
+            palm_force=c.palm_wrench[:, :3].copy(),
+            start_position=self._phase_start_position,
+            target=seg.palm_position,
+            motion_done=session.sim.time - self._seg_start >= seg.duration - 1e-9,
+        )
+
+    def _step_over(self, session: ControlSession) -> tuple[str, bool] | None:
+        """Why the current step ends now, and whether that ends its whole phase (a fired
+        trigger); None: it goes on."""
+        seg = self.segments[self._k]
+        now = session.sim.time
+        elapsed = now - self._seg_start
+        if seg.until is not None:
+            if seg.until.condition(self.sensed(session)):
+                if self._held_since is None:
+                    self._held_since = now
+                if now - self._held_since >= seg.until.hold - 1e-9:
+                    return seg.until.describe(), True
+            else:
+                self._held_since = None
+            if self._last_of_phase[self._k]:
+                return ("timeout", False) if elapsed >= seg.deadline - 1e-9 else None
+        return ("motion done", False) if elapsed >= seg.duration - 1e-9 else None
+
+    def act(self, session: ControlSession) -> OperatorCommand:
+        """The operator command for now (call every `COMMAND_EVERY` ticks)."""
+        now = session.sim.time
+        while not self.finished:
+            over = self._step_over(session)
+            if over is None:
+                break
+            self._advance(session, *over)
+        seg = self.segments[self._k]
+        s = 1.0 if self.finished else self._progress(now)
         pos, rot = self._targets_at(seg, s)
         if np.any(seg.correct) and not self.finished:
             measured = session.controller.hands.position
@@ -308,10 +491,9 @@ class ScriptedExpert(ABC):
         q_d = self.ik.solve(cmd_pos, rot, waist=waist)
         q_d = q_d.copy()
         q_d[0:3] = waist
-        expert = self._expert(seg)
         weights = self._weights_now(now)
         targets = ControlTargets(q_d, np.zeros_like(q_d), cmd_pos, rot)
-        return OperatorCommand(targets, self._profiles(seg), weights, self._wb, EXPERTS.index(expert))
+        return OperatorCommand(targets, self._profiles(seg), weights, self._wb, EXPERTS.index(seg.expert))
 
     # -- helpers for scripts -------------------------------------------------------------------
     @staticmethod

@@ -19,11 +19,12 @@ table's near edge.
 
 Script (all kinds share the waypoints):
 
-0. ``crouch``: the pelvis lowers by `CROUCH` over `CROUCH_TIME` while the palm rises by
-   `HOVER` above its height over the floor (multi: Cartesian impedance).
-1. ``approach``: palm over the first raster line, `HOVER` = 4 cm above the estimated touch
-   height (multi: Cartesian impedance, modality 2).
-2. ``press``: down onto the table. multi: hybrid force-position, `PRESS_FORCE` = 15 N along
+1. ``approach`` (multi: the position expert, free space), two steps: ``crouch``, the pelvis
+   lowers by `CROUCH` over `CROUCH_TIME` while the palm rises by `HOVER` above its height
+   over the floor; ``over_line``, the palm over the first raster line, `HOVER` = 4 cm above
+   the estimated touch height, until it is within `APPROACH_TOLERANCE` = 1.5 cm of there.
+2. ``press``: down onto the table, until the palm's estimated push on it reaches
+   `PRESS_SENSED` = 10 N (held 0.1 s). multi: hybrid force-position, `PRESS_FORCE` = 15 N along
    -z (pelvis frame), x-y held by stiffness, blended in over 0.4 s; position: the position
    expert toward `PRESS_DEPTH` = 1 cm below the estimated touch height (a position
    interface can only press by aiming into the surface); compliant: the one soft Cartesian
@@ -31,9 +32,10 @@ Script (all kinds share the waypoints):
    `PRESS_FORCE` / K = 3.75 cm below the estimated touch height, so the spring presses
    about the hybrid set-point, K d = 15 N, when the estimate is right (a 1.5 cm height
    error makes it 9 or 21 N instead of no contact or a hard press).
-3. ``wipe_<k>``: `RASTER_LINES` lines along y, `RASTER_SPACING` apart in x, covering the
-   region's `+/-RASTER_HALF_Y` at `WIPE_SPEED`, alternating direction, in contact.
-4. ``lift``: back to the hover height.
+3. ``wipe`` (steps ``wipe_<k>``, ``shift_<k>``): `RASTER_LINES` lines along y,
+   `RASTER_SPACING` apart in x, covering the region's `+/-RASTER_HALF_Y` at `WIPE_SPEED`,
+   alternating direction, in contact, with the press's expert (multi: hybrid).
+4. ``lift``: back to the hover height (multi: the position expert).
 
 The noise is what separates the kinds: the force set-point does not care where the table
 is, the position target does (a 1.5 cm height error is either no contact or a hard press),
@@ -52,7 +54,8 @@ from hmc_app.control import (
     ExpertProfiles,
     HybridForcePositionProfile,
 )
-from hmc_app.demos.scripted_expert import ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import Phase, ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.triggers import Arrived, Contact
 from hmc_app.geometry import rotation_z
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.wipe_table import CELL_SIZE, MARKER_COLS, TABLE_NEAR_EDGE_X
@@ -73,6 +76,8 @@ __all__ = [
     "RASTER_SPACING",
     "RASTER_HALF_Y",
     "WIPE_SPEED",
+    "APPROACH_TOLERANCE",
+    "PRESS_SENSED",
 ]
 
 PRESS_FORCE = 15.0  # [N]
@@ -91,6 +96,11 @@ CROUCH_TIME = 0.5  # [s]
 #: (outer, inner), linear in between and held beyond.
 HAND_YAW = (0.3, 1.2)
 YAW_Y = (-0.32, -0.14)
+#: The approach ends once the palm is within this [m] of its hover target.
+APPROACH_TOLERANCE = 0.015
+#: The press ends once the palm's estimated push on the table reaches this [N]
+#: (two thirds of `PRESS_FORCE`).
+PRESS_SENSED = 10.0
 _HAND = 1  # right
 
 
@@ -114,6 +124,12 @@ def _hand_contact_offset(session: ControlSession) -> np.ndarray:
 
 class WipeTableExpert(ScriptedExpert):
     task_name = "wipe_table"
+    PHASES = (
+        Phase("approach", "position", "crouch, then the palm over the first raster line, HOVER above the table"),
+        Phase("press", "hybrid", "down onto the table until the palm feels the press"),
+        Phase("wipe", "hybrid", "the raster lines, sliding in contact at PRESS_FORCE"),
+        Phase("lift", "position", "back up to the hover height"),
+    )
 
     def perceive(self, session: ControlSession) -> dict:
         p = session.sim.task.params
@@ -158,7 +174,10 @@ class WipeTableExpert(ScriptedExpert):
             damping=np.tile(2.0 * np.sqrt(k_xy * np.array([1, 1, 1, 0.01, 0.01, 0.01])), (2, 1)),
         )
         press = ExpertProfiles(cartesian_impedance=cart.cartesian_impedance, hybrid=hybrid)
-        z_contact = {"position": -PRESS_DEPTH, "compliant": -COMPLIANT_PRESS_DEPTH}.get(self.kind, 0.0)
+        contact_depth = {"position": -PRESS_DEPTH, "cartesian_impedance": -COMPLIANT_PRESS_DEPTH}
+        # The multi kind's Cartesian impedance (a matrix cell) presses as the compliant kind does.
+        z_press = contact_depth.get(self.expert_of("press"), 0.0)
+        z_wipe = contact_depth.get(self.expert_of("wipe"), 0.0)
         xs = centre[0] + (np.arange(RASTER_LINES) - (RASTER_LINES - 1) / 2) * RASTER_SPACING
         xs = np.maximum(xs, est["near_edge_x"] + EDGE_MARGIN)
         y0, y1 = centre[1] - RASTER_HALF_Y, centre[1] + RASTER_HALF_Y
@@ -166,18 +185,47 @@ class WipeTableExpert(ScriptedExpert):
         # The palm rises by the pelvis drop and the hover height (relative to the pelvis), so
         # that it clears the table while the pelvis, faster than the palm's target, lowers.
         held[_HAND, 2] += drop + HOVER
+        approach = self.expert_of("approach")
         segs = [
-            Segment("crouch", CROUCH_TIME, held, rot, "cartesian_impedance", cart, whole_body=crouched, correct=False),
-            Segment("approach", 2.0, palm_at(xs[0], y0, HOVER), rot_at(y0), "cartesian_impedance", cart),
-            Segment("press", 1.5, palm_at(xs[0], y0, z_contact), rot_at(y0), "hybrid", press, correct=False),
+            Segment(
+                "crouch", CROUCH_TIME, held, rot, approach, cart, whole_body=crouched, correct=False, phase="approach"
+            ),
+            Segment(
+                "over_line",
+                2.0,
+                palm_at(xs[0], y0, HOVER),
+                rot_at(y0),
+                approach,
+                cart,
+                phase="approach",
+                until=Arrived(hand=_HAND, tolerance=APPROACH_TOLERANCE),
+            ),
+            Segment(
+                "press",
+                1.5,
+                palm_at(xs[0], y0, z_press),
+                rot_at(y0),
+                self.expert_of("press"),
+                press,
+                correct=False,
+                until=Contact(hand=_HAND, direction=(0.0, 0.0, -1.0), force=PRESS_SENSED, hold=0.1),
+            ),
         ]
         line_time = (y1 - y0) / WIPE_SPEED
         y_end = y0
 
         def in_contact(name: str, duration: float, x: float, y: float) -> Segment:
-            """A hybrid segment sliding on the table to contact point (x, y)."""
+            """A wipe step sliding on the table to contact point (x, y)."""
             return Segment(
-                name, duration, palm_at(x, y, z_contact), rot_at(y), "hybrid", press, blend=0.0, correct=False
+                name,
+                duration,
+                palm_at(x, y, z_wipe),
+                rot_at(y),
+                self.expert_of("wipe"),
+                press,
+                blend=0.0 if self.expert_of("wipe") == self.expert_of("press") else 0.4,
+                correct=False,
+                phase="wipe",
             )
 
         for k, x in enumerate(xs):
@@ -192,7 +240,7 @@ class WipeTableExpert(ScriptedExpert):
                 1.5,
                 palm_at(xs[-1], y_end, HOVER),
                 rot_at(y_end),
-                "cartesian_impedance",
+                self.expert_of("lift"),
                 press,
             )
         )

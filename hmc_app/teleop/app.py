@@ -91,6 +91,7 @@ class TeleopApp:
         # Every snap of the targets to the hands (button, release, resume, scene reset)
         # moves the gizmos and the waist sliders with it.
         self.engine.on_snap += [self.gizmos.snap, self.dashboard.sync_waist]
+        self.engine.on_phase.append(self.recording.phase_event)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
@@ -249,6 +250,14 @@ class TeleopApp:
                 )
             )
             lines.append(f"{outcome} | {stages}")
+        phase = e.phase
+        if phase is not None:
+            change, finished = phase
+            since = e.sim.time - change.time
+            lines.append(
+                f"script phase: **{change.phase}** ({change.expert}, {since:.1f} s; began on {change.cause})"
+                + (" | script done, holding" if finished else "")
+            )
         rt = e.runner.sim_rate
         lines.append(
             f"rates: sim {rt:.0f} Hz ({rt * e.sim.control_dt:.2f}x real time), control {rt:.0f} Hz, "

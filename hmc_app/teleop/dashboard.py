@@ -28,7 +28,7 @@ from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 from hmc_app.teleop.operator_state import FORCE_AXES
 from hmc_app.teleop.recording import RecordingControl
-from hmc_app.vocabulary import EXPERTS, HANDS, TASK_NAMES, VARIATIONS
+from hmc_app.vocabulary import EXPERT_KINDS, EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 
 __all__ = ["Dashboard", "MODE_LABELS", "TASKS", "FOLLOW_HOLD"]
 
@@ -149,6 +149,24 @@ class Dashboard:
             self._on_update(self.show_truth, lambda: app.set_show_truth(self.show_truth.value))
         with tabs.add_tab("Record"):
             self._build_recording(gui, app.recording)
+        with tabs.add_tab("Script"):
+            self.script_kind = gui.add_dropdown(
+                "Expert kind",
+                EXPERT_KINDS,
+                initial_value="multi",
+                hint="multi: the phase table's experts, switched on sensed events; position or "
+                "compliant: one expert throughout (hmc demos --experts)",
+            )
+            self.script_fresh = gui.add_checkbox(
+                "Start from the scene's initial state", True, hint="reset the scene first, as hmc demos does"
+            )
+            self.script_run = gui.add_button("Run scripted expert")
+            self.script_stop = gui.add_button("Stop script (back to the gizmos)", disabled=True)
+            self.script_status = gui.add_markdown(
+                "The task's scripted expert drives the robot; the status line shows its phase."
+            )
+            self._on_click(self.script_run, self._run_script)
+            self._on_click(self.script_stop, self._stop_script)
         with tabs.add_tab("Policy"):
             models = _checkpoints()
             self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none in models/)",), disabled=not models)
@@ -242,6 +260,24 @@ class Dashboard:
         self.policy_status.content = "Policy stopped: the gizmos drive the robot again."
         self.policy_stop.disabled = True
         self.policy_run.disabled = False
+
+    # -- script ------------------------------------------------------------------------------
+    def _run_script(self) -> None:
+        engine = self.app.engine
+        if self.script_fresh.value:
+            self.app.reset_scene(engine.task_name, engine.variation, engine.seed)
+        self._stop_policy()
+        text = self.app.engine.start_script(self.script_kind.value)
+        self.script_status.content = f"Script running: {text}"
+        self.script_stop.disabled = False
+        self.script_run.disabled = True
+
+    def _stop_script(self) -> None:
+        self.app.engine.stop_script()
+        self.app.snap_gizmos()
+        self.script_status.content = "Script stopped: the gizmos drive the robot again."
+        self.script_stop.disabled = True
+        self.script_run.disabled = False
 
     # -- recording ---------------------------------------------------------------------------
     def _build_recording(self, gui, rc: RecordingControl) -> None:

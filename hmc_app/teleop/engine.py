@@ -26,6 +26,12 @@ head-camera frame rendered on it, exactly as `hmc rollout` plays it, however lat
 operator thread runs on a busy machine; it acts only while the page drives (a stalled tab
 stops it as it stops the gizmos).
 
+Script mode (`start_script`): the task's scripted expert (`hmc_app.demos`) drives the robot
+from the loop's thread, an operator command every `COMMAND_EVERY` ticks, as `hmc demos` runs
+it; `phase` tells the page which phase of its phase table runs now, by which expert, and
+what sensed event began it, and `on_phase` callbacks hear every phase change (the page's
+recorder writes them as ``phase`` events).
+
 The 500 Hz loop runs in `SimRunner`'s thread; nothing here writes MjData. The IK also keeps
 the hands out of the static furniture: every static box of the scene becomes an IK obstacle,
 placed in the pelvis frame each tick.
@@ -43,6 +49,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.control import EXPERTS, ControlTargets
+from hmc_app.demos.scripted_expert import COMMAND_EVERY
 from hmc_app.errors import ConfigError
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
 from hmc_app.robot.robot_model import RobotModel
@@ -54,6 +61,7 @@ from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
 from hmc_app.vocabulary import PalmWrenchSolve
 
 if TYPE_CHECKING:  # torch loads only when policy mode starts
+    from hmc_app.demos.scripted_expert import PhaseChange, ScriptedExpert
     from hmc_app.policy.rollout import PolicyOperator
 
 __all__ = ["TeleopEngine", "OPERATOR_RATE"]
@@ -107,6 +115,11 @@ class TeleopEngine:
         self.on_snap: list = []  # callbacks after snap_to_hands (the gizmos follow)
         self.on_rebuild: list = []  # callbacks after a new scene is built
         self.policy: PolicyOperator | None = None  # while policy mode is on
+        self.script: ScriptedExpert | None = None  # while script mode is on
+        self.on_phase: list = []  # callbacks(PhaseChange) on each phase change of a script
+        self._script_started = False
+        self._script_ticks = 0
+        self._script_logged = 0
         self._page_solve: PalmWrenchSolve | None = None  # the controller's own solve, while a policy's is in use
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
@@ -159,7 +172,8 @@ class TeleopEngine:
     def rebuild(self, task: str | None = None, variation: str | None = None, seed: int | None = None) -> None:
         """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
         with self._policy_lock:
-            self.policy = None  # policy mode ends with its scene
+            self.policy = None  # policy and script mode end with their scene
+            self.script = None
         with self.lock:
             was_running = self.runner.running
             self.runner.stop()
@@ -229,6 +243,7 @@ class TeleopEngine:
             )
         with self.lock:
             self.stop_policy(snap=False)
+            self.stop_script(snap=False)
             # The policy's proprioception means what it meant in training: its own solve.
             self._page_solve = controller.config.palm_wrench_solve
             controller.set_palm_wrench_solve(solve)
@@ -258,11 +273,60 @@ class TeleopEngine:
             if snap:
                 self.snap_to_hands()
 
+    # -- script mode ------------------------------------------------------------------------
+    def start_script(self, kind: str = "multi") -> str:
+        """Let the task's scripted expert of `kind` drive the robot from where it is (the
+        gizmos stop commanding; `stop_script` hands back). Its perception noise is drawn
+        from the scene's seed, as `hmc demos` draws it."""
+        from hmc_app.demos import make_expert
+
+        expert = make_expert(self.task_name, kind, seed=self.seed)
+        self.stop_policy(snap=False)
+        with self._policy_lock:
+            self.script = expert
+            self._script_started = False
+            self._script_ticks = 0
+            self._script_logged = 0
+        return f"{type(expert).__name__} ({kind})"
+
+    def stop_script(self, *, snap: bool = True) -> None:
+        """Back to the gizmos, from where the robot is now."""
+        with self.lock:
+            with self._policy_lock:
+                was = self.script
+                self.script = None
+            if was is not None and snap:
+                self.snap_to_hands()
+
+    @property
+    def phase(self) -> tuple[PhaseChange, bool] | None:
+        """In script mode once it runs: the latest phase change (phase, expert, cause, time)
+        and whether the script has played its last step; None otherwise."""
+        script = self.script
+        if script is None or not script.transitions:
+            return None
+        return script.transitions[-1], script.finished
+
+    def _script_tick(self, script: ScriptedExpert) -> None:
+        if not self._script_started:  # planned on the loop thread, from this tick's state
+            script.reset(self.session)
+            self._script_started = True
+        if self._script_ticks % COMMAND_EVERY == 0:
+            cmd = script.act(self.session)
+            self.last_command = cmd
+            self.session.command(cmd)
+            self.command_rate.tick()
+            for change in script.transitions[self._script_logged :]:
+                for cb in self.on_phase:
+                    cb(change)
+            self._script_logged = len(script.transitions)
+        self._script_ticks += 1
+
     def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
         """One 50 Hz operator tick: IK, blend, one `OperatorCommand` sent to the session
-        (in policy mode nothing: the policy commands from the loop thread, `_policy_tick`)."""
+        (in policy or script mode nothing: they command from the loop thread, `_policy_tick`)."""
         self._paused = False
-        if self.policy is not None:
+        if self.policy is not None or self.script is not None:
             return self.last_command
         with self.lock:
             snap = self.runner.snapshot()
@@ -310,6 +374,9 @@ class TeleopEngine:
         rollout, every chunk is predicted from a frame of its own tick; none while the page
         does not drive."""
         with self._policy_lock:
+            if self.script is not None and not self._paused:
+                self._script_tick(self.script)
+                return
             op = self.policy
             if op is None or self._paused:
                 return

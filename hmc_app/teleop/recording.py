@@ -82,6 +82,12 @@ class RecordingControl:
         if self.recorder is not None:
             self.recorder.event("operator_outcome", success=bool(success))
 
+    def phase_event(self, change) -> None:
+        """A script's phase change (`PhaseChange`) as a ``phase`` event, as `hmc demos` records it."""
+        rec = self.recorder
+        if rec is not None:
+            rec.event("phase", phase=change.phase, expert=change.expert, cause=change.cause)
+
     def _detach(self):
         """Stop taking ticks (close/discard detach the recorder from the session) and
         withdraw the recording's camera request (other owners' requests stay)."""
