@@ -237,6 +237,11 @@ def test_stats_match_numpy_over_the_valid_entries(built):
     np.testing.assert_allclose(built.stats["image"]["std"], px.std(axis=0), rtol=1e-5)
 
 
+def test_recordings_without_a_script_have_no_phase(built):
+    assert (np.asarray(built.arrays["phase"]) == -1).all()
+    assert all(e["phases"] == [] for e in built.episodes)
+
+
 def test_loaded_arrays_are_memory_mapped_and_described_in_meta(built):
     assert all(isinstance(a, np.memmap) for a in built.arrays.values())
     meta = json.loads((built.path / "meta.json").read_text())

@@ -158,3 +158,39 @@ def test_hmc_matrix_writes_its_tables_and_resumes_without_rerunning(tmp_path, ca
     assert main(["matrix", "--tasks", "nope", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("hmc: error:") and "unknown task 'nope'" in err[-1]
+
+
+def test_the_code_key_ignores_docstrings_and_comments_but_not_code():
+    from hmc_app.demos.phase_matrix import _code_only
+
+    a = 'def f(x):\n    """Doc."""\n    return x + 1  # one\n'
+    b = 'def f(x):\n    """Another doc."""\n    # a comment\n    return x + 1\n'
+    c = 'def f(x):\n    """Doc."""\n    return x + 2\n'
+    assert _code_only(a) == _code_only(b) != _code_only(c)
+
+
+@pytest.mark.skipif(not recorder_available(), reason="the MCAP recorder is not installed")
+def test_a_dataset_knows_each_sample_s_phase(tmp_path):
+    from hmc_app.dataset import build_dataset, load_dataset
+
+    result = run_episode("lift_bottle", "multi", "seen", 0, out=tmp_path / "rec", max_time=4.0)
+    build_dataset([result.path], tmp_path / "ds", rate=25.0, image_size=16, chunk=2)
+    ds = load_dataset(tmp_path / "ds")
+    names = ds.episodes[0]["phases"]
+    assert names == ["reach", "squeeze", "lift", "hold"]
+    phase, t = np.asarray(ds.arrays["phase"]), np.asarray(ds.arrays["time"])
+    starts = [c.time for c in result.transitions]
+    for k, change in enumerate(result.transitions):
+        end = starts[k + 1] if k + 1 < len(starts) else np.inf
+        inside = (t >= change.time + 1e-6) & (t < end - 1e-6)
+        assert inside.any() and (phase[inside] == names.index(change.phase)).all(), change
+
+
+def test_the_scripts_position_expert_tracks_free_space_as_the_page_s_does():
+    # The position expert has no gravity term; like the page, the scripts correct its sag in
+    # the joint targets, so the free-space reach tracks within a centimetre on average (it
+    # sagged 1.5-1.9 cm without the correction), closer than the soft Cartesian spring.
+    own = run_episode("lift_bottle", "multi", "seen", 1, max_time=1.5)
+    soft = run_episode("lift_bottle", "multi", "seen", 1, max_time=1.5, phase_experts={"reach": "cartesian_impedance"})
+    assert own.phase_tracking["reach"] < 0.01, own.phase_tracking
+    assert own.phase_tracking["reach"] < soft.phase_tracking["reach"], (own.phase_tracking, soft.phase_tracking)

@@ -234,3 +234,23 @@ def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, pa
         ),
         10,
     )
+
+
+def test_script_tab_runs_the_scripted_expert_and_the_status_names_its_phase(app, page):
+    """The Script tab: "Run scripted expert" resets the scene and lets the task's
+    multi-expert script drive; the page's status line names the running phase and its
+    expert; "Stop script" hands back to the gizmos."""
+    e = app.engine
+    _open_tab(page, "Script")
+    page.get_by_role("button", name="Run scripted expert").dispatch_event("click", timeout=30_000)
+    assert _wait_for(lambda: e.script is not None and e.phase is not None, 60), "the script did not start"
+    text = lambda: page.locator("body").inner_text(timeout=30_000)  # noqa: E731 - the rendered text
+    assert _wait_for(lambda: "script phase: approach (position" in text(), 60)
+    # The page runs in real time: the wipe's approach (crouch, then over the first line)
+    # takes about 2.5 simulated seconds before the press.
+    assert _wait_for(lambda: e.phase is not None and e.phase[0].phase != "approach", 90), e.phase
+    name = e.phase[0].phase
+    assert _wait_for(lambda: f"script phase: {name} (" in text(), 60)
+    page.get_by_role("button", name="Stop script (back to the gizmos)").dispatch_event("click")
+    assert _wait_for(lambda: e.script is None, 30)
+    assert _wait_for(lambda: "script phase" not in text(), 30)

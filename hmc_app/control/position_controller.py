@@ -16,7 +16,7 @@ from numba import njit
 from hmc_app.control.validation import non_negative, per_joint
 from hmc_app.robot.g1_constants import STIFF_KD, STIFF_KP, UPPER_BODY_JOINTS
 
-__all__ = ["PositionProfile", "position_torque", "STIFF_KP", "STIFF_KD"]
+__all__ = ["PositionProfile", "position_torque", "sag_precompensated", "STIFF_KP", "STIFF_KD"]
 
 _N = len(UPPER_BODY_JOINTS)
 
@@ -49,3 +49,21 @@ def position_torque(out, q, dq, q_d, dq_d, kp, kd):
     """out = the PD torque [N m] for the 17 upper-body joints."""
     for i in range(q.shape[0]):
         out[i] = kp[i] * (q_d[i] - q[i]) + kd[i] * (dq_d[i] - dq[i])
+
+
+def sag_precompensated(
+    q_d: np.ndarray, tau_gravity: np.ndarray, g_position: float, g_joint: float, kp: np.ndarray, kq: np.ndarray
+) -> np.ndarray:
+    """Joint targets [rad] that put the arm where `q_d` means under a blend with the position
+    expert, which has no gravity term. With blend weights g the joint-space experts settle
+    where (g_p Kp + g_j Kq) (q_cmd - q) = g_p tau_g, so
+
+        q_cmd = q_d + g_p tau_g(q_d) / (g_p Kp + g_j Kq)
+
+    lands the joints at q_d (tau_g [N m] from the robot's model at q_d; kp, kq [N m/rad]
+    the position and joint-impedance stiffness). An operator interface's correction, not
+    the controller's: the page and the scripted experts apply it to what they send."""
+    if g_position <= 1e-4:
+        return np.asarray(q_d, dtype=float)
+    k_eff = g_position * np.asarray(kp) + g_joint * np.asarray(kq)
+    return q_d + g_position * np.asarray(tau_gravity) / np.maximum(k_eff, 1e-6)

@@ -179,6 +179,7 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
     if arrays is None:
         return {"skipped": "no operator command in the recording", "log": f"{p}: skipped (no operator command)"}
     non_position = int(arrays.pop("_non_position"))
+    phases = arrays.pop("_phases")
     for name, arr in arrays.items():
         np.save(parts / f"{i:06d}.{name}.npy", arr)
     n = len(arrays["time"])
@@ -211,6 +212,7 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
             "images": int(arrays["image_valid"].sum()),
             "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
             "non_position_samples": non_position,
+            "phases": phases,
         },
     }
 

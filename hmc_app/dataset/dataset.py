@@ -33,6 +33,10 @@ time                  float64 (N,)      robot time of the sample's tick [s]
 episode_index         int32 (N,)        index into meta.json's `episodes`
 frame_index           int32 (N,)        sample index within its episode
 position_only         bool (N,)         the sample's episode was built as position-only
+phase                 int16 (N,)        the scripted phase in force at the sample: an index
+                                        into its episode's ``phases`` in meta.json; -1 before
+                                        the first phase event and in recordings without
+                                        phases (teleoperation, policy rollouts)
 ====================  ================  ====================================================
 
 Masks. Shared targets (palm pose, joint targets) and the whole-body command always apply.
@@ -74,7 +78,8 @@ position_only, recover), ``palm_wrench_solve`` (the recordings' one solve, "arm"
 "joint"), ``arrays`` (dtype, shape, description), ``experts``,
 ``action_layout`` (name, group, shape, offset, size, unit, source per field),
 ``proprio_layout``, ``episodes`` (file, task, variation, seed, success, stages,
-closed_cleanly, position_only, recording_schema_version, start/end sample offsets, ...),
+closed_cleanly, position_only, recording_schema_version, phases (the script's phase
+names, empty without), start/end sample offsets, ...),
 ``skipped`` (episodes without a command) and ``stats``. Stats are per array and per field (``mean``, ``std``
 (population), ``min``, ``max``, ``count``, lists of the field's flat size), over valid
 entries only: action entries where the mask is 1, router targets where ``router_valid``,
@@ -139,6 +144,7 @@ ARRAYS: dict[str, tuple[str, Any, str]] = {
     "episode_index": ("int32", (), "index into episodes"),
     "frame_index": ("int32", (), "sample index within its episode"),
     "position_only": ("bool", (), "the sample's episode was built as position-only"),
+    "phase": ("int16", (), "scripted phase in force: index into the episode's phases; -1 unknown"),
 }
 
 

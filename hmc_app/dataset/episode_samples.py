@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS, WHOLE_BODY_FIE
 from hmc_app.dataset.dataset import PROPRIO_SIZE
 from hmc_app.errors import DatasetError
 
-__all__ = ["SampleSettings", "episode_samples", "router_target", "resize_image"]
+__all__ = ["SampleSettings", "episode_samples", "router_target", "resize_image", "phase_at"]
 
 _EPS = 1e-9  # [s] tolerance when matching sample times to tick times
 
@@ -35,6 +36,33 @@ def router_target(times: np.ndarray, modality: np.ndarray, tau: float, n_experts
         g += alpha[i - 1] * (onehot[i] - g)
         out[i] = g
     return out
+
+
+def phase_at(ep, times: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The scripted phase in force at each of `times` [s], as indices into the returned
+    phase names: the recording's phase plan (metadata ``phase_plan``, the script's order),
+    extended by any phase its ``phase`` events name that the plan does not; -1 before the
+    first phase event and in recordings without any (teleoperation, policy rollouts)."""
+    import json
+
+    names: list[str] = []
+    plan = ep.meta.get("phase_plan")
+    if plan:
+        try:
+            names = [str(row["phase"]) for row in json.loads(plan)]
+        except (ValueError, TypeError, KeyError):
+            raise DatasetError(f"{ep.path}: metadata phase_plan is not a JSON list of phases") from None
+    events = [e for e in ep.events if e.kind == "phase" and "phase" in e.data]
+    for e in events:
+        if str(e.data["phase"]) not in names:
+            names.append(str(e.data["phase"]))
+    out = np.full(len(times), -1, dtype=np.int16)
+    if events:
+        t = np.array([e.time for e in events])
+        idx = np.array([names.index(str(e.data["phase"])) for e in events], dtype=np.int16)
+        k = np.searchsorted(t, np.asarray(times) + _EPS, side="right") - 1
+        out = np.where(k >= 0, idx[np.clip(k, 0, None)], -1).astype(np.int16)
+    return out, names
 
 
 @dataclass
@@ -60,7 +88,7 @@ def resize_image(img: np.ndarray, size: int) -> np.ndarray:
     return np.asarray(Image.fromarray(img).resize((size, size), Image.Resampling.BILINEAR))
 
 
-def episode_samples(ep, s: SampleSettings) -> dict[str, np.ndarray] | None:
+def episode_samples(ep, s: SampleSettings) -> dict[str, Any] | None:
     """Arrays of one episode (None: no operator command, nothing to learn from)."""
     t_state = np.asarray(ep.state.time, dtype=float)
     if len(ep.command) == 0 or len(t_state) == 0:
@@ -141,6 +169,8 @@ def episode_samples(ep, s: SampleSettings) -> dict[str, np.ndarray] | None:
             "(a robot with another joint count?)"
         )
 
+    phase, phases = phase_at(ep, ts)
+
     images = np.zeros((n, s.image_size, s.image_size, 3), dtype=np.uint8)
     img_times = np.asarray(ep.images.times, dtype=float)
     img_idx = np.searchsorted(img_times, ts + _EPS, side="right") - 1 if len(img_times) else np.full(n, -1)
@@ -166,5 +196,7 @@ def episode_samples(ep, s: SampleSettings) -> dict[str, np.ndarray] | None:
         "time": ts.astype(np.float64),
         "frame_index": np.arange(n, dtype=np.int32),
         "position_only": np.full(n, s.position_only),
+        "phase": phase,
         "_non_position": np.array(non_position),
+        "_phases": phases,
     }

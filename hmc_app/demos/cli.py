@@ -76,12 +76,12 @@ def register(subparsers, bench_subparsers) -> None:
             "matrix",
             "the phase-by-expert matrix: each phase of each task's multi-expert script run by each of the four "
             "experts, the other phases as the script's phase table says",
-            "experiments/phase_matrix",
+            "experiments/scripted",
         ),
         (
             "premise",
             "the premise table: position-only, multi-expert and compliant-only scripts per task",
-            "experiments/premise",
+            "experiments/scripted",
         ),
     ):
         t = subparsers.add_parser(

@@ -18,8 +18,8 @@ Script (phases; multi's expert in brackets):
 3. ``insert`` [Cartesian impedance, `INSERT_STIFFNESS` = 150 N/m, soft rotation]: down
    into the slot while circling its centre, so a hand that lands on the bar's or the
    standoffs' edge slides off them into the 9 x 11 cm slot instead of ramming them; ends
-   once the palm has come down to within `IN_SLOT_MARGIN` of the slot's depth (the hand is
-   in the slot, not sitting on an edge).
+   once the palm has come down so far that the fingertips are `IN_SLOT_BELOW_BAR` below the
+   bar's bottom edge (the hand is in the slot, not sitting on an edge).
 4. ``hook`` [the insertion's profile]: toward the robot until the palm feels the bar's inner
    face (`HOOK_FORCE` toward the robot, or `HOOK_TIMEOUT`).
 5. ``unlatch`` [Cartesian impedance stiff along the pull, `PULL_STIFFNESS` = 1500 N/m: the
@@ -68,7 +68,7 @@ __all__ = [
     "RAISE_FRONT",
     "RAISE_BELOW",
     "RAISE_TOLERANCE",
-    "IN_SLOT_MARGIN",
+    "IN_SLOT_BELOW_BAR",
     "HOOK_FORCE",
     "HOOK_TIMEOUT",
     "UNLATCH_TRAVEL",
@@ -109,9 +109,10 @@ RAISE_BELOW = 0.03
 RAISE_TOLERANCE = 0.03
 #: The reach ends once the palm is within this [m] of its target over the slot.
 REACH_TOLERANCE = 0.02
-#: The insertion ends once the palm has come down to within this [m] of the slot's depth
-#: (measured from where the descent began): the hand is in the slot, not sitting on an edge.
-IN_SLOT_MARGIN = 0.025
+#: The insertion ends once the palm has come down far enough (measured from where the
+#: descent began) that the fingertips are this much [m] below the bar's bottom edge: the
+#: hand is in the slot, not sitting on an edge (on the bar's top the fingertips stay above it).
+IN_SLOT_BELOW_BAR = 0.02
 #: The hook ends once the palm feels the bar's inner face: an estimated pull of this [N]
 #: toward the robot (the insertion's soft spring gives about 4 N there).
 HOOK_FORCE = 2.0
@@ -221,8 +222,8 @@ class OpenDrawerExpert(ScriptedExpert):
 
         reach_expert = self.expert_of("reach")
         insert_expert = self.expert_of("insert")
-        descent = above_z - _INSERT_PALM_Z
-        in_slot = Moved(hand=_HAND, direction=(0.0, 0.0, -1.0), distance=descent - IN_SLOT_MARGIN, hold=0.1)
+        in_slot_palm_z = HANDLE_HEIGHT - HANDLE_BAR_HEIGHT / 2 - IN_SLOT_BELOW_BAR + _REACH_BELOW_PALM
+        in_slot = Moved(hand=_HAND, direction=(0.0, 0.0, -1.0), distance=above_z - in_slot_palm_z, hold=0.1)
         return [
             Segment(
                 "raise",

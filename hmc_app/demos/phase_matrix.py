@@ -36,7 +36,6 @@ from pathlib import Path
 
 from hmc_app.control import EXPERTS
 from hmc_app.demos.demos import EpisodeResult, check_episode_names, expert_class, run_episode
-from hmc_app.demos.scripted_expert import KINDS
 from hmc_app.errors import ConfigError, HmcError
 from hmc_app.job_runner import Backend, run_jobs
 from hmc_app.sim.tasks import TASKS
@@ -55,8 +54,10 @@ __all__ = [
     "known_tasks",
 ]
 
-#: The source folders whose text decides an episode's outcome (for `code_key`).
+#: The source folders whose code decides an episode's outcome (for `code_key`), and the
+#: modules there that do not (the command lines and this file).
 _SOURCES = ("demos", "sim", "sim/tasks", "control", "robot")
+_NOT_EPISODE_CODE = frozenset({"demos/cli.py", "demos/phase_matrix.py"})
 _EPISODES = "episodes.jsonl"
 
 
@@ -107,7 +108,6 @@ def premise_cells(tasks: Iterable[str], variations: Iterable[str]) -> list[Cell]
             for kind in ("position", "multi", "compliant"):
                 check_episode_names(task, kind, variation)
                 out.append(Cell(task, variation, kind))
-    assert {c.kind for c in out} <= set(KINDS)
     return out
 
 
@@ -120,6 +120,8 @@ def code_key() -> str:
     h = hashlib.sha256()
     for folder in _SOURCES:
         for path in sorted((root / folder).glob("*.py")):
+            if path.relative_to(root).as_posix() in _NOT_EPISODE_CODE:
+                continue
             h.update(path.relative_to(root).as_posix().encode())
             h.update(_code_only(path.read_text()).encode())
     return h.hexdigest()[:16]

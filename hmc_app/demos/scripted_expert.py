@@ -2,7 +2,9 @@
 
 A `ScriptedExpert` drives a `ControlSession` exactly as the teleop page does: it streams an
 `OperatorCommand` at 50 Hz (every `COMMAND_EVERY` = 10 control ticks) with palm pose targets
-(pelvis frame), joint targets q_d from the arm/waist IK (`hmc_app.robot.ik.ArmWaistIK`),
+(pelvis frame), joint targets q_d from the arm/waist IK (`hmc_app.robot.ik.ArmWaistIK`;
+with the position expert in the blend, corrected for its gravity sag as the page corrects
+them, `position_controller.sag_precompensated`),
 expert profiles, blend weights, the whole-body command and the modality id. Its episodes
 therefore go through the same meta-controller and recorder as teleoperation.
 
@@ -74,10 +76,12 @@ from hmc_app.control import (
     JointImpedanceProfile,
     PositionProfile,
 )
+from hmc_app.control.position_controller import sag_precompensated
 from hmc_app.demos.triggers import Sensed, Trigger
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_ROT_STIFFNESS, COMPLIANT_CARTESIAN_STIFFNESS
 from hmc_app.robot.ik import ArmWaistIK
+from hmc_app.robot.robot_model import RobotModel
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.whole_body import WholeBodyCommand, waist_joint_targets
 from hmc_app.vocabulary import EXPERT_KINDS
@@ -241,7 +245,8 @@ class ScriptedExpert(ABC):
     (phase name -> `EXPERTS` name; the phase-by-expert matrix). A phase given an expert
     the table does not give it runs that expert's stock profile: the stiff default
     `PositionProfile`, the one soft `COMPLIANT_PROFILE`, the default joint impedance, or
-    the hybrid profile the phase defines (its force set-point) where it has one.
+    the hybrid profile the phase defines (its force set-point) where it has one, else the
+    default one (zero force along pelvis z, stiffness on x and y).
     """
 
     task_name: ClassVar[str]
@@ -335,6 +340,7 @@ class ScriptedExpert(ABC):
     def reset(self, session: ControlSession) -> None:
         """Plan the episode from the session's current state."""
         hold = session.hold_command()
+        self._gravity_model = RobotModel(session.sim.model)
         self._start = hold.targets
         self._wb = hold.whole_body
         self.ik.reset(hold.targets.q_d)
@@ -492,8 +498,21 @@ class ScriptedExpert(ABC):
         q_d = q_d.copy()
         q_d[0:3] = waist
         weights = self._weights_now(now)
+        profiles = self._profiles(seg)
+        last = session.last
+        if weights[0] > 1e-4 and last is not None:
+            # As the page does: the position expert's gravity sag, corrected in the targets.
+            self._gravity_model.update(q_d, np.zeros_like(q_d), last.state.imu_quat)
+            q_d = sag_precompensated(
+                q_d,
+                self._gravity_model.gravity_torques(),
+                weights[0],
+                weights[1],
+                profiles.position.kp,
+                profiles.joint_impedance.stiffness,
+            )
         targets = ControlTargets(q_d, np.zeros_like(q_d), cmd_pos, rot)
-        return OperatorCommand(targets, self._profiles(seg), weights, self._wb, EXPERTS.index(seg.expert))
+        return OperatorCommand(targets, profiles, weights, self._wb, EXPERTS.index(seg.expert))
 
     # -- helpers for scripts -------------------------------------------------------------------
     @staticmethod

@@ -49,6 +49,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.control import EXPERTS, ControlTargets
+from hmc_app.control.position_controller import sag_precompensated
 from hmc_app.demos.scripted_expert import COMMAND_EVERY
 from hmc_app.errors import ConfigError
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
@@ -344,9 +345,15 @@ class TeleopEngine:
             profiles = op.profiles()
             q_cmd = q_d
             if weights[0] > 1e-4:
-                k_eff = weights[0] * profiles.position.kp + weights[1] * profiles.joint_impedance.stiffness
                 self._gravity_model.update(q_d, np.zeros_like(q_d), snap.body_quat[self._pelvis_body])
-                q_cmd = q_d + weights[0] * self._gravity_model.gravity_torques() / np.maximum(k_eff, 1e-6)
+                q_cmd = sag_precompensated(
+                    q_d,
+                    self._gravity_model.gravity_torques(),
+                    weights[0],
+                    weights[1],
+                    profiles.position.kp,
+                    profiles.joint_impedance.stiffness,
+                )
             targets = ControlTargets(q_cmd, np.zeros_like(q_d), p_local, r_local)
             cmd = OperatorCommand(targets, profiles, weights, wb, op.modality)
             self.session.command(cmd)
