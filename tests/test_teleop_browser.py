@@ -247,10 +247,10 @@ def test_script_tab_runs_the_scripted_expert_and_the_status_names_its_phase(app,
     text = lambda: page.locator("body").inner_text(timeout=30_000)  # noqa: E731 - the rendered text
     assert _wait_for(lambda: "script phase: approach (position" in text(), 60)
     # The page runs in real time: the wipe's approach (crouch, then over the first line)
-    # takes about 2.5 simulated seconds before the press.
-    assert _wait_for(lambda: e.phase is not None and e.phase[0].phase != "approach", 90), e.phase
-    name = e.phase[0].phase
-    assert _wait_for(lambda: f"script phase: {name} (" in text(), 60)
+    # takes about 2.5 simulated seconds; the press that follows may last only half a second,
+    # so the page is asked for any later phase, by the name the script gives it.
+    later = ("press (hybrid", "wipe (hybrid", "lift (position")
+    assert _wait_for(lambda: any(f"script phase: {p}" in text() for p in later), 120), e.phase
     page.get_by_role("button", name="Stop script (back to the gizmos)").dispatch_event("click")
     assert _wait_for(lambda: e.script is None, 30)
     assert _wait_for(lambda: "script phase" not in text(), 30)
