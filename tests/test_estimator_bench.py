@@ -83,7 +83,9 @@ def test_the_joint_solve_reads_the_wipes_pressing_force_that_the_arm_only_solve_
     import hmc_app.demos.wipe_table_expert as wipe
 
     def run(solve: PalmWrenchSolve):
-        (row,) = bench_estimator(["wipe_table"], kinds=["multi"], variations=["seen"], max_time=4.5, solve=solve)
+        # Standing, the palm does not come within the approach's 1.5 cm, so the approach ends
+        # on its timeout (4.5 s) and the press follows: 2.5 s of it.
+        (row,) = bench_estimator(["wipe_table"], kinds=["multi"], variations=["seen"], max_time=7.0, solve=solve)
         return row
 
     crouch = wipe.CROUCH

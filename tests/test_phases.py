@@ -78,6 +78,7 @@ def test_a_recording_carries_the_phase_plan_and_every_phase_change(tmp_path):
     from hmc_app.record import read_episode
 
     result = run_episode("lift_bottle", "multi", "seen", 0, out=tmp_path, max_time=4.0)
+    assert result.path is not None
     ep = read_episode(result.path)
     plan = json.loads(ep.meta["phase_plan"])
     assert [row["phase"] for row in plan] == ["reach", "squeeze", "lift", "hold"]
@@ -174,6 +175,7 @@ def test_a_dataset_knows_each_sample_s_phase(tmp_path):
     from hmc_app.dataset import build_dataset, load_dataset
 
     result = run_episode("lift_bottle", "multi", "seen", 0, out=tmp_path / "rec", max_time=4.0)
+    assert result.path is not None
     build_dataset([result.path], tmp_path / "ds", rate=25.0, image_size=16, chunk=2)
     ds = load_dataset(tmp_path / "ds")
     names = ds.episodes[0]["phases"]

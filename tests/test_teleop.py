@@ -546,20 +546,26 @@ def test_script_mode_plays_the_scripted_expert_on_the_page_and_records_its_phase
     rc = RecordingControl(engine, folder=tmp_path)
     engine.on_phase.append(rc.phase_event)
     rc.start("scripted")
-    assert engine.phase is None
+    before = engine.phase
+    assert before is None
     assert "multi" in engine.start_script("multi")
     engine.advance(6.0)
+    assert engine.phase is not None and engine.script is not None
     change, finished = engine.phase
     assert [c.phase for c in engine.script.transitions] == ["reach", "squeeze", "lift", "hold"]
     assert change.phase == "hold" and change.cause.startswith("moved") and not finished
     status = engine.sim.task_status()
     assert status.stages["lifted"], status  # ground truth: the bottle is up
-    assert engine.session.last.command is engine.last_command
+    last = engine.session.last
+    assert last is not None and last.command is engine.last_command
     saved = rc.stop()
+    assert saved is not None
     events = [e for e in read_episode(saved).events if e.kind == "phase"]
     assert [e.data["phase"] for e in events] == ["reach", "squeeze", "lift", "hold"]
     assert events[0].data["expert"] == "position"
     engine.stop_script()
-    assert engine.script is None and engine.phase is None
+    after = (engine.script, engine.phase)
+    assert after == (None, None)
     engine.advance(0.1)
+    assert engine.last_command is not None
     assert engine.last_command.modality == engine.operator.modality  # the gizmos command again
