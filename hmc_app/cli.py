@@ -5,6 +5,7 @@
     hmc data           datasets from recordings, LeRobot export (`hmc_app.dataset.cli`)
     hmc record check   what a recording holds (`hmc_app.record.cli`)
     hmc train, rollout, eval   policies (`hmc_app.policy.cli`)
+    hmc experiment     an experiment file from data to tables (`hmc_app.experiment.cli`)
     hmc bench          benchmarks: sim, control, teleop, record, policy
     hmc info           the robot model and the task scenes
 
@@ -35,7 +36,13 @@ use_egl_without_display()
 __all__ = ["main", "build_parser", "add_scene_args"]
 
 #: Modules that add subcommands (see build_parser).
-_PLUGINS = ("hmc_app.record.cli", "hmc_app.demos.cli", "hmc_app.dataset.cli", "hmc_app.policy.cli")
+_PLUGINS = (
+    "hmc_app.record.cli",
+    "hmc_app.demos.cli",
+    "hmc_app.dataset.cli",
+    "hmc_app.policy.cli",
+    "hmc_app.experiment.cli",
+)
 
 
 def add_scene_args(p: argparse.ArgumentParser) -> None:

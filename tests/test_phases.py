@@ -162,7 +162,7 @@ def test_hmc_matrix_writes_its_tables_and_resumes_without_rerunning(tmp_path, ca
 
 
 def test_the_code_key_ignores_docstrings_and_comments_but_not_code():
-    from hmc_app.demos.phase_matrix import _code_only
+    from hmc_app.code_key import code_only as _code_only
 
     a = 'def f(x):\n    """Doc."""\n    return x + 1  # one\n'
     b = 'def f(x):\n    """Another doc."""\n    # a comment\n    return x + 1\n'

@@ -24,9 +24,7 @@ simulator and the controller): a rerun runs only the episodes missing for the cu
 
 from __future__ import annotations
 
-import ast
 import csv
-import hashlib
 import io
 import json
 import os
@@ -34,6 +32,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hmc_app.code_key import code_key as shared_code_key
 from hmc_app.control import EXPERTS
 from hmc_app.demos.demos import EpisodeResult, check_episode_names, expert_class, run_episode
 from hmc_app.errors import ConfigError, HmcError
@@ -113,30 +112,8 @@ def premise_cells(tasks: Iterable[str], variations: Iterable[str]) -> list[Cell]
 
 def code_key() -> str:
     """A short hash of the code that decides an episode (scripts, tasks, simulator,
-    controller, robot model): of each module's syntax tree without its docstrings, so
-    that editing a comment or a docstring keeps the stored episodes, and any change to
-    what runs does not."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for folder in _SOURCES:
-        for path in sorted((root / folder).glob("*.py")):
-            if path.relative_to(root).as_posix() in _NOT_EPISODE_CODE:
-                continue
-            h.update(path.relative_to(root).as_posix().encode())
-            h.update(_code_only(path.read_text()).encode())
-    return h.hexdigest()[:16]
-
-
-def _code_only(source: str) -> str:
-    """`source`'s syntax tree, dumped, with every module, class and function docstring removed."""
-    tree = ast.parse(source)
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
-            body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
-                if isinstance(body[0].value.value, str):
-                    node.body = body[1:] or [ast.Pass()]
-    return ast.dump(tree, annotate_fields=False)
+    controller, robot model; see `hmc_app.code_key`)."""
+    return shared_code_key(_SOURCES, _NOT_EPISODE_CODE)
 
 
 def _worker(args: tuple) -> dict:

@@ -19,7 +19,7 @@ from hmc_app.cli_options import (
 from hmc_app.policy.bench import bench_policy
 from hmc_app.policy.config import (
     MAX_TIME_TOKEN,
-    ROUTER_MODES,
+    ROUTINGS,
     SIZES,
     TIME_FREQUENCIES,
     HMCPolicyConfig,
@@ -55,6 +55,10 @@ _TRAIN_HELP = {
     "(edges repeated; 0: none; default %(default)s)",
     "proprio_noise": "observation-noise augmentation: add Gaussian noise of S standard deviations to each "
     "training sample's proprioception (not to the time; 0: none; default %(default)s)",
+    "val_samples": "held-out samples per validation pass, evenly spaced over every held-out episode "
+    "(0: all; default %(default)s)",
+    "normalize_with": "a dataset whose statistics normalise a new model (pretrain, scratch), the action "
+    "entries it lacks taking the training dataset's (default: the training dataset's own)",
     "lr_schedule": "learning rate over the run: constant, or cosine: from --lr down to 1 %% of it at the last "
     "step (each parameter group keeps its factor; default %(default)s)",
 }
@@ -90,6 +94,8 @@ def register(subparsers, bench_subparsers) -> None:
             "lambda_router": "L",
             "augment_shift": "PX",
             "proprio_noise": "S",
+            "val_samples": "N",
+            "normalize_with": "DIR",
         },
     )
     tp.add_argument("--size", default="cpu", choices=SIZES, help="model size (default %(default)s; gpu is larger)")
@@ -126,7 +132,12 @@ def register(subparsers, bench_subparsers) -> None:
     rp.add_argument("--task", default="lift_bottle", help="task scene (default %(default)s)")
     rp.add_argument("--variation", default="seen", help=f"{' or '.join(VARIATIONS)} (default %(default)s)")
     rp.add_argument("--seed", type=int, default=0, help="scene seed (default %(default)s)")
-    rp.add_argument("--router", default=None, choices=ROUTER_MODES, help="override the checkpoint's routing mode")
+    rp.add_argument(
+        "--router",
+        default=None,
+        choices=ROUTINGS,
+        help="override the checkpoint's routing mode (hard: argmax with the controller's hard switch)",
+    )
     rp.add_argument("--record", default=None, metavar="NAME", help="record the rollout as recordings/NAME.mcap")
     rp.add_argument(
         "--max-seconds", type=float, default=None, help="cap the simulated time (default: the task's own time limit)"
@@ -147,8 +158,9 @@ def register(subparsers, bench_subparsers) -> None:
         required=True,
         nargs="+",
         metavar="NAME=CKPT[:ROUTER]",
-        help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':position' "
-        "with the position expert only, ':soft' with soft routing (default: the checkpoint's own)",
+        help="policies to evaluate; ':argmax' evaluates a checkpoint without soft routing, ':hard' the same "
+        "with the controller's hard switch (no weight filter), ':position' with the position expert only, "
+        "':soft' with soft routing (default: the checkpoint's own)",
     )
     ep.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated tasks (default %(default)s)")
     ep.add_argument(
@@ -301,14 +313,13 @@ def _check_time_input_matches(args: argparse.Namespace) -> None:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from hmc_app.policy.checkpoint import load_policy
-    from hmc_app.policy.rollout import ensemble_coefficient, run_rollout
+    from hmc_app.policy.rollout import ensemble_coefficient, load_routed, run_rollout
     from hmc_app.sim.tasks import make_task
 
     make_task(args.task, variation=args.variation, seed=args.seed)  # names checked before loading torch models
     ensemble_coefficient(args.ensemble, args.execute)
     _check_max_seconds(args.max_seconds)
-    policy = load_policy(args.checkpoint, router=args.router)
+    policy, controller = load_routed(args.checkpoint, args.router)
     r = run_rollout(
         policy,
         args.task,
@@ -318,6 +329,7 @@ def _rollout(args: argparse.Namespace) -> int:
         execute=args.execute,
         ensemble=args.ensemble,
         max_seconds=args.max_seconds,
+        controller=controller,
     )
     stages = " ".join(f"{k}={'yes' if v else 'no'}" for k, v in r.stages.items())
     print(

@@ -20,6 +20,8 @@ __all__ = [
     "LrSchedule",
     "ModelSize",
     "ROUTER_MODES",
+    "ROUTINGS",
+    "Routing",
     "MAX_TIME_TOKEN",
     "LR_SCHEDULES",
     "SIZES",
@@ -36,6 +38,12 @@ __all__ = [
 #: stiff policy).
 RouterMode = Literal["soft", "argmax", "position"]
 ROUTER_MODES: tuple[RouterMode, ...] = get_args(RouterMode)
+
+#: How a rollout routes: a `RouterMode`, or "hard": the router's top expert with the
+#: HMC-Controller in its hard-switch mode (`MetaControllerConfig.hard_switch`: one-hot
+#: weights, no weight filter), the hard-routing ablation without the controller's smoothing.
+Routing = Literal["soft", "argmax", "position", "hard"]
+ROUTINGS: tuple[Routing, ...] = get_args(Routing)
 
 #: Training stages: "pretrain" (position-only data, no router), "finetune" (from a
 #: pretrained checkpoint, every head and the router), "scratch" (the fine-tuning objective
@@ -216,7 +224,12 @@ class TrainConfig:
     deviations there sends it off the demonstrations within 2-3 s (the wipe); lr_schedule:
     "constant", or "cosine", lr(s) = lr (f + (1 - f) (1 + cos(pi (s - 1) / (steps - 1))) / 2)
     at step s = 1..steps with f = `hmc_app.policy.train.COSINE_FLOOR` (each group's lr scaled alike; see
-    `lr_factor`)."""
+    `lr_factor`); val_samples: held-out samples per validation pass, evenly spaced over
+    every held-out episode (0: all of them); normalize_with: a dataset whose statistics
+    normalise a new model's inputs and outputs (pretrain, scratch; default: the training
+    dataset's), the action entries it holds no samples of taking the training dataset's,
+    so that rows trained on different data can share one normalisation (the experiment's
+    recipe: the pretraining data's)."""
 
     dataset: str
     out: str
@@ -239,8 +252,16 @@ class TrainConfig:
     augment_shift: int = 0
     proprio_noise: float = 0.0
     lr_schedule: LrSchedule = "constant"
+    val_samples: int = 2048
+    normalize_with: str | None = None
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.val_samples, int) and self.val_samples >= 0):
+            raise ConfigError(f"val_samples must be a whole number >= 0 (0: all), got {self.val_samples!r}")
+        if self.normalize_with is not None and self.stage == "finetune":
+            raise ConfigError(
+                "normalize_with sets a new model's statistics (pretrain, scratch); finetune keeps its --init's"
+            )
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if not (isinstance(self.proprio_noise, (int, float)) and 0 <= self.proprio_noise <= 5):

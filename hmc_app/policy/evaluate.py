@@ -24,6 +24,7 @@ from pathlib import Path
 
 from hmc_app.errors import ConfigError
 from hmc_app.job_runner import Backend, run_jobs
+from hmc_app.policy.config import ROUTINGS
 
 __all__ = [
     "Variant",
@@ -48,8 +49,8 @@ def parse_variant(text: str) -> Variant:
     """`NAME=PATH[:soft|:argmax]` or a bare PATH (named after its folder)."""
     name, _, rest = text.partition("=") if "=" in text else (Path(text).name, "", text)
     path, _, router = rest.partition(":")
-    if router not in ("", "soft", "argmax", "position"):
-        raise ConfigError(f"variant {text!r}: router must be soft, argmax or position")
+    if router and router not in ROUTINGS:
+        raise ConfigError(f"variant {text!r}: router must be one of {', '.join(ROUTINGS)}")
     if not Path(path).is_dir():
         raise ConfigError(f"variant {text!r}: no checkpoint directory {path}")
     return Variant(name or Path(path).name, path, router or None)
@@ -141,12 +142,18 @@ def _trial(args: tuple) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from hmc_app.policy.checkpoint import load_policy
-    from hmc_app.policy.rollout import run_rollout
+    from hmc_app.policy.rollout import load_routed, run_rollout
 
-    policy = load_policy(variant.checkpoint, router=variant.router)
+    policy, controller = load_routed(variant.checkpoint, variant.router)
     r = run_rollout(
-        policy, task, variation=variation, seed=seed, max_seconds=max_seconds, execute=execute, ensemble=ensemble
+        policy,
+        task,
+        variation=variation,
+        seed=seed,
+        max_seconds=max_seconds,
+        execute=execute,
+        ensemble=ensemble,
+        controller=controller,
     )
     return {
         "variant": variant.name,

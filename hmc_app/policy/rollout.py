@@ -50,6 +50,7 @@ __all__ = [
     "run_rollout",
     "execute_steps",
     "ensemble_coefficient",
+    "load_routed",
 ]
 
 #: Latest actions whose timing and frame age a `PolicyOperator` keeps.
@@ -277,6 +278,19 @@ class PolicyOperator:
         simulation slower than real time must still see the policy's 25 Hz; an action taken
         a few ticks late does not delay the next)."""
         return self._next_act is None or rec.tick >= self._next_act
+
+
+def load_routed(checkpoint, routing: str | None = None) -> tuple[HMCPolicy, MetaControllerConfig | None]:
+    """A checkpoint's policy and the controller configuration its rollouts run under, for a
+    routing of `hmc_app.policy.config.ROUTINGS` (None: the checkpoint's own router, the
+    controller's defaults). "hard" is the router's argmax with the controller's hard switch
+    (one-hot weights, no weight filter); the other routings leave the controller alone."""
+    from hmc_app.policy.checkpoint import load_policy
+
+    if routing != "hard":
+        return load_policy(checkpoint, router=routing), None
+    policy = load_policy(checkpoint, router="argmax")
+    return policy, MetaControllerConfig(hard_switch=True, palm_wrench_solve=policy.config.palm_wrench_solve)
 
 
 @dataclass(frozen=True)

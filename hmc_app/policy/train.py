@@ -226,7 +226,7 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         )
     else:
         model = HMCPolicy(policy_config_for(ds, model_config))
-        model.set_normalization(dataset_normalization(ds, model.config.time_input), action_valid=action_stats_valid(ds))
+        _normalize_new_model(model, ds, cfg.normalize_with)
     if not (cfg.resume and (out / "last").is_dir()):
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
         if cfg.lambda_router is not None:
@@ -275,7 +275,7 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.steps, initial=start_step, desc=f"train {cfg.stage}", unit="step")
-    best = float("inf")
+    best = _best_so_far(out) if cfg.resume else float("inf")
     t0, seen = time.perf_counter(), 0
     meta_base = {"stage": cfg.stage, "dataset": str(cfg.dataset), "world_size": world}
     for step in range(start_step + 1, cfg.steps + 1):
@@ -335,10 +335,51 @@ def _validate(model: HMCPolicy, ds, val_idx: np.ndarray, cfg: TrainConfig, exclu
         return float("nan")
     model.eval()
     losses = []
-    for start in range(0, min(len(val_idx), 8 * cfg.batch_size), cfg.batch_size):
+    picked = validation_samples(val_idx, cfg.val_samples)
+    for start in range(0, len(picked), cfg.batch_size):
         batch = make_batch(
-            ds, val_idx[start : start + cfg.batch_size], exclude=exclude, time_input=model.config.time_input
+            ds, picked[start : start + cfg.batch_size], exclude=exclude, time_input=model.config.time_input
         )
         losses.append(model(batch, stage=cfg.stage)[1]["loss"])
     model.train()
     return float(np.mean(losses))
+
+
+def validation_samples(val_idx: np.ndarray, limit: int) -> np.ndarray:
+    """At most `limit` of the held-out samples (0: all), evenly spaced over the whole list,
+    so that every held-out episode weighs in (the list is in episode order)."""
+    if limit <= 0 or len(val_idx) <= limit:
+        return val_idx
+    return val_idx[np.linspace(0, len(val_idx) - 1, limit).round().astype(int)]
+
+
+def _best_so_far(out: Path) -> float:
+    """The validation loss of a resumed run's `best/` checkpoint (inf when it has none), so a
+    resumed run replaces it only with a better one."""
+    meta = out / "best" / "meta.json"
+    if not meta.is_file():
+        return float("inf")
+    loss = json.loads(meta.read_text()).get("val_loss")
+    return float(loss) if isinstance(loss, (int, float)) and math.isfinite(loss) else float("inf")
+
+
+def _normalize_new_model(model: HMCPolicy, ds, normalize_with: str | None) -> None:
+    """A new model's statistics: those of `normalize_with` (a dataset) where it holds
+    samples, the training dataset's elsewhere; the training dataset's alone by default."""
+    time_input = model.config.time_input
+    if normalize_with is None:
+        model.set_normalization(dataset_normalization(ds, time_input), action_valid=action_stats_valid(ds))
+        return
+    from hmc_app.dataset.dataset import load_dataset
+
+    ref = load_dataset(normalize_with)
+    if ref.layout.size != ds.layout.size or ref.arrays["proprio"].shape[1] != ds.arrays["proprio"].shape[1]:
+        raise ConfigError(
+            f"normalize_with {normalize_with}: its action ({ref.layout.size}) and proprioception "
+            f"({ref.arrays['proprio'].shape[1]}) sizes differ from the training dataset's "
+            f"({ds.layout.size}, {ds.arrays['proprio'].shape[1]})"
+        )
+    model.set_normalization(dataset_normalization(ref, time_input), action_valid=action_stats_valid(ref))
+    model.set_normalization(
+        dataset_normalization(ds, time_input), action_valid=action_stats_valid(ds), only_unseen=True
+    )
