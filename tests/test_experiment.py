@@ -198,3 +198,22 @@ def test_the_repository_experiment_files_load_and_plan():
         evals = [s for s in steps if s.kind == "eval"]
         assert len(config.recipe.seeds) >= 3 and config.evaluation.trials >= 30
         assert {s.info["variant"] for s in evals} == set(config.variants)
+
+
+def test_an_experiment_trains_under_torchrun_and_evaluates_on_ray(tmp_path):
+    """The floor's distributed path: each training launched by torchrun (two processes,
+    DistributedDataParallel over gloo), the demos and trials run as Ray tasks."""
+    import sys
+
+    from hmc_app.job_runner import Backend
+
+    text = TINY.replace('variants = ["hmc", "hmc_hard_switch", "hmc_scratch"]\nsweep = ["hmc"]', 'variants = ["stiff"]')
+    config = load_experiment(_write(tmp_path, text))
+    launcher = f"{sys.executable} -m torch.distributed.run --standalone --nproc_per_node 2"
+    run_experiment(config, backend=Backend("ray", 2), launcher=launcher, log=lambda line: None)
+    steps = _by_name(config)
+    assert all(s.done for s in steps.values())
+    meta = json.loads((steps["train/pretrain-positionall-s0"].folder / "run" / "best" / "meta.json").read_text())
+    assert meta["world_size"] == 2
+    with open(steps["eval/stiff-positionall-s0"].folder / "trials.csv") as f:
+        assert len(list(csv.DictReader(f))) == 2

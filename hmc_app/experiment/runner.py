@@ -13,6 +13,9 @@ Steps run in the plan's order (`plan_steps`); a step whose folder already holds 
 * eval: trials in batches, each batch's rows written to ``trials.csv`` before the next,
   and a rerun reuses them (`evaluate(done=...)`).
 
+After the demos and datasets, the trainings and evaluations go one training seed at a
+time, so a long run cut short leaves complete seeds of the table.
+
 Demos and evaluations run on a `Backend` (local processes or Ray).
 """
 
@@ -290,23 +293,26 @@ def run_experiment(
                 _run_demos(step, config, backend, log)
             else:
                 _run_dataset(step, steps, config, backend, log)
-    trainings = [s for s in todo if s.kind == "train"]
-    if trainings:
-        failed += _run_trainings(
-            trainings,
-            steps,
-            launcher or shlex.quote(sys.executable),
-            parallel or backend.workers,
-            config.recipe.threads,
-            log,
-        )
-    for step in [s for s in todo if s.kind == "eval"]:
-        if any(not steps[n].done for n in step.needs):
-            failed.append(step.name)
-            continue
-        log(f"eval  {step.name} -> {step.folder}/trials.csv")
-        _begin(step)
-        _run_eval(step, steps, backend, log)
+    # Training seed by training seed, its trainings then its evaluations, so that a run
+    # cut short leaves whole seeds of the table rather than every training and no trial.
+    for seed in config.recipe.seeds:
+        trainings = [s for s in todo if s.kind == "train" and s.info["seed"] == seed]
+        if trainings:
+            failed += _run_trainings(
+                trainings,
+                steps,
+                launcher or shlex.quote(sys.executable),
+                parallel or backend.workers,
+                config.recipe.threads,
+                log,
+            )
+        for step in [s for s in todo if s.kind == "eval" and s.info["seed"] == seed]:
+            if any(not steps[n].done for n in step.needs):
+                failed.append(step.name)
+                continue
+            log(f"eval  {step.name} -> {step.folder}/trials.csv")
+            _begin(step)
+            _run_eval(step, steps, backend, log)
     if failed:
         raise ExperimentFailed(f"{len(failed)} steps not made: {', '.join(failed)}")
     log(f"{config.name}: every step made; the tables: hmc experiment report")
