@@ -1,9 +1,11 @@
 """Keys of the code a stored result came from.
 
 A stored result (an episode row of `hmc matrix`, a step of `hmc experiment run`) is reused
-only while the code that made it is unchanged. `code_key` hashes the modules of some of
-the package's folders by their syntax trees without docstrings, so that editing a comment
-or a docstring keeps the stored results, and any change to what runs does not.
+only while the code that made it is unchanged. Both keys hash modules by their syntax
+trees without docstrings, so that editing a comment or a docstring keeps the stored
+results, and any change to what runs does not: `code_key` the modules of some of the
+package's folders, `modules_key` the modules that some entry points import, directly or
+through others (a module they never import, however near, does not change it).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import hashlib
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["code_key", "code_only"]
+__all__ = ["code_key", "code_only", "imported_modules", "modules_key"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -45,3 +47,51 @@ def code_only(source: str) -> str:
                 if isinstance(body[0].value.value, str):
                     node.body = body[1:] or [ast.Pass()]
     return ast.dump(tree, annotate_fields=False)
+
+
+def imported_modules(roots: Iterable[str]) -> list[str]:
+    """The hmc_app modules that `roots` (dotted names) use: the roots and every hmc_app
+    module they import, directly or through others (imports inside functions too), sorted.
+    A package's ``__init__`` counts where a module imports the package itself; the
+    re-exports of the packages a root merely lives in do not decide what it does."""
+    seen: set[str] = set()
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        path = _path_of(name)
+        if path is None:
+            continue
+        seen.add(name)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                todo += [a.name for a in node.names if a.name.startswith("hmc_app")]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("hmc_app"):
+                module = node.module or ""
+                todo.append(module)
+                todo += [f"{module}.{a.name}" for a in node.names if _path_of(f"{module}.{a.name}") is not None]
+    return sorted(seen)
+
+
+def modules_key(roots: Iterable[str]) -> str:
+    """16 hex digits of the SHA-256 over `imported_modules(roots)`: each module's name and
+    its `code_only` text. A module the roots never import does not change it."""
+    h = hashlib.sha256()
+    for name in imported_modules(roots):
+        path = _path_of(name)
+        assert path is not None
+        h.update(name.encode())
+        h.update(code_only(path.read_text()).encode())
+    return h.hexdigest()[:16]
+
+
+def _path_of(module: str) -> Path | None:
+    parts = module.split(".")
+    if parts[0] != "hmc_app":
+        return None
+    base = _PACKAGE.joinpath(*parts[1:])
+    for candidate in (base / "__init__.py", base.with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None

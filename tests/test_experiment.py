@@ -217,3 +217,23 @@ def test_an_experiment_trains_under_torchrun_and_evaluates_on_ray(tmp_path):
     assert meta["world_size"] == 2
     with open(steps["eval/stiff-positionall-s0"].folder / "trials.csv") as f:
         assert len(list(csv.DictReader(f))) == 2
+
+
+def test_a_step_is_keyed_by_the_modules_it_runs():
+    """Ground truth: the hmc_app modules Python loads for `import hmc_app.policy.train` are
+    all in its key's module list (beside the packages they live in), and the page's and
+    the command line's modules, which a training never runs, are not."""
+    import subprocess
+    import sys
+
+    from hmc_app.code_key import imported_modules
+    from hmc_app.experiment.steps import CODE
+
+    listed = set(imported_modules(CODE["train"]))
+    code = "import sys, hmc_app.policy.train; print(' '.join(m for m in sys.modules if m.startswith('hmc_app')))"
+    loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
+    packages = {m for m in loaded if (Path(__file__).resolve().parents[1] / m.replace(".", "/") / "__init__.py").is_file()}
+    assert loaded - packages <= listed
+    assert not {m for m in listed if m.startswith(("hmc_app.teleop", "hmc_app.experiment")) or m.endswith(".cli")}
+    eval_modules = set(imported_modules(CODE["eval"]))
+    assert {"hmc_app.sim.simulation", "hmc_app.control.meta_controller", "hmc_app.policy.rollout"} <= eval_modules

@@ -124,14 +124,14 @@ def _episodes_for(step: Step, steps: dict[str, Step], config: ExperimentConfig) 
     """The recordings of a dataset step: episode i of each variation in turn, i = 0, 1, ...;
     only the successful ones with `successful_only`; the first `count`."""
     d = config.data[step.info["role"]]
-    per_variation = [demo_rows(steps[n]) for n in step.needs]
+    per_variation = [(steps[n].folder / "recordings", demo_rows(steps[n])) for n in step.needs]
     files = []
     for i in range(d.episodes):
-        for rows in per_variation:
+        for folder, rows in per_variation:
             row = rows.get(d.seed + i)
             if row is None or row.get("path") is None or (d.successful_only and not row["success"]):
                 continue
-            files.append(Path(row["path"]))
+            files.append(folder / Path(row["path"]).name)  # where the work folder is now
     count = step.params["count"]
     if count is not None and len(files) < count:
         which = "successful episodes" if d.successful_only else "recorded episodes"

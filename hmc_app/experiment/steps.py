@@ -8,7 +8,7 @@
 * ``eval``: one per variant, data size and training seed, the seeded trials.
 
 A step's key is the SHA-256 of what decides its output: its parameters, the keys of the
-steps it reads, and the key of the code it runs (`hmc_app.code_key`). Its output lives in
+steps it reads, and the key of the code it runs (`hmc_app.code_key.modules_key`). Its output lives in
 ``WORK/KIND/NAME-KEY`` and counts as made once that folder holds ``done.json`` with the key,
 so a rerun skips every step whose inputs and code are unchanged, and a changed setting or
 module makes a new folder beside the old one rather than overwriting it.
@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from hmc_app.code_key import code_key
+from hmc_app.code_key import modules_key
 from hmc_app.experiment.experiment_config import ExperimentConfig
 from hmc_app.experiment.variants import TRAININGS, VARIANTS, Training
 
@@ -33,26 +33,13 @@ StepKind = Literal["demos", "dataset", "train", "eval"]
 #: The marker a finished step leaves in its folder.
 DONE = "done.json"
 
-_EPISODE_CODE = ("", "demos", "sim", "sim/tasks", "control", "robot", "record")
-_NOT_RUN = (
-    "cli.py",
-    "cli_options.py",
-    "demos/cli.py",
-    "demos/phase_matrix.py",
-    "record/cli.py",
-    "record/check.py",
-    "dataset/cli.py",
-    "dataset/export_lerobot.py",
-    "policy/cli.py",
-    "policy/bench.py",
-    "policy/rollout_bench.py",
-)
-#: Per step kind, the package folders whose code decides its output.
+#: Per step kind, the modules whose code (with all they import) decides its output; a
+#: training is run by `hmc train`, whose command line only fills `TrainConfig`.
 CODE: dict[str, tuple[str, ...]] = {
-    "demos": _EPISODE_CODE,
-    "dataset": ("dataset", "record"),
-    "train": ("policy", "dataset"),
-    "eval": (*_EPISODE_CODE, "policy", "dataset"),
+    "demos": ("hmc_app.demos.demos", "hmc_app.record._writer_process"),  # the recorder writes from a process of its own
+    "dataset": ("hmc_app.dataset.build",),
+    "train": ("hmc_app.policy.train", "hmc_app.policy.config"),
+    "eval": ("hmc_app.policy.evaluate", "hmc_app.policy.rollout"),
 }
 
 
@@ -95,7 +82,7 @@ class _Planner:
     def __init__(self, config: ExperimentConfig) -> None:
         self.config = config
         self.steps: dict[str, Step] = {}
-        self._code = {kind: code_key(folders, _NOT_RUN) for kind, folders in CODE.items()}
+        self._code = {kind: modules_key(roots) for kind, roots in CODE.items()}
 
     def add(self, kind: StepKind, name: str, params: dict, needs: list[str], **info) -> str:
         name = f"{kind}/{name}"
