@@ -231,8 +231,12 @@ def test_a_step_is_keyed_by_the_modules_it_runs():
 
     listed = set(imported_modules(CODE["train"]))
     code = "import sys, hmc_app.policy.train; print(' '.join(m for m in sys.modules if m.startswith('hmc_app')))"
-    loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    packages = {m for m in loaded if (Path(__file__).resolve().parents[1] / m.replace(".", "/") / "__init__.py").is_file()}
+    loaded = set(
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    )
+    packages = {
+        m for m in loaded if (Path(__file__).resolve().parents[1] / m.replace(".", "/") / "__init__.py").is_file()
+    }
     assert loaded - packages <= listed
     assert not {m for m in listed if m.startswith(("hmc_app.teleop", "hmc_app.experiment")) or m.endswith(".cli")}
     eval_modules = set(imported_modules(CODE["eval"]))
