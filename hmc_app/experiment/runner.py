@@ -38,6 +38,10 @@ __all__ = ["run_experiment", "ExperimentFailed", "demo_rows", "checkpoint_of", "
 
 #: Trials per variation an evaluation step runs between two writes of its trials.csv.
 TRIAL_BATCH = 10
+#: Episodes between two progress lines of a demos step.
+PROGRESS_EVERY = 10
+#: Seconds between two progress lines of the running trainings.
+PROGRESS_SECONDS = 120.0
 
 _EPISODES = "episodes.jsonl"
 
@@ -113,6 +117,10 @@ def _run_demos(step: Step, config: ExperimentConfig, backend: Backend, log) -> N
         def keep(row: dict) -> None:
             f.write(json.dumps(row) + "\n")
             f.flush()
+            done[int(row["seed"])] = row
+            if len(done) % PROGRESS_EVERY == 0 or len(done) == d.episodes:
+                ok = sum(r["success"] for r in done.values())
+                log(f"  {len(done)}/{d.episodes} episodes, {ok} successful")
 
         run_jobs(_demo_job, jobs, backend, on_result=keep)
     rows = demo_rows(step)
@@ -192,8 +200,27 @@ def _run_trainings(todo: list[Step], steps: dict[str, Step], launcher: str, para
     return failed
 
 
+def _training_progress(step: Step) -> str:
+    """ "step k of N, validation loss v" from a running training's log.jsonl."""
+    path = step.folder / "run" / "log.jsonl"
+    try:
+        lines = path.read_text().splitlines()
+        last = json.loads(lines[-1])
+    except (OSError, IndexError, json.JSONDecodeError):
+        return "starting"
+    val = [json.loads(x).get("val_loss") for x in lines if '"val_loss"' in x]
+    steps = next((a.split("=", 1)[1] for a in step.params["args"] if a.startswith("--steps=")), "?")
+    tail = f", validation loss {val[-1]:.4f}" if val and val[-1] is not None else ""
+    return f"step {last.get('step')} of {steps}{tail}"
+
+
 def _train_loop(pending, running, failed, steps, launcher, parallel, threads, log) -> None:
+    shown = time.monotonic()
     while pending or running:
+        if running and time.monotonic() - shown > PROGRESS_SECONDS:
+            shown = time.monotonic()
+            for name in running:
+                log(f"  {name}: {_training_progress(steps[name])}")
         for step in list(pending):
             if len(running) >= parallel:
                 break
