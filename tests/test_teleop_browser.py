@@ -254,3 +254,37 @@ def test_script_tab_runs_the_scripted_expert_and_the_status_names_its_phase(app,
     page.get_by_role("button", name="Stop script (back to the gizmos)").dispatch_event("click")
     assert _wait_for(lambda: e.script is None, 30)
     assert _wait_for(lambda: "script phase" not in text(), 30)
+
+
+def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp_path):
+    """The Record tab's dataset collection, as an operator uses it: type the dataset's
+    name once, "Record episode", then "Save and next" saves each episode as the next
+    number, moves the scene to the next seed and records again; "Discard and reset" drops
+    the episode in progress."""
+    app.recording.folder = tmp_path.resolve()  # not the repository's recordings/
+    e = app.engine
+    seed0 = e.seed
+    _open_tab(page, "Record")
+    # viser's text input is not tied to its label: the first input after the label's text
+    name = page.locator(
+        "xpath=//label[normalize-space()='Dataset name']/following::*[self::input or self::textarea][1]"
+    )
+    name.wait_for(timeout=30_000)
+    name.fill("browser demos")
+    name.press("Enter")
+    assert _wait_for(lambda: app.dashboard.col_name.value == "browser demos", 15)
+    page.get_by_role("button", name="Record episode").dispatch_event("click")
+    assert _wait_for(lambda: app.collection.recording_episode, 30), "no episode started"
+    folder = tmp_path / "browser_demos"
+    for n in (1, 2):
+        time.sleep(0.5)
+        page.get_by_role("button", name="Save and next").dispatch_event("click")
+        # saved (its index line written: a recording's file is there from its start) and the next one running
+        assert _wait_for(lambda n=n: len(app.collection.rows()) == n and app.collection.recording_episode, 60)
+    assert e.seed == seed0 + 2
+    text = lambda: page.locator("body").inner_text(timeout=30_000)  # noqa: E731 - the rendered text
+    assert _wait_for(lambda: "browser_demos: 2 episodes" in text(), 30), text()
+    page.get_by_role("button", name="Discard and reset").dispatch_event("click")
+    assert _wait_for(lambda: not app.recording.recording, 30)
+    assert sorted(p.name for p in folder.glob("*.mcap")) == ["episode_000001.mcap", "episode_000002.mcap"]
+    assert len((folder / "collection.jsonl").read_text().splitlines()) == 2

@@ -36,6 +36,7 @@ import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT
+from hmc_app.teleop.collection import EpisodeCollection
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
 from hmc_app.teleop.gizmos import Gizmos
@@ -75,6 +76,12 @@ class TeleopApp:
         self.assets = load_web_assets(web_assets)
         self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
         self.recording = RecordingControl(self.engine, recordings)
+        self.collection = EpisodeCollection(
+            self.recording,
+            lambda seed: self.reset_scene(self.engine.task_name, self.engine.variation, seed),
+            inputs=lambda: self.engine.operator_inputs,
+            driven=lambda: self.engine.driven,
+        )
         self.drive_without_client = drive_without_client
         self.server = viser.ViserServer(host=host, port=port, label=self.assets.theme.panel_label, verbose=False)
         apply_web_assets(self.server, self.assets)
@@ -230,6 +237,8 @@ class TeleopApp:
                 self.dashboard.plots.sample(rec)
             if status:
                 self.dashboard.update_status(*self.status_text(rec))
+            if self.collection.recording_episode:
+                self.collection.note_tick()
 
     def status_text(self, rec) -> tuple[str, str]:
         e = self.engine

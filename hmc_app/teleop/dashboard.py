@@ -26,8 +26,9 @@ import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
+from hmc_app.teleop.collection import EpisodeCollection
 from hmc_app.teleop.operator_state import FORCE_AXES
-from hmc_app.teleop.recording import RecordingControl
+from hmc_app.teleop.recording import RecordingControl, sanitize_episode_name
 from hmc_app.vocabulary import EXPERT_KINDS, EXPERTS, HANDS, TASK_NAMES, VARIATIONS
 
 __all__ = ["Dashboard", "MODE_LABELS", "TASKS", "FOLLOW_HOLD"]
@@ -148,6 +149,7 @@ class Dashboard:
             self.show_truth = gui.add_checkbox("Show true contact force (simulator)", False)
             self._on_update(self.show_truth, lambda: app.set_show_truth(self.show_truth.value))
         with tabs.add_tab("Record"):
+            self._build_collection(gui, app.collection, app.recording.available)
             self._build_recording(gui, app.recording)
         with tabs.add_tab("Script"):
             self.script_kind = gui.add_dropdown(
@@ -278,6 +280,37 @@ class Dashboard:
         self.script_status.content = "Script stopped: the gizmos drive the robot again."
         self.script_stop.disabled = True
         self.script_run.disabled = False
+
+    # -- dataset collection ------------------------------------------------------------------
+    def _build_collection(self, gui, col: EpisodeCollection, available: bool) -> None:
+        with gui.add_folder("Dataset collection"):
+            self.col_name = gui.add_text("Dataset name", "demos")
+            self.col_record = gui.add_button("Record episode", disabled=not available, color="red")
+            self.col_next = gui.add_button("Save and next", disabled=not available, color="green")
+            self.col_again = gui.add_checkbox("Record the next one too", True)
+            self.col_discard = gui.add_button("Discard and reset", disabled=not available)
+            self.col_text = gui.add_markdown(col.summary())
+        if not available:
+            return
+        self._on_click(self.col_record, lambda: self._col(col, lambda: self._col_record(col)))
+        self._on_click(
+            self.col_next, lambda: self._col(col, lambda: col.save_and_next(record_next=bool(self.col_again.value)))
+        )
+        self._on_click(self.col_discard, lambda: self._col(col, col.discard))
+
+    def _col_record(self, col: EpisodeCollection) -> None:
+        if col.name != sanitize_episode_name(self.col_name.value):
+            col.open(self.col_name.value)
+        if not col.recording_episode:
+            col.start()
+
+    def _col(self, col: EpisodeCollection, action) -> None:
+        try:
+            action()
+            self.col_text.content = col.summary()
+        except Exception as exc:  # shown to the operator, the app keeps running
+            self.col_text.content = f"Collection error: {exc}"
+        self.seed.value = int(self.app.engine.seed)  # the scene a reset moved to
 
     # -- recording ---------------------------------------------------------------------------
     def _build_recording(self, gui, rc: RecordingControl) -> None:

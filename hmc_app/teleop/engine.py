@@ -124,6 +124,7 @@ class TeleopEngine:
         self._page_solve: PalmWrenchSolve | None = None  # the controller's own solve, while a policy's is in use
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
+        self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
         self._build(task, variation, seed, previous=None)
 
     # -- scene -----------------------------------------------------------------------------
@@ -209,8 +210,14 @@ class TeleopEngine:
         for cb in self.on_snap:
             cb()
 
+    @property
+    def driven(self) -> bool:
+        """A script or a policy drives the robot now."""
+        return self.policy is not None or self.script is not None
+
     def set_hand_target(self, hand: int, position, rotation=None) -> None:
         """World-frame palm target (what a gizmo sends); rotation None keeps the current one."""
+        self.operator_inputs += 1
         if rotation is None:
             rotation = self.operator.hand_targets()[1][hand]
         self.operator.set_hand_target(hand, position, rotation)

@@ -48,10 +48,16 @@ class RecordingControl:
         self.path: Path | None = None
         self.last_path: Path | None = None
         self.outcome: bool | None = None
+        #: The last saved episode's result: success, its source ("operator" when marked,
+        #: else "checker") and the task's stages.
+        self.last_result: dict | None = None
 
-    def path_for(self, name: str) -> Path:
-        path = (self.folder / f"{sanitize_episode_name(name)}.mcap").resolve()
-        if path.parent != self.folder:
+    def path_for(self, name: str, folder: str | None = None) -> Path:
+        """Where episode `name` goes: the recordings folder, or its sub-folder `folder`
+        (a dataset being collected); both names are sanitised and the path checked."""
+        base = self.folder if folder is None else (self.folder / sanitize_episode_name(folder)).resolve()
+        path = (base / f"{sanitize_episode_name(name)}.mcap").resolve()
+        if path.parent != base or base.parent not in (self.folder, self.folder.parent):
             raise ValueError("episode path escapes the recordings folder")
         return path
 
@@ -59,15 +65,17 @@ class RecordingControl:
     def recording(self) -> bool:
         return self.recorder is not None
 
-    def start(self, name: str) -> Path:
+    def start(self, name: str, *, folder: str | None = None) -> Path:
+        """Record episode `name` (into the sub-folder `folder`, see `path_for`); a recording
+        already running is saved first."""
         if not self.available:
             raise RuntimeError("recording is unavailable: hmc_app.record is not installed yet")
         if self.recorder is not None:
             self.stop()
         from hmc_app.record import EpisodeMeta, EpisodeRecorder
 
-        self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.path_for(name)
+        path = self.path_for(name, folder)
+        path.parent.mkdir(parents=True, exist_ok=True)
         session = self.engine.session
         # Head-camera images go into the recording at the policy rate, whoever else wants
         # images too (policy mode); the metadata carries the scene and robot hashes.
@@ -102,8 +110,10 @@ class RecordingControl:
             return None
         last = self.engine.session.last
         status = last.task if last is not None and last.task is not None else self.engine.sim.task_status()
-        success = status.success if self.outcome is None else self.outcome
+        success = bool(status.success if self.outcome is None else self.outcome)
         rec.close(success=success, stages=dict(status.stages))
+        source = "checker" if self.outcome is None else "operator"
+        self.last_result = {"success": success, "source": source, "stages": dict(status.stages)}
         self.last_path, self.path = self.path, None
         return self.last_path
 
