@@ -288,3 +288,22 @@ def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp
     assert _wait_for(lambda: not app.recording.recording, 30)
     assert sorted(p.name for p in folder.glob("*.mcap")) == ["episode_000001.mcap", "episode_000002.mcap"]
     assert len((folder / "collection.jsonl").read_text().splitlines()) == 2
+
+
+def test_head_camera_panel_shows_live_frames_on_the_page(app, page):
+    """ "Show head camera" starts the panel's own renderer; the page's image changes with the
+    frames it is sent, and hiding the panel stops the renderer."""
+    box = page.get_by_label("Show head camera")
+    box.wait_for(timeout=30_000)
+    box.dispatch_event("click")
+    assert _wait_for(lambda: app.camera.frames >= 3, 60), app.camera.error
+    img = page.locator("xpath=//*[normalize-space()='head camera']/following::img[1]")
+
+    def source() -> str:
+        return img.get_attribute("src", timeout=30_000) or ""
+
+    assert _wait_for(lambda: source().startswith(("blob:", "data:")), 30)
+    first = source()
+    assert _wait_for(lambda: source() != first, 30), "the page's image did not change"
+    box.dispatch_event("click")
+    assert _wait_for(lambda: app.camera._thread is None, 30)

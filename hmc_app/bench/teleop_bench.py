@@ -3,7 +3,9 @@
 * IK: `ArmWaistIK.solve` time per 50 Hz operator tick while both hand targets move on
   circles (headless lockstep, wipe_table: torso and table collision pairs active).
 * Scene: the page's render-loop rate and the simulation rate while the sim runs in real
-  time with the app serving (no browser attached; the scene messages are still built).
+  time with the app serving (no browser attached; the scene messages are still built),
+  then the same with the head-camera panel on (its images rendered on the simulation
+  thread, encoded and sent by the render loop) and the panel's frame rate.
 * Latency: a 5 cm step of a hand target, as a gizmo callback sets it, to (a) the first
   control tick whose command carries it, (b) the palm having moved 1 mm toward it (the
   robot state reflecting it) and (c) 5 mm (most of it is the arm accelerating).
@@ -51,6 +53,16 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
     try:
         time.sleep(scene_seconds)
         render_hz, sim_hz = app.render_rate.rate, app.engine.runner.sim_rate
+        app.camera.set_shown(True)  # the head-camera panel on: its renders on the simulation thread
+        frames0, t_cam = app.camera.frames, time.perf_counter()
+        time.sleep(scene_seconds)
+        camera = {
+            "camera_render_hz": float(app.render_rate.rate),
+            "camera_sim_hz": float(app.engine.runner.sim_rate),
+            "camera_hz": (app.camera.frames - frames0) / (time.perf_counter() - t_cam),
+        }
+        app.camera.set_shown(False)
+        time.sleep(1.0)
         cmd_lat, start_lat, move_lat = [], [], []
         e = app.engine
         for k in range(steps):
@@ -86,6 +98,7 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
         "command_latency_ms": float(np.nanmedian(cmd_lat) * 1e3),
         "response_latency_ms": float(np.nanmedian(start_lat) * 1e3),
         "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3),
+        **camera,
     }
 
 
@@ -93,6 +106,11 @@ def format_teleop_bench(r: dict) -> str:
     rows = [
         ("IK solve per 50 Hz tick (mean / p95)", f"{r['ik_ms_mean']:.2f} / {r['ik_ms_p95']:.2f} ms", "< 1 ms"),
         ("scene update rate (sim in real time)", f"{r['render_hz']:.0f} Hz (sim {r['sim_hz']:.0f} Hz)", ">= 30 Hz"),
+        (
+            "with the head-camera panel on",
+            f"{r['camera_render_hz']:.0f} Hz (sim {r['camera_sim_hz']:.0f} Hz, camera {r['camera_hz']:.1f} Hz)",
+            "sim 500 Hz",
+        ),
         ("gizmo update -> command in force (median)", f"{r['command_latency_ms']:.0f} ms", ""),
         ("gizmo update -> palm moved 1 mm (median)", f"{r['response_latency_ms']:.0f} ms", "< 50 ms"),
         ("gizmo update -> palm moved 5 mm (median)", f"{r['motion_latency_ms']:.0f} ms", ""),

@@ -183,6 +183,8 @@ class PolicyOperator:
         #: frame it was predicted from.
         self.image_ages: deque[int] = deque(maxlen=HISTORY)
         self._image_tick = -1
+        #: The head-camera image (the policy's resolution) its last chunk was predicted from.
+        self.last_frame: np.ndarray | None = None
         self._next_act: int | None = None  # tick of the next action (None: act at the next tick)
         policy.reset()
         self.camera_owner = str(camera_owner)
@@ -237,6 +239,7 @@ class PolicyOperator:
             )
         if self.ensemble is not None or not self.policy.queued:
             self.image_ages.append((rec.tick if rec is not None else 0) - self._image_tick)
+            self.last_frame = self._image  # `watch` replaces the array, never writes into it
         out = self.policy.select_action(obs, execute=self.execute, ensemble=self.ensemble)
         self.inference_seconds.append(time.perf_counter() - t0)
         self.actions += 1

@@ -36,6 +36,7 @@ import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT
+from hmc_app.teleop.camera_panel import CameraPanel
 from hmc_app.teleop.collection import EpisodeCollection
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
@@ -93,6 +94,8 @@ class TeleopApp:
         self._build_scene()
         self.gizmos = Gizmos(self.server, self.engine)
         self.dashboard = Dashboard(self.server, self)
+        with self.server.gui.add_folder("Head camera"):
+            self.camera = CameraPanel(self.server.gui, self.engine)
         self.gizmos.on_waist.append(self.dashboard.sync_waist)
         self.gizmos.on_input.append(self.note_input)
         # Every snap of the targets to the hands (button, release, resume, scene reset)
@@ -169,6 +172,7 @@ class TeleopApp:
 
     def stop(self) -> None:
         self._stop.set()
+        self.camera.close()
         for t in self._threads:
             t.join(timeout=2.0)
         self.engine.runner.stop()
@@ -239,6 +243,7 @@ class TeleopApp:
                 self.dashboard.update_status(*self.status_text(rec))
             if self.collection.recording_episode:
                 self.collection.note_tick()
+            self.camera.update()
 
     def status_text(self, rec) -> tuple[str, str]:
         e = self.engine

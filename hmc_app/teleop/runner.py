@@ -29,8 +29,9 @@ __all__ = ["SceneSnapshot", "SimRunner", "RateMeter"]
 class SceneSnapshot:
     """World-frame poses after tick `tick` at simulated time `time` [s]: body_pos (nbody, 3)
     [m], body_quat (nbody, 4) wxyz; palm_pos (2, 3), palm_rot (2, 3, 3); pelvis_pos (3,),
-    pelvis_rot (3, 3). These are simulator ground truth, used for display and for mapping
-    world-frame gizmos into the pelvis frame."""
+    pelvis_rot (3, 3); qpos (nq,), mocap_pos (nmocap, 3), mocap_quat (nmocap, 4): the state
+    a renderer of its own poses the scene from (the head-camera panel). These are simulator
+    ground truth, used for display and for mapping world-frame gizmos into the pelvis frame."""
 
     tick: int
     time: float
@@ -40,6 +41,9 @@ class SceneSnapshot:
     palm_rot: np.ndarray
     pelvis_pos: np.ndarray
     pelvis_rot: np.ndarray
+    qpos: np.ndarray
+    mocap_pos: np.ndarray
+    mocap_quat: np.ndarray
 
 
 class RateMeter:
@@ -113,6 +117,9 @@ class SimRunner:
             d.site_xmat[self._palm_sites].reshape(2, 3, 3).copy(),
             d.xpos[self._pelvis].copy(),
             d.xmat[self._pelvis].reshape(3, 3).copy(),
+            d.qpos.copy(),
+            d.mocap_pos.copy(),
+            d.mocap_quat.copy(),
         )
 
     def _take_snapshot(self, tick: int) -> None:

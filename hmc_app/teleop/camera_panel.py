@@ -1,0 +1,150 @@
+"""The head camera on the page: what the VR operator of the paper looks through and what
+the policy sees.
+
+The live view is rendered off the control loop: a thread of the panel's own poses a
+private copy of the scene (`HeadCameraView`: its own MjData, set from the simulator's
+latest `SceneSnapshot`, positions only) and renders the head camera from it at
+`CAMERA_PANEL_RATE`, so the 500 Hz simulation thread never waits for a software-GL render
+(about 30 ms on a 2-core CPU). In policy mode the panel shows instead the frame the policy
+predicted its last chunk from, at the policy's resolution, scaled up. Hidden, it renders
+nothing and costs nothing.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import mujoco
+import numpy as np
+
+from hmc_app.robot.g1_constants import HEAD_CAMERA
+
+__all__ = ["CameraPanel", "HeadCameraView", "CAMERA_PANEL_RATE"]
+
+#: Live head-camera frames per second on the panel.
+CAMERA_PANEL_RATE = 5.0
+
+
+class HeadCameraView:
+    """The head camera rendered from a `SceneSnapshot` of `model` (image `size` = (height,
+    width) px), with an MjData of its own: mj_kinematics and mj_camlight on the snapshot's
+    qpos and mocap poses, then MuJoCo's renderer. Use it on one thread (its GL context)."""
+
+    def __init__(self, model: mujoco.MjModel, size: tuple[int, int]) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.renderer = mujoco.Renderer(model, height=int(size[0]), width=int(size[1]))
+
+    def render(self, snap) -> np.ndarray:
+        d = self.data
+        d.qpos[:] = snap.qpos
+        if self.model.nmocap:
+            d.mocap_pos[:] = snap.mocap_pos
+            d.mocap_quat[:] = snap.mocap_quat
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_camlight(self.model, d)
+        self.renderer.update_scene(d, camera=HEAD_CAMERA)
+        return self.renderer.render().copy()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+class CameraPanel:
+    """The panel's widgets in `gui` (a viser GUI API) for `engine` (`TeleopEngine`)."""
+
+    def __init__(self, gui, engine, *, rate: float = CAMERA_PANEL_RATE) -> None:
+        self.engine = engine
+        self.rate = float(rate)
+        self._lock = threading.Lock()
+        self._latest: np.ndarray | None = None
+        self._frames = 0
+        self._shown_key: object = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: str | None = None
+        h, w = engine.session.robot.camera_size
+        self.show = gui.add_checkbox("Show head camera", False)
+        self.image = gui.add_image(
+            np.zeros((h, w, 3), dtype=np.uint8), label="head camera", format="jpeg", visible=False
+        )
+        self.caption = gui.add_markdown("", visible=False)
+        self.show.on_update(lambda _: self.set_shown(bool(self.show.value)))
+
+    @property
+    def shown(self) -> bool:
+        return bool(self.show.value)
+
+    @property
+    def frames(self) -> int:
+        """Live frames rendered so far."""
+        return self._frames
+
+    def set_shown(self, shown: bool) -> None:
+        """Show the panel (its render thread runs) or hide it (the thread stops)."""
+        if self.show.value != shown:
+            self.show.value = shown
+        self.image.visible = shown
+        self.caption.visible = shown
+        if shown and (self._thread is None or not self._thread.is_alive()):
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="hmc-head-camera", daemon=True)
+            self._thread.start()
+        elif not shown:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the render thread (it closes its renderer)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        view: HeadCameraView | None = None
+        try:
+            while not self._stop.is_set():
+                t0 = time.perf_counter()
+                model = self.engine.sim.model
+                if view is None or view.model is not model:  # a new scene
+                    if view is not None:
+                        view.close()
+                    view = HeadCameraView(model, self.engine.session.robot.camera_size)
+                image = view.render(self.engine.snapshot())
+                with self._lock:
+                    self._latest = image
+                    self._frames += 1
+                self._stop.wait(max(0.0, 1.0 / self.rate - (time.perf_counter() - t0)))
+        except Exception as exc:  # shown on the panel; the page keeps running
+            self.error = f"head camera: {exc}"
+        finally:
+            if view is not None:
+                view.close()
+
+    def frame(self) -> tuple[np.ndarray | None, str, object]:
+        """The image the panel shows now, its caption and a key that changes with it: the
+        policy's last input in policy mode, else the latest live frame."""
+        policy = self.engine.policy
+        last = getattr(policy, "last_frame", None) if policy is not None else None
+        if last is not None:
+            scale = max(1, 240 // last.shape[0])
+            big = np.repeat(np.repeat(last, scale, axis=0), scale, axis=1)
+            return big, f"the policy's input for its last chunk ({last.shape[1]}x{last.shape[0]} px)", id(last)
+        with self._lock:
+            latest, n = self._latest, self._frames
+        caption = self.error or f"head camera, live ({self.rate:g} Hz)"
+        return latest, caption, n
+
+    def update(self) -> bool:
+        """Push a new frame to the page (from the render loop); True if it pushed one."""
+        if not self.shown:
+            return False
+        image, caption, key = self.frame()
+        if self.caption.content != caption:
+            self.caption.content = caption
+        if image is None or key == self._shown_key:
+            return False
+        self._shown_key = key
+        self.image.image = image
+        return True
