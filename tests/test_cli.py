@@ -72,7 +72,8 @@ def test_bench_control_prints_the_ratio_per_task():
 def test_bench_policy_prints_latency_and_throughput():
     result = _hmc("bench", "policy", "--size", "tiny", "--threads", "1")
     assert result.returncode == 0, result.stderr
-    assert "inference p95 (ms)" in result.stdout and "| tiny |" in result.stdout
+    assert "inference p50 / p95 (ms), torch" in result.stdout and "| tiny |" in result.stdout
+    assert "ONNX Runtime" in result.stdout
 
 
 def test_bench_policy_measures_the_time_token_configuration_and_rejects_a_bad_one():

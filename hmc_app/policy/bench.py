@@ -1,14 +1,18 @@
-"""`hmc bench policy`: inference latency (p50/p95, one observation) and training samples
-per second, on the CPU, for the policy sizes, with the dataset's real layout sizes."""
+"""`hmc bench policy`: inference latency (p50/p95, one observation) in torch and, with the
+export packages installed, of the same step exported to ONNX and run by ONNX Runtime, and
+training samples per second, on the CPU, for the policy sizes, with the dataset's real
+layout sizes."""
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
 from hmc_app.dataset.action_layout import ACTION_LAYOUT
 from hmc_app.dataset.dataset import PROPRIO_LAYOUT
+from hmc_app.errors import ConfigError
 from hmc_app.policy.config import model_config
 from hmc_app.vocabulary import EXPERTS
 
@@ -28,6 +32,34 @@ def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
         time_input=bool(time_token),
         time_token=int(time_token),
     )
+
+
+def _onnx_latency(model, image, proprio, calls: int) -> np.ndarray | None:
+    """Per-call times [ms] of the same inference step exported to ONNX and run by
+    onnxruntime on one thread (None when the export packages are not installed)."""
+    import tempfile
+
+    try:
+        import onnxruntime as ort
+
+        from hmc_app.policy.export_onnx import export_policy
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path, _ = export_policy(model, Path(tmp) / "policy.onnx")
+            options = ort.SessionOptions()
+            options.intra_op_num_threads = 1
+            session = ort.InferenceSession(str(path), options)
+    except (ModuleNotFoundError, ConfigError):
+        return None
+    feed = {"image": image.numpy(), "proprio": proprio.numpy()}
+    for _ in range(10):
+        session.run(None, feed)
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        session.run(None, feed)
+        times.append(time.perf_counter() - t0)
+    return np.array(times) * 1e3
 
 
 def bench_policy(
@@ -61,6 +93,7 @@ def bench_policy(
         model.predict_chunk(obs_img, obs_prop)
         times.append(time.perf_counter() - t0)
     ms = np.array(times) * 1e3
+    onnx_ms = _onnx_latency(model, obs_img, obs_prop, calls)
     model.train()
     b = batch_size
     batch = {
@@ -92,16 +125,24 @@ def bench_policy(
         "p50_ms": float(np.percentile(ms, 50)),
         "p95_ms": float(np.percentile(ms, 95)),
         "train_samples_per_s": float(sps),
+        "onnx_p50_ms": None if onnx_ms is None else float(np.percentile(onnx_ms, 50)),
+        "onnx_p95_ms": None if onnx_ms is None else float(np.percentile(onnx_ms, 95)),
         "threads": torch.get_num_threads(),
     }
 
 
 def format_policy_bench(r: dict) -> str:
+    onnx = (
+        "- (pip install 'hmc_app[export]')"
+        if r.get("onnx_p50_ms") is None
+        else f"{r['onnx_p50_ms']:.2f} / {r['onnx_p95_ms']:.2f}"
+    )
     return "\n".join(
         [
-            "| policy size | parameters | inference p50 (ms) | inference p95 (ms) | training samples/s | threads |",
+            "| policy size | parameters | inference p50 / p95 (ms), torch | the same, ONNX Runtime (1 thread) "
+            "| training samples/s | threads |",
             "|---|---|---|---|---|---|",
-            f"| {r['size']} | {r['params'] / 1e6:.2f} M | {r['p50_ms']:.2f} | {r['p95_ms']:.2f} | "
+            f"| {r['size']} | {r['params'] / 1e6:.2f} M | {r['p50_ms']:.2f} / {r['p95_ms']:.2f} | {onnx} | "
             f"{r['train_samples_per_s']:.0f} | {r['threads']} |",
         ]
     )

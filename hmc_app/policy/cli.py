@@ -19,6 +19,7 @@ from hmc_app.cli_options import (
 from hmc_app.policy.bench import bench_policy
 from hmc_app.policy.config import (
     MAX_TIME_TOKEN,
+    ROUTER_MODES,
     ROUTINGS,
     SIZES,
     TIME_FREQUENCIES,
@@ -195,6 +196,23 @@ def register(subparsers, bench_subparsers) -> None:
     )
     ep.set_defaults(func=_eval)
 
+    xp = subparsers.add_parser(
+        "export",
+        help="export a policy for deployment (onnx)",
+        description="Export a trained policy for deployment: `hmc export onnx CHECKPOINT --out FILE.onnx` writes "
+        "its inference step (one observation in, the de-normalised action chunk out, normalisation included) "
+        "as ONNX, and FILE.json describing every input and output.",
+    )
+    xsub = xp.add_subparsers(dest="export_format", metavar="FORMAT")
+    xsub.required = True
+    ox = xsub.add_parser("onnx", help="ONNX model + JSON description", description="ONNX model + JSON description.")
+    ox.add_argument("checkpoint", metavar="CHECKPOINT", help="checkpoint directory (RUN/best, or a folder in models/)")
+    ox.add_argument("--out", default=None, metavar="FILE", help="the .onnx file (default: NAME.onnx here)")
+    ox.add_argument(
+        "--router", default=None, choices=ROUTER_MODES, help="routing to bake in (default: the checkpoint's)"
+    )
+    ox.set_defaults(func=_export_onnx)
+
     bp = bench_subparsers.add_parser(
         "policy",
         help="policy inference latency and training throughput (CPU)",
@@ -239,6 +257,21 @@ def register(subparsers, bench_subparsers) -> None:
     )
     br.add_argument("--max-seconds", type=float, default=None, help="cap each trial's simulated time")
     br.set_defaults(func=_bench_rollout)
+
+
+def _export_onnx(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hmc_app.errors import ConfigError
+    from hmc_app.policy.export_onnx import export_onnx
+
+    ckpt = Path(args.checkpoint)
+    if not (ckpt / "model.safetensors").is_file():
+        raise ConfigError(f"{ckpt}: not a checkpoint directory (no model.safetensors)")
+    out = Path(args.out) if args.out else Path(f"{ckpt.resolve().name}.onnx")
+    model, description = export_onnx(ckpt, out, router=args.router)
+    print(f"exported: {model} ({model.stat().st_size / 1e6:.1f} MB), inputs and outputs in {description}")
+    return 0
 
 
 def _bench_rollout(args: argparse.Namespace) -> int:
