@@ -569,3 +569,52 @@ def test_script_mode_plays_the_scripted_expert_on_the_page_and_records_its_phase
     engine.advance(0.1)
     assert engine.last_command is not None
     assert engine.last_command.modality == engine.operator.modality  # the gizmos command again
+
+
+def test_taking_over_from_a_policy_and_handing_back_is_recorded_without_a_jump(tmp_path, random_checkpoint):
+    """While a policy drives, the operator takes over (the targets snap to the hands: the
+    first operator command asks for where the palms are), drives, and hands back; the
+    policy acts again with its clock running on. A recording started before says who was
+    in control at every moment: its `control` events."""
+    from hmc_app.record import read_episode
+    from hmc_app.teleop.recording import RecordingControl
+
+    engine = TeleopEngine("lift_bottle", realtime=False)
+    rc = RecordingControl(engine, folder=tmp_path)
+    engine.on_control.append(rc.control_event)
+    rc.start("takeover")
+    engine.start_policy(random_checkpoint)
+    engine.advance(0.4)
+    op = engine.policy
+    assert op is not None and engine.control_owner == "policy"
+    assert engine.take_over("test") and engine.policy is None and engine.held_policy is op
+    palms = engine.snapshot()  # where the palms were at the takeover
+    engine.advance(0.02)  # one operator tick
+    last = engine.session.last
+    assert last is not None and last.command is not None
+    cmd = last.command
+    r, x = palms.pelvis_rot, palms.pelvis_pos
+    measured = (palms.palm_pos - x) @ r  # the palms in the pelvis frame, where the command asks
+    assert np.linalg.norm(cmd.targets.palm_position - measured, axis=1).max() < 0.005
+    assert cmd is engine.last_command and engine.control_owner == "operator"
+    pos, rot = engine.operator.hand_targets()
+    engine.set_hand_target(1, pos[1] + np.array([0.0, 0.0, 0.03]), rot[1])
+    engine.advance(0.3)
+    actions = op.actions
+    start = op.start_time
+    assert engine.hand_back() and engine.policy is op and engine.control_owner == "policy"
+    engine.advance(0.3)
+    assert op.actions > actions and op.start_time == start  # acting again, on the same clock
+    engine.stop_policy()
+    saved = rc.stop()
+    assert saved is not None
+    events = [
+        (e.kind, e.data.get("owner"), e.data.get("cause")) for e in read_episode(saved).events if e.kind == "control"
+    ]
+    assert events == [
+        ("control", "operator", "recording started"),
+        ("control", "policy", "policy started"),
+        ("control", "operator", "test"),
+        ("control", "policy", "hand back"),
+        ("control", "operator", "policy stopped"),
+    ]

@@ -274,6 +274,10 @@ class PolicyOperator:
             self.session.command(self.act(rec))
         return self.session.step()
 
+    def resume(self) -> None:
+        """Act at the next tick the operator sees (after a pause: a takeover on the page)."""
+        self._next_act = None
+
     def due(self, rec: TickRecord) -> bool:
         """Whether the tick of `rec` is due a new action: the first tick the operator acts
         on, then every `ticks_per_action` simulation ticks from it (paced by the simulation's

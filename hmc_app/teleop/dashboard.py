@@ -189,6 +189,12 @@ class Dashboard:
             )
             self.policy_run = gui.add_button("Run policy", disabled=not models)
             self.policy_stop = gui.add_button("Stop policy (back to the gizmos)", disabled=True)
+            self.policy_take = gui.add_button(
+                "Take over", disabled=True, hint="drive with the gizmos from where the robot is (or grab a gizmo)"
+            )
+            self.policy_back = gui.add_button(
+                "Hand back", disabled=True, hint="the policy drives again from the current observation"
+            )
             self.policy_status = gui.add_markdown(
                 "A policy drives the robot; the plots show its router weights and predicted stiffness."
                 if models
@@ -196,6 +202,8 @@ class Dashboard:
             )
             self._on_click(self.policy_run, self._run_policy)
             self._on_click(self.policy_stop, self._stop_policy)
+            self._on_click(self.policy_take, lambda: self.app.engine.take_over("take over button"))
+            self._on_click(self.policy_back, self.app.engine.hand_back)
         with gui.add_folder("Plots (last 10 s)"):
             from hmc_app.teleop.plots import Plots
 
@@ -262,6 +270,18 @@ class Dashboard:
         self.policy_status.content = "Policy stopped: the gizmos drive the robot again."
         self.policy_stop.disabled = True
         self.policy_run.disabled = False
+
+    def sync_policy_buttons(self) -> None:
+        """Take over / Hand back enabled as the policy drives or waits (`TeleopEngine.on_control`)."""
+        e = self.app.engine
+        if not hasattr(self, "policy_take"):
+            return
+        self.policy_take.disabled = e.policy is None
+        self.policy_back.disabled = e.held_policy is None
+        if e.held_policy is not None:
+            self.policy_status.content = "The operator has taken over: Hand back lets the policy drive again."
+        elif e.policy is not None and "Policy running" not in self.policy_status.content:
+            self.policy_status.content = "Policy running again (handed back)."
 
     # -- script ------------------------------------------------------------------------------
     def _run_script(self) -> None:

@@ -125,6 +125,8 @@ class TeleopEngine:
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
+        self.held_policy: PolicyOperator | None = None  # a policy the operator took over from
+        self.on_control: list = []  # callbacks(owner, cause) when who drives changes
         self._build(task, variation, seed, previous=None)
 
     # -- scene -----------------------------------------------------------------------------
@@ -175,6 +177,7 @@ class TeleopEngine:
         """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
         with self._policy_lock:
             self.policy = None  # policy and script mode end with their scene
+            self.held_policy = None
             self.script = None
         with self.lock:
             was_running = self.runner.running
@@ -262,24 +265,67 @@ class TeleopEngine:
             )
             with self._policy_lock:
                 self.policy = op
+        self._announce("policy", "policy started")
         meta = read_meta(checkpoint)
         playing = "whole chunks" if m is None else f"temporal ensembling m={m:g}"
         return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}, {playing}"
 
     def stop_policy(self, *, snap: bool = True) -> None:
-        """Back to the gizmos, from where the robot is now."""
+        """Back to the gizmos, from where the robot is now (a policy taken over is dropped too)."""
         with self.lock:
-            op = getattr(self, "policy", None)
+            op = getattr(self, "policy", None) or self.held_policy
             if op is None:
                 return
             with self._policy_lock:  # no policy action after this
                 self.policy = None
+                self.held_policy = None
             op.close()  # its camera request only: a recording keeps its images
             if self._page_solve is not None:
                 self.session.controller.set_palm_wrench_solve(self._page_solve)
                 self._page_solve = None
             if snap:
                 self.snap_to_hands()
+        self._announce("operator", "policy stopped")
+
+    def take_over(self, cause: str = "take over") -> bool:
+        """The operator takes control from the driving policy, from where the robot is (the
+        targets snap to the hands first: no jump); the policy is kept, with its episode
+        clock, for `hand_back`. False when no policy drives."""
+        with self.lock:
+            op = self.policy
+            if op is None:
+                return False
+            with self._policy_lock:
+                self.policy = None
+                self.held_policy = op
+            self.snap_to_hands()
+        self._announce("operator", cause)
+        return True
+
+    def hand_back(self) -> bool:
+        """The policy taken over drives again: it predicts a fresh chunk from the current
+        observation at the next action (its episode clock ran on meanwhile). False when
+        there is none."""
+        with self.lock:
+            op = self.held_policy
+            if op is None:
+                return False
+            op.policy.reset()  # no stale chunk from before the takeover
+            op.resume()
+            with self._policy_lock:
+                self.held_policy = None
+                self.policy = op
+        self._announce("policy", "hand back")
+        return True
+
+    @property
+    def control_owner(self) -> str:
+        """Who drives the robot: "policy", "script" or "operator"."""
+        return "policy" if self.policy is not None else ("script" if self.script is not None else "operator")
+
+    def _announce(self, owner: str, cause: str) -> None:
+        for cb in self.on_control:
+            cb(owner, cause)
 
     # -- script mode ------------------------------------------------------------------------
     def start_script(self, kind: str = "multi") -> str:
@@ -295,6 +341,7 @@ class TeleopEngine:
             self._script_started = False
             self._script_ticks = 0
             self._script_logged = 0
+        self._announce("script", "script started")
         return f"{type(expert).__name__} ({kind})"
 
     def stop_script(self, *, snap: bool = True) -> None:
@@ -305,6 +352,8 @@ class TeleopEngine:
                 self.script = None
             if was is not None and snap:
                 self.snap_to_hands()
+        if was is not None:
+            self._announce("operator", "script stopped")
 
     @property
     def phase(self) -> tuple[PhaseChange, bool] | None:

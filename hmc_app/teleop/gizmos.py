@@ -69,6 +69,11 @@ class Gizmos:
         if self._syncing:
             return
         self._input(client_id)
+        if client_id is not None and self.engine.policy is not None:
+            # Grabbing a hand while a policy drives takes over from where the robot is
+            # (the gizmos snap to the hands); the operator's next moves drive it.
+            self.engine.take_over("gizmo grabbed")
+            return
         handle = self.hands[h]
         self.updates += 1
         self.engine.set_hand_target(h, np.asarray(handle.position), vtf.SO3(np.asarray(handle.wxyz)).as_matrix())

@@ -83,12 +83,25 @@ class RecordingControl:
         self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop")).attach(session)
         self.path = path
         self.outcome = None
+        # The state at the start: who drives, and a running script's phase.
+        self.control_event(self.engine.control_owner, "recording started")
+        phase = self.engine.phase
+        if phase is not None:
+            self.phase_event(phase[0])
         return path
 
     def mark(self, success: bool) -> None:
         self.outcome = bool(success)
         if self.recorder is not None:
             self.recorder.event("operator_outcome", success=bool(success))
+
+    def control_event(self, owner: str, cause: str) -> None:
+        """Who drives from now on ("policy", "script", "operator") as a ``control`` event:
+        with the one written at the start, the recording says who was in control at every
+        tick, and each takeover and hand-back is an event of its own."""
+        rec = self.recorder
+        if rec is not None:
+            rec.event("control", owner=str(owner), cause=str(cause))
 
     def phase_event(self, change) -> None:
         """A script's phase change (`PhaseChange`) as a ``phase`` event, as `hmc demos` records it."""
