@@ -72,9 +72,12 @@ def test_info_json_describes_the_frames_that_are_there(exported, built):
         if ft["names"] is not None and ft["dtype"] != "image":
             assert len(ft["names"]) == ft["shape"][0] and len(set(ft["names"])) == len(ft["names"]), name
     feats = info["features"]
-    assert feats["action"]["shape"] == [ACTION_LAYOUT.size] == [186]
-    assert feats["action"]["names"][:3] == ["palm_position.left.x", "palm_position.left.y", "palm_position.left.z"]
-    assert "q_d.left_shoulder_pitch" in feats["action"]["names"] and "weights.hybrid" in feats["action"]["names"]
+    assert feats["hmc.action_unified"]["shape"] == [ACTION_LAYOUT.size] == [186]
+    names = feats["action"]["names"]
+    assert names[:3] == ["palm_position.left.x", "palm_position.left.y", "palm_position.left.z"]
+    assert "q_d.left_shoulder_pitch" in names and "weights.hybrid" in names and "whole_body.vx" in names
+    used = [n for f in ACTION_LAYOUT if built.arrays["action_mask"][:, f.slice].any() for n in X._entry_names(f)]
+    assert names == used and feats["action"]["shape"] == [len(names)]  # fields that apply somewhere
     assert feats["observation.state"]["shape"] == [53] and feats["observation.state"]["names"][0] == "q.waist_yaw"
     for key in feats:  # only the policy's real inputs and output carry LeRobot's policy prefixes
         assert not key.startswith(("observation", "action")) or key in (
@@ -88,8 +91,16 @@ def test_parquet_rows_equal_the_dataset_arrays(exported, built):
     frames = _frames(exported)
     a = built.arrays
     assert np.array_equal(_column(frames, "observation.state"), a["proprio"])
-    assert np.array_equal(_column(frames, "action"), a["action"])
+    assert np.array_equal(_column(frames, "hmc.action_unified"), a["action"])
     assert np.array_equal(_column(frames, "hmc.action_mask"), a["action_mask"])
+    # `action`: the unified action's entries of the fields the data uses, where they apply.
+    names = [n for f in ACTION_LAYOUT for n in X._entry_names(f)]
+    policy = _column(frames, "action")
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    columns = [names.index(n) for n in info["features"]["action"]["names"]]
+    applies = a["action_mask"][:, columns]
+    assert np.array_equal(policy[applies], a["action"][:, columns][applies])
+    assert applies.any(axis=0).all()  # every exported column applies somewhere
     assert np.array_equal(_column(frames, "hmc.modality"), a["modality"])
     assert np.array_equal(_column(frames, "hmc.router_target"), a["router_target"])
     assert np.array_equal(_column(frames, "hmc.router_valid"), a["router_valid"])
@@ -145,7 +156,10 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
         assert e["tasks"] == [X.TASK_TEXT[src["task"]]]
         sl = built.episode_slice(e["episode_index"])
         np.testing.assert_allclose(
-            e["stats/action/mean"], built.arrays["action"][sl].astype(float).mean(axis=0), rtol=1e-6, atol=1e-9
+            e["stats/hmc.action_unified/mean"],
+            built.arrays["action"][sl].astype(float).mean(axis=0),
+            rtol=1e-6,
+            atol=1e-9,
         )
         assert e["stats/action/count"] == [src["length"]]
         assert np.array(e["stats/observation.images.head/mean"]).shape == (3, 1, 1)
@@ -154,9 +168,19 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]  # pandas restores the index
     stats = json.loads((exported / "meta" / "stats.json").read_text())
     action = built.arrays["action"].astype(float)
-    np.testing.assert_allclose(stats["action"]["mean"], action.mean(axis=0), rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(stats["action"]["std"], action.std(axis=0), rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(stats["action"]["q50"], np.quantile(action, 0.5, axis=0), atol=1e-9)
+    unified = stats["hmc.action_unified"]
+    np.testing.assert_allclose(unified["mean"], action.mean(axis=0), rtol=1e-6, atol=1e-9)
+    std = action.std(axis=0)
+    np.testing.assert_allclose(unified["std"], np.where(std > X.STD_FLOOR, std, 1.0), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(unified["q50"], np.quantile(action, 0.5, axis=0), atol=1e-9)
+    # Mean/std normalisation of every numeric feature, as LeRobot does it, is finite.
+    frames = _frames(exported)
+    for name, st in stats.items():
+        if name == "observation.images.head" or "std" not in st:
+            continue
+        x = _column(frames, name).astype(float).reshape(len(built), -1)
+        z = (x - np.asarray(st["mean"])) / np.asarray(st["std"])
+        assert np.isfinite(z).all(), name
     assert (
         stats["action"]["count"] == [len(built)]
         and stats["observation.state"]["min"] == built.arrays["proprio"].astype(float).min(axis=0).tolist()
@@ -183,7 +207,7 @@ def test_episodes_go_to_new_data_files_past_the_size_limit(built, tmp_path):
     for e in eps:  # each file holds its episodes whole
         t = pq.read_table(out / X.DATA_PATH.format(chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]))
         assert _column(t, "episode_index").tolist() == [e["episode_index"]] * e["length"]
-    assert np.array_equal(_column(_frames(out), "action"), built.arrays["action"])
+    assert np.array_equal(_column(_frames(out), "hmc.action_unified"), built.arrays["action"])
 
 
 def test_a_failing_export_leaves_nothing_behind(built, tmp_path, monkeypatch):
@@ -277,7 +301,32 @@ def test_lerobot_itself_loads_the_export(exported, built):
     ds = lerobot_dataset.LeRobotDataset("local/hmc_export", root=exported)
     assert ds.num_frames == len(built) and ds.num_episodes == 2 and ds.fps == 25
     item = ds[7]
-    np.testing.assert_array_equal(item["action"].numpy(), built.arrays["action"][7])
+    plan = X.policy_action(built)
+    np.testing.assert_array_equal(
+        item["action"].numpy(), plan.of(built.arrays["action"][7:8], built.arrays["action_mask"][7:8])[0]
+    )
+    np.testing.assert_array_equal(item["hmc.action_unified"].numpy(), built.arrays["action"][7])
     np.testing.assert_array_equal(item["observation.state"].numpy(), built.arrays["proprio"][7])
     img = item["observation.images.head"].numpy()  # (3, H, W) float in [0, 1]
     np.testing.assert_allclose(img.transpose(1, 2, 0) * 255, built.arrays["image"][7], atol=0.5)
+
+
+def test_a_single_expert_export_gives_lerobot_an_action_it_can_normalise(recordings, tmp_path):
+    """One task teleoperated with the position expert only: `action` holds the targets, the
+    weights, the whole-body command and the position gains, not the other experts' fields
+    (zeros throughout, which LeRobot's mean/std normalisation divided by zero), and every
+    numeric feature normalises to finite values with the written statistics."""
+    out = X.export_lerobot(recordings[1], tmp_path / "pos", build_options={"image_size": 32, "chunk": 4})
+    info = _info(out)
+    names = info["features"]["action"]["names"]
+    assert any(n.startswith("position.kp.") for n in names) and "weights.position" in names
+    assert not any(n.startswith(("joint_impedance.", "cartesian_impedance.", "hybrid.")) for n in names)
+    stats = json.loads((out / "meta" / "stats.json").read_text())
+    frames = _frames(out)
+    n = info["total_frames"]
+    for name, st in stats.items():
+        if name == "observation.images.head":
+            continue
+        x = _column(frames, name).astype(float).reshape(n, -1)
+        assert np.isfinite((x - np.asarray(st["mean"])) / np.asarray(st["std"])).all(), name
+        assert min(st["std"]) > 0, name

@@ -40,8 +40,14 @@ feature                     dtype      shape   content
 observation.images.head     image      S,S,3   head camera (hmc ``image``), PNG
 observation.state           float32    53      proprioception (hmc ``proprio``), names from the
                                                proprio layout
-action                      float32    186     the unified action, names from the action layout
-hmc.action_mask             bool       186     which action entries apply (hmc ``action_mask``)
+action                      float32    n       what a LeRobot policy learns: the command the
+                                               controller executed (`policy_action`: shared
+                                               targets, blend weights, whole-body command, the
+                                               profiles of the experts the dataset uses)
+hmc.action_unified          float32    186     the unified action (hmc ``action``), names from
+                                               the action layout
+hmc.action_mask             bool       186     which unified-action entries apply (hmc
+                                               ``action_mask``)
 hmc.action.<group>          float32    k       the action's entries of one group: ``shared``,
                                                ``position``, ``joint_impedance``,
                                                ``cartesian_impedance``, ``hybrid``, ``router``
@@ -58,8 +64,11 @@ hmc.robot_time              float64    1       robot time of the sample's contro
 ==========================  =========  ======  ==================================================
 
 plus LeRobot's own timestamp, frame_index, episode_index, index and task_index. Statistics
-in stats.json are over all frames (LeRobot's convention; masked action entries count as
-zeros); hmc's statistics over valid entries only are in meta/hmc_dataset.json.
+in stats.json are over all frames (LeRobot's convention; in ``hmc.action_unified`` masked
+entries count as zeros, in ``action`` they hold their field's mean where it applies); an
+entry constant over the frames has its std written as 1, so LeRobot's mean/std
+normalisation of every feature is finite. hmc's statistics over valid entries only are in
+meta/hmc_dataset.json.
 
 The export writes into a fresh ``<out>.tmp-*`` directory beside OUT and renames it into
 place only when complete, so a failed export leaves nothing behind; an existing export is
@@ -73,6 +82,7 @@ import json
 import math
 import shutil
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +98,8 @@ __all__ = [
     "export_lerobot",
     "is_lerobot_dataset",
     "lerobot_features",
+    "policy_action",
+    "PolicyAction",
     "TASK_TEXT",
 ]
 
@@ -101,6 +113,9 @@ TASKS_PATH = "meta/tasks.parquet"
 HMC_META = "meta/hmc_dataset.json"
 ROBOT_TYPE = "unitree_g1"
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+#: A numeric feature entry whose std over the frames is at most this is constant; its std
+#: is written as 1 in the statistics.
+STD_FLOOR = 1e-8
 _IMAGE_STATS_SAMPLE = 2000  # frames the image quantiles are estimated from (mean/std/min/max use all)
 
 #: The natural-language task of each hmc task (LeRobot's ``task``); others use the task's name.
@@ -170,6 +185,7 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
     """The ``features`` of info.json for an hmc dataset (see the module docstring)."""
     size = int(ds.meta["image_size"])
     action_names = [n for f in ds.layout for n in _entry_names(f)]
+    plan = policy_action(ds)
     feats: dict[str, dict[str, Any]] = {
         "observation.images.head": {
             "dtype": "image",
@@ -177,7 +193,8 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
             "names": ["height", "width", "channels"],
         },
         "observation.state": {"dtype": "float32", "shape": [ds.arrays["proprio"].shape[1]], "names": _state_names(ds)},
-        "action": {"dtype": "float32", "shape": [ds.layout.size], "names": action_names},
+        "action": {"dtype": "float32", "shape": [len(plan.columns)], "names": plan.names},
+        "hmc.action_unified": {"dtype": "float32", "shape": [ds.layout.size], "names": action_names},
         "hmc.action_mask": {"dtype": "bool", "shape": [ds.layout.size], "names": action_names},
     }
     for g in ACTION_GROUPS:
@@ -197,6 +214,45 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
     )
     feats.update({k: dict(v) for k, v in _DEFAULT_FEATURES.items()})
     return feats
+
+
+@dataclass(frozen=True)
+class PolicyAction:
+    """What the export's ``action`` holds: `columns` of the unified action (indices), their
+    `names`, and per column the `fill` that stands where its field does not apply."""
+
+    columns: np.ndarray
+    names: list[str]
+    fill: np.ndarray
+
+    def of(self, action: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The ``action`` of frames (N, A) of the unified action and its mask."""
+        return np.where(mask[:, self.columns], action[:, self.columns], self.fill[None]).astype(np.float32)
+
+
+def policy_action(ds: HmcDataset) -> PolicyAction:
+    """The ``action`` a LeRobot policy learns from this dataset: the command the
+    HMC-Controller executed. The fields every expert shares (palm pose targets, joint
+    targets), the blend weights, the whole-body command, and the profile fields (gains,
+    task frame, force) of each expert that applies somewhere in the dataset; a field that
+    applies in no frame is left out (it would be constant). Where a field does not apply in
+    a frame (an expert outside the blend there, the weights of position-only data), it
+    holds the mean of its applying values instead of the unified action's zero, so it adds
+    no spurious mode; ``hmc.action_mask`` says which entries apply."""
+    action = np.asarray(ds.arrays["action"], dtype=np.float64)
+    mask = np.asarray(ds.arrays["action_mask"], dtype=bool)
+    columns, names, fill = [], [], []
+    for f in ds.layout:
+        idx = np.arange(f.offset, f.offset + f.size)
+        applies = mask[:, idx]
+        if not applies.any():
+            continue
+        counts = applies.sum(axis=0)
+        means = np.where(counts > 0, (action[:, idx] * applies).sum(axis=0) / np.maximum(counts, 1), 0.0)
+        columns.extend(idx.tolist())
+        names.extend(_entry_names(f))
+        fill.extend(means.tolist())
+    return PolicyAction(np.asarray(columns, dtype=int), names, np.asarray(fill, dtype=np.float64))
 
 
 # -- checks --------------------------------------------------------------------------------------
@@ -243,7 +299,9 @@ def _png(img: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _episode_columns(ds: HmcDataset, e: int, task_index: int, fps: int) -> dict[str, np.ndarray | list]:
+def _episode_columns(
+    ds: HmcDataset, e: int, task_index: int, fps: int, plan: PolicyAction
+) -> dict[str, np.ndarray | list]:
     """Every feature of episode `e` as an array with the frame index first (images: PNG bytes)."""
     sl = ds.episode_slice(e)
     a = {name: np.asarray(arr[sl]) for name, arr in ds.arrays.items()}
@@ -259,7 +317,8 @@ def _episode_columns(ds: HmcDataset, e: int, task_index: int, fps: int) -> dict[
     cols: dict[str, np.ndarray | list] = {
         "observation.images.head": pngs,
         "observation.state": a["proprio"].astype(np.float32),
-        "action": action.astype(np.float32),
+        "action": plan.of(action, mask),
+        "hmc.action_unified": action.astype(np.float32),
         "hmc.action_mask": mask.astype(bool),
     }
     for g in ACTION_GROUPS:
@@ -308,7 +367,9 @@ def _numeric_stats(x: np.ndarray, quantiles: bool) -> dict[str, list]:
         "min": x.min(axis=0).tolist(),
         "max": x.max(axis=0).tolist(),
         "mean": x.mean(axis=0).tolist(),
-        "std": x.std(axis=0).tolist(),
+        # A constant entry's std is written as 1, so mean/std normalisation maps it to 0
+        # rather than dividing by zero (its min, max and mean say it is constant).
+        "std": np.where(x.std(axis=0) > STD_FLOOR, x.std(axis=0), 1.0).tolist(),
         "count": [int(len(x))],
     }
     if quantiles:
@@ -484,6 +545,7 @@ def export_lerobot(
 def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: Callable[[str], None]) -> None:
     fps = _fps(ds)
     features = lerobot_features(ds)
+    plan = policy_action(ds)
     (root / "meta").mkdir(parents=True)
     tasks: list[str] = []
     for ep in ds.episodes:
@@ -501,7 +563,7 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
     try:
         for e, ep in enumerate(ds.episodes):
             task = TASK_TEXT.get(ep.get("task") or "", ep.get("task") or "unknown task")
-            cols = _episode_columns(ds, e, tasks.index(task), fps)
+            cols = _episode_columns(ds, e, tasks.index(task), fps, plan)
             table = _arrow_table(pa, features, cols)
             if writer is not None and written > 0 and written + table.nbytes > limit:
                 writer.close()
