@@ -125,6 +125,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bt.add_argument("--task", default=default_of(bench_teleop, "task"), help="task scene (default %(default)s)")
 
+    bf = bsub.add_parser(
+        "faults",
+        help="the fault campaign: faults injected for real, outcomes measured",
+        description="Inject each fault of the campaign (NaN, inf and huge values in every field of an operator "
+        "command, commands that stop, broken checkpoints and datasets, a port in use) REPEATS times into the "
+        "real parts and print what happened and whether the app's promise held (see docs/reliability.md).",
+    )
+    bf.add_argument("--repeats", type=int, default=1, help="injections of each fault (default %(default)s)")
+    bf.add_argument("--areas", default="control,files,server", help="comma-separated areas (default %(default)s)")
+
     be = bsub.add_parser(
         "estimator",
         help="palm-force estimate against the true contact force, in task contact",
@@ -217,6 +227,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.bench == "estimator":
         return _bench_estimator(args)
+    if args.bench == "faults":
+        from hmc_app.bench.fault_campaign import AREAS, format_campaign, run_campaign
+
+        areas = tuple(split_names(args.areas))
+        if args.repeats < 1 or not areas or any(a not in AREAS for a in areas):
+            raise ConfigError(f"--repeats must be at least 1 and --areas some of {', '.join(AREAS)}")
+        results = run_campaign(repeats=args.repeats, areas=areas)
+        print(format_campaign(results))
+        return 0 if all(r.ok for r in results) else 1
     if args.bench == "pipeline":
         return _bench_pipeline(args)
     if args.bench == "teleop":

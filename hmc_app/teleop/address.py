@@ -5,7 +5,11 @@ Light (standard library only), so the command line reads its defaults without lo
 
 from __future__ import annotations
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LOOPBACK_HOSTS", "is_loopback"]
+import socket
+
+from hmc_app.errors import ConfigError
+
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LOOPBACK_HOSTS", "is_loopback", "check_port_free"]
 
 #: The address the page is served on unless the user names another: this machine only.
 DEFAULT_HOST = "127.0.0.1"
@@ -18,3 +22,22 @@ LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 def is_loopback(host: str) -> bool:
     """Whether `host` serves this machine only."""
     return host in LOOPBACK_HOSTS
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raise `ConfigError` if `port` on `host` cannot be listened on (another server holds
+    it): the page is never moved silently to another port, where a bookmarked address
+    would reach the other server instead."""
+    if not (isinstance(port, int) and 1 <= port <= 65535):
+        raise ConfigError(f"--port must be a TCP port in 1..65535, got {port}")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        # As the server binds: a port left in TIME_WAIT by a server that just stopped is
+        # free again; one another server listens on is not.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot serve on {host}:{port}: {exc.strerror or exc} (another hmc teleop? choose --port)"
+            ) from None

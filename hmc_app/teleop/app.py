@@ -35,7 +35,7 @@ import numpy as np
 import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
-from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT
+from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT, check_port_free
 from hmc_app.teleop.camera_panel import CameraPanel
 from hmc_app.teleop.collection import EpisodeCollection
 from hmc_app.teleop.dashboard import Dashboard, saturation_text
@@ -74,6 +74,7 @@ class TeleopApp:
         stale_after: float = STALE_AFTER,
         web_assets: str | Path | None = None,
     ) -> None:
+        check_port_free(host, port)  # before anything starts: viser would move to the next free port
         self.assets = load_web_assets(web_assets)
         self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
         self.recording = RecordingControl(self.engine, recordings)
