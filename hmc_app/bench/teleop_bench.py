@@ -87,6 +87,7 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
             start_lat.append(t_start if t_start is not None else np.nan)
             move_lat.append(t_move if t_move is not None else np.nan)
             time.sleep(1.0)
+        breakdown = e.latency.medians()
     finally:
         app.stop()
     return {
@@ -99,6 +100,7 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
         "response_latency_ms": float(np.nanmedian(start_lat) * 1e3),
         "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3),
         **camera,
+        "breakdown_ms": breakdown,
     }
 
 
@@ -115,6 +117,16 @@ def format_teleop_bench(r: dict) -> str:
         ("gizmo update -> palm moved 1 mm (median)", f"{r['response_latency_ms']:.0f} ms", "< 50 ms"),
         ("gizmo update -> palm moved 5 mm (median)", f"{r['motion_latency_ms']:.0f} ms", ""),
     ]
+    b = r.get("breakdown_ms")
+    if b:
+        rows.append(
+            (
+                "the same moves, stage by stage (median, from the gizmo update)",
+                f"IK {b['ik']:.0f} ms, command {b['command']:.0f} ms, torque {b['torque']:.0f} ms, "
+                f"on screen {b['on_screen']:.0f} ms",
+                "",
+            )
+        )
     out = [f"hmc bench teleop ({r['task']})", "| measure | value | goal |", "|---|---|---|"]
     out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(out)

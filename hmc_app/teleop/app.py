@@ -239,6 +239,7 @@ class TeleopApp:
                     )
                 erased = getattr(e.sim.task, "erased", None)
                 view.update_markers(None if erased is None else np.asarray(erased).copy())
+            e.latency.scene_sent(snap)  # the update has left for the browsers
             self.render_rate.tick()
             if rec is not None and plots:
                 self.dashboard.plots.sample(rec)
@@ -275,6 +276,7 @@ class TeleopApp:
                 f"script phase: **{change.phase}** ({change.expert}, {since:.1f} s; began on {change.cause})"
                 + (" | script done, holding" if finished else "")
             )
+        lines.append(e.latency.text())
         rt = e.runner.sim_rate
         lines.append(
             f"rates: sim {rt:.0f} Hz ({rt * e.sim.control_dt:.2f}x real time), control {rt:.0f} Hz, "

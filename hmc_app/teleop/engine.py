@@ -57,6 +57,7 @@ from hmc_app.robot.robot_model import RobotModel
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import waist_joint_targets
+from hmc_app.teleop.latency import LatencyTrace
 from hmc_app.teleop.operator_state import OperatorState
 from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
 from hmc_app.vocabulary import PalmWrenchSolve
@@ -125,6 +126,7 @@ class TeleopEngine:
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
+        self.latency = LatencyTrace()  # where a hand move's time goes (the status panel)
         self.held_policy: PolicyOperator | None = None  # a policy the operator took over from
         self.on_control: list = []  # callbacks(owner, cause) when who drives changes
         self._build(task, variation, seed, previous=None)
@@ -137,6 +139,7 @@ class TeleopEngine:
         self.session = ControlSession(self.sim)
         self.runner = SimRunner(self.session, realtime=self.realtime)
         self.runner.before_tick.append(self._policy_tick)
+        self.session.listeners.append(self.latency.ticked)
         self._gravity_model = RobotModel(self.sim.model)  # the operator thread's own copy
         self._pelvis_body = self.sim.model.body("pelvis").id
         boxes = _static_boxes(self.sim.model, self.sim.data)
@@ -221,6 +224,7 @@ class TeleopEngine:
     def set_hand_target(self, hand: int, position, rotation=None) -> None:
         """World-frame palm target (what a gizmo sends); rotation None keeps the current one."""
         self.operator_inputs += 1
+        self.latency.input(hand, position, self.runner.snapshot().palm_pos[hand])
         if rotation is None:
             rotation = self.operator.hand_targets()[1][hand]
         self.operator.set_hand_target(hand, position, rotation)
@@ -397,6 +401,7 @@ class TeleopEngine:
             q_d = self.ik.solve(p_local, r_local, waist=waist_joint_targets(wb))
             self.ik_seconds = time.perf_counter() - t0
             self.ik_time.tick()
+            self.latency.ik_done()
             weights = op.advance(dt)
             profiles = op.profiles()
             q_cmd = q_d
@@ -413,6 +418,7 @@ class TeleopEngine:
             targets = ControlTargets(q_cmd, np.zeros_like(q_d), p_local, r_local)
             cmd = OperatorCommand(targets, profiles, weights, wb, op.modality)
             self.session.command(cmd)
+            self.latency.commanded(cmd)
             self.last_command = cmd
             self.command_rate.tick()
             return cmd
