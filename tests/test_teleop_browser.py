@@ -286,7 +286,9 @@ def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp
     assert _wait_for(lambda: "browser_demos: 2 episodes" in text(), 30), text()
     page.get_by_role("button", name="Discard and reset").dispatch_event("click")
     assert _wait_for(lambda: not app.recording.recording, 30)
-    assert sorted(p.name for p in folder.glob("*.mcap")) == ["episode_000001.mcap", "episode_000002.mcap"]
+    saved = ["episode_000001.mcap", "episode_000002.mcap"]
+    # the discarded episode's file goes once its writer has stopped
+    assert _wait_for(lambda: sorted(p.name for p in folder.glob("*.mcap")) == saved, 30), list(folder.iterdir())
     assert len((folder / "collection.jsonl").read_text().splitlines()) == 2
 
 

@@ -12,7 +12,11 @@ checked against what the app promises:
   and a resumption without a torque step over the rate limit;
 * files: truncated, non-safetensors and wrong-model checkpoints, datasets with an array
   missing or of the wrong shape: a one-line `HmcError`, the file untouched;
-* server: a second server on a port in use: a one-line error.
+* server: a second server on a port in use: a one-line error;
+* page: a raw websocket client (the bytes a browser sends) puts wrong types, NaN, ±inf,
+  ±1e12, 100 kB strings and paths into every input of the page, floods a slider and sends
+  undecodable bytes: the server stays up, the simulation runs, the operator state stays
+  finite and the motor commands within their limits.
 
 `FaultResult.ok` is whether the promise held in every injection; the table says what
 happened. The suite runs the campaign with one repeat (tests/faults); a longer setting is
@@ -21,11 +25,13 @@ happened. The suite runs the campaign with one repeat (tests/faults); a longer s
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import shutil
 import socket
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +43,7 @@ __all__ = ["FaultResult", "run_campaign", "format_campaign", "BAD_VALUES", "AREA
 #: The values put into a command field.
 BAD_VALUES = (float("nan"), float("inf"), float("-inf"), 1e9)
 #: The campaign's areas, in the table's order.
-AREAS = ("control", "files", "server")
+AREAS = ("control", "files", "server", "page")
 _TICKS_AFTER = 40  # control ticks stepped after each injected command (80 ms)
 
 
@@ -325,9 +331,118 @@ def _server_faults(repeats: int) -> list[FaultResult]:
     return [FaultResult("server", "hmc teleop on a port already in use", repeats, outcomes[0][:150], ok)]
 
 
+# -- page -----------------------------------------------------------------------------------------
+def _bad_values(value) -> list:
+    """What a malicious or broken client sends for an input holding `value`."""
+    if isinstance(value, bool):
+        return ["yes", 2, None, [True]]
+    if isinstance(value, int | float):
+        return ["garbage", float("nan"), float("inf"), 1e12, -1e12, None, [1, 2]]
+    if isinstance(value, str):
+        return ["x" * 100_000, 123, None, "../../etc/passwd", "\x00\n"]
+    return ["garbage", None, 1e12]
+
+
+def _operator_finite(engine) -> bool:
+    op = engine.operator
+    values = [v for v in vars(op).values() if isinstance(v, float | np.ndarray)]
+    return all(np.isfinite(np.asarray(v, dtype=float)).all() for v in values)
+
+
+def _page_faults(repeats: int) -> list[FaultResult]:
+    """A raw websocket client (the bytes a browser sends) puts malformed and out-of-range
+    values into every input of the page, sends bytes that are no message at all, and floods
+    a slider; the server must stay up, the simulation running, the operator state finite
+    and every motor command within its limits."""
+    import asyncio
+    import io
+    import logging
+
+    import msgspec
+    import viser
+    from websockets.asyncio.client import connect
+
+    from hmc_app.teleop.app import TeleopApp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    app = TeleopApp("lift_bottle", port=port, drive_without_client=True)
+    app.start()
+    watch = _Watch(app.engine.session)
+    app.engine.session.listeners.append(watch.check)
+    inputs = [
+        h for h in app.server.gui._gui_input_handle_from_uuid.values() if not getattr(h._impl, "is_button", False)
+    ]
+    sent = {"values": 0, "garbage": 0, "flood": 0}
+
+    def message(uuid: str, value) -> bytes:
+        return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
+
+    async def client() -> bool:
+        url = f"ws://127.0.0.1:{port}"
+        proto = [f"viser-v{viser.__version__}"]
+        async with connect(url, subprotocols=proto, max_size=None) as ws:  # type: ignore[arg-type]
+            drain = asyncio.create_task(_drain(ws))
+            await asyncio.sleep(0.5)
+            for _ in range(repeats):
+                for h in inputs:
+                    for bad in _bad_values(h._impl.value):
+                        await ws.send(message(h._impl.uuid, bad))
+                        sent["values"] += 1
+                await asyncio.sleep(0.5)
+            slider = next(h for h in inputs if isinstance(h._impl.value, float))
+            for k in range(500 * repeats):  # a client flooding updates
+                await ws.send(message(slider._impl.uuid, float(k % 7)))
+                sent["flood"] += 1
+            await asyncio.sleep(0.5)
+            drain.cancel()
+        for _ in range(repeats):  # bytes that are no message: that connection ends, the server does not
+            async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
+                await ws.send(b"\x00\x01 no message")
+                sent["garbage"] += 1
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(ws.recv(), 2.0)
+        async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
+            return ws.protocol.state.name == "OPEN"  # still serving
+
+    quiet = logging.getLogger("websockets")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        # viser prints each refused value's traceback: not the campaign's output
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+            alive = asyncio.run(client())
+            time.sleep(1.0)
+    finally:
+        quiet.setLevel(level)
+        e = app.engine
+        running = e.runner.running and e.runner.error is None
+        finite = _operator_finite(e)
+        app.stop()
+    ok = alive and running and finite and not watch.violations
+    what = (
+        f"{len(inputs)} inputs: wrong types, NaN, ±inf, ±1e12, 100 kB text, paths; "
+        f"{sent['flood']} slider updates at once; {sent['garbage']} undecodable messages"
+    )
+    outcome = (
+        "server up, simulation running, operator state finite, motor commands within limits and rate"
+        if ok
+        else f"alive={alive} running={running} finite={finite} " + "; ".join(watch.violations[:2])
+    )
+    return [FaultResult("page", what, sent["values"] + sent["flood"] + sent["garbage"], outcome, ok)]
+
+
+async def _drain(ws) -> None:
+    """Read and drop what the server sends (a client that does not read stalls it)."""
+    with contextlib.suppress(Exception):
+        while True:
+            await ws.recv()
+
+
 def run_campaign(*, repeats: int = 1, areas: tuple[str, ...] = AREAS) -> list[FaultResult]:
     """Every fault of `areas`, `repeats` times each."""
-    runs = {"control": _command_faults, "files": _file_faults, "server": _server_faults}
+    runs = {"control": _command_faults, "files": _file_faults, "server": _server_faults, "page": _page_faults}
     out: list[FaultResult] = []
     for area in areas:
         out += runs[area](repeats)

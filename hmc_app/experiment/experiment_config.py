@@ -250,7 +250,7 @@ class ExperimentConfig:
     train on (the headline plot: success against multi-expert demonstrations); data: the
     demonstration sets by role; work: folder of every step's output (content-keyed
     sub-folders); report: folder of the tables, plot and merged trials; name: the
-    experiment's name (default: the file's)."""
+    experiment's name (default: the file's); file: the file it was read from."""
 
     task: str
     data: dict[str, DataConfig]
@@ -261,6 +261,7 @@ class ExperimentConfig:
     work: Path = Path("work")
     report: Path = Path(".")
     name: str = "experiment"
+    file: str = ""
 
     def __post_init__(self) -> None:
         from hmc_app.experiment.variants import VARIANTS, training_of
@@ -334,4 +335,7 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
     raw.setdefault("work", path.parent / "work")
     raw.setdefault("report", path.parent)
     raw.setdefault("name", path.stem)
+    if "file" in raw:
+        raise ConfigError(f"{path}: unknown keys file")
+    raw["file"] = str(path)
     return _build(ExperimentConfig, raw, str(path), data=data, recipe=recipe, evaluation=evaluation)

@@ -241,9 +241,10 @@ def report_experiment(config: ExperimentConfig, *, docs: str | Path | None = Non
     r = config.recipe
     e = config.evaluation
     lines = [
-        f"## Experiment {config.name}: {config.task}",
+        f"### Experiment {config.name}: {config.task}",
         "",
-        f"Made by `hmc experiment run {config.name}.toml` and `hmc experiment report {config.name}.toml`. "
+        f"Made by `hmc experiment run {config.file or config.name}` and `hmc experiment report "
+        f"{config.file or config.name}`. "
         f"{complete} of {n_eval} evaluation steps complete ({len(trials)} trials so far). "
         f"Recipe: {r.size} model, {r.steps} steps ({r.pretrain_steps or r.steps} pretraining), batch {r.batch_size}, "
         f"lr {r.lr:g} ({r.lr_schedule}), router KL weight {r.lambda_router:g}, {r.normalization} normalisation, "
@@ -251,18 +252,18 @@ def report_experiment(config: ExperimentConfig, *, docs: str | Path | None = Non
         f"training seeds {', '.join(map(str, r.seeds))}. Evaluation: {e.trials} trials per training seed and "
         f"variation, seeds {e.seed0}..{e.seed0 + e.trials - 1}, the same for every variant.",
         "",
-        "### Data",
+        "#### Data",
         "",
         *_data_section(config, steps),
         "",
-        "### Success and stages [%]: mean ± sd over training seeds (per seed)",
+        "#### Success and stages [%]: mean ± sd over training seeds (per seed)",
         "",
         _markdown(main),
         "",
     ]
     if len(diff_rows) > 1:
         lines += [
-            "### HMC against each row: paired difference [percentage points] and 95 % bootstrap interval",
+            "#### HMC against each row: paired difference [percentage points] and 95 % bootstrap interval",
             "",
             "Paired on training seed and trial seed; * marks an interval that excludes zero.",
             "",
@@ -270,15 +271,15 @@ def report_experiment(config: ExperimentConfig, *, docs: str | Path | None = Non
             "",
         ]
     if len(sweep_rows) > 1:
-        lines += ["### Success against the multi-expert demonstrations [%]", "", _markdown(sweep_rows), ""]
+        lines += ["#### Success against the multi-expert demonstrations [%]", "", _markdown(sweep_rows), ""]
         if plotted:
             lines += ["![success against demonstrations](sweep.png)", ""]
     paper = paper_rows(config.task)
     if paper:
-        lines += ["### The paper's numbers for this task (real G1) [%]", "", _markdown(paper), ""]
+        lines += ["#### The paper's numbers for this task (real G1) [%]", "", _markdown(paper), ""]
     findings = _findings(config, table, diffs)
     if findings:
-        lines += ["### What the numbers show", "", *findings, ""]
+        lines += ["#### What the numbers show", "", *findings, ""]
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
     if docs is not None:
