@@ -52,12 +52,17 @@ def _onnx_latency(model, image, proprio, calls: int) -> np.ndarray | None:
     except (ModuleNotFoundError, ConfigError):
         return None
     feed = {"image": image.numpy(), "proprio": proprio.numpy()}
-    for _ in range(10):
-        session.run(None, feed)
+    return _call_times_ms(lambda: session.run(None, feed), calls)
+
+
+def _call_times_ms(call, calls: int, warmup: int = 10) -> np.ndarray:
+    """Wall time [ms] of each of `calls` calls of `call`, after `warmup` untimed ones."""
+    for _ in range(warmup):
+        call()
     times = []
     for _ in range(calls):
         t0 = time.perf_counter()
-        session.run(None, feed)
+        call()
         times.append(time.perf_counter() - t0)
     return np.array(times) * 1e3
 
@@ -85,14 +90,7 @@ def bench_policy(
     model = HMCPolicy(cfg).eval()
     obs_img = torch.randint(0, 255, (1, image_size, image_size, 3), dtype=torch.uint8)
     obs_prop = torch.randn(1, cfg.proprio_dim)
-    for _ in range(10):
-        model.predict_chunk(obs_img, obs_prop)
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        model.predict_chunk(obs_img, obs_prop)
-        times.append(time.perf_counter() - t0)
-    ms = np.array(times) * 1e3
+    ms = _call_times_ms(lambda: model.predict_chunk(obs_img, obs_prop), calls)
     onnx_ms = _onnx_latency(model, obs_img, obs_prop, calls)
     model.train()
     b = batch_size
