@@ -384,7 +384,11 @@ def _page_faults(repeats: int) -> list[FaultResult]:
         proto = [f"viser-v{viser.__version__}"]
         async with connect(url, subprotocols=proto, max_size=None) as ws:  # type: ignore[arg-type]
             drain = asyncio.create_task(_drain(ws))
+            # A browser's first message, its camera, makes it a connected client whose
+            # inputs reach the page's callbacks (viser ignores a client's inputs before).
+            await ws.send(msgspec.msgpack.encode(_camera_message()))
             await asyncio.sleep(0.5)
+            connected = bool(app.server.get_clients())
             for _ in range(repeats):
                 for h in inputs:
                     for bad in _bad_values(h._impl.value):
@@ -404,7 +408,7 @@ def _page_faults(repeats: int) -> list[FaultResult]:
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(ws.recv(), 2.0)
         async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
-            return ws.protocol.state.name == "OPEN"  # still serving
+            return connected and ws.protocol.state.name == "OPEN"  # the inputs were heard; still serving
 
     quiet = logging.getLogger("websockets")
     level = quiet.level
@@ -419,18 +423,54 @@ def _page_faults(repeats: int) -> list[FaultResult]:
         e = app.engine
         running = e.runner.running and e.runner.error is None
         finite = _operator_finite(e)
+        shown = _inputs_valid(inputs)
         app.stop()
-    ok = alive and running and finite and not watch.violations
+    ok = alive and running and finite and not shown and not watch.violations
     what = (
         f"{len(inputs)} inputs: wrong types, NaN, ±inf, ±1e12, 100 kB text, paths; "
         f"{sent['flood']} slider updates at once; {sent['garbage']} undecodable messages"
     )
     outcome = (
-        "server up, simulation running, operator state finite, motor commands within limits and rate"
+        "server up, simulation running, operator state finite, every input showing a value in its range, "
+        "motor commands within limits and rate"
         if ok
-        else f"alive={alive} running={running} finite={finite} " + "; ".join(watch.violations[:2])
+        else f"heard and up={alive} running={running} finite={finite} inputs wrong: {shown[:3]} "
+        + "; ".join(watch.violations[:2])
     )
     return [FaultResult("page", what, sent["values"] + sent["flood"] + sent["garbage"], outcome, ok)]
+
+
+def _camera_message() -> dict:
+    from viser import _messages
+
+    return _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(1.6, 1.1, 1.35),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=480,
+        image_width=640,
+        look_at=(0.3, 0.0, 0.7),
+        up_direction=(0.0, 0.0, 1.0),
+    ).as_serializable_dict()
+
+
+def _inputs_valid(inputs) -> list[str]:
+    """The inputs showing a value that is no value for them: non-finite, out of range, not
+    an option (their labels)."""
+    bad = []
+    for h in inputs:
+        v, label = h.value, getattr(h, "label", "?")
+        options = getattr(h, "options", None)
+        if options is not None:
+            if v not in tuple(options):
+                bad.append(label)
+        elif isinstance(v, int | float) and not isinstance(v, bool):
+            lo, hi = getattr(h, "min", None), getattr(h, "max", None)
+            if not np.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
+                bad.append(label)
+    return bad
 
 
 async def _drain(ws) -> None:

@@ -27,6 +27,7 @@ import viser
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE
 from hmc_app.teleop.collection import EpisodeCollection
+from hmc_app.teleop.input_guard import checked_input
 from hmc_app.teleop.operator_state import FORCE_AXES
 from hmc_app.teleop.recording import RecordingControl, sanitize_episode_name
 from hmc_app.vocabulary import EXPERT_KINDS, EXPERTS, HANDS, TASK_NAMES, VARIATIONS
@@ -54,6 +55,7 @@ class Dashboard:
         self.server = server
         self.app = app
         self._touched: dict[int, float] = {}  # id(widget) -> when a tab last moved it
+        self._good: dict[int, object] = {}  # id(widget) -> its last accepted value (`_accept`)
         engine = app.engine
         op = engine.operator
         gui = server.gui
@@ -142,6 +144,7 @@ class Dashboard:
             )
             self.variation = gui.add_dropdown("Variation", VARIATIONS, initial_value=engine.variation)
             self.seed = gui.add_number("Seed", engine.seed, min=0, max=10**6, step=1)
+            self._guard(self.task, self.variation, self.seed)
             self.reset = gui.add_button("Reset scene")
             self._on_click(
                 self.reset, lambda: app.reset_scene(self.task.value, self.variation.value, int(self.seed.value))
@@ -172,6 +175,7 @@ class Dashboard:
         with tabs.add_tab("Policy"):
             models = _checkpoints()
             self.policy = gui.add_dropdown("Checkpoint", tuple(models) or ("(none in models/)",), disabled=not models)
+            self._guard(self.policy, self.script_kind)
             self.policy_fresh = gui.add_checkbox(
                 "Start from the scene's initial state",
                 True,
@@ -222,8 +226,41 @@ class Dashboard:
         return True
 
     def _on_update(self, handle, action) -> None:
-        """`action()` when a tab changes `handle` (never for values the server sets)."""
-        handle.on_update(lambda event: action() if self._from_tab(event) else None)
+        """`action()` when a tab changes `handle` (never for values the server sets), with
+        the value first checked (`_accept`)."""
+        self._good[id(handle)] = handle.value
+
+        def run(event) -> None:
+            if self._from_tab(event) and self._accept(handle):
+                action()
+
+        handle.on_update(run)
+
+    def _guard(self, *handles) -> None:
+        """Check what a tab sends to inputs that are read later (by a button)."""
+        for handle in handles:
+            self._good[id(handle)] = handle.value
+            handle.on_update(lambda event, h=handle: self._accept(h) if self._from_tab(event) else None)
+
+    def _accept(self, handle) -> bool:
+        """Whether `handle`'s new value may be acted on: a value out of the widget's range is
+        clamped into it, one that is no value for it (not finite, not a number, not an
+        option) is replaced by the last good one (`checked_input`); either way the widget
+        shows what is kept. False when refused."""
+        value = handle.value
+        kept, verdict = checked_input(
+            value,
+            self._good.get(id(handle), value),
+            lo=getattr(handle, "min", None),
+            hi=getattr(handle, "max", None),
+            options=getattr(handle, "options", None),
+        )
+        if verdict != "ok":
+            handle.value = kept  # server-set: its callbacks see no client and do nothing
+            label = getattr(handle, "label", "input")
+            self.app.engine.last_error = f"{label}: {verdict} {str(value)[:40]!r} (kept {kept!r})"
+        self._good[id(handle)] = kept
+        return verdict != "refused"
 
     def _on_click(self, handle, action) -> None:
         handle.on_click(lambda event: action() if self._from_tab(event) else None)
