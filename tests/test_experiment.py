@@ -57,7 +57,7 @@ def _by_name(config):
     return {s.name: s for s in plan_steps(config)}
 
 
-def test_a_tiny_experiment_runs_end_to_end_resumes_and_reports(tmp_path):
+def test_a_tiny_experiment_runs_end_to_end_resumes_and_reports(tmp_path, capsys):
     config = load_experiment(_write(tmp_path))
     lines: list[str] = []
     # Interrupted after the trainings: nothing evaluated yet.
@@ -73,6 +73,10 @@ def test_a_tiny_experiment_runs_end_to_end_resumes_and_reports(tmp_path):
     (demos.folder / "episodes.jsonl").write_text(rows[0] + "\n")
     (demos.folder / "done.json").unlink()
     kept_mtime = Path(kept["path"]).stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["experiment", "status", str(tmp_path / "tiny.toml")]) == 0
+    status = capsys.readouterr().out
+    assert "started  demos/multi-seen" in status and "(1 episodes recorded)" in status
     pretrain = steps["train/pretrain-positionall-s0"]
     weights_before = (pretrain.folder / "run" / "best" / "model.safetensors").read_bytes()
 

@@ -43,7 +43,7 @@ def test_the_onnx_policy_matches_the_torch_policy_on_recorded_observations(recor
     images, proprios = np.asarray(ds.arrays["image"]), np.asarray(ds.arrays["proprio"])
     assert proprios.shape[1] == policy.config.proprio_dim
     for i in picks:
-        image, proprio = images[i][None], proprios[i][None].astype(np.float32)
+        image, proprio = np.array(images[i][None]), proprios[i][None].astype(np.float32)  # writable copies
         ran = session.run(list(OUTPUTS), {"image": image, "proprio": proprio})
         got = {name: np.asarray(value) for name, value in zip(OUTPUTS, ran)}
         want = policy.predict_chunk(torch.from_numpy(image), torch.from_numpy(proprio))

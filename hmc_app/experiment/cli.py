@@ -84,12 +84,14 @@ def _run(args: argparse.Namespace) -> int:
 
 def _status(args: argparse.Namespace) -> int:
     from hmc_app.experiment import load_experiment, plan_steps
+    from hmc_app.experiment.runner import step_progress
 
     config = load_experiment(args.file)
     steps = plan_steps(config)
     for s in steps:
         state = "made" if s.done else ("started" if s.folder.is_dir() else "to make")
-        print(f"{state:<8} {s.name:<48} {s.folder}")
+        more = f"  ({step_progress(s)})" if state == "started" else ""
+        print(f"{state:<8} {s.name:<48} {s.folder}{more}")
     print(f"{sum(s.done for s in steps)} of {len(steps)} steps made")
     return 0
 

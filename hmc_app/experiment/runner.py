@@ -34,7 +34,7 @@ from hmc_app.experiment.experiment_config import ExperimentConfig
 from hmc_app.experiment.steps import DONE, Step, plan_steps
 from hmc_app.job_runner import Backend, run_jobs
 
-__all__ = ["run_experiment", "ExperimentFailed", "demo_rows", "checkpoint_of", "TRIAL_BATCH"]
+__all__ = ["run_experiment", "ExperimentFailed", "demo_rows", "checkpoint_of", "step_progress", "TRIAL_BATCH"]
 
 #: Trials per variation an evaluation step runs between two writes of its trials.csv.
 TRIAL_BATCH = 10
@@ -212,6 +212,19 @@ def _training_progress(step: Step) -> str:
     steps = next((a.split("=", 1)[1] for a in step.params["args"] if a.startswith("--steps=")), "?")
     tail = f", validation loss {val[-1]:.4f}" if val and val[-1] is not None else ""
     return f"step {last.get('step')} of {steps}{tail}"
+
+
+def step_progress(step: Step) -> str:
+    """How far a started step has got: episodes recorded, training step, trials made."""
+    if step.kind == "demos":
+        return f"{len(demo_rows(step))} episodes recorded"
+    if step.kind == "train":
+        return _training_progress(step)
+    if step.kind == "eval" and (step.folder / "trials.csv").is_file():
+        from hmc_app.policy.evaluate import read_trials
+
+        return f"{len(read_trials(step.folder / 'trials.csv'))} trials made"
+    return "started"
 
 
 def _train_loop(pending, running, failed, steps, launcher, parallel, threads, log) -> None:
