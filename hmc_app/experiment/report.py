@@ -141,6 +141,16 @@ def _plot(config: ExperimentConfig, table: Table, sweep_rows: list[list], path: 
     import matplotlib.pyplot as plt
 
     variations = list(config.evaluation.variations)
+    have = [
+        v
+        for v in config.sweep
+        for size in config.data[TRAININGS[VARIANTS[v].training].data].sizes
+        for var in variations
+        if spread(table.get((v, size, var, "success"), {})) is not None
+    ]
+    if not have:  # no trial yet: no empty figure
+        path.unlink(missing_ok=True)
+        return False
     fig, axes = plt.subplots(1, len(variations), figsize=(4.2 * len(variations), 3.4), sharey=True, squeeze=False)
     for ax, variation in zip(axes[0], variations, strict=True):
         for variant in config.sweep:
