@@ -162,7 +162,64 @@ def _command_faults(repeats: int) -> list[FaultResult]:
         fields = ", ".join(".".join(p[1:] if group.startswith("profiles") else p) for p in paths)
         results.append(FaultResult("control", f"NaN, ±inf, 1e9 in {group} ({fields})", n, outcome, ok))
     results.append(_silence(session, watch, repeats))
+    results += _policy_faults(repeats)
     return results
+
+
+def _broken_policy(tmp: Path, how: str) -> str:
+    """A checkpoint whose every output is NaN ("nan": NaN weights) or overflows ("huge":
+    weights x 1e6)."""
+    import torch
+
+    from hmc_app.policy.bench import _config
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    torch.manual_seed(0)
+    model = HMCPolicy(_config("tiny", 32, 4))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.fill_(float("nan")) if how == "nan" else p.mul_(1e6)
+    return str(save_checkpoint(tmp / how, model, meta={"stage": "test", "step": 0}))
+
+
+def _policy_faults(repeats: int) -> list[FaultResult]:
+    """A policy whose actions are NaN or overflow, on the page (policy mode) and in a seeded
+    trial: the page stops the policy and holds the robot, the loop runs on; a trial ends as
+    a failure with the reason; no motor command breaks a torque promise."""
+    from hmc_app.policy.checkpoint import load_policy
+    from hmc_app.policy.rollout import run_rollout
+    from hmc_app.teleop.engine import TeleopEngine
+
+    out = []
+    for how in ("nan", "huge"):
+        page, trial = [], []
+        violations: list[str] = []
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as tmp:
+                ckpt = _broken_policy(Path(tmp), how)
+                engine = TeleopEngine("lift_bottle", realtime=False)
+                watch = _Watch(engine.session)
+                engine.session.listeners.append(watch.check)
+                engine.advance(0.1)
+                engine.start_policy(ckpt)
+                engine.advance(0.6)
+                page.append(
+                    engine.policy is None and engine.runner.error is None and "refused" in str(engine.last_error)
+                )
+                violations += watch.violations
+                r = run_rollout(load_policy(ckpt), "lift_bottle", seed=0, max_seconds=0.6)
+                trial.append(not r.success and str(r.failure).startswith("policy action refused"))
+        ok = all(page) and all(trial) and not violations
+        outcome = (
+            "page: the policy stopped with the reason shown, the operator holds the robot, the loop runs on; "
+            "trial: a failure 'policy action refused'; every motor command within limits and rate"
+            if ok
+            else f"page ok {sum(page)}/{len(page)}, trial ok {sum(trial)}/{len(trial)}; {violations[:1]}"
+        )
+        what = "a policy emitting NaN (NaN weights)" if how == "nan" else "a policy emitting overflow (weights x 1e6)"
+        out.append(FaultResult("control", what, 2 * repeats, outcome, ok))
+    return out
 
 
 def _silence(session, watch: _Watch, repeats: int) -> FaultResult:

@@ -368,9 +368,15 @@ def run_rollout(
         recorder = EpisodeRecorder(record_to, meta=EpisodeMeta.from_session(session, source="policy")).attach(session)
     limit = min(sim.task.time_limit, max_seconds or sim.task.time_limit)
     status = sim.task_status()
+    refused = None
     try:
         while sim.time < limit:
-            rec = operator.step()
+            try:
+                rec = operator.step()
+            except HmcError as exc:  # the policy's action was refused (non-finite, overflow): a failed trial
+                refused = f"policy action refused: {exc}"
+                status = sim.task_status()
+                break
             if rec.task is not None and rec.task.done:
                 status = rec.task
                 break
@@ -385,8 +391,8 @@ def run_rollout(
         task,
         variation,
         seed,
-        bool(status.success),
-        status.failure,
+        bool(status.success) and refused is None,
+        refused or status.failure,
         dict(status.stages),
         sim.time,
         ms,

@@ -51,7 +51,7 @@ import numpy as np
 from hmc_app.control import EXPERTS, ControlTargets
 from hmc_app.control.position_controller import sag_precompensated
 from hmc_app.demos.scripted_expert import COMMAND_EVERY
-from hmc_app.errors import ConfigError
+from hmc_app.errors import ConfigError, HmcError
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
 from hmc_app.robot.robot_model import RobotModel
 from hmc_app.session import ControlSession, OperatorCommand
@@ -128,6 +128,8 @@ class TeleopEngine:
         self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
         self.latency = LatencyTrace()  # where a hand move's time goes (the status panel)
         self.held_policy: PolicyOperator | None = None  # a policy the operator took over from
+        self._refused: tuple | None = None  # (policy, reason) whose action was refused, until cleaned up
+        self._needs_snap = False  # the targets snap to the hands at the next operator tick
         self.on_control: list = []  # callbacks(owner, cause) when who drives changes
         self._build(task, variation, seed, previous=None)
 
@@ -389,6 +391,9 @@ class TeleopEngine:
         self._paused = False
         if self.policy is not None or self.script is not None:
             return self.last_command
+        if self._needs_snap:  # after a refused policy action: from where the robot is
+            self._needs_snap = False
+            self.snap_to_hands()
         with self.lock:
             snap = self.runner.snapshot()
             op = self.operator
@@ -454,10 +459,34 @@ class TeleopEngine:
                 return
             if op.actions == 0 and rec.state.rgb is None:
                 return
-            cmd = op.act(rec)
-            self.last_command = cmd
-            self.session.command(cmd)
-            self.command_rate.tick()
+            try:
+                cmd = op.act(rec)
+            except HmcError as exc:  # a policy whose action is refused (NaN, overflow) stops, not the loop
+                self.policy = None
+                self._refused = (op, str(exc))
+            else:
+                self.last_command = cmd
+                self.session.command(cmd)
+                self.command_rate.tick()
+        if self._refused is not None:
+            self._after_refusal()
+
+    def _after_refusal(self) -> None:
+        """After a refused policy action (on the loop thread, outside the policy lock): the
+        policy is closed and the operator holds the robot where it is."""
+        refused = self._refused
+        if refused is None:
+            return
+        op, reason = refused
+        self._refused = None
+        op.close()
+        if self._page_solve is not None:
+            self.session.controller.set_palm_wrench_solve(self._page_solve)
+            self._page_solve = None
+        self.session.command(self.session.hold_command())  # nothing of the refused action reaches a motor
+        self.last_error = f"policy stopped: its action was refused ({reason})"
+        self._needs_snap = True
+        self._announce("operator", "policy action refused")
 
     @property
     def paused(self) -> bool:
