@@ -166,27 +166,11 @@ def _command_faults(repeats: int) -> list[FaultResult]:
     return results
 
 
-def _broken_policy(tmp: Path, how: str) -> str:
-    """A checkpoint whose every output is NaN ("nan": NaN weights) or overflows ("huge":
-    weights x 1e6)."""
-    import torch
-
-    from hmc_app.policy.bench import _config
-    from hmc_app.policy.checkpoint import save_checkpoint
-    from hmc_app.policy.hmc_policy import HMCPolicy
-
-    torch.manual_seed(0)
-    model = HMCPolicy(_config("tiny", 32, 4))
-    with torch.no_grad():
-        for p in model.parameters():
-            p.fill_(float("nan")) if how == "nan" else p.mul_(1e6)
-    return str(save_checkpoint(tmp / how, model, meta={"stage": "test", "step": 0}))
-
-
 def _policy_faults(repeats: int) -> list[FaultResult]:
     """A policy whose actions are NaN or overflow, on the page (policy mode) and in a seeded
     trial: the page stops the policy and holds the robot, the loop runs on; a trial ends as
     a failure with the reason; no motor command breaks a torque promise."""
+    from hmc_app.policy.bench import broken_checkpoint
     from hmc_app.policy.checkpoint import load_policy
     from hmc_app.policy.rollout import run_rollout
     from hmc_app.teleop.engine import TeleopEngine
@@ -197,7 +181,7 @@ def _policy_faults(repeats: int) -> list[FaultResult]:
         violations: list[str] = []
         for _ in range(repeats):
             with tempfile.TemporaryDirectory() as tmp:
-                ckpt = _broken_policy(Path(tmp), how)
+                ckpt = broken_checkpoint(Path(tmp) / how, how)
                 engine = TeleopEngine("lift_bottle", realtime=False)
                 watch = _Watch(engine.session)
                 engine.session.listeners.append(watch.check)

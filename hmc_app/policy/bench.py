@@ -16,7 +16,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.policy.config import model_config
 from hmc_app.vocabulary import EXPERTS
 
-__all__ = ["bench_policy", "format_policy_bench"]
+__all__ = ["bench_policy", "format_policy_bench", "broken_checkpoint"]
 
 
 def _config(size: str, image_size: int, chunk: int, time_token: int = 0):
@@ -144,3 +144,24 @@ def format_policy_bench(r: dict) -> str:
             f"{r['train_samples_per_s']:.0f} | {r['threads']} |",
         ]
     )
+
+
+def broken_checkpoint(path, how: str) -> str:
+    """A tiny checkpoint at `path` whose every output is NaN ("nan": NaN weights) or
+    overflows ("huge": random weights x 1e6), for fault injection (`hmc bench faults`)."""
+    import torch
+
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.hmc_policy import HMCPolicy
+
+    if how not in ("nan", "huge"):
+        raise ConfigError(f"broken_checkpoint: how must be nan or huge, got {how!r}")
+    torch.manual_seed(0)
+    model = HMCPolicy(_config("tiny", 32, 4))
+    with torch.no_grad():
+        for p in model.parameters():
+            if how == "nan":
+                p.fill_(float("nan"))
+            else:
+                p.mul_(1e6)
+    return str(save_checkpoint(path, model, meta={"stage": "test", "step": 0}))
