@@ -123,21 +123,19 @@ class CameraPanel:
                 view.close()
 
     def frame(self) -> tuple[np.ndarray | None, str, object]:
-        """The image the panel shows now, its caption and a key that changes with it: the
-        policy's last input in policy mode, else the latest live frame."""
+        """The image the panel shows now (unscaled), its caption and a key that changes with
+        it: the policy's last input in policy mode, else the latest live frame."""
         policy = self.engine.policy
         last = getattr(policy, "last_frame", None) if policy is not None else None
         if last is not None:
-            scale = max(1, 240 // last.shape[0])
-            big = np.repeat(np.repeat(last, scale, axis=0), scale, axis=1)
-            return big, f"the policy's input for its last chunk ({last.shape[1]}x{last.shape[0]} px)", id(last)
+            return last, f"the policy's input for its last chunk ({last.shape[1]}x{last.shape[0]} px)", id(last)
         with self._lock:
             latest, n = self._latest, self._frames
-        caption = self.error or f"head camera, live ({self.rate:g} Hz)"
-        return latest, caption, n
+        return latest, self.error or f"head camera, live ({self.rate:g} Hz)", n
 
     def update(self) -> bool:
-        """Push a new frame to the page (from the render loop); True if it pushed one."""
+        """Push a new frame to the page (from the render loop); True if it pushed one. A
+        frame already shown is neither scaled nor sent again."""
         if not self.shown:
             return False
         image, caption, key = self.frame()
@@ -146,5 +144,6 @@ class CameraPanel:
         if image is None or key == self._shown_key:
             return False
         self._shown_key = key
-        self.image.image = image
+        scale = max(1, 240 // image.shape[0])  # the policy's small input, scaled up to be seen
+        self.image.image = np.repeat(np.repeat(image, scale, axis=0), scale, axis=1) if scale > 1 else image
         return True
