@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -49,11 +50,17 @@ def code_only(source: str) -> str:
     return ast.dump(tree, annotate_fields=False)
 
 
+#: A module named in a string: "hmc_app.a.b" or "hmc_app.a.b:Name".
+_NAMED_MODULE = re.compile(r"hmc_app(\.[A-Za-z_]\w*)+(:[A-Za-z_]\w*)?")
+
+
 def imported_modules(roots: Iterable[str]) -> list[str]:
     """The hmc_app modules that `roots` (dotted names) use: the roots and every hmc_app
     module they import, directly or through others (imports inside functions too), sorted.
     A package's ``__init__`` counts where a module imports the package itself; the
-    re-exports of the packages a root merely lives in do not decide what it does."""
+    re-exports of the packages a root merely lives in do not decide what it does. A module
+    named in a string ("hmc_app.sim.tasks.open_drawer:OpenDrawer" in a registry imported by
+    name, "hmc_app.record._writer_process" run as a process) counts as imported."""
     seen: set[str] = set()
     todo = list(roots)
     while todo:
@@ -71,6 +78,8 @@ def imported_modules(roots: Iterable[str]) -> list[str]:
                 module = node.module or ""
                 todo.append(module)
                 todo += [f"{module}.{a.name}" for a in node.names if _path_of(f"{module}.{a.name}") is not None]
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and _NAMED_MODULE.fullmatch(node.value):
+                todo.append(node.value.split(":")[0])
     return sorted(seen)
 
 

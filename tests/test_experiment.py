@@ -245,3 +245,32 @@ def test_a_step_is_keyed_by_the_modules_it_runs():
     assert not {m for m in listed if m.startswith(("hmc_app.teleop", "hmc_app.experiment")) or m.endswith(".cli")}
     eval_modules = set(imported_modules(CODE["eval"]))
     assert {"hmc_app.sim.simulation", "hmc_app.control.meta_controller", "hmc_app.policy.rollout"} <= eval_modules
+
+
+def test_the_demos_key_covers_the_task_and_script_modules_an_episode_loads():
+    """Ground truth: every hmc_app module Python loads while it runs a scripted episode of
+    each task (the tasks and their scripts are imported by name from registries) is in the
+    demos step's module list, so a change to a task or a script remakes the demonstrations;
+    and the evaluations' list holds every task."""
+    import subprocess
+    import sys
+
+    from hmc_app.code_key import imported_modules
+    from hmc_app.experiment.steps import CODE
+
+    listed = set(imported_modules(CODE["demos"]))
+    code = (
+        "import sys\nfrom hmc_app.demos.demos import run_episode\n"
+        "for t in ('wipe_table', 'lift_bottle', 'open_drawer'):\n"
+        "    run_episode(t, 'multi', max_time=0.02)\n"
+        "print(' '.join(m for m in sys.modules if m.startswith('hmc_app')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    loaded = set(out.split())
+    packages = {
+        m for m in loaded if (Path(__file__).resolve().parents[1] / m.replace(".", "/") / "__init__.py").is_file()
+    }
+    tasks = {"hmc_app.sim.tasks.wipe_table", "hmc_app.sim.tasks.lift_bottle", "hmc_app.sim.tasks.open_drawer"}
+    assert tasks | {"hmc_app.demos.open_drawer_expert"} <= loaded
+    assert loaded - packages <= listed, sorted(loaded - packages - listed)
+    assert tasks <= set(imported_modules(CODE["eval"]))
