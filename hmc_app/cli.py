@@ -166,6 +166,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the controller's palm-wrench solve in these episodes: joint (both palms from all 17 torques, the "
         "waist's included, with a force prior) or arm (each palm from its arm's 7); default %(default)s",
     )
+    be.add_argument(
+        "--observer-gain",
+        type=float,
+        default=None,
+        help="the momentum observer's gain K_o [1/s] in these episodes (default: the controller's)",
+    )
+    be.add_argument("--workers", type=int, default=1, help="episodes run at once, one process each (default 1)")
 
     bpl = bsub.add_parser(
         "pipeline",
@@ -275,10 +282,19 @@ def _bench_estimator(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds must be at least 1")
     if args.max_seconds is not None and not args.max_seconds > 0:
         raise ConfigError(f"--max-seconds must be positive, got {args.max_seconds}")
+    gain = args.observer_gain
     rows = bench_estimator(
-        tasks, kinds=kinds, variations=variations, seeds=args.seeds, max_time=args.max_seconds, solve=args.solve
+        tasks,
+        kinds=kinds,
+        variations=variations,
+        seeds=args.seeds,
+        max_time=args.max_seconds,
+        solve=args.solve,
+        observer_gain=gain,
+        workers=args.workers,
     )
-    print(format_estimator_bench(rows, rest_bias(tasks, solve=args.solve), args.solve))
+    rest = rest_bias(tasks, solve=args.solve, observer_gain=gain)
+    print(format_estimator_bench(rows, rest, args.solve, gain))
     return 0
 
 

@@ -293,6 +293,59 @@ def test_in_the_wipes_singular_posture_the_joint_solve_reads_pushes_along_and_ac
         rig.run(0.6, command)
 
 
+def test_a_wrist_pressed_against_its_stop_is_not_read_as_a_palm_force():
+    """The right wrist held against its pitch limit by its own joint stiffness (the target
+    0.6 rad past the stop): the stop's torque (several N m, the simulator's limit constraint)
+    is in that joint's residual. The joint solve leaves a joint at its limit out, so with
+    nothing touching it reads no force, and pushes on the palm within 15 % and 10 deg; the
+    same residual solved with every joint counted reads a phantom force of several newtons."""
+    from hmc_app.control.force_estimator import JOINT_WORK, joint_palm_wrenches_into, joint_prior
+    from hmc_app.control.hand_kinematics import ARM_START
+
+    pitch = UPPER_BODY_JOINTS.index("right_wrist_pitch_joint")
+    upper = float(Simulation(EmptyScene()).model.joint("right_wrist_pitch_joint").range[1])
+    posture = dict(REACH, right_wrist_pitch_joint=upper - 0.02)
+    rig = Rig(ArmScene(posture), MetaControllerConfig(palm_wrench_solve="joint"))
+    profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
+    q_d = rig.start.q_d.copy()
+    q_d[pitch] = upper + 0.6
+    pressed = dataclasses.replace(rig.start, q_d=q_d)
+    command = lambda s: (pressed, profiles, _weights("joint_impedance"))  # noqa: E731
+    rig.run(1.0, command)
+    d = rig.sim.data
+    assert d.qpos[rig.sim.model.joint("right_wrist_pitch_joint").qposadr[0]] >= upper  # on the stop
+    stop = [
+        d.efc_force[k]
+        for k in range(d.nefc)
+        if d.efc_type[k] == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
+        and d.efc_id[k] == rig.sim.model.joint("right_wrist_pitch_joint").id
+    ]
+    assert stop and stop[0] > 1.0, f"the stop's torque {stop}"
+    assert rig.mc._row_weight[pitch] == 0.0
+    assert np.linalg.norm(rig.mc.palm_wrench[1, :3]) < 1.0, rig.mc.palm_wrench[1]
+    counted = np.zeros((2, 6))
+    joint_palm_wrenches_into(
+        rig.mc.observer.residual,
+        rig.mc.hands.jacobian,
+        rig.mc._waist_jacobian,
+        ARM_START,
+        np.ones(N),
+        joint_prior(),
+        np.zeros(JOINT_WORK),
+        counted,
+    )
+    assert np.linalg.norm(counted[1, :3]) > 3.0, counted[1]
+    for applied in (np.array([0.0, 0.0, -15.0]), np.array([10.0, -10.0, 0.0])):
+        rig.run(1.0, command, rig.push_palm(applied))
+        estimate = rig.mc.palm_wrench[1, :3]
+        magnitude = np.linalg.norm(applied)
+        angle = np.degrees(np.arccos(np.clip(estimate @ applied / (np.linalg.norm(estimate) * magnitude), -1, 1)))
+        assert np.linalg.norm(estimate - applied) <= 0.15 * magnitude, f"{applied}: estimated {estimate}"
+        assert angle <= 10.0, f"{applied}: direction off by {angle:.1f} deg"
+        rig.sim.data.qfrc_applied[:] = 0.0
+        rig.run(0.6, command)
+
+
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_hybrid_presses_the_set_force_on_a_table_where_the_arm_is_singular(side):
     """The wipe's pressing posture, the arm near straight (its palm Jacobian's smallest

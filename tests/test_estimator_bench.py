@@ -107,3 +107,16 @@ def test_the_bimanual_squeeze_keeps_its_elbows_off_the_torso_and_meets_the_floor
     assert {r.hand for r in rows} == {"left", "right"}
     for r in rows:
         assert r.success and r.self_contact_share == 0.0 and _meets_floors(r), r
+
+
+def test_the_hooked_pull_on_the_drawer_handle_is_read_up_to_the_observers_lag():
+    """The scripted multi-expert drawer (seen seed 0): the hand brushes the drawer front and
+    the cabinet top with its wrist bent to its limits, hooks the handle, breaks the latch and
+    pulls. Against the true force low-passed as the observer low-passes it, the estimate is
+    within 5 % (median): the contact model is right, the wrist's stops are not read as
+    force. Against the true force itself, the median is within the floor; what is left is
+    the observer's bandwidth (a latch that lets go, a hand that bounces on the bar)."""
+    (row,) = bench_estimator(["open_drawer"], kinds=["multi"], variations=["seen"], seeds=1)
+    assert row.success and row.contact_ticks > 1000 and row.self_contact_share == 0.0, row
+    assert row.median_lag_free_error <= 0.05, row
+    assert row.median_rel_error <= FLOORS[0] and row.median_normal_error <= FLOORS[2], row

@@ -12,13 +12,18 @@ IMU orientation and compared with the true force (world, `TickRecord.palm_force_
                                                                 (`Simulation.palm_contact_normals`)
 
 with the smallest singular value of the 6 x 7 palm Jacobian over the arm (`HandKinematics`,
-the conditioning of the wrench solve) beside them. Where the hybrid expert presses (its
+the conditioning of the wrench solve) beside them. The lag-free column compares the estimate
+with the true force passed through the observer's own first-order low-pass,
+f_lp += (1 - exp(-K_o dt)) (f_true - f_lp) every tick: what is left there is the contact
+model's error, and the difference to the plain error is the observer's bandwidth (a force
+that changes within its 1 / K_o, or a contact that bounces from tick to tick, is read as
+its average). Where the hybrid expert presses (its
 blend weight at least 0.99 and a force set-point on the hand), the true normal force
 n . f_true is compared with the set-point's magnitude |S_f f_d|.
 
-`solve` is the controller's `palm_wrench_solve` for the episodes ("arm" or "joint", see
-`hmc_app.control.force_estimator`): the estimate measured is the one the controller uses in
-that run, so with "joint" the hybrid expert's force loop closes on the joint solve too.
+`solve` is the controller's `palm_wrench_solve` and `observer_gain` its K_o [1/s] for the
+episodes (see `hmc_app.control.force_estimator`): the estimate measured is the one the
+controller uses in that run, so the hybrid expert's force loop closes on it too.
 
 Beside the errors, the self-contact column is the share of the contact ticks on which that
 side's arm (shoulder to hand) presses on another part of the robot with more than
@@ -31,6 +36,7 @@ for `REST_SECONDS` after `SETTLE_SECONDS`, median |f_est| per hand, nothing touc
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -75,7 +81,7 @@ _DEFAULT_SOLVE: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 class EstimatorRow:
     """One hand in one episode: contact ticks, mean true force [N], median / 90th percentile
     relative error [-], median normal error [N], median smallest singular value of the palm
-    Jacobian in contact [-], the share of contact ticks with the arm pressing on the robot
+    Jacobian in contact [-], the median relative error against the low-passed truth [-], the share of contact ticks with the arm pressing on the robot
     itself [-], and where the hybrid expert pressed: ticks, median set-point
     [N] and median true normal force [N] (NaN where it did not)."""
 
@@ -91,6 +97,7 @@ class EstimatorRow:
     p90_rel_error: float
     median_normal_error: float
     median_sigma_min: float
+    median_lag_free_error: float = float("nan")
     self_contact_share: float = 0.0
     pressing_ticks: int = 0
     setpoint: float = float("nan")
@@ -111,6 +118,7 @@ class _Trace:
 
     true: list[float] = field(default_factory=list)
     rel: list[float] = field(default_factory=list)
+    lag_free: list[float] = field(default_factory=list)
     normal: list[float] = field(default_factory=list)
     sigma: list[float] = field(default_factory=list)
     self_contact: list[float] = field(default_factory=list)
@@ -150,14 +158,16 @@ def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
     return out
 
 
-def _episode_rows(
-    task: str, kind: str, variation: str, seed: int, max_time: float | None, solve: PalmWrenchSolve = _DEFAULT_SOLVE
-) -> list[EstimatorRow]:
-    from hmc_app.control.meta_controller import MetaControllerConfig
+def _episode_rows(job: tuple) -> list[EstimatorRow]:
+    """The rows of one episode, job = (task, kind, variation, seed, max_time, controller)."""
     from hmc_app.demos.demos import run_episode
+    from hmc_app.sim.simulation import CONTROL_DT
 
+    task, kind, variation, seed, max_time, controller = job
     traces = [_Trace(), _Trace()]
     holder: dict[str, Any] = {}
+    lowpassed = np.zeros((2, 3))
+    alpha = 1.0 - np.exp(-controller.observer_gain * CONTROL_DT)
 
     def on_session(session) -> None:
         holder["session"] = session
@@ -166,6 +176,7 @@ def _episode_rows(
     def listener(rec) -> None:
         session = holder["session"]
         truth = rec.palm_force_truth
+        lowpassed[:] += alpha * (truth - lowpassed)
         magnitude = np.linalg.norm(truth, axis=1)
         if not (magnitude > CONTACT_FORCE).any():
             return
@@ -182,6 +193,7 @@ def _episode_rows(
             t = traces[h]
             t.true.append(float(magnitude[h]))
             t.rel.append(float(np.linalg.norm(error) / magnitude[h]))
+            t.lag_free.append(float(np.linalg.norm(estimate - lowpassed[h]) / magnitude[h]))
             t.normal.append(float(abs(normals[h] @ error)))
             t.sigma.append(float(np.linalg.svd(jacobian[h], compute_uv=False)[-1]))
             t.self_contact.append(float(self_contact[h]))
@@ -201,7 +213,7 @@ def _episode_rows(
         max_time=max_time,
         listener=listener,
         on_session=on_session,
-        controller=MetaControllerConfig(palm_wrench_solve=solve),
+        controller=controller,
     )
     rows = []
     for h, t in enumerate(traces):
@@ -221,6 +233,7 @@ def _episode_rows(
                 float(np.percentile(t.rel, 90)),
                 float(np.median(t.normal)),
                 float(np.median(t.sigma)),
+                float(np.median(t.lag_free)),
                 float(np.mean(np.array(t.self_contact) > CONTACT_FORCE)),
                 len(t.setpoint),
                 float(np.median(t.setpoint)) if t.setpoint else float("nan"),
@@ -228,6 +241,14 @@ def _episode_rows(
             )
         )
     return rows
+
+
+def _controller(solve: PalmWrenchSolve, observer_gain: float | None):
+    """The controller's configuration with this solve and K_o [1/s] (None: its default)."""
+    from hmc_app.control.meta_controller import MetaControllerConfig
+
+    config = MetaControllerConfig(palm_wrench_solve=solve)
+    return config if observer_gain is None else dataclasses.replace(config, observer_gain=observer_gain)
 
 
 def bench_estimator(
@@ -238,34 +259,45 @@ def bench_estimator(
     seeds: int = 1,
     max_time: float | None = None,
     solve: PalmWrenchSolve = _DEFAULT_SOLVE,
+    observer_gain: float | None = None,
+    workers: int = 1,
 ) -> list[EstimatorRow]:
     """One row per hand in contact per episode: every task x kind x variation x seed
     (seeds 0 .. seeds - 1); max_time caps each episode's simulated time [s]; solve:
-    the controller's `palm_wrench_solve`, "joint" (its default) or "arm"."""
+    the controller's `palm_wrench_solve`, "joint" (its default) or "arm"; observer_gain:
+    the controller's K_o [1/s] (None: its default); workers: episodes run at once (processes
+    on this machine; the rows are the same for any number)."""
+    from hmc_app.job_runner import Backend, run_jobs
+
     if solve not in SOLVES:
         raise ConfigError(f"solve must be one of {', '.join(SOLVES)}, got {solve!r}")
-    rows: list[EstimatorRow] = []
-    for task in tasks:
-        for kind in kinds:
-            for variation in variations:
-                for seed in range(seeds):
-                    rows.extend(_episode_rows(task, kind, variation, seed, max_time, solve))
-    return rows
+    controller = _controller(solve, observer_gain)
+    jobs = [
+        (task, kind, variation, seed, max_time, controller)
+        for task in tasks
+        for kind in kinds
+        for variation in variations
+        for seed in range(seeds)
+    ]
+    return [row for rows in run_jobs(_episode_rows, jobs, Backend(workers=workers)) for row in rows]
 
 
 def rest_bias(
-    tasks: tuple[str, ...] | list[str] = TASK_NAMES, *, solve: PalmWrenchSolve = _DEFAULT_SOLVE
+    tasks: tuple[str, ...] | list[str] = TASK_NAMES,
+    *,
+    solve: PalmWrenchSolve = _DEFAULT_SOLVE,
+    observer_gain: float | None = None,
 ) -> list[RestBias]:
     """Each task scene held in its initial posture: the median estimate magnitude per hand,
-    with the controller's `palm_wrench_solve` = solve."""
-    from hmc_app.control.meta_controller import MetaControllerConfig
+    with the controller's `palm_wrench_solve` = solve and K_o = observer_gain [1/s] (None:
+    its default)."""
     from hmc_app.demos.scripted_expert import COMMAND_EVERY
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
 
     out = []
     for task in tasks:
-        config = MetaControllerConfig(palm_wrench_solve=solve)
+        config = _controller(solve, observer_gain)
         session = ControlSession(Simulation(task), config=config)
         hold = session.hold_command()
         dt = session.sim.control_dt
@@ -284,23 +316,29 @@ def rest_bias(
     return out
 
 
-def format_estimator_bench(rows: list[EstimatorRow], rest: list[RestBias], solve: str = _DEFAULT_SOLVE) -> str:
+def format_estimator_bench(
+    rows: list[EstimatorRow], rest: list[RestBias], solve: str = _DEFAULT_SOLVE, observer_gain: float | None = None
+) -> str:
     """The benchmark's table, as Markdown."""
+    from hmc_app.control.meta_controller import MetaControllerConfig
+
+    gain = MetaControllerConfig().observer_gain if observer_gain is None else observer_gain
     lines = [
-        f"Palm-force estimate (palm_wrench_solve={solve}) against the simulator's contact force, ticks with true force "
-        f"> {CONTACT_FORCE:g} N",
+        f"Palm-force estimate (palm_wrench_solve={solve}, observer gain {gain:g} 1/s) against the simulator's contact "
+        f"force, ticks with true force > {CONTACT_FORCE:g} N",
         "",
         "| task | kind | variation | seed | hand | success | contact ticks | mean true force [N] | median rel. error "
-        "| p90 rel. error | median normal error [N] | median sigma_min(J) | self-contact | hybrid set-point [N] "
-        "| true normal [N] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| p90 rel. error | median normal error [N] | median lag-free error | median sigma_min(J) | self-contact "
+        "| hybrid set-point [N] | true normal [N] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pressing = f"{r.setpoint:.1f} | {r.true_normal:.1f} ({r.pressing_ticks} ticks)" if r.pressing_ticks else "- | -"
         lines.append(
             f"| {r.task} | {r.kind} | {r.variation} | {r.seed} | {r.hand} | {'yes' if r.success else 'no'} "
             f"| {r.contact_ticks} | {r.mean_force:.1f} | {100 * r.median_rel_error:.0f} % "
-            f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {r.median_sigma_min:.4f} "
+            f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {100 * r.median_lag_free_error:.0f} % "
+            f"| {r.median_sigma_min:.4f} "
             f"| {100 * r.self_contact_share:.0f} % | {pressing} |"
         )
     lines += [

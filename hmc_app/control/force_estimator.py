@@ -24,10 +24,17 @@ solves turn r into those wrenches (`MetaControllerConfig.palm_wrench_solve`):
   once from all 17 residuals, the waist's included (a force along a straight arm still turns
   the waist), with a Tikhonov prior that prefers a force to a moment where the two look alike:
 
-    [F_l; F_r] = argmin |A F - r|^2 + |Lambda F|^2 = (A^T A + Lambda^2)^-1 A^T r,
+    [F_l; F_r] = argmin |W^1/2 (A F - r)|^2 + |Lambda F|^2 = (A^T W A + Lambda^2)^-1 A^T W r,
     A = [J_l^T  J_r^T] (17 x 12, each J over the waist and its own arm, zero on the other
     arm's columns),  Lambda = diag(lambda_f I3, lambda_m I3) per hand
     (lambda_f = `FORCE_DAMPING`, lambda_m = `MOMENT_DAMPING`).
+
+  W = diag(w) leaves out the joints at their position limits: a joint pressed against its
+  stop carries the stop's torque in its residual, which no palm wrench explains (a wrist
+  bent to its pitch limit while the hand pushes reads 2-4 N m there). From the robot's own
+  joint ranges (`RobotModel.position_limits`), w_i = clip(d_i / delta, 0, 1), d_i the
+  joint's distance [rad] to its nearer limit and delta = `LIMIT_BAND`; the palm's remaining
+  9 or 10 rows still determine its 6 unknowns.
 
 * "arm" (the solve of policies trained before the joint one): each palm from its arm's 7
   residuals through the damped pseudo-inverse of J^T (J the 6 x 7 palm Jacobian over the arm):
@@ -50,10 +57,19 @@ Where it fails (measured by `hmc bench estimator`, tables in docs/benchmarks.md)
   60-90 % in that band). The joint solve reads it through the waist; `palm_wrench_conditioning`
   reports each solve's conditioning, and the page labels the arrow unreliable below
   `WELL_CONDITIONED`.
+* Joints on their stops: a stop's torque is external to the model, like a contact's; the
+  joint solve leaves a joint at its limit out (W above), so a wrist bent to its stop while
+  the hand pushes is read right (the drawer's reach, where the right wrist sits on its roll
+  and pitch stops for a sixth of the episode, read 21-23 % median error before). Where so
+  many of an arm's joints are at their stops that fewer than six rows remain for its palm,
+  the prior pulls the unseen directions of that palm's wrench to zero. The arm solve does
+  not leave them out.
 * Fast-changing forces: the residual is the external torque low-passed at K_o, so a
-  force that changes within tens of milliseconds (sliding, a latch letting go, a hand
-  hitting an edge) is read late; in the scripted wipe the estimate is within 1-2 % of the
-  true force low-passed the same way, and that lag is most of its 4-5 % median error.
+  force that changes within tens of milliseconds (a latch letting go, a hand hitting an
+  edge, a hand that bounces on a handle from tick to tick in the 2 ms step) is read late or
+  as its average. Against the true force low-passed the same way, the estimate is within
+  0-3 % (median) in every task's scripted contact (`hmc bench estimator`, the lag-free
+  column); the rest of its error is this lag, most of it in the drawer.
 * A moving base: the robot-side model is fixed at the pelvis and knows only its orientation,
   so the pelvis's own acceleration reads as a palm force (0.4 N median, up to 4 N, for the
   drawer task's 9 cm/s step back with nothing touched), which is 10-20 % of the drawer's
@@ -81,6 +97,8 @@ __all__ = [
     "MOMENT_DAMPING",
     "JOINT_WORK",
     "WELL_CONDITIONED",
+    "LIMIT_BAND",
+    "limit_weights_into",
 ]
 
 
@@ -193,6 +211,9 @@ WELL_CONDITIONED = 0.03
 #: The joint solve's prior: lambda_f [m] on each palm force, lambda_m [1] on each palm moment.
 FORCE_DAMPING = 0.01
 MOMENT_DAMPING = 0.1
+#: [rad] Within this of a position limit a joint's torque counts less in the joint solve,
+#: and at the limit not at all (`limit_weights_into`).
+LIMIT_BAND = 0.02
 #: Size of `joint_palm_wrenches_into`'s scratch array (a 12 x 13 augmented system).
 JOINT_WORK = 12 * 13
 
@@ -204,9 +225,18 @@ def joint_prior(force_damping: float = FORCE_DAMPING, moment_damping: float = MO
 
 
 @njit(cache=True)
-def joint_palm_wrenches_into(residual, arm_jacobian, waist_jacobian, arm_start, prior, work, out):
+def limit_weights_into(q, lower, upper, band, out):
+    """out (n,) = clip(min(q - lower, upper - q) / band, 0, 1): each joint's weight [-] in the
+    joint solve, 0 at or past a position limit [rad], 1 farther than band [rad] from both."""
+    for i in range(q.shape[0]):
+        d = min(q[i] - lower[i], upper[i] - q[i]) / band
+        out[i] = 0.0 if d <= 0.0 else (1.0 if d >= 1.0 else d)
+
+
+@njit(cache=True)
+def joint_palm_wrenches_into(residual, arm_jacobian, waist_jacobian, arm_start, row_weight, prior, work, out):
     """out (2, 6) = both palms' wrenches from the 17 residuals: the normal equations
-    (A^T A + diag(prior)) F = A^T r, A's block of hand h being its waist columns
+    (A^T W A + diag(prior)) F = A^T W r, W = diag(row_weight) (17,), A's block of hand h being its waist columns
     (waist_jacobian[h], 6 x 3, on the waist's rows) and its arm columns (arm_jacobian[h],
     6 x 7, on its arm's rows), solved by Gaussian elimination on the symmetric positive
     definite 12 x 12 system (work: JOINT_WORK scratch)."""
@@ -218,18 +248,19 @@ def joint_palm_wrenches_into(residual, arm_jacobian, waist_jacobian, arm_start, 
             hb, kb = b // 6, b % 6
             acc = 0.0
             for i in range(3):  # the waist carries both hands' loads
-                acc += waist_jacobian[ha, ka, i] * waist_jacobian[hb, kb, i]
+                acc += waist_jacobian[ha, ka, i] * row_weight[i] * waist_jacobian[hb, kb, i]
             if ha == hb:
+                c0 = arm_start[ha]
                 for c in range(7):
-                    acc += arm_jacobian[ha, ka, c] * arm_jacobian[ha, kb, c]
+                    acc += arm_jacobian[ha, ka, c] * row_weight[c0 + c] * arm_jacobian[ha, kb, c]
             m[a, b] = acc
         m[a, a] += prior[a]
         acc = 0.0
         for i in range(3):
-            acc += waist_jacobian[ha, ka, i] * residual[i]
+            acc += waist_jacobian[ha, ka, i] * row_weight[i] * residual[i]
         c0 = arm_start[ha]
         for c in range(7):
-            acc += arm_jacobian[ha, ka, c] * residual[c0 + c]
+            acc += arm_jacobian[ha, ka, c] * row_weight[c0 + c] * residual[c0 + c]
         m[a, n] = acc
     for p in range(n):  # no pivoting needed: the matrix is positive definite
         inv = 1.0 / m[p, p]

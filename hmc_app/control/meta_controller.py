@@ -59,10 +59,12 @@ from numba.experimental import structref
 from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, cartesian_impedance_torque
 from hmc_app.control.force_estimator import (
     JOINT_WORK,
+    LIMIT_BAND,
     MomentumObserver,
     apparent_gravity_into,
     joint_palm_wrenches_into,
     joint_prior,
+    limit_weights_into,
     observer_step,
     palm_wrenches_into,
 )
@@ -290,6 +292,9 @@ _TICK_FIELDS = (
     "waist_support",
     "wrench_prior",
     "wrench_work",
+    "joint_lower",
+    "joint_upper",
+    "row_weight",
     # targets (the current `ControlTargets`' arrays)
     "q_d",
     "dq_d",
@@ -482,9 +487,17 @@ def _tick(ws, q, dq, tau_measured, quat, gyro, acc, action):
         params[_P_OBSERVER_GAIN],
         dt,
     )
+    limit_weights_into(q, ws.joint_lower, ws.joint_upper, LIMIT_BAND, ws.row_weight)
     if params[_P_JOINT_WRENCH] != 0.0:
         joint_palm_wrenches_into(
-            ws.residual, ws.jacobian, ws.waist_jacobian, ws.arm_start, ws.wrench_prior, ws.wrench_work, ws.palm_wrench
+            ws.residual,
+            ws.jacobian,
+            ws.waist_jacobian,
+            ws.arm_start,
+            ws.row_weight,
+            ws.wrench_prior,
+            ws.wrench_work,
+            ws.palm_wrench,
         )
     else:
         palm_wrenches_into(ws.residual, ws.jt_pinv, ws.arm_start, ws.palm_wrench)
@@ -667,12 +680,14 @@ class MetaController:
         self._flags = np.zeros((2, _N), dtype=np.bool_)
         self._weights_used = np.zeros(len(EXPERTS))
         self._waist_jacobian = np.zeros((2, 6, 3))  # each palm's waist columns (joint solve)
+        self._row_weight = np.ones(_N)  # each joint's weight in the joint solve (its limits)
         self._ws = self._bind()
         self.reset()
 
     def _bind(self) -> _TickState:
         tree = self.model.kinematic_tree(PALM_SITES)
         rb = RigidBodyTerms(tree)
+        lower, upper = self.model.position_limits()
         h, obs = self.hands, self.observer
         v = self._gains.views
         pos, ji, ca, hy = v["position"], v["joint_impedance"], v["cartesian_impedance"], v["hybrid"]
@@ -738,6 +753,9 @@ class MetaController:
             waist_support=frame_support(tree, WAIST_COLUMNS),
             wrench_prior=joint_prior(),
             wrench_work=np.zeros(JOINT_WORK),
+            joint_lower=lower,
+            joint_upper=upper,
+            row_weight=self._row_weight,
             q_d=placeholder.q_d,
             dq_d=placeholder.dq_d,
             palm_position=placeholder.palm_position,
@@ -840,11 +858,14 @@ class MetaController:
     def palm_wrench_conditioning(self) -> np.ndarray:
         """Per hand (2,), the smallest singular value [-] of the Jacobian its palm wrench was
         solved through at the last tick: the palm's 6 x 7 over its arm (palm_wrench_solve
-        "arm") or 6 x 10 over the waist and its arm ("joint"). Below
+        "arm") or 6 x 10 over the waist and its arm ("joint", each column scaled by the square
+        root of its joint's weight, so a joint on its stop counts as absent). Below
         `force_estimator.WELL_CONDITIONED` a palm force and a palm moment look alike in the
         joint torques and the estimate is not to be trusted."""
         if self.config.palm_wrench_solve == "joint":
             jac = np.concatenate([self._waist_jacobian, self.hands.jacobian], axis=2)
+            w = np.sqrt(self._row_weight)
+            jac = jac * np.stack([np.r_[w[WAIST_COLUMNS], w[row]] for row in ARM_INDEX])[:, None, :]
         else:
             jac = self.hands.jacobian
         return np.linalg.svd(jac, compute_uv=False)[:, -1]

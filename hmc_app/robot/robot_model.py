@@ -112,6 +112,8 @@ class RobotModel:
         # Each MuJoCo body maps to (pinocchio parent joint, placement of the body in that joint's frame).
         where: dict[int, tuple[int, pin.SE3]] = {root: (0, pin.SE3.Identity())}
         armature: list[float] = []
+        lower: list[float] = []
+        upper: list[float] = []
         for body in range(root + 1, mj.nbody):
             parent = int(mj.body_parentid[body])
             if parent not in where:
@@ -128,6 +130,9 @@ class RobotModel:
                     pj, pin.JointModelRevoluteUnaligned(mj.jnt_axis[jid].copy()), placement, mj.joint(jid).name
                 )
                 armature.append(float(mj.dof_armature[mj.jnt_dofadr[jid]]))
+                limited = bool(mj.jnt_limited[jid])
+                lower.append(float(mj.jnt_range[jid, 0]) if limited else -np.inf)
+                upper.append(float(mj.jnt_range[jid, 1]) if limited else np.inf)
                 body_in_joint = offset.inverse()
             elif mj.body_jntnum[body] > 0:
                 continue  # a leg or another joint we do not model: its subtree is left out
@@ -155,7 +160,16 @@ class RobotModel:
         if order != list(self.joints):
             raise RobotDescriptionError(f"upper-body joints are not in the expected tree order: {order}")
         model.armature = np.array(armature)
+        model.lowerPositionLimit = np.array(lower)
+        model.upperPositionLimit = np.array(upper)
         return model
+
+    def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The joints' lower and upper position limits [rad] (copies; -inf / inf for a joint
+        the description leaves unlimited)."""
+        return np.array(self.model.lowerPositionLimit, dtype=float), np.array(
+            self.model.upperPositionLimit, dtype=float
+        )
 
     def kinematic_tree(self, frames: tuple[str, ...] = PALM_SITES) -> KinematicTree:
         """The model as `KinematicTree` arrays (copies), with `frames` as its frames."""
