@@ -1,6 +1,7 @@
 """The `hmc` command: one entry point with a subcommand per job.
 
     hmc teleop         the teleoperation page (viser) with the simulation in real time
+    hmc replay         recorded episodes played back in the browser
     hmc demos          scripted-expert demonstrations in bulk (`hmc_app.demos.cli`)
     hmc data           datasets from recordings, LeRobot export (`hmc_app.dataset.cli`)
     hmc record check   what a recording holds (`hmc_app.record.cli`)
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 
 from hmc_app.bench import TICKS
 from hmc_app.bench.estimator_bench import SOLVES, bench_estimator
@@ -186,6 +188,19 @@ def build_parser() -> argparse.ArgumentParser:
     bpl.add_argument("--kind", default=default_of(bench_pipeline, "kind"), help="expert kind (default %(default)s)")
     bpl.add_argument("--max-seconds", type=float, default=None, help="cap each episode's simulated time")
 
+    rp = sub.add_parser(
+        "replay",
+        help="play recorded episodes back in the browser (http://HOST:PORT)",
+        description="Serve a page that plays MCAP episodes back: a timeline with play/pause and speed, the robot "
+        "and the task objects posed from the recording, estimated and true palm forces, the phase and mode, "
+        "plots of weights, forces and stiffness, the head camera, the metadata and result; a list of the "
+        "episodes with Keep and Discard (the folder's curation.json, which hmc data build honours).",
+    )
+    rp.add_argument("paths", nargs="+", metavar="FILE|FOLDER", help="episode files or folders of them")
+    rp.add_argument("--host", default=DEFAULT_HOST, help="address to serve on (default %(default)s, this machine only)")
+    rp.add_argument("--port", type=int, default=DEFAULT_PORT, help="port to serve on (default %(default)s)")
+    rp.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+
     ip = sub.add_parser(
         "info",
         help="describe the robot and the task scenes",
@@ -205,6 +220,25 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         plugin.register(sub, bsub)
     return parser
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from hmc_app.teleop.replay import ReplayPage, replay_files
+
+    files = replay_files(args.paths)
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be positive, got {args.duration:g}")
+    page = ReplayPage(files, host=args.host, port=args.port)
+    print(f"hmc replay: {len(files)} episode(s) at {page.url}  (Ctrl-C stops)", flush=True)
+    end = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        page.stop()
+    return 0
 
 
 def _cmd_teleop(args: argparse.Namespace) -> int:
@@ -335,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "func", None) is not None:
             return int(args.func(args) or 0)
-        return {"teleop": _cmd_teleop, "bench": _cmd_bench, "info": _cmd_info}[args.command](args)
+        commands = {"teleop": _cmd_teleop, "replay": _cmd_replay, "bench": _cmd_bench, "info": _cmd_info}
+        return commands[args.command](args)
     except HmcError as exc:
         print(f"hmc: error: {exc}", file=sys.stderr)
         return 2

@@ -30,10 +30,13 @@ from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.tasks.task import TaskStatus
 from hmc_app.sim.whole_body import WholeBodyCommand
 
-__all__ = ["OperatorCommand", "TickRecord", "ControlSession", "SESSION_CAMERA_OWNER"]
+__all__ = ["OperatorCommand", "TickRecord", "ControlSession", "SESSION_CAMERA_OWNER", "SCENE_EVERY"]
 
 #: The owner of the camera request made by `ControlSession(camera_every=...)`.
 SESSION_CAMERA_OWNER = "session"
+#: Ticks between the scene states a `TickRecord` carries (10: 50 Hz at the 2 ms tick), what a
+#: recording's ``/truth/scene`` holds.
+SCENE_EVERY = 10
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,8 @@ class TickRecord:
     estimate of the environment's wrench on each palm [N, N m]; `palm_force_truth` (2, 3)
     the simulator's true contact force on each hand [N] (ground truth, not available on a
     real robot); `mode` the controller mode; `task` the task status when sampled (every
-    `status_every` ticks), else None."""
+    `status_every` ticks), else None; `scene_qpos` the simulator's whole joint state at the
+    reading (`Simulation.scene_qpos`, ground truth) every `SCENE_EVERY` ticks, else None."""
 
     tick: int
     state: RobotState
@@ -73,6 +77,7 @@ class TickRecord:
     palm_force_truth: np.ndarray
     mode: str
     task: TaskStatus | None
+    scene_qpos: np.ndarray | None = None
 
 
 class ControlSession:
@@ -187,6 +192,7 @@ class ControlSession:
             pending, self._pending = self._pending, None
         every = self._camera_every
         state = self.robot.read(camera=bool(every) and self._tick % every == 0)
+        scene = self.sim.scene_qpos() if self._tick % SCENE_EVERY == 0 else None
         if pending is not None:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)
             self._command = pending
@@ -215,6 +221,7 @@ class ControlSession:
             self.sim.true_palm_forces(),
             self.controller.status.mode,
             task,
+            scene,
         )
         self._tick += 1
         self.last = rec

@@ -27,6 +27,8 @@ from hmc_app.dataset.episode_samples import SampleSettings, episode_samples
 from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
 from hmc_app.dataset.statistics import DatasetStats
 from hmc_app.errors import ConfigError, DatasetError
+from hmc_app.record.curation import CURATION_FILE, discarded
+from hmc_app.record.episode_meta import RecordingError
 from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = ["build_dataset", "collect_recordings"]
@@ -34,8 +36,10 @@ __all__ = ["build_dataset", "collect_recordings"]
 
 def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
     """The episode files named by `paths`: files as given, directories expanded to their
-    ``*.mcap`` files (sorted, not recursive). Raises `DatasetError` for an empty list, a
-    missing path, a directory without recordings, or a file named twice."""
+    ``*.mcap`` files (sorted, not recursive) less those their curation file marks discarded
+    (`hmc_app.record.curation`, the replay page's "Discard"). Raises `DatasetError` for an
+    empty list, a missing path, a directory without recordings (or with every one
+    discarded), a bad curation file, or a file named twice."""
     if not paths:
         raise DatasetError("no recordings given: name one or more MCAP files or folders of them")
     out: list[Path] = []
@@ -45,7 +49,14 @@ def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
             found = sorted(q for q in p.glob("*.mcap") if q.is_file())
             if not found:
                 raise DatasetError(f"{p}: folder holds no .mcap recordings")
-            out.extend(found)
+            try:
+                dropped = discarded(p)
+            except RecordingError as exc:
+                raise DatasetError(str(exc)) from None
+            kept = [q for q in found if q.name not in dropped]
+            if not kept:
+                raise DatasetError(f"{p}: every recording in the folder is marked discarded ({CURATION_FILE})")
+            out.extend(kept)
         elif p.exists():
             out.append(p)
         else:
@@ -147,6 +158,9 @@ def build_dataset(
         bool(successful_only),
     )
     log = log or (lambda line: None)
+    left_out = sum(len({q.name for q in Path(r).glob("*.mcap")} & discarded(r)) for r in recordings if Path(r).is_dir())
+    if left_out:
+        log(f"left out {left_out} recording(s) marked discarded ({CURATION_FILE})")
 
     tmp = staging_folder(out)
     try:

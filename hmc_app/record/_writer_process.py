@@ -8,7 +8,7 @@ Messages from `EpisodeRecorder` arrive on stdin as length-prefixed pickles, in o
 * ("batch", [item, ...]): one control block's items in order, each one of
   ("layout", [(name, size), ...]) (once, first), ("ticks", block (n, width) float64, modes),
   ("command", t, dict), ("profiles", t, gains), ("whole_body", t, dict), ("task", t, dict),
-  ("image", t, rgb), ("event", t, bytes)
+  ("image", t, rgb), ("scene", t, qpos), ("event", t, bytes)
 * ("close", result) or ("discard",)
 
 Besides the messages named there it writes ``/operator/palm_targets`` (foxglove.PosesInFrame)
@@ -359,6 +359,8 @@ def _handle(w: _EpisodeWriter, item: tuple) -> bool:
         w.ticks(item[1], item[2])
     elif kind == "event":
         w.write(S.EVENTS, item[1], item[2])
+    elif kind == "scene":
+        w.write(S.SCENE, item[1], _dumps({"time": item[1], "qpos": item[2]}))
     elif kind in ("command", "profiles", "whole_body", "task", "image"):
         getattr(w, kind)(item[1], item[2])
     else:

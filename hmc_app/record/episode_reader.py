@@ -141,7 +141,9 @@ class Episode:
     palm_rotation (N, 2, 3, 3), palm_velocity (N, 2, 6); the palm pose from
     ``/operator/palm_targets`` in version 2 files), profiles ('<expert>.<gain>'),
     whole_body (vx, vy, yaw_rate, base_height, waist_roll, waist_pitch, waist_yaw).
-    task: sampled task status (success, failure, stages.*, metrics.*); events; images.
+    task: sampled task status (success, failure, stages.*, metrics.*); events; images;
+    scene: the simulator's whole qpos (N, nq) at 50 Hz (``/truth/scene``; empty in files
+    made before it was recorded).
     """
 
     path: Path
@@ -160,6 +162,7 @@ class Episode:
     task: Series
     events: list[OperatorEvent]
     images: ImageSequence
+    scene: Series
 
     # Shorthands the dataset builder uses most.
     @property
@@ -368,6 +371,7 @@ def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
         series(S.TASK),
         events,
         images,
+        series(S.SCENE),
     )
 
 

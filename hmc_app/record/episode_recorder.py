@@ -246,6 +246,9 @@ class EpisodeRecorder:
             )
         if st.rgb is not None:
             self._pending.append(("image", t, st.rgb))
+        scene = getattr(rec, "scene_qpos", None)
+        if scene is not None:
+            self._pending.append(("scene", t, scene))
         block = self._block
         if block is None:
             block = self._block = self._start_layout(rec)

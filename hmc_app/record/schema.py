@@ -40,6 +40,10 @@ channel                        schema                  rate
                                                        ``world`` -> ``pelvis``, the IMU
                                                        orientation (rotation only: the
                                                        robot does not measure its position)
+/truth/scene                   hmc.SceneState          every `SCENE_EVERY`-th tick of the
+                                                       session (50 Hz): the simulator's
+                                                       whole qpos (ground truth), which
+                                                       poses the scene on replay
 =============================  ======================  =====================================
 
 Poses. A rotation is stored as a unit quaternion (x, y, z, w; w >= 0), as Foxglove's
@@ -191,6 +195,16 @@ PALM_WRENCHES = _obj(
         "left": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
         "right": _vec(6, "fx, fy, fz [N], mx, my, mz [N m]"),
     },
+)
+
+SCENE_STATE = _obj(
+    "hmc.SceneState",
+    "GROUND TRUTH from the simulator (not available on a real robot): the scene's whole "
+    "MuJoCo joint state qpos in the model's order (the robot's floating base x, y, z [m] and "
+    "quaternion w, x, y, z, every joint [rad], the task objects' joints), for posing the "
+    "recorded scene on replay (`hmc replay`); the scene is rebuilt from the episode's task, "
+    "variation and seed (checked against scene_sha256).",
+    {"time": _TIME, "qpos": {"type": "array", "items": _NUM}},
 )
 
 PALM_FORCES = _obj(
@@ -414,6 +428,7 @@ EVENTS = "/operator/events"
 TASK = "/task/status"
 IMAGE = "/camera/head/compressed"
 TF = "/tf"
+SCENE = "/truth/scene"
 
 #: topic -> ChannelSpec, in registration order.
 CHANNELS: dict[str, ChannelSpec] = {
@@ -432,6 +447,7 @@ CHANNELS: dict[str, ChannelSpec] = {
         ChannelSpec(TASK, TASK_STATUS),
         ChannelSpec(IMAGE, COMPRESSED_IMAGE),
         ChannelSpec(TF, FRAME_TRANSFORMS),
+        ChannelSpec(SCENE, SCENE_STATE),
     )
 }
 

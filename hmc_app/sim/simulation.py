@@ -276,6 +276,11 @@ class Simulation:
         norms = np.linalg.norm(out, axis=1, keepdims=True)
         return np.divide(out, norms, out=np.zeros_like(out), where=norms > 1e-9)
 
+    def scene_qpos(self) -> np.ndarray:
+        """Ground truth, not available on a real robot: a copy of the whole scene's joint state
+        (MuJoCo qpos: the robot's floating base, its joints, the task objects' joints)."""
+        return self.data.qpos.copy()
+
     def upper_qpos(self) -> np.ndarray:
         return self.data.qpos[self._ix.qpos_upper].copy()
 
