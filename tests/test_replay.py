@@ -77,6 +77,7 @@ def test_the_replay_poses_the_scene_where_the_simulator_had_it(recorded):
     page = ReplayPage(replay_files([folder]), port=_free_port())
     try:
         assert "lift_bottle (seen, seed 0)" in page.info.content and "failure" in page.info.content
+        assert "lift_bottle seed 0" in page._labels[0] and page._labels[0].endswith("failure")
         view = page._view
         assert view is not None
         model, data = sim.model, mujoco.MjData(sim.model)

@@ -618,3 +618,18 @@ def test_taking_over_from_a_policy_and_handing_back_is_recorded_without_a_jump(t
         ("control", "policy", "hand back"),
         ("control", "operator", "policy stopped"),
     ]
+    # The correction data: only the operator's driving from the takeover to the hand back.
+    from hmc_app.dataset import build_dataset
+    from hmc_app.dataset.dataset import load_dataset
+
+    ep = read_episode(saved)
+    control = [e for e in ep.events if e.kind == "control"]
+    took, back = control[2].time, control[3].time
+    ds = load_dataset(build_dataset([saved], tmp_path / "corrections", interventions_only=True))
+    (entry,) = ds.meta["episodes"]
+    assert entry["intervention"] == 0 and ds.meta["interventions_only"]
+    t = np.asarray(ds.arrays["time"])
+    assert len(t) == entry["length"] >= 5  # 0.32 s at 25 Hz
+    assert t.min() >= took - 1e-9 and t.max() < back
+    everything = load_dataset(build_dataset([saved], tmp_path / "all"))
+    assert len(everything.arrays["time"]) > len(t) + 10  # the policy's and the idle operator's samples too

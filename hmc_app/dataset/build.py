@@ -23,7 +23,7 @@ from hmc_app.dataset.dataset import (
     is_dataset,
     proprio_slices,
 )
-from hmc_app.dataset.episode_samples import SampleSettings, episode_samples
+from hmc_app.dataset.episode_samples import SampleSettings, episode_samples, intervention_segments
 from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
 from hmc_app.dataset.statistics import DatasetStats
 from hmc_app.errors import ConfigError, DatasetError
@@ -115,6 +115,7 @@ def build_dataset(
     router_tau: float = 0.2,
     overwrite: bool = False,
     successful_only: bool = False,
+    interventions_only: bool = False,
     workers: int = 1,
     log: Callable[[str], None] | None = None,
 ) -> Path:
@@ -127,7 +128,10 @@ def build_dataset(
     recordings that were not closed cleanly (otherwise they are an error); router_tau:
     time constant of the router target's low-pass filter [s]; overwrite: replace an
     existing dataset at `out`; successful_only: skip episodes whose recorded result is not
-    a success (listed under ``skipped`` in meta.json); workers: processes reading the
+    a success (listed under ``skipped`` in meta.json); interventions_only: keep only the
+    operator's corrections of a policy (`intervention_segments`: from a takeover to the hand
+    back, by the recordings' ``control`` events), each one an episode of the dataset
+    (``intervention`` in its entry, the DAgger-style correction data); workers: processes reading the
     recordings in parallel (the dataset is the same for any number); log: called with one
     line per episode, in the recordings' order.
 
@@ -156,6 +160,7 @@ def build_dataset(
         bool(recover),
         float(router_tau),
         bool(successful_only),
+        bool(interventions_only),
     )
     log = log or (lambda line: None)
     left_out = sum(len({q.name for q in Path(r).glob("*.mcap")} & discarded(r)) for r in recordings if Path(r).is_dir())
@@ -194,40 +199,60 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
         return {"skipped": "no operator command in the recording", "log": f"{p}: skipped (no operator command)"}
     non_position = int(arrays.pop("_non_position"))
     phases = arrays.pop("_phases")
+    n_all = len(arrays["time"])
+    segments = [(0, n_all)]
+    if s.interventions_only:
+        segments = intervention_segments(ep, arrays["time"])
+        if not segments:
+            return {"skipped": "no operator intervention", "log": f"{p}: skipped (no operator intervention)"}
     for name, arr in arrays.items():
         np.save(parts / f"{i:06d}.{name}.npy", arr)
-    n = len(arrays["time"])
-    counts = np.bincount(arrays["modality"], minlength=len(EXPERTS))
+    n = sum(hi - lo for lo, hi in segments)
     meta, result = ep.meta, ep.result or {}
     tag = "" if ep.closed_cleanly else " (recovered)"
+    if s.interventions_only:
+        tag += f", {len(segments)} intervention(s)"
+    entry = {
+        "file": str(p.resolve()),
+        "name": p.stem,
+        "task": meta.get("task"),
+        "variation": meta.get("variation"),
+        "seed": meta.get("seed"),
+        "source": meta.get("source"),
+        "operator": meta.get("operator"),
+        "robot_sha256": meta.get("robot_sha256"),
+        "software_version": meta.get("software_version"),
+        "recording_schema_version": meta.get("schema_version"),
+        "success": ep.success,
+        "stages": result.get("stages", {}),
+        "closed_cleanly": ep.closed_cleanly,
+        "position_only": s.position_only,
+        "palm_wrench_solve": _palm_wrench_solve(meta),
+        "duration": ep.duration,
+        "phases": phases,
+    }
+    episodes = []
+    for k, (lo, hi) in enumerate(segments):
+        counts = np.bincount(arrays["modality"][lo:hi], minlength=len(EXPERTS))
+        whole = (lo, hi) == (0, n_all)
+        episodes.append(
+            {
+                **entry,
+                "length": hi - lo,
+                "t_start": float(arrays["time"][lo]),
+                "t_end": float(arrays["time"][hi - 1]),
+                "images": int(arrays["image_valid"][lo:hi].sum()),
+                "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
+                # in a segment: its samples commanding another expert than position
+                "non_position_samples": non_position if whole else int((arrays["modality"][lo:hi] != 0).sum()),
+                **({"intervention": k, "part_range": [lo, hi]} if s.interventions_only else {}),
+            }
+        )
     return {
         "names": list(arrays),
         "log": f"{p}: {n} samples, {ep.duration:.2f} s, task {meta.get('task')}, success {ep.success}{tag}",
-        "episode": {
-            "file": str(p.resolve()),
-            "name": p.stem,
-            "task": meta.get("task"),
-            "variation": meta.get("variation"),
-            "seed": meta.get("seed"),
-            "source": meta.get("source"),
-            "operator": meta.get("operator"),
-            "robot_sha256": meta.get("robot_sha256"),
-            "software_version": meta.get("software_version"),
-            "recording_schema_version": meta.get("schema_version"),
-            "success": ep.success,
-            "stages": result.get("stages", {}),
-            "closed_cleanly": ep.closed_cleanly,
-            "position_only": s.position_only,
-            "palm_wrench_solve": _palm_wrench_solve(meta),
-            "length": n,
-            "t_start": float(arrays["time"][0]),
-            "t_end": float(arrays["time"][-1]),
-            "duration": ep.duration,
-            "images": int(arrays["image_valid"].sum()),
-            "modality_samples": {name: int(c) for name, c in zip(EXPERTS, counts)},
-            "non_position_samples": non_position,
-            "phases": phases,
-        },
+        "episodes": episodes,
+        "segments": segments,
     }
 
 
@@ -255,7 +280,7 @@ def _build_into(
     parts.mkdir()
     stats = DatasetStats()
     episodes: list[dict[str, Any]] = []
-    part_of: list[int] = []  # the recording index of each episode's parts
+    part_of: list[tuple[int, int, int]] = []  # per episode: its recording's parts and its rows there
     skipped: list[dict[str, str]] = []
     total = 0
     jobs = [(i, p, s, parts) for i, p in enumerate(files)]
@@ -264,13 +289,17 @@ def _build_into(
         if "skipped" in r:
             skipped.append({"file": str(p), "reason": r["skipped"]})
             continue
-        e = len(episodes)
-        stats.add({name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]})
-        n = r["episode"]["length"]
-        episodes.append({"index": e, **r["episode"], "start": total, "end": total + n})
-        part_of.append(i)
-        total += n
+        loaded = {name: np.load(parts / f"{i:06d}.{name}.npy", mmap_mode="r") for name in r["names"]}
+        for (lo, hi), entry in zip(r["segments"], r["episodes"]):
+            stats.add({name: arr[lo:hi] for name, arr in loaded.items()})
+            n = hi - lo
+            episodes.append({"index": len(episodes), **entry, "start": total, "end": total + n})
+            part_of.append((i, lo, hi))
+            total += n
+        del loaded
     if total == 0:
+        if s.interventions_only:
+            raise DatasetError("no samples: none of the recordings holds an operator's correction of a policy")
         raise DatasetError("no samples: none of the recordings holds an operator command")
 
     shapes: dict[str, tuple[int, ...]] = {}
@@ -283,9 +312,11 @@ def _build_into(
             if name == "episode_index":  # known without a part of its own
                 mm[ep_meta["start"] : ep_meta["end"]] = e
                 continue
-            part = parts / f"{part_of[e]:06d}.{name}.npy"
-            mm[ep_meta["start"] : ep_meta["end"]] = np.load(part, mmap_mode="r")
-            part.unlink()
+            i, lo, hi = part_of[e]
+            part = parts / f"{i:06d}.{name}.npy"
+            mm[ep_meta["start"] : ep_meta["end"]] = np.load(part, mmap_mode="r")[lo:hi]
+            if e + 1 == len(episodes) or part_of[e + 1][0] != i:  # the recording's last segment
+                part.unlink()
         mm.flush()
         del mm
     shutil.rmtree(parts)
@@ -301,6 +332,7 @@ def _build_into(
         "image_size": s.image_size,
         "chunk_size": s.chunk,
         "position_only": s.position_only,
+        "interventions_only": s.interventions_only,
         "recover": s.recover,
         "palm_wrench_solve": solve,
         "router_filter": {

@@ -124,6 +124,13 @@ def _build_options(p: argparse.ArgumentParser, *, defaults: bool) -> None:
         help=f"skip episodes whose recorded result is not a success (listed as skipped){note}",
     )
     p.add_argument(
+        "--interventions-only",
+        action="store_true",
+        default=d("interventions_only"),
+        help="keep only the operator's corrections of a policy (from a takeover to the hand back, by the "
+        f"recordings' control events), each one an episode of the dataset{note}",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=d("workers"),
@@ -150,6 +157,7 @@ def cmd_data_build(args: argparse.Namespace) -> int:
         router_tau=args.router_tau,
         overwrite=args.overwrite,
         successful_only=args.successful_only,
+        interventions_only=args.interventions_only,
         workers=args.workers,
         log=log,
     )
@@ -179,6 +187,7 @@ def cmd_data_export_lerobot(args: argparse.Namespace) -> int:
         "position_only": "position_only",
         "recover": "recover",
         "successful_only": "successful_only",
+        "interventions_only": "interventions_only",
         "workers": "workers",
     }
     options = {k: getattr(args, a) for a, k in names.items() if getattr(args, a) not in (None, False)}

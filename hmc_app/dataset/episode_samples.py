@@ -13,7 +13,7 @@ from hmc_app.dataset.action_layout import ACTION_LAYOUT, EXPERTS, WHOLE_BODY_FIE
 from hmc_app.dataset.dataset import PROPRIO_SIZE
 from hmc_app.errors import DatasetError
 
-__all__ = ["SampleSettings", "episode_samples", "router_target", "resize_image", "phase_at"]
+__all__ = ["intervention_segments", "SampleSettings", "episode_samples", "router_target", "resize_image", "phase_at"]
 
 _EPS = 1e-9  # [s] tolerance when matching sample times to tick times
 
@@ -35,6 +35,36 @@ def router_target(times: np.ndarray, modality: np.ndarray, tau: float, n_experts
     for i in range(1, len(modality)):
         g += alpha[i - 1] * (onehot[i] - g)
         out[i] = g
+    return out
+
+
+def intervention_segments(ep, times: np.ndarray) -> list[tuple[int, int]]:
+    """The operator's corrections of a policy, as index ranges [lo, hi) into `times` [s]:
+    the runs of samples at which the recording's ``control`` events say the operator drives
+    and the owner before was a policy (a takeover, or the operator going on after the policy
+    stopped), each until the next change of owner. Samples before the first ``control``
+    event, the operator's driving before any policy, and the policy's own samples are not
+    corrections. Runs shorter than two samples are dropped."""
+    events = [e for e in ep.events if e.kind == "control" and "owner" in e.data]
+    if not events:
+        return []
+    t = np.array([e.time for e in events])
+    owners = [str(e.data["owner"]) for e in events]
+    correcting = np.array([o == "operator" and i > 0 and owners[i - 1] == "policy" for i, o in enumerate(owners)])
+    k = np.searchsorted(t, np.asarray(times) + _EPS, side="right") - 1
+    inside = (k >= 0) & correcting[np.clip(k, 0, None)]
+    out = []
+    i, n = 0, len(inside)
+    while i < n:
+        if not inside[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and inside[j] and k[j] == k[i]:
+            j += 1
+        if j - i >= 2:
+            out.append((i, j))
+        i = j
     return out
 
 
@@ -76,6 +106,7 @@ class SampleSettings:
     recover: bool
     router_tau: float
     successful_only: bool = False
+    interventions_only: bool = False
 
 
 def resize_image(img: np.ndarray, size: int) -> np.ndarray:

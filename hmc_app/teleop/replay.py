@@ -36,12 +36,14 @@ from hmc_app.teleop.runner import SceneSnapshot
 from hmc_app.teleop.scene_view import SceneView
 from hmc_app.vocabulary import EXPERTS, PALM_SITES
 
-__all__ = ["ReplayPage", "replay_files", "SPEEDS", "PLOT_WINDOW_S", "FRAME_RATE"]
+__all__ = ["ReplayPage", "replay_files", "SPEEDS", "PLOT_WINDOW_S", "FRAME_RATE", "SUMMARY_LIMIT"]
 
 #: Playback speeds offered [x real time].
 SPEEDS = ("0.25", "0.5", "1", "2", "4")
 #: The plots show this much [s] of the episode, ending at the cursor.
 PLOT_WINDOW_S = 10.0
+#: Folders of up to this many files list each episode's task, seed, length and outcome.
+SUMMARY_LIMIT = 200
 #: Playback frames per second of wall time.
 FRAME_RATE = 20.0
 #: Plot points per series (the window is decimated to this).
@@ -121,9 +123,10 @@ class ReplayPage:
         self._view: SceneView | None = None
         self._playing = False
         self._stop = threading.Event()
+        self._labels = self._summaries()
         g = self.server.gui
         with g.add_folder("Episodes"):
-            self.episode_list = g.add_dropdown("Episode", [self._label(i) for i in range(len(files))])
+            self.episode_list = g.add_dropdown("Episode", self._labels)
             self.info = g.add_markdown("")
             self.keep = g.add_button("Keep")
             self.discard = g.add_button("Discard")
@@ -150,10 +153,31 @@ class ReplayPage:
 
     # -- episodes ------------------------------------------------------------------------
     def _label(self, i: int) -> str:
-        return f"{i + 1}. {self.files[i].name}"
+        return self._labels[i]
 
     def _index(self) -> int:
-        return [self._label(i) for i in range(len(self.files))].index(self.episode_list.value)
+        return self._labels.index(self.episode_list.value)
+
+    def _summaries(self) -> list[str]:
+        """One line per file: its task, seed, length and outcome (from a scan of the file;
+        names only past `SUMMARY_LIMIT` files, so a large folder opens at once)."""
+        from hmc_app.record import check_recording
+
+        out = []
+        for i, path in enumerate(self.files):
+            label = f"{i + 1}. {path.name}"
+            if len(self.files) <= SUMMARY_LIMIT:
+                try:
+                    r = check_recording(path)
+                    if r.result is None:
+                        outcome = "not closed cleanly"
+                    else:
+                        outcome = "success" if r.result.get("success") == "true" else "failure"
+                    label += f" · {r.meta.get('task')} seed {r.meta.get('seed')} · {r.duration:.1f} s · {outcome}"
+                except RecordingError as exc:
+                    label += f" · unreadable ({str(exc)[:60]})"
+            out.append(label)
+        return out
 
     def show(self, index: int) -> None:
         """Load episode `index` and put the cursor at its start."""
