@@ -309,3 +309,67 @@ def test_head_camera_panel_shows_live_frames_on_the_page(app, page):
     assert _wait_for(lambda: source() != first, 30), "the page's image did not change"
     box.dispatch_event("click")
     assert _wait_for(lambda: app.camera._thread is None, 30)
+
+
+def _project(camera, box, points: np.ndarray) -> np.ndarray:
+    """(N, 2) page pixels of world points (N, 3) through the tab's own camera as the server
+    knows it (viser's OpenCV convention: +z forward, +y down; vertical field of view), on
+    the canvas's bounding box."""
+    from hmc_app.geometry import quaternion_wxyz_to_matrix
+
+    r = quaternion_wxyz_to_matrix(np.asarray(camera.wxyz))
+    pc = (np.atleast_2d(points) - np.asarray(camera.position)) @ r  # camera frame
+    f = 0.5 * box["height"] / np.tan(0.5 * float(camera.fov))
+    return np.stack(
+        [
+            box["x"] + 0.5 * box["width"] + f * pc[:, 0] / pc[:, 2],
+            box["y"] + 0.5 * box["height"] + f * pc[:, 1] / pc[:, 2],
+        ],
+        axis=1,
+    )
+
+
+def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
+    """As a person does it: the right hand gizmo's arrow is found on screen by projecting it
+    through the tab's own camera (no fixed pixels), the mouse presses on it, drags along it
+    and lets go; the gizmo, the hand target and then the simulated palm move that way."""
+    from hmc_app.geometry import quaternion_wxyz_to_matrix
+
+    (client,) = app.server.get_clients().values()
+    assert _wait_for(lambda: client.camera.update_timestamp > 0, 30), "the tab never reported its camera"
+    handle = app.gizmos.hands[1]
+    scale = 0.18  # the hand gizmos' arrow length [m] (hmc_app.teleop.gizmos)
+    box = page.locator("canvas").first.bounding_box(timeout=60_000)
+    assert box is not None
+    origin = np.array(handle.position)
+    axes = quaternion_wxyz_to_matrix(np.asarray(handle.wxyz)).T  # rows: the gizmo's x, y, z in the world
+    # the arrow that looks longest on screen is the easiest to hit
+    lengths = [
+        np.linalg.norm(np.diff(_project(client.camera, box, np.stack([origin, origin + scale * a])), axis=0))
+        for a in axes
+    ]
+    k = int(np.argmax(lengths))
+    axis = axes[k]
+    ends = _project(client.camera, box, np.stack([origin, origin + scale * axis]))
+    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    palm0 = app.engine.snapshot().palm_pos[1].copy()
+    target0 = app.engine.operator.hand_targets()[0][1].copy()
+    moved = False
+    for frac in (0.75, 0.6, 0.9):  # along the arrow's pickable length, as a hand would retry
+        start = ends[0] + frac * (ends[1] - ends[0])
+        page.mouse.move(*start)
+        page.mouse.down()
+        for step in range(1, 11):
+            page.mouse.move(*(start + along * 6.0 * step))
+            time.sleep(0.05)
+        page.mouse.up()
+        if _wait_for(lambda: (np.array(handle.position) - origin) @ axis > 0.01, 10):
+            moved = True
+            break
+    assert moved, f"the drag did not move the gizmo (arrow {k}, {lengths[k]:.0f} px on screen)"
+    shift = (np.array(handle.position) - origin) @ axis
+    in_pelvis = app.engine.snapshot().pelvis_rot.T @ axis  # the hand targets are in the pelvis frame
+    assert _wait_for(lambda: (app.engine.operator.hand_targets()[0][1] - target0) @ in_pelvis > 0.5 * shift, 10)
+    assert _wait_for(lambda: (app.engine.snapshot().palm_pos[1] - palm0) @ axis > 0.5 * shift, 15), (
+        "the simulated palm did not follow the gizmo"
+    )
