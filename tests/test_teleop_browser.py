@@ -329,10 +329,11 @@ def _project(camera, box, points: np.ndarray) -> np.ndarray:
     )
 
 
-def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
-    """As a person does it: the right hand gizmo's arrow is found on screen by projecting it
-    through the tab's own camera (no fixed pixels), the mouse presses on it, drags along it
-    and lets go; the gizmo, the hand target and then the simulated palm move that way."""
+def _drag_right_hand_arrow(app, page) -> tuple[np.ndarray, float]:
+    """Press on the right hand gizmo's arrow that looks longest on screen (found by
+    projecting it through the tab's own camera), drag along it and let go, retrying along
+    the arrow as a hand would. Returns the arrow's world axis and how far [m] the gizmo moved
+    along it (asserted to be more than 1 cm)."""
     from hmc_app.geometry import quaternion_wxyz_to_matrix
 
     (client,) = app.server.get_clients().values()
@@ -343,7 +344,6 @@ def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
     assert box is not None
     origin = np.array(handle.position)
     axes = quaternion_wxyz_to_matrix(np.asarray(handle.wxyz)).T  # rows: the gizmo's x, y, z in the world
-    # the arrow that looks longest on screen is the easiest to hit
     lengths = [
         np.linalg.norm(np.diff(_project(client.camera, box, np.stack([origin, origin + scale * a])), axis=0))
         for a in axes
@@ -352,10 +352,7 @@ def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
     axis = axes[k]
     ends = _project(client.camera, box, np.stack([origin, origin + scale * axis]))
     along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
-    palm0 = app.engine.snapshot().palm_pos[1].copy()
-    target0 = app.engine.operator.hand_targets()[0][1].copy()
-    moved = False
-    for frac in (0.75, 0.6, 0.9):  # along the arrow's pickable length, as a hand would retry
+    for frac in (0.75, 0.6, 0.9):  # along the arrow's pickable length
         start = ends[0] + frac * (ends[1] - ends[0])
         page.mouse.move(*start)
         page.mouse.down()
@@ -364,12 +361,46 @@ def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
             time.sleep(0.05)
         page.mouse.up()
         if _wait_for(lambda: (np.array(handle.position) - origin) @ axis > 0.01, 10):
-            moved = True
-            break
-    assert moved, f"the drag did not move the gizmo (arrow {k}, {lengths[k]:.0f} px on screen)"
-    shift = (np.array(handle.position) - origin) @ axis
+            return axis, float((np.array(handle.position) - origin) @ axis)
+    raise AssertionError(f"the drag did not move the gizmo (arrow {k}, {lengths[k]:.0f} px on screen)")
+
+
+def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
+    """As a person does it: the right hand gizmo's arrow is found on screen by projecting it
+    through the tab's own camera (no fixed pixels), the mouse presses on it, drags along it
+    and lets go; the gizmo, the hand target and then the simulated palm move that way."""
+    palm0 = app.engine.snapshot().palm_pos[1].copy()
+    target0 = app.engine.operator.hand_targets()[0][1].copy()
+    axis, shift = _drag_right_hand_arrow(app, page)
     in_pelvis = app.engine.snapshot().pelvis_rot.T @ axis  # the hand targets are in the pelvis frame
     assert _wait_for(lambda: (app.engine.operator.hand_targets()[0][1] - target0) @ in_pelvis > 0.5 * shift, 10)
     assert _wait_for(lambda: (app.engine.snapshot().palm_pos[1] - palm0) @ axis > 0.5 * shift, 15), (
         "the simulated palm did not follow the gizmo"
     )
+
+
+def test_grabbing_a_gizmo_while_a_policy_drives_takes_over_and_hand_back_returns_it(app, page):
+    """A policy drives; the operator drags a hand gizmo with the mouse: control passes to
+    the operator (the policy held, not stopped) and the palm follows the gizmo; the Policy
+    tab's "Hand back" gives the same policy the robot again."""
+    e = app.engine
+    _open_tab(page, "Policy")
+    page.get_by_role("button", name="Run policy").dispatch_event("click")
+    assert _wait_for(lambda: e.policy is not None and e.control_owner == "policy", 60), "the policy did not start"
+    op = e.policy
+    assert _wait_for(lambda: op.actions >= 5, 60)
+    _drag_right_hand_arrow(app, page)
+    assert _wait_for(lambda: e.control_owner == "operator", 10), e.control_owner
+    assert e.policy is None and e.held_policy is op
+    gizmo = app.gizmos.hands[1]
+
+    def gap() -> float:  # [m] from the simulated palm to where the operator's gizmo is
+        return float(np.linalg.norm(e.snapshot().palm_pos[1] - np.array(gizmo.position)))
+
+    assert _wait_for(lambda: gap() < 0.03, 15), f"the palm stayed {gap():.3f} m from the gizmo"
+    page.get_by_role("button", name="Hand back").dispatch_event("click")
+    assert _wait_for(lambda: e.policy is op and e.control_owner == "policy", 30)
+    actions = op.actions
+    assert _wait_for(lambda: op.actions > actions, 30)  # acting again
+    page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
+    assert _wait_for(lambda: e.policy is None, 30)

@@ -29,6 +29,7 @@ from hmc_app.dataset.statistics import DatasetStats
 from hmc_app.errors import ConfigError, DatasetError
 from hmc_app.record.curation import CURATION_FILE, discarded
 from hmc_app.record.episode_meta import RecordingError
+from hmc_app.record.episode_reader import episode_files
 from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = ["build_dataset", "collect_recordings"]
@@ -42,25 +43,15 @@ def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
     discarded), a bad curation file, or a file named twice."""
     if not paths:
         raise DatasetError("no recordings given: name one or more MCAP files or folders of them")
-    out: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            found = sorted(q for q in p.glob("*.mcap") if q.is_file())
-            if not found:
-                raise DatasetError(f"{p}: folder holds no .mcap recordings")
-            try:
-                dropped = discarded(p)
-            except RecordingError as exc:
-                raise DatasetError(str(exc)) from None
-            kept = [q for q in found if q.name not in dropped]
-            if not kept:
-                raise DatasetError(f"{p}: every recording in the folder is marked discarded ({CURATION_FILE})")
-            out.extend(kept)
-        elif p.exists():
-            out.append(p)
-        else:
-            raise DatasetError(f"{p}: no such file or folder")
+    try:
+        named = episode_files(paths)
+        dropped = {folder: discarded(folder) for folder in {f for _, f in named if f is not None}}
+    except RecordingError as exc:
+        raise DatasetError(str(exc)) from None
+    out = [p for p, folder in named if folder is None or p.name not in dropped[folder]]
+    for folder in dropped:
+        if not any(p.parent == folder for p in out):
+            raise DatasetError(f"{folder}: every recording in the folder is marked discarded ({CURATION_FILE})")
     seen: dict[Path, Path] = {}
     for p in out:
         key = p.resolve()

@@ -33,7 +33,7 @@ from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.mcap_scan import scan_file, validate_scan
 from hmc_app.record.schema import EXPERTS
 
-__all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "read_episode"]
+__all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "read_episode", "episode_files"]
 
 
 class OperatorEvent(NamedTuple):
@@ -418,3 +418,22 @@ def _with_palm_targets(path: Path, command: Series, payloads: list[bytes], clean
     fields["palm_position"] = pos
     fields["palm_rotation"] = quaternion_xyzw_to_matrix(quat) if n else np.zeros((0, 2, 3, 3))
     return Series(command.topic, fields)
+
+
+def episode_files(paths) -> list[tuple[Path, Path | None]]:
+    """The episode files named by `paths`, each with the folder it was listed from: a file
+    as given (folder None), a folder expanded to its ``*.mcap`` files in name order (not
+    recursive). Raises `RecordingError` for a missing path or a folder without recordings."""
+    out: list[tuple[Path, Path | None]] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found = sorted(q for q in p.glob("*.mcap") if q.is_file())
+            if not found:
+                raise RecordingError(f"{p}: folder holds no .mcap recordings")
+            out.extend((q, p) for q in found)
+        elif p.exists():
+            out.append((p, None))
+        else:
+            raise RecordingError(f"{p}: no such file or folder")
+    return out

@@ -31,6 +31,7 @@ import hmc_app.record.curation as curation
 from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.record import Episode, read_episode
 from hmc_app.record.episode_meta import RecordingError
+from hmc_app.record.episode_reader import episode_files
 from hmc_app.teleop.address import DEFAULT_HOST, check_port_free
 from hmc_app.teleop.runner import SceneSnapshot
 from hmc_app.teleop.scene_view import SceneView
@@ -53,22 +54,11 @@ _COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728")
 
 def replay_files(paths: list[str | Path]) -> list[Path]:
     """The episode files named by `paths` (files as given, folders expanded to their sorted
-    ``*.mcap``); raises `RecordingError` naming a missing path or an empty folder."""
-    out: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            found = sorted(q for q in p.glob("*.mcap") if q.is_file())
-            if not found:
-                raise RecordingError(f"{p}: folder holds no .mcap recordings")
-            out.extend(found)
-        elif p.is_file():
-            out.append(p)
-        else:
-            raise RecordingError(f"{p}: no such file or folder")
-    if not out:
+    ``*.mcap``, discarded ones included, so they can be kept again); raises `RecordingError`
+    naming a missing path or an empty folder."""
+    if not paths:
         raise RecordingError("no recordings given: name an MCAP file or a folder of them")
-    return out
+    return [p for p, _ in episode_files(paths)]
 
 
 @dataclass
