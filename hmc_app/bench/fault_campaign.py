@@ -338,8 +338,48 @@ def _load_dataset(path: Path) -> object:
     return load_dataset(path)
 
 
+def _writer_dies(repeats: int) -> FaultResult:
+    """The page's recorder loses its writer process mid-recording (killed; what a full disk
+    or a crashed encoder looks like from the loop): the promise is that the simulation runs
+    on, the recording stops with a message, and the ticks already written read back."""
+    import tempfile
+
+    from hmc_app.record import check_recording
+    from hmc_app.teleop.engine import TeleopEngine
+    from hmc_app.teleop.recording import RecordingControl
+
+    ok, outcome, lost = True, "", "nothing"
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            engine = TeleopEngine("lift_bottle", realtime=False)
+            rc = RecordingControl(engine, folder=tmp)
+            rc.start("writer_dies")
+            engine.advance(1.0)
+            rec = rc.recorder
+            assert rec is not None
+            rec._proc.kill()
+            rec._proc.wait()
+            t0 = engine.sim.time
+            try:
+                engine.advance(1.0)
+                runs = engine.sim.time > t0 + 0.9
+            except Exception as exc:
+                runs, outcome = False, f"the simulation stopped: {type(exc).__name__}: {exc}"
+            saved = rc.last_path
+            good = runs and not rc.recording and rc.failure is not None and saved is not None
+            if good and saved is not None:
+                report = check_recording(saved)
+                seconds = report.duration
+                outcome = f"simulation ran on; recording stopped ({str(rc.failure)[-60:]}); {seconds:.1f} s readable"
+                lost = f"{1.0 - seconds:.1f} s of the 1 s recorded before (the writer's open chunk) and all after"
+                good = not report.closed_cleanly and seconds > 0.4
+            ok = ok and good
+    return FaultResult("files", "the page's recorder loses its writer process mid-episode", repeats, outcome, ok, lost)
+
+
 def _file_faults(repeats: int) -> list[FaultResult]:
     return [
+        _writer_dies(repeats),
         _file_fault("checkpoint truncated to half its size", _truncated, _load_checkpoint, repeats),
         _file_fault("checkpoint weights not a safetensors file", _not_safetensors, _load_checkpoint, repeats),
         _file_fault("checkpoint weights of another model size", _other_model, _load_checkpoint, repeats),

@@ -467,6 +467,11 @@ class Dashboard:
         )
         if self.mode_text.content != mode_text:
             self.mode_text.content = mode_text
+        failure = self.app.recording.failure
+        if failure is not None:
+            text = f"Recording stopped by itself, the simulation runs on: {failure}"
+            if self.rec_text.content != text:
+                self.rec_text.content = text
 
 
 def saturation_text(saturated: np.ndarray) -> str:

@@ -51,6 +51,10 @@ class RecordingControl:
         #: The last saved episode's result: success, its source ("operator" when marked,
         #: else "checker") and the task's stages.
         self.last_result: dict | None = None
+        #: Why the last recording stopped by itself (its writer failed: a full disk, the
+        #: writer process gone), or None. The simulation runs on; the file keeps what was
+        #: written (`hmc record check` reads its complete chunks).
+        self.failure: str | None = None
 
     def path_for(self, name: str, folder: str | None = None) -> Path:
         """Where episode `name` goes: the recordings folder, or its sub-folder `folder`
@@ -80,7 +84,9 @@ class RecordingControl:
         # Head-camera images go into the recording at the policy rate, whoever else wants
         # images too (policy mode); the metadata carries the scene and robot hashes.
         session.request_camera(CAMERA_OWNER, RECORD_CAMERA_EVERY)
-        self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop")).attach(session)
+        self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop"))
+        session.listeners.append(self._on_tick)
+        self.failure = None
         self.path = path
         self.outcome = None
         # The state at the start: who drives, and a running script's phase.
@@ -109,12 +115,33 @@ class RecordingControl:
         if rec is not None:
             rec.event("phase", phase=change.phase, expert=change.expert, cause=change.cause)
 
+    def _on_tick(self, record) -> None:
+        """The session's listener: one tick into the recorder. A recorder that fails (its
+        writer gone, a full disk) stops the recording, not the simulation: the loop thread
+        must never die of a log."""
+        from hmc_app.record import RecordingError
+
+        rec = self.recorder
+        if rec is None:
+            return
+        try:
+            rec.on_tick(record)
+        except RecordingError as exc:
+            self.failure = str(exc)
+            self._detach()
+            self.last_path, self.path = self.path, None
+
     def _detach(self):
-        """Stop taking ticks (close/discard detach the recorder from the session) and
-        withdraw the recording's camera request (other owners' requests stay)."""
+        """Stop taking ticks and withdraw the recording's camera request (other owners'
+        requests stay)."""
         rec, self.recorder = self.recorder, None
+        session = self.engine.session
+        try:
+            session.listeners.remove(self._on_tick)
+        except ValueError:
+            pass
         if rec is not None:
-            self.engine.session.release_camera(CAMERA_OWNER)
+            session.release_camera(CAMERA_OWNER)
         return rec
 
     def stop(self) -> Path | None:
