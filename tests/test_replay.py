@@ -18,6 +18,7 @@ from hmc_app.errors import DatasetError
 from hmc_app.record import read_episode
 from hmc_app.record.curation import CURATION_FILE, discarded, mark, verdict
 from hmc_app.record.episode_meta import RecordingError
+from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.session import SCENE_EVERY
 
 SECONDS = 2.0
@@ -94,6 +95,12 @@ def test_the_replay_poses_the_scene_where_the_simulator_had_it(recorded):
             moved.append(np.array(view.frames[wrist].position))
         assert np.linalg.norm(moved[2] - moved[0]) > 0.02  # the hand reached toward the bottle
         assert "phase" in page.now.content
+        # the torque plot ends at the cursor with the recorded applied torque
+        ep = read_episode(files[0])
+        k = int(np.searchsorted(ep.time, float(times[-1]), side="right")) - 1
+        elbow = UPPER_BODY_JOINTS.index("right_elbow_joint")
+        plotted = page.plots["torque"].data
+        assert plotted[0][-1] == ep.time[k] and plotted[4][-1] == ep.state.tau[k, elbow]
         page.episode_list.value = page._label(1)
         assert "seed 1" in page.info.content
     finally:

@@ -6,10 +6,11 @@ episode's metadata (task, variation, seed: the same MJCF, checked against the re
 joint state at 50 Hz): the robot, its floating base and the task's objects. Beside it: a
 timeline slider with play/pause and speed, the estimated (orange) and true (green) palm
 forces from ``/control/palm_wrench_estimate`` and ``/truth/palm_force``, the script's phase
-(``phase`` events) and the controller's mode, the blend weights, stiffness and forces as
-plots that end at the cursor, the head-camera frame, the metadata and the result; a list
-of the folder's episodes (outcome, length, task) with "Keep" and "Discard", written to the
-folder's curation file (`hmc_app.record.curation`), which `hmc data build` honours.
+(``phase`` events) and the controller's mode, the blend weights, stiffness, forces and the
+shoulders' and elbows' applied torques as plots that end at the cursor, the head-camera
+frame, the metadata and the result; a list of the folder's episodes (outcome, length, task)
+with "Keep" and "Discard", written to the folder's curation file
+(`hmc_app.record.curation`), which `hmc data build` honours.
 
 A recording made before ``/truth/scene`` existed has no poses to show: the page says so and
 plays its plots, forces and camera only.
@@ -32,6 +33,7 @@ from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.record import Episode, read_episode
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.episode_reader import episode_files
+from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.teleop.address import DEFAULT_HOST, check_port_free
 from hmc_app.teleop.runner import SceneSnapshot
 from hmc_app.teleop.scene_view import SceneView
@@ -50,6 +52,9 @@ FRAME_RATE = 20.0
 #: Plot points per series (the window is decimated to this).
 _PLOT_POINTS = 400
 _COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728")
+#: The joints whose applied torque is plotted: both shoulders' pitch and both elbows.
+_TORQUE_JOINTS = ("left_shoulder_pitch_joint", "left_elbow_joint", "right_shoulder_pitch_joint", "right_elbow_joint")
+_TORQUE_COLUMNS = [UPPER_BODY_JOINTS.index(j) for j in _TORQUE_JOINTS]
 
 
 def replay_files(paths: list[str | Path]) -> list[Path]:
@@ -303,6 +308,7 @@ class ReplayPage:
             "weights": chart("blend weights", tuple(EXPERTS)),
             "forces": chart("palm force [N] (estimate, truth)", ("left est", "right est", "left true", "right true")),
             "stiffness": chart("Cartesian stiffness x [N/m]", ("left", "right")),
+            "torque": chart("applied torque [N m]", tuple(j.replace("_joint", "") for j in _TORQUE_JOINTS)),
         }
 
     def _update_plots(self, t: float) -> None:
@@ -317,6 +323,8 @@ class ReplayPage:
         est = [np.linalg.norm(ep.wrench_estimate[side][idx, :3], axis=1) for side in ("left", "right")]
         true = [np.linalg.norm(ep.force_truth[side][idx], axis=1) for side in ("left", "right")]
         self.plots["forces"].data = (x, *est, *true)
+        tau = np.asarray(ep.state.tau)
+        self.plots["torque"].data = (x, *[tau[idx, i] for i in _TORQUE_COLUMNS])
         stiffness = self._stiffness_at(x)
         if stiffness is not None:
             self.plots["stiffness"].data = (x, stiffness[:, 0], stiffness[:, 1])
