@@ -8,6 +8,11 @@ latest `SceneSnapshot`, positions only) and renders the head camera from it at
 (about 30 ms on a 2-core CPU). In policy mode the panel shows instead the frame the policy
 predicted its last chunk from, at the policy's resolution, scaled up. Hidden, it renders
 nothing and costs nothing.
+
+"Draw contact forces" (on by default) adds the estimated force on each palm to the live
+view as an orange arrow in the rendered scene itself (a MuJoCo arrow geom from the palm,
+`FORCE_SCALE` m per N as on the 3-D view), so it is hidden where the scene hides the palm
+and drawn where the hand is in view; forces under `MIN_ARROW_FORCE` draw nothing.
 """
 
 from __future__ import annotations
@@ -18,12 +23,18 @@ import time
 import mujoco
 import numpy as np
 
+from hmc_app.geometry import quaternion_wxyz_to_matrix
 from hmc_app.robot.g1_constants import HEAD_CAMERA
+from hmc_app.teleop.scene_view import FORCE_SCALE
 
-__all__ = ["CameraPanel", "HeadCameraView", "CAMERA_PANEL_RATE"]
+__all__ = ["CameraPanel", "HeadCameraView", "CAMERA_PANEL_RATE", "MIN_ARROW_FORCE"]
 
 #: Live head-camera frames per second on the panel.
 CAMERA_PANEL_RATE = 5.0
+#: [N] a palm force below this draws no arrow on the camera view.
+MIN_ARROW_FORCE = 0.5
+_ARROW_RGBA = np.array([1.0, 0.55, 0.0, 1.0], dtype=np.float32)  # the estimate's orange
+_ARROW_WIDTH = 0.008  # [m]
 
 
 class HeadCameraView:
@@ -36,7 +47,9 @@ class HeadCameraView:
         self.data = mujoco.MjData(model)
         self.renderer = mujoco.Renderer(model, height=int(size[0]), width=int(size[1]))
 
-    def render(self, snap) -> np.ndarray:
+    def render(self, snap, forces: np.ndarray | None = None) -> np.ndarray:
+        """The head camera's image of `snap`; forces (2, 3) [N], world frame: an arrow at
+        each palm (the environment's force on the hand, as the 3-D view draws it)."""
         d = self.data
         d.qpos[:] = snap.qpos
         if self.model.nmocap:
@@ -45,7 +58,20 @@ class HeadCameraView:
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_camlight(self.model, d)
         self.renderer.update_scene(d, camera=HEAD_CAMERA)
+        if forces is not None:
+            self._add_arrows(np.asarray(snap.palm_pos, dtype=float), np.asarray(forces, dtype=float))
         return self.renderer.render().copy()
+
+    def _add_arrows(self, start: np.ndarray, forces: np.ndarray) -> None:
+        scene = self.renderer.scene
+        for h in range(2):
+            f = forces[h]
+            if not np.isfinite(f).all() or np.linalg.norm(f) < MIN_ARROW_FORCE or scene.ngeom >= scene.maxgeom:
+                continue
+            g = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.zeros(9), _ARROW_RGBA)
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, _ARROW_WIDTH, start[h], start[h] + FORCE_SCALE * f)
+            scene.ngeom += 1
 
     def close(self) -> None:
         self.renderer.close()
@@ -69,6 +95,7 @@ class CameraPanel:
         self.image = gui.add_image(
             np.zeros((h, w, 3), dtype=np.uint8), label="head camera", format="jpeg", visible=False
         )
+        self.draw_forces = gui.add_checkbox("Draw contact forces", True, visible=False)
         self.caption = gui.add_markdown("", visible=False)
         self.show.on_update(lambda _: self.set_shown(bool(self.show.value)))
 
@@ -87,6 +114,7 @@ class CameraPanel:
             self.show.value = shown
         self.image.visible = shown
         self.caption.visible = shown
+        self.draw_forces.visible = shown
         if shown and (self._thread is None or not self._thread.is_alive()):
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="hmc-head-camera", daemon=True)
@@ -111,7 +139,7 @@ class CameraPanel:
                     if view is not None:
                         view.close()
                     view = HeadCameraView(model, self.engine.session.robot.camera_size)
-                image = view.render(self.engine.snapshot())
+                image = view.render(self.engine.snapshot(), self._forces() if self.draw_forces.value else None)
                 with self._lock:
                     self._latest = image
                     self._frames += 1
@@ -121,6 +149,14 @@ class CameraPanel:
         finally:
             if view is not None:
                 view.close()
+
+    def _forces(self) -> np.ndarray | None:
+        """The latest tick's estimated force on each palm (2, 3) [N], world frame."""
+        rec = self.engine.session.last
+        if rec is None:
+            return None
+        rotation = quaternion_wxyz_to_matrix(rec.state.imu_quat)  # pelvis -> world
+        return rec.palm_wrench_estimate[:, :3] @ rotation.T
 
     def frame(self) -> tuple[np.ndarray | None, str, object]:
         """The image the panel shows now (unscaled), its caption and a key that changes with
