@@ -41,7 +41,6 @@ def test_the_camera_view_draws_the_estimated_palm_force_where_the_hand_is_in_vie
     right palm changes the image only around where the palm projects (the head camera's own
     projection of the palm site), in the estimate's orange; a force under the threshold
     draws nothing."""
-    import mujoco
 
     from hmc_app.robot.g1_constants import HEAD_CAMERA
     from hmc_app.teleop.camera_panel import MIN_ARROW_FORCE
