@@ -430,6 +430,10 @@ def _operator_finite(engine) -> bool:
     return all(np.isfinite(np.asarray(v, dtype=float)).all() for v in values)
 
 
+#: Tabs that connect at once in the page's crowd fault.
+TABS = 20
+
+
 def _page_faults(repeats: int) -> list[FaultResult]:
     """A raw websocket client (the bytes a browser sends) puts malformed and out-of-range
     values into every input of the page, sends bytes that are no message at all, and floods
@@ -456,6 +460,7 @@ def _page_faults(repeats: int) -> list[FaultResult]:
         h for h in app.server.gui._gui_input_handle_from_uuid.values() if not getattr(h._impl, "is_button", False)
     ]
     sent = {"values": 0, "garbage": 0, "flood": 0}
+    crowd: dict = {"peak": 0, "left": 0, "ticks": []}
 
     def message(uuid: str, value) -> bytes:
         return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
@@ -488,6 +493,24 @@ def _page_faults(repeats: int) -> list[FaultResult]:
                 sent["garbage"] += 1
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(ws.recv(), 2.0)
+        for _ in range(repeats):  # many tabs at once, then all gone: half closing, half cut off
+            tabs = [await connect(url, subprotocols=proto, max_size=None) for _ in range(TABS)]  # type: ignore[arg-type]
+            drains = [asyncio.create_task(_drain(ws)) for ws in tabs]
+            for ws in tabs:
+                await ws.send(msgspec.msgpack.encode(_camera_message()))
+            await asyncio.sleep(1.5)
+            crowd["peak"] = max(crowd["peak"], len(app.server.get_clients()))
+            for k, ws in enumerate(tabs):
+                if k % 2:
+                    ws.transport.abort()
+                else:
+                    with contextlib.suppress(Exception):
+                        await ws.close()
+            for d in drains:
+                d.cancel()
+            await asyncio.sleep(2.0)
+            crowd["left"] = max(crowd["left"], len(app.server.get_clients()))
+            crowd["ticks"].append(app.engine.session.last.tick if app.engine.session.last else -1)
         async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
             return connected and ws.protocol.state.name == "OPEN"  # the inputs were heard; still serving
 
@@ -518,7 +541,32 @@ def _page_faults(repeats: int) -> list[FaultResult]:
         else f"heard and up={alive} running={running} finite={finite} inputs wrong: {shown[:3]} "
         + "; ".join(watch.violations[:2])
     )
-    return [FaultResult("page", what, sent["values"] + sent["flood"] + sent["garbage"], outcome, ok)]
+    ticks = crowd["ticks"]
+    crowd_ok = (
+        alive
+        and running
+        and not watch.violations
+        and crowd["peak"] >= TABS
+        and crowd["left"] == 0
+        and all(b > a for a, b in zip(ticks, ticks[1:]))
+    )
+    crowd_outcome = (
+        f"{crowd['peak']} clients at the peak, {crowd['left']} left after they went; server up, simulation running, "
+        "motor commands within limits and rate"
+        if crowd_ok
+        else f"peak {crowd['peak']} left {crowd['left']} up={alive} running={running} "
+        + "; ".join(watch.violations[:2])
+    )
+    return [
+        FaultResult("page", what, sent["values"] + sent["flood"] + sent["garbage"], outcome, ok),
+        FaultResult(
+            "page",
+            f"{TABS} tabs connecting at once, then half closing and half cut off",
+            repeats,
+            crowd_outcome,
+            crowd_ok,
+        ),
+    ]
 
 
 def _camera_message() -> dict:
