@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
+from hmc_app.bench.recorder_faults import start_recorder_process
 from hmc_app.control import EXPERTS
 from hmc_app.geometry import matrix_to_quaternion_xyzw, quaternion_xyzw_to_matrix
 from hmc_app.record import (
@@ -170,33 +170,8 @@ def test_record_check_reports_channels_counts_and_a_clean_close(recorded):
 
 
 # -- crashes -----------------------------------------------------------------------------------
-_CRASHER = textwrap.dedent("""
-    import copy
-    import sys
-    from hmc_app.record import EpisodeRecorder, EpisodeMeta
-    from hmc_app.session import ControlSession
-    from hmc_app.sim.simulation import Simulation
-
-    s = ControlSession(Simulation("lift_bottle"))
-    cmd = s.hold_command()
-    rec = EpisodeRecorder(sys.argv[1], meta=EpisodeMeta.from_session(s), chunk_seconds=0.2).attach(s)
-    i = 0
-    while True:
-        if i % 10 == 0:  # a new command at 50 Hz, as the page and the scripted experts send them
-            s.command(copy.copy(cmd))
-        s.step()
-        i += 1
-        if i == 1000:
-            print("recording", flush=True)
-""")
-
-
 def _start_crasher(path: Path) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _CRASHER, str(path)], stdout=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True
-    )
-    assert proc.stdout is not None
-    assert proc.stdout.readline().strip() == "recording"
+    proc = start_recorder_process(path)  # recording, 1000 ticks in
     time.sleep(1.0)  # a little more robot time, part of it in a chunk that never finishes
     return proc
 

@@ -25,18 +25,18 @@ happened. The suite runs the campaign with one repeat (tests/faults); a longer s
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import hashlib
 import shutil
 import socket
 import tempfile
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+
+from hmc_app.bench.fault_result import FaultResult, MotorWatch, file_fault
+from hmc_app.bench.page_faults import page_faults
+from hmc_app.bench.recorder_faults import recorder_faults
 
 __all__ = ["FaultResult", "run_campaign", "format_campaign", "BAD_VALUES", "AREAS"]
 
@@ -45,19 +45,6 @@ BAD_VALUES = (float("nan"), float("inf"), float("-inf"), 1e9)
 #: The campaign's areas, in the table's order.
 AREAS = ("control", "files", "server", "page")
 _TICKS_AFTER = 40  # control ticks stepped after each injected command (80 ms)
-
-
-@dataclass(frozen=True)
-class FaultResult:
-    """area; fault: what was injected; injections: how many times; outcome: what happened
-    (counts per outcome kind); ok: the promise held every time; data_lost: what was lost."""
-
-    area: str
-    fault: str
-    injections: int
-    outcome: str
-    ok: bool
-    data_lost: str = "nothing"
 
 
 # -- control ------------------------------------------------------------------------------------
@@ -86,32 +73,6 @@ def _fields(obj, prefix: tuple[str, ...] = ()) -> Iterator[tuple[str, ...]]:
             yield (*prefix, f.name)
 
 
-class _Watch:
-    """Checks every tick's motor command: finite, within the torque limits, and the
-    controller's output torque changing by at most the rate limit per tick."""
-
-    def __init__(self, session) -> None:
-        from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
-
-        self.limits = torque_limits(UPPER_BODY_JOINTS)
-        self.step = session.controller.config.torque_rate_limit * session.sim.control_dt
-        self.last: np.ndarray | None = None
-        self.violations: list[str] = []
-
-    def check(self, rec) -> None:
-        m, st = rec.motor, rec.state
-        parts = (m.q_d, m.dq_d, m.kp, m.kd, m.tau_ff)
-        if not all(np.isfinite(p).all() for p in parts):
-            self.violations.append("non-finite motor command")
-            return
-        tau = m.tau_ff + m.kp * (m.q_d - st.q) + m.kd * (m.dq_d - st.dq)
-        if (np.abs(tau) > self.limits * (1 + 1e-9) + 1e-9).any():
-            self.violations.append(f"torque over the limit ({np.abs(tau).max():.1f} N m)")
-        if self.last is not None and np.abs(m.tau_ff - self.last).max() > self.step * (1 + 1e-6) + 1e-9:
-            self.violations.append(f"torque step {np.abs(m.tau_ff - self.last).max():.2f} N m in one tick")
-        self.last = m.tau_ff.copy()
-
-
 def _control_session():
     from hmc_app.session import ControlSession
     from hmc_app.sim.simulation import Simulation
@@ -127,7 +88,7 @@ def _command_faults(repeats: int) -> list[FaultResult]:
     from hmc_app.errors import HmcError
 
     session = _control_session()
-    watch = _Watch(session)
+    watch = MotorWatch(session)
     hold = session.hold_command()
     groups: dict[str, list[tuple[str, ...]]] = {}
     for path in _fields(hold):
@@ -183,7 +144,7 @@ def _policy_faults(repeats: int) -> list[FaultResult]:
             with tempfile.TemporaryDirectory() as tmp:
                 ckpt = broken_checkpoint(Path(tmp) / how, how)
                 engine = TeleopEngine("lift_bottle", realtime=False)
-                watch = _Watch(engine.session)
+                watch = MotorWatch(engine.session)
                 engine.session.listeners.append(watch.check)
                 engine.advance(0.1)
                 engine.start_policy(ckpt)
@@ -206,7 +167,7 @@ def _policy_faults(repeats: int) -> list[FaultResult]:
     return out
 
 
-def _silence(session, watch: _Watch, repeats: int) -> FaultResult:
+def _silence(session, watch: MotorWatch, repeats: int) -> FaultResult:
     """Commands stop: the watchdog damps within its timeout; a new command resumes with no
     torque step over the rate limit."""
     timeout = session.controller.config.watchdog_timeout
@@ -234,43 +195,6 @@ def _silence(session, watch: _Watch, repeats: int) -> FaultResult:
 
 
 # -- files --------------------------------------------------------------------------------------
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(path.rglob("*")) if path.is_dir() else [path]:
-        if p.is_file():
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
-
-
-def _file_fault(name: str, make: Callable[[Path], Path], load: Callable[[Path], object], repeats: int) -> FaultResult:
-    from hmc_app.errors import HmcError
-
-    outcomes = []
-    ok = True
-    for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
-            target = make(Path(tmp))
-            before = _digest(target)
-            try:
-                load(target)
-                outcomes.append("loaded without an error")
-                ok = False
-            except HmcError as exc:
-                text = str(exc)
-                if "\n" in text:
-                    ok = False
-                outcomes.append(text)
-            except Exception as exc:  # an untyped error: a traceback for a user
-                outcomes.append(f"{type(exc).__name__}: {exc}")
-                ok = False
-            if _digest(target) != before:
-                ok = False
-                outcomes.append("the file changed")
-    first = outcomes[0] if outcomes else "-"
-    return FaultResult("files", name, repeats, f"one-line error: {first[:110]}" if ok else first[:150], ok)
-
-
 def _checkpoint(tmp: Path) -> Path:
     from hmc_app.policy.bench import _config
     from hmc_app.policy.checkpoint import save_checkpoint
@@ -338,53 +262,14 @@ def _load_dataset(path: Path) -> object:
     return load_dataset(path)
 
 
-def _writer_dies(repeats: int) -> FaultResult:
-    """The page's recorder loses its writer process mid-recording (killed; what a full disk
-    or a crashed encoder looks like from the loop): the promise is that the simulation runs
-    on, the recording stops with a message, and the ticks already written read back."""
-    import tempfile
-
-    from hmc_app.record import check_recording
-    from hmc_app.teleop.engine import TeleopEngine
-    from hmc_app.teleop.recording import RecordingControl
-
-    ok, outcome, lost = True, "", "nothing"
-    for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
-            engine = TeleopEngine("lift_bottle", realtime=False)
-            rc = RecordingControl(engine, folder=tmp)
-            rc.start("writer_dies")
-            engine.advance(1.0)
-            rec = rc.recorder
-            assert rec is not None
-            rec._proc.kill()
-            rec._proc.wait()
-            t0 = engine.sim.time
-            try:
-                engine.advance(1.0)
-                runs = engine.sim.time > t0 + 0.9
-            except Exception as exc:
-                runs, outcome = False, f"the simulation stopped: {type(exc).__name__}: {exc}"
-            saved = rc.last_path
-            good = runs and not rc.recording and rc.failure is not None and saved is not None
-            if good and saved is not None:
-                report = check_recording(saved)
-                seconds = report.duration
-                outcome = f"simulation ran on; recording stopped ({str(rc.failure)[-60:]}); {seconds:.1f} s readable"
-                lost = f"{1.0 - seconds:.1f} s of the 1 s recorded before (the writer's open chunk) and all after"
-                good = not report.closed_cleanly and seconds > 0.4
-            ok = ok and good
-    return FaultResult("files", "the page's recorder loses its writer process mid-episode", repeats, outcome, ok, lost)
-
-
 def _file_faults(repeats: int) -> list[FaultResult]:
     return [
-        _writer_dies(repeats),
-        _file_fault("checkpoint truncated to half its size", _truncated, _load_checkpoint, repeats),
-        _file_fault("checkpoint weights not a safetensors file", _not_safetensors, _load_checkpoint, repeats),
-        _file_fault("checkpoint weights of another model size", _other_model, _load_checkpoint, repeats),
-        _file_fault("dataset with its proprioception array missing", _missing_array, _load_dataset, repeats),
-        _file_fault("dataset array of the wrong size", _wrong_shape, _load_dataset, repeats),
+        *recorder_faults(repeats),
+        file_fault("checkpoint truncated to half its size", _truncated, _load_checkpoint, repeats),
+        file_fault("checkpoint weights not a safetensors file", _not_safetensors, _load_checkpoint, repeats),
+        file_fault("checkpoint weights of another model size", _other_model, _load_checkpoint, repeats),
+        file_fault("dataset with its proprioception array missing", _missing_array, _load_dataset, repeats),
+        file_fault("dataset array of the wrong size", _wrong_shape, _load_dataset, repeats),
     ]
 
 
@@ -412,206 +297,9 @@ def _server_faults(repeats: int) -> list[FaultResult]:
     return [FaultResult("server", "hmc teleop on a port already in use", repeats, outcomes[0][:150], ok)]
 
 
-# -- page -----------------------------------------------------------------------------------------
-def _bad_values(value) -> list:
-    """What a malicious or broken client sends for an input holding `value`."""
-    if isinstance(value, bool):
-        return ["yes", 2, None, [True]]
-    if isinstance(value, int | float):
-        return ["garbage", float("nan"), float("inf"), 1e12, -1e12, None, [1, 2]]
-    if isinstance(value, str):
-        return ["x" * 100_000, 123, None, "../../etc/passwd", "\x00\n"]
-    return ["garbage", None, 1e12]
-
-
-def _operator_finite(engine) -> bool:
-    op = engine.operator
-    values = [v for v in vars(op).values() if isinstance(v, float | np.ndarray)]
-    return all(np.isfinite(np.asarray(v, dtype=float)).all() for v in values)
-
-
-#: Tabs that connect at once in the page's crowd fault.
-TABS = 20
-
-
-def _page_faults(repeats: int) -> list[FaultResult]:
-    """A raw websocket client (the bytes a browser sends) puts malformed and out-of-range
-    values into every input of the page, sends bytes that are no message at all, and floods
-    a slider; the server must stay up, the simulation running, the operator state finite
-    and every motor command within its limits."""
-    import asyncio
-    import io
-    import logging
-
-    import msgspec
-    import viser
-    from websockets.asyncio.client import connect
-
-    from hmc_app.teleop.app import TeleopApp
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    app = TeleopApp("lift_bottle", port=port, drive_without_client=True)
-    app.start()
-    watch = _Watch(app.engine.session)
-    app.engine.session.listeners.append(watch.check)
-    inputs = [
-        h for h in app.server.gui._gui_input_handle_from_uuid.values() if not getattr(h._impl, "is_button", False)
-    ]
-    sent = {"values": 0, "garbage": 0, "flood": 0}
-    crowd: dict = {"peak": 0, "left": 0, "ticks": []}
-
-    def message(uuid: str, value) -> bytes:
-        return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
-
-    async def client() -> bool:
-        url = f"ws://127.0.0.1:{port}"
-        proto = [f"viser-v{viser.__version__}"]
-        async with connect(url, subprotocols=proto, max_size=None) as ws:  # type: ignore[arg-type]
-            drain = asyncio.create_task(_drain(ws))
-            # A browser's first message, its camera, makes it a connected client whose
-            # inputs reach the page's callbacks (viser ignores a client's inputs before).
-            await ws.send(msgspec.msgpack.encode(_camera_message()))
-            await asyncio.sleep(0.5)
-            connected = bool(app.server.get_clients())
-            for _ in range(repeats):
-                for h in inputs:
-                    for bad in _bad_values(h._impl.value):
-                        await ws.send(message(h._impl.uuid, bad))
-                        sent["values"] += 1
-                await asyncio.sleep(0.5)
-            slider = next(h for h in inputs if isinstance(h._impl.value, float))
-            for k in range(500 * repeats):  # a client flooding updates
-                await ws.send(message(slider._impl.uuid, float(k % 7)))
-                sent["flood"] += 1
-            await asyncio.sleep(0.5)
-            drain.cancel()
-        for _ in range(repeats):  # bytes that are no message: that connection ends, the server does not
-            async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
-                await ws.send(b"\x00\x01 no message")
-                sent["garbage"] += 1
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(ws.recv(), 2.0)
-        for _ in range(repeats):  # many tabs at once, then all gone: half closing, half cut off
-            tabs = [await connect(url, subprotocols=proto, max_size=None) for _ in range(TABS)]  # type: ignore[arg-type]
-            drains = [asyncio.create_task(_drain(ws)) for ws in tabs]
-            for ws in tabs:
-                await ws.send(msgspec.msgpack.encode(_camera_message()))
-            await asyncio.sleep(1.5)
-            crowd["peak"] = max(crowd["peak"], len(app.server.get_clients()))
-            for k, ws in enumerate(tabs):
-                if k % 2:
-                    ws.transport.abort()
-                else:
-                    with contextlib.suppress(Exception):
-                        await ws.close()
-            for d in drains:
-                d.cancel()
-            await asyncio.sleep(2.0)
-            crowd["left"] = max(crowd["left"], len(app.server.get_clients()))
-            crowd["ticks"].append(app.engine.session.last.tick if app.engine.session.last else -1)
-        async with connect(url, subprotocols=proto) as ws:  # type: ignore[arg-type]
-            return connected and ws.protocol.state.name == "OPEN"  # the inputs were heard; still serving
-
-    quiet = logging.getLogger("websockets")
-    level = quiet.level
-    quiet.setLevel(logging.CRITICAL)
-    try:
-        # viser prints each refused value's traceback: not the campaign's output
-        with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
-            alive = asyncio.run(client())
-            time.sleep(1.0)
-    finally:
-        quiet.setLevel(level)
-        e = app.engine
-        running = e.runner.running and e.runner.error is None
-        finite = _operator_finite(e)
-        shown = _inputs_valid(inputs)
-        app.stop()
-    ok = alive and running and finite and not shown and not watch.violations
-    what = (
-        f"{len(inputs)} inputs: wrong types, NaN, ±inf, ±1e12, 100 kB text, paths; "
-        f"{sent['flood']} slider updates at once; {sent['garbage']} undecodable messages"
-    )
-    outcome = (
-        "server up, simulation running, operator state finite, every input showing a value in its range, "
-        "motor commands within limits and rate"
-        if ok
-        else f"heard and up={alive} running={running} finite={finite} inputs wrong: {shown[:3]} "
-        + "; ".join(watch.violations[:2])
-    )
-    ticks = crowd["ticks"]
-    crowd_ok = (
-        alive
-        and running
-        and not watch.violations
-        and crowd["peak"] >= TABS
-        and crowd["left"] == 0
-        and all(b > a for a, b in zip(ticks, ticks[1:]))
-    )
-    crowd_outcome = (
-        f"{crowd['peak']} clients at the peak, {crowd['left']} left after they went; server up, simulation running, "
-        "motor commands within limits and rate"
-        if crowd_ok
-        else f"peak {crowd['peak']} left {crowd['left']} up={alive} running={running} "
-        + "; ".join(watch.violations[:2])
-    )
-    return [
-        FaultResult("page", what, sent["values"] + sent["flood"] + sent["garbage"], outcome, ok),
-        FaultResult(
-            "page",
-            f"{TABS} tabs connecting at once, then half closing and half cut off",
-            repeats,
-            crowd_outcome,
-            crowd_ok,
-        ),
-    ]
-
-
-def _camera_message() -> dict:
-    from viser import _messages
-
-    return _messages.ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(1.6, 1.1, 1.35),
-        fov=1.0,
-        near=0.01,
-        far=100.0,
-        image_height=480,
-        image_width=640,
-        look_at=(0.3, 0.0, 0.7),
-        up_direction=(0.0, 0.0, 1.0),
-    ).as_serializable_dict()
-
-
-def _inputs_valid(inputs) -> list[str]:
-    """The inputs showing a value that is no value for them: non-finite, out of range, not
-    an option (their labels)."""
-    bad = []
-    for h in inputs:
-        v, label = h.value, getattr(h, "label", "?")
-        options = getattr(h, "options", None)
-        if options is not None:
-            if v not in tuple(options):
-                bad.append(label)
-        elif isinstance(v, int | float) and not isinstance(v, bool):
-            lo, hi = getattr(h, "min", None), getattr(h, "max", None)
-            if not np.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
-                bad.append(label)
-    return bad
-
-
-async def _drain(ws) -> None:
-    """Read and drop what the server sends (a client that does not read stalls it)."""
-    with contextlib.suppress(Exception):
-        while True:
-            await ws.recv()
-
-
 def run_campaign(*, repeats: int = 1, areas: tuple[str, ...] = AREAS) -> list[FaultResult]:
     """Every fault of `areas`, `repeats` times each."""
-    runs = {"control": _command_faults, "files": _file_faults, "server": _server_faults, "page": _page_faults}
+    runs = {"control": _command_faults, "files": _file_faults, "server": _server_faults, "page": page_faults}
     out: list[FaultResult] = []
     for area in areas:
         out += runs[area](repeats)

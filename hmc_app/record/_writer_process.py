@@ -23,6 +23,7 @@ with ``recover=True`` and reports "not closed cleanly".
 from __future__ import annotations
 
 import base64
+import errno
 import io
 import json
 import os
@@ -297,6 +298,13 @@ def _frames(stream) -> Iterator:
         yield pickle.loads(body)
 
 
+def _why(exc: BaseException) -> str:
+    """The writer's failure in a line; a full disk (or a file-size or quota limit) by name."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        return f"the disk is full, writes fail ({exc.strerror or exc})"
+    return f"{type(exc).__name__}: {exc}"
+
+
 def _reply(line: str) -> None:
     sys.stdout.write(line.replace("\n", " ") + "\n")
     sys.stdout.flush()
@@ -325,7 +333,7 @@ def main() -> int:
                 if _handle(w, item):
                     return 0
         except BaseException as exc:
-            _reply(f"error {type(exc).__name__}: {exc}")
+            _reply(f"error {_why(exc)}")
             failed = True
             try:
                 w.file.flush()

@@ -210,6 +210,11 @@ class EpisodeRecorder:
             self._session = None
 
     @property
+    def writer_pid(self) -> int:
+        """The writer process's id (what a fault injection or a monitor looks at)."""
+        return self._proc.pid
+
+    @property
     def backlog(self) -> int:
         """Hand-overs waiting for the feeder thread (0: the writer process has them all)."""
         return self._queue.qsize()

@@ -130,6 +130,7 @@ class TeleopEngine:
         self.held_policy: PolicyOperator | None = None  # a policy the operator took over from
         self._refused: tuple | None = None  # (policy, reason) whose action was refused, until cleaned up
         self._needs_snap = False  # the targets snap to the hands at the next operator tick
+        self._snapped_in_damping = False  # snap_to_hands ran since the watchdog damped the arms
         self.on_control: list = []  # callbacks(owner, cause) when who drives changes
         self._build(task, variation, seed, previous=None)
 
@@ -215,6 +216,8 @@ class TeleopEngine:
         measured = np.array([roll, pitch, yaw])
         if np.abs(self.operator.waist_rpy - measured).max() > WAIST_SNAP_TOLERANCE:
             self.operator.set_whole_body(waist_rpy=measured)
+        last = self.session.last
+        self._snapped_in_damping = last is not None and last.mode == "damping: watchdog"
         for cb in self.on_snap:
             cb()
 
@@ -422,11 +425,29 @@ class TeleopEngine:
                 )
             targets = ControlTargets(q_cmd, np.zeros_like(q_d), p_local, r_local)
             cmd = OperatorCommand(targets, profiles, weights, wb, op.modality)
+            if self._stale():
+                return None
             self.session.command(cmd)
             self.latency.commanded(cmd)
             self.last_command = cmd
             self.command_rate.tick()
             return cmd
+
+    def _stale(self) -> bool:
+        """True (and the targets snapped to the hands) when the watchdog damped the arms
+        while this command was being made, from targets older than the damping: this thread
+        stalled past the watchdog's timeout (a blocked solve, a starved process). The robot
+        sagged meanwhile; sending old targets would jerk it back, so the next tick asks for
+        where the hands are now."""
+        last = self.session.last
+        damping = last is not None and last.mode == "damping: watchdog"
+        if not damping:
+            self._snapped_in_damping = False
+            return False
+        if self._snapped_in_damping:
+            return False
+        self.snap_to_hands()
+        return True
 
     def page_tick(self, drive: bool, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:
         """The page's operator tick: an `operator_tick` while `drive` (a tab in control and

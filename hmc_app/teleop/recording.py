@@ -9,6 +9,7 @@ checked to stay inside the recordings folder, so no name can write elsewhere. Wh
 from __future__ import annotations
 
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -130,6 +131,9 @@ class RecordingControl:
             self.failure = str(exc)
             self._detach()
             self.last_path, self.path = self.path, None
+            # The writer ends off the loop thread (it may take a moment); the file keeps its
+            # complete chunks and reads back as not closed cleanly.
+            threading.Thread(target=_end_failed, args=(rec,), name="hmc-recorder-end", daemon=True).start()
 
     def _detach(self):
         """Stop taking ticks and withdraw the recording's camera request (other owners'
@@ -162,3 +166,13 @@ class RecordingControl:
         if rec is not None:
             rec.discard()
         self.path = None
+
+
+def _end_failed(rec) -> None:
+    """Close a recorder that failed: its writer process and threads end, its error was said."""
+    from hmc_app.record import RecordingError
+
+    try:
+        rec.close()
+    except RecordingError:
+        pass
