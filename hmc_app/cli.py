@@ -18,6 +18,7 @@ their handlers, so `hmc --help` loads neither MuJoCo nor torch. A user's mistake
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 import time
@@ -131,11 +132,23 @@ def build_parser() -> argparse.ArgumentParser:
         "faults",
         help="the fault campaign: faults injected for real, outcomes measured",
         description="Inject each fault of the campaign (NaN, inf and huge values in every field of an operator "
-        "command, commands that stop, broken checkpoints and datasets, a port in use) REPEATS times into the "
-        "real parts and print what happened and whether the app's promise held (see docs/reliability.md).",
+        "command, commands that stop, broken checkpoints and datasets, recorder faults, a port in use, a "
+        "misbehaving page client, a stalled operator thread, a browser tab killed mid-drag) REPEATS times into "
+        "the real parts and print what happened and whether the app's promise held (see docs/reliability.md). "
+        "The page and browser areas serve the page; browser needs Chromium and playwright (.[test]).",
     )
     bf.add_argument("--repeats", type=int, default=1, help="injections of each fault (default %(default)s)")
     bf.add_argument("--areas", default="control,files,server", help="comma-separated areas (default %(default)s)")
+
+    bk = bsub.add_parser(
+        "soak",
+        help="the page served for a long time, a headless Chromium tab driving it",
+        description="Serve the page with a Chromium tab (Playwright) dragging gizmos, changing modes, "
+        "collecting episodes and reconnecting, and sample resident memory, the loop's rate, its tick compute "
+        "time and late ticks; exit status 1 when a promise (memory growth, tick budget, no errors) fails.",
+    )
+    bk.add_argument("--minutes", type=float, default=60.0, help="how long (default %(default)s)")
+    bk.add_argument("--task", default="lift_bottle", help="task scene (default %(default)s)")
 
     be = bsub.add_parser(
         "estimator",
@@ -274,16 +287,29 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         areas = tuple(split_names(args.areas))
         if args.repeats < 1 or not areas or any(a not in AREAS for a in areas):
             raise ConfigError(f"--repeats must be at least 1 and --areas some of {', '.join(AREAS)}")
-        results = run_campaign(repeats=args.repeats, areas=areas)
+        with contextlib.redirect_stdout(sys.stderr):  # the page's server banners: not the table
+            results = run_campaign(repeats=args.repeats, areas=areas)
         print(format_campaign(results))
         return 0 if all(r.ok for r in results) else 1
+    if args.bench == "soak":
+        from hmc_app.bench.soak import format_soak, run_soak
+
+        task_class(args.task)
+        if not args.minutes > 0:
+            raise ConfigError("--minutes must be positive")
+        with contextlib.redirect_stdout(sys.stderr):
+            report = run_soak(seconds=60.0 * args.minutes, task=args.task)
+        print(format_soak(report))
+        return 0 if report.ok else 1
     if args.bench == "pipeline":
         return _bench_pipeline(args)
     if args.bench == "teleop":
         from hmc_app.bench.teleop_bench import format_teleop_bench
 
         task_class(args.task)
-        print(format_teleop_bench(bench_teleop(task=args.task)))
+        with contextlib.redirect_stdout(sys.stderr):
+            result = bench_teleop(task=args.task)
+        print(format_teleop_bench(result))
         return 0
     tasks = split_names(args.tasks)
     for t in tasks:

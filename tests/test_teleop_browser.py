@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hmc_app.bench.page_driver import drag_hand_arrow, wait_for
 from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -39,15 +40,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _wait_for(predicate, timeout: float = 15.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +73,7 @@ def _open_tab(page, name: str) -> None:
 def test_page_renders_the_robot_in_the_3d_canvas(app, page):
     from PIL import Image
 
-    assert _wait_for(lambda: app.client_count >= 1, 30), "the page never connected"
+    assert wait_for(lambda: app.client_count >= 1, 30), "the page never connected"
     page.get_by_role("button", name="Cartesian impedance").wait_for(timeout=30_000)
     time.sleep(2.0)  # let the scene stream in and the renderer draw a few frames
     # A clip of a page screenshot rather than the element's own screenshot: the latter waits
@@ -96,16 +88,16 @@ def test_page_renders_the_robot_in_the_3d_canvas(app, page):
 
 
 def test_connected_page_drives_the_robot(app, page):
-    assert _wait_for(lambda: app.engine.session.controller.status.mode == "active", 10)
-    assert _wait_for(lambda: app.engine.command_rate.rate > 20, 10)
+    assert wait_for(lambda: app.engine.session.controller.status.mode == "active", 10)
+    assert wait_for(lambda: app.engine.command_rate.rate > 20, 10)
 
 
 def test_mode_button_changes_the_blend_weights(app, page):
     before = app.engine.operator.weights.copy()
     assert before[2] < 0.5
     page.get_by_role("button", name="Cartesian impedance").dispatch_event("click")  # see the next test
-    assert _wait_for(lambda: app.engine.operator.mode == "cartesian_impedance")
-    assert _wait_for(lambda: app.engine.session.controller.weights[2] > 0.9), app.engine.session.controller.weights
+    assert wait_for(lambda: app.engine.operator.mode == "cartesian_impedance")
+    assert wait_for(lambda: app.engine.session.controller.weights[2] > 0.9), app.engine.session.controller.weights
 
 
 def _slider_value(page, label: str) -> float | None:
@@ -127,9 +119,9 @@ def test_weight_sliders_follow_the_mode_buttons_without_becoming_input(app, page
     pointer click waits on the page's input pipeline, which a software-rendered page on a
     loaded machine may not serve within Playwright's 30 s."""
     page.get_by_role("button", name="Position", exact=True).dispatch_event("click")
-    assert _wait_for(lambda: app.engine.operator.mode == "position")
-    assert _wait_for(lambda: _slider_value(page, "g Position") == 1.0, 20), _slider_value(page, "g Position")
-    assert _wait_for(lambda: _slider_value(page, "g Cartesian impedance") == 0.0, 5)
+    assert wait_for(lambda: app.engine.operator.mode == "position")
+    assert wait_for(lambda: _slider_value(page, "g Position") == 1.0, 20), _slider_value(page, "g Position")
+    assert wait_for(lambda: _slider_value(page, "g Cartesian impedance") == 0.0, 5)
     assert not app.engine.operator.direct  # following the blend did not turn into direct weights
     np.testing.assert_allclose(app.engine.operator.weights, [1, 0, 0, 0])
 
@@ -139,7 +131,7 @@ def test_stiffness_slider_changes_the_controller_stiffness(app, page):
         rec = app.engine.session.last
         return float(rec.command.profiles.cartesian_impedance.stiffness[0, 0])
 
-    assert _wait_for(lambda: app.engine.session.last.command is not None)
+    assert wait_for(lambda: app.engine.session.last.command is not None)
     before = stiffness()
     _open_tab(page, "Gains")
     thumb = page.get_by_role("slider").first
@@ -147,7 +139,7 @@ def test_stiffness_slider_changes_the_controller_stiffness(app, page):
     thumb.focus()
     for _ in range(10):
         page.keyboard.press("ArrowRight")
-    assert _wait_for(lambda: stiffness() > before + 50.0), (before, stiffness())
+    assert wait_for(lambda: stiffness() > before + 50.0), (before, stiffness())
     assert app.engine.operator.cartesian_stiffness[0] > before
     page.screenshot(path=str(ARTIFACTS / "teleop_gains.png"), timeout=60_000)
 
@@ -157,7 +149,7 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
     the heartbeat goes unanswered, commands stop, the watchdog damps the arms; unfrozen,
     the page answers and the robot is driven again from where it is."""
     e = app.engine
-    assert _wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 30)
+    assert wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 30)
     log = []  # (mode, tau_ff) every control tick, from the simulation thread
     listener = lambda rec: log.append((rec.mode, rec.motor.tau_ff.copy()))  # noqa: E731
     e.session.listeners.append(listener)
@@ -174,9 +166,9 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
             page.wait_for_timeout(50)  # lets Playwright deliver the CDP events
         assert paused, "the page's JavaScript did not pause within 30 s"
         paused_at = paused[0]
-        assert _wait_for(lambda: not app.link.driving(), STALE_AFTER + 3.0), app.link.status()
+        assert wait_for(lambda: not app.link.driving(), STALE_AFTER + 3.0), app.link.status()
         t_stop = time.monotonic() - t0
-        assert _wait_for(lambda: e.session.controller.status.mode == "damping: watchdog", 3.0)
+        assert wait_for(lambda: e.session.controller.status.mode == "damping: watchdog", 3.0)
         t_damped = time.monotonic() - t0
         assert len(app.server.get_clients()) == 1  # still connected: only the heartbeat could tell
         assert "has not answered" in app.status_text(e.session.last)[1]
@@ -185,8 +177,8 @@ def test_a_frozen_page_takes_the_robot_to_damping_and_resumes_without_a_jump(app
             cdp.send("Debugger.resume")
     # The unfrozen page first works through the scene updates queued while it was frozen;
     # on a loaded machine that takes a while.
-    assert _wait_for(lambda: app.link.driving(), 60), app.link.status()
-    assert _wait_for(lambda: e.session.controller.status.mode == "active", 5)
+    assert wait_for(lambda: app.link.driving(), 60), app.link.status()
+    assert wait_for(lambda: e.session.controller.status.mode == "active", 5)
     palm = e.snapshot().palm_pos.copy()
     time.sleep(1.0)
     e.session.listeners.remove(listener)
@@ -212,21 +204,21 @@ def test_policy_tab_runs_a_shipped_policy_with_ensembling_and_hands_back(app, pa
     box = page.get_by_label("Temporal ensembling (ACT, m = 0.01)")
     box.wait_for(timeout=30_000)
     box.dispatch_event("click")
-    assert _wait_for(lambda: box.is_checked(), 10)
+    assert wait_for(lambda: box.is_checked(), 10)
     page.get_by_role("button", name="Run policy").dispatch_event("click")
-    assert _wait_for(lambda: e.policy is not None, 60), "the policy did not start"
+    assert wait_for(lambda: e.policy is not None, 60), "the policy did not start"
     op = e.policy
     assert op.ensemble == 0.01
-    assert _wait_for(lambda: op.actions >= 25, 60), op.actions  # about a second of policy actions
+    assert wait_for(lambda: op.actions >= 25, 60), op.actions  # about a second of policy actions
     with e._policy_lock:  # the simulation thread acts under it
         assert len(op.image_ages) == op.actions  # a prediction at every action ...
         assert set(op.image_ages) == {0}  # ... from a frame of its own tick
     # the policy's command is the one in force (the simulation applies it at its next tick)
-    assert _wait_for(lambda: e.session.last.command is e.last_command, 10)
-    assert _wait_for(lambda: "Policy running" in page.content() and "ensembling" in page.content(), 30)
+    assert wait_for(lambda: e.session.last.command is e.last_command, 10)
+    assert wait_for(lambda: "Policy running" in page.content() and "ensembling" in page.content(), 30)
     page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
-    assert _wait_for(lambda: e.policy is None, 30)
-    assert _wait_for(
+    assert wait_for(lambda: e.policy is None, 30)
+    assert wait_for(
         lambda: (
             e.last_command is not None
             and e.last_command is not op
@@ -243,17 +235,17 @@ def test_script_tab_runs_the_scripted_expert_and_the_status_names_its_phase(app,
     e = app.engine
     _open_tab(page, "Script")
     page.get_by_role("button", name="Run scripted expert").dispatch_event("click", timeout=30_000)
-    assert _wait_for(lambda: e.script is not None and e.phase is not None, 60), "the script did not start"
+    assert wait_for(lambda: e.script is not None and e.phase is not None, 60), "the script did not start"
     text = lambda: page.locator("body").inner_text(timeout=30_000)  # noqa: E731 - the rendered text
-    assert _wait_for(lambda: "script phase: approach (position" in text(), 60)
+    assert wait_for(lambda: "script phase: approach (position" in text(), 60)
     # The page runs in real time: the wipe's approach (crouch, then over the first line)
     # takes about 2.5 simulated seconds; the press that follows may last only half a second,
     # so the page is asked for any later phase, by the name the script gives it.
     later = ("press (hybrid", "wipe (hybrid", "lift (position")
-    assert _wait_for(lambda: any(f"script phase: {p}" in text() for p in later), 120), e.phase
+    assert wait_for(lambda: any(f"script phase: {p}" in text() for p in later), 120), e.phase
     page.get_by_role("button", name="Stop script (back to the gizmos)").dispatch_event("click")
-    assert _wait_for(lambda: e.script is None, 30)
-    assert _wait_for(lambda: "script phase" not in text(), 30)
+    assert wait_for(lambda: e.script is None, 30)
+    assert wait_for(lambda: "script phase" not in text(), 30)
 
 
 def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp_path):
@@ -272,23 +264,23 @@ def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp
     name.wait_for(timeout=30_000)
     name.fill("browser demos")
     name.press("Enter")
-    assert _wait_for(lambda: app.dashboard.col_name.value == "browser demos", 15)
+    assert wait_for(lambda: app.dashboard.col_name.value == "browser demos", 15)
     page.get_by_role("button", name="Record episode").dispatch_event("click")
-    assert _wait_for(lambda: app.collection.recording_episode, 30), "no episode started"
+    assert wait_for(lambda: app.collection.recording_episode, 30), "no episode started"
     folder = tmp_path / "browser_demos"
     for n in (1, 2):
         time.sleep(0.5)
         page.get_by_role("button", name="Save and next").dispatch_event("click")
         # saved (its index line written: a recording's file is there from its start) and the next one running
-        assert _wait_for(lambda n=n: len(app.collection.rows()) == n and app.collection.recording_episode, 60)
+        assert wait_for(lambda n=n: len(app.collection.rows()) == n and app.collection.recording_episode, 60)
     assert e.seed == seed0 + 2
     text = lambda: page.locator("body").inner_text(timeout=30_000)  # noqa: E731 - the rendered text
-    assert _wait_for(lambda: "browser_demos: 2 episodes" in text(), 30), text()
+    assert wait_for(lambda: "browser_demos: 2 episodes" in text(), 30), text()
     page.get_by_role("button", name="Discard and reset").dispatch_event("click")
-    assert _wait_for(lambda: not app.recording.recording, 30)
+    assert wait_for(lambda: not app.recording.recording, 30)
     saved = ["episode_000001.mcap", "episode_000002.mcap"]
     # the discarded episode's file goes once its writer has stopped
-    assert _wait_for(lambda: sorted(p.name for p in folder.glob("*.mcap")) == saved, 30), list(folder.iterdir())
+    assert wait_for(lambda: sorted(p.name for p in folder.glob("*.mcap")) == saved, 30), list(folder.iterdir())
     assert len((folder / "collection.jsonl").read_text().splitlines()) == 2
 
 
@@ -298,71 +290,23 @@ def test_head_camera_panel_shows_live_frames_on_the_page(app, page):
     box = page.get_by_label("Show head camera")
     box.wait_for(timeout=30_000)
     box.dispatch_event("click")
-    assert _wait_for(lambda: app.camera.frames >= 3, 60), app.camera.error
+    assert wait_for(lambda: app.camera.frames >= 3, 60), app.camera.error
     img = page.locator("xpath=//*[normalize-space()='head camera']/following::img[1]")
 
     def source() -> str:
         return img.get_attribute("src", timeout=30_000) or ""
 
-    assert _wait_for(lambda: source().startswith(("blob:", "data:")), 30)
+    assert wait_for(lambda: source().startswith(("blob:", "data:")), 30)
     first = source()
-    assert _wait_for(lambda: source() != first, 30), "the page's image did not change"
+    assert wait_for(lambda: source() != first, 30), "the page's image did not change"
     box.dispatch_event("click")
-    assert _wait_for(lambda: app.camera._thread is None, 30)
-
-
-def _project(camera, box, points: np.ndarray) -> np.ndarray:
-    """(N, 2) page pixels of world points (N, 3) through the tab's own camera as the server
-    knows it (viser's OpenCV convention: +z forward, +y down; vertical field of view), on
-    the canvas's bounding box."""
-    from hmc_app.geometry import quaternion_wxyz_to_matrix
-
-    r = quaternion_wxyz_to_matrix(np.asarray(camera.wxyz))
-    pc = (np.atleast_2d(points) - np.asarray(camera.position)) @ r  # camera frame
-    f = 0.5 * box["height"] / np.tan(0.5 * float(camera.fov))
-    return np.stack(
-        [
-            box["x"] + 0.5 * box["width"] + f * pc[:, 0] / pc[:, 2],
-            box["y"] + 0.5 * box["height"] + f * pc[:, 1] / pc[:, 2],
-        ],
-        axis=1,
-    )
+    assert wait_for(lambda: app.camera._thread is None, 30)
 
 
 def _drag_right_hand_arrow(app, page) -> tuple[np.ndarray, float]:
-    """Press on the right hand gizmo's arrow that looks longest on screen (found by
-    projecting it through the tab's own camera), drag along it and let go, retrying along
-    the arrow as a hand would. Returns the arrow's world axis and how far [m] the gizmo moved
-    along it (asserted to be more than 1 cm)."""
-    from hmc_app.geometry import quaternion_wxyz_to_matrix
-
-    (client,) = app.server.get_clients().values()
-    assert _wait_for(lambda: client.camera.update_timestamp > 0, 30), "the tab never reported its camera"
-    handle = app.gizmos.hands[1]
-    scale = 0.18  # the hand gizmos' arrow length [m] (hmc_app.teleop.gizmos)
-    box = page.locator("canvas").first.bounding_box(timeout=60_000)
-    assert box is not None
-    origin = np.array(handle.position)
-    axes = quaternion_wxyz_to_matrix(np.asarray(handle.wxyz)).T  # rows: the gizmo's x, y, z in the world
-    lengths = [
-        np.linalg.norm(np.diff(_project(client.camera, box, np.stack([origin, origin + scale * a])), axis=0))
-        for a in axes
-    ]
-    k = int(np.argmax(lengths))
-    axis = axes[k]
-    ends = _project(client.camera, box, np.stack([origin, origin + scale * axis]))
-    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
-    for frac in (0.75, 0.6, 0.9):  # along the arrow's pickable length
-        start = ends[0] + frac * (ends[1] - ends[0])
-        page.mouse.move(*start)
-        page.mouse.down()
-        for step in range(1, 11):
-            page.mouse.move(*(start + along * 6.0 * step))
-            time.sleep(0.05)
-        page.mouse.up()
-        if _wait_for(lambda: (np.array(handle.position) - origin) @ axis > 0.01, 10):
-            return axis, float((np.array(handle.position) - origin) @ axis)
-    raise AssertionError(f"the drag did not move the gizmo (arrow {k}, {lengths[k]:.0f} px on screen)")
+    """The mouse drags the right hand gizmo's arrow, found on screen through the tab's own
+    camera (`hmc_app.bench.page_driver`), and lets go."""
+    return drag_hand_arrow(app, page, hand=1)
 
 
 def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
@@ -373,8 +317,8 @@ def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
     target0 = app.engine.operator.hand_targets()[0][1].copy()
     axis, shift = _drag_right_hand_arrow(app, page)
     in_pelvis = app.engine.snapshot().pelvis_rot.T @ axis  # the hand targets are in the pelvis frame
-    assert _wait_for(lambda: (app.engine.operator.hand_targets()[0][1] - target0) @ in_pelvis > 0.5 * shift, 10)
-    assert _wait_for(lambda: (app.engine.snapshot().palm_pos[1] - palm0) @ axis > 0.5 * shift, 15), (
+    assert wait_for(lambda: (app.engine.operator.hand_targets()[0][1] - target0) @ in_pelvis > 0.5 * shift, 10)
+    assert wait_for(lambda: (app.engine.snapshot().palm_pos[1] - palm0) @ axis > 0.5 * shift, 15), (
         "the simulated palm did not follow the gizmo"
     )
 
@@ -386,21 +330,21 @@ def test_grabbing_a_gizmo_while_a_policy_drives_takes_over_and_hand_back_returns
     e = app.engine
     _open_tab(page, "Policy")
     page.get_by_role("button", name="Run policy").dispatch_event("click")
-    assert _wait_for(lambda: e.policy is not None and e.control_owner == "policy", 60), "the policy did not start"
+    assert wait_for(lambda: e.policy is not None and e.control_owner == "policy", 60), "the policy did not start"
     op = e.policy
-    assert _wait_for(lambda: op.actions >= 5, 60)
+    assert wait_for(lambda: op.actions >= 5, 60)
     _drag_right_hand_arrow(app, page)
-    assert _wait_for(lambda: e.control_owner == "operator", 10), e.control_owner
+    assert wait_for(lambda: e.control_owner == "operator", 10), e.control_owner
     assert e.policy is None and e.held_policy is op
     gizmo = app.gizmos.hands[1]
 
     def gap() -> float:  # [m] from the simulated palm to where the operator's gizmo is
         return float(np.linalg.norm(e.snapshot().palm_pos[1] - np.array(gizmo.position)))
 
-    assert _wait_for(lambda: gap() < 0.03, 15), f"the palm stayed {gap():.3f} m from the gizmo"
+    assert wait_for(lambda: gap() < 0.03, 15), f"the palm stayed {gap():.3f} m from the gizmo"
     page.get_by_role("button", name="Hand back").dispatch_event("click")
-    assert _wait_for(lambda: e.policy is op and e.control_owner == "policy", 30)
+    assert wait_for(lambda: e.policy is op and e.control_owner == "policy", 30)
     actions = op.actions
-    assert _wait_for(lambda: op.actions > actions, 30)  # acting again
+    assert wait_for(lambda: op.actions > actions, 30)  # acting again
     page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
-    assert _wait_for(lambda: e.policy is None, 30)
+    assert wait_for(lambda: e.policy is None, 30)

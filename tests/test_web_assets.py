@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from hmc_app.bench.page_driver import wait_for
 from hmc_app.errors import HmcError
 from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 from hmc_app.teleop.heartbeat import FPS_WINDOW, ControlLink, PageReport, page_key, page_script_config
@@ -38,15 +39,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _wait_for(predicate, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _theme_data() -> dict:
@@ -351,8 +343,8 @@ def test_the_page_shows_the_theme_title_favicon_and_titlebar_logo(served_app, br
 
 
 def test_the_page_script_reports_its_frames_with_the_heartbeat(served_app, browser_page):
-    assert _wait_for(lambda: served_app.link.status().page_visible is True, 60), served_app.link.status()
-    assert _wait_for(lambda: served_app.link.status().page_fps is not None, 30), served_app.link.status()
+    assert wait_for(lambda: served_app.link.status().page_visible is True, 60), served_app.link.status()
+    assert wait_for(lambda: served_app.link.status().page_fps is not None, 30), served_app.link.status()
     st = served_app.link.status()
     assert st.controller is not None and st.page_fps is not None
     assert st.page_fps > 0 and f"page {st.page_fps:.0f} fps" in st.text()

@@ -10,13 +10,15 @@ checked against what the app promises:
   and every motor command that follows is finite, within the motors' torque limits and
   within the torque rate limit; commands that stop: damping within the watchdog's 0.5 s,
   and a resumption without a torque step over the rate limit;
-* files: truncated, non-safetensors and wrong-model checkpoints, datasets with an array
-  missing or of the wrong shape: a one-line `HmcError`, the file untouched;
+* files: the recorder's faults (`hmc_app.bench.recorder_faults`: its writer killed, a full
+  disk, the recording process killed, recordings of other schema versions), truncated,
+  non-safetensors and wrong-model checkpoints, datasets with an array missing or of the
+  wrong shape: a one-line `HmcError`, the file untouched, the completed chunks readable;
 * server: a second server on a port in use: a one-line error;
-* page: a raw websocket client (the bytes a browser sends) puts wrong types, NaN, ±inf,
+* page (`hmc_app.bench.page_faults`): a raw websocket client puts wrong types, NaN, ±inf,
   ±1e12, 100 kB strings and paths into every input of the page, floods a slider and sends
-  undecodable bytes: the server stays up, the simulation runs, the operator state stays
-  finite and the motor commands within their limits.
+  undecodable bytes; twenty tabs come and go; the operator thread stalls;
+* browser: a Chromium tab killed in the middle of a gizmo drag (needs playwright).
 
 `FaultResult.ok` is whether the promise held in every injection; the table says what
 happened. The suite runs the campaign with one repeat (tests/faults); a longer setting is
@@ -35,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from hmc_app.bench.fault_result import FaultResult, MotorWatch, file_fault
-from hmc_app.bench.page_faults import page_faults
+from hmc_app.bench.page_faults import browser_faults, page_faults
 from hmc_app.bench.recorder_faults import recorder_faults
 
 __all__ = ["FaultResult", "run_campaign", "format_campaign", "BAD_VALUES", "AREAS"]
@@ -43,7 +45,7 @@ __all__ = ["FaultResult", "run_campaign", "format_campaign", "BAD_VALUES", "AREA
 #: The values put into a command field.
 BAD_VALUES = (float("nan"), float("inf"), float("-inf"), 1e9)
 #: The campaign's areas, in the table's order.
-AREAS = ("control", "files", "server", "page")
+AREAS = ("control", "files", "server", "page", "browser")
 _TICKS_AFTER = 40  # control ticks stepped after each injected command (80 ms)
 
 
@@ -299,7 +301,13 @@ def _server_faults(repeats: int) -> list[FaultResult]:
 
 def run_campaign(*, repeats: int = 1, areas: tuple[str, ...] = AREAS) -> list[FaultResult]:
     """Every fault of `areas`, `repeats` times each."""
-    runs = {"control": _command_faults, "files": _file_faults, "server": _server_faults, "page": page_faults}
+    runs = {
+        "control": _command_faults,
+        "files": _file_faults,
+        "server": _server_faults,
+        "page": page_faults,
+        "browser": browser_faults,
+    }
     out: list[FaultResult] = []
     for area in areas:
         out += runs[area](repeats)

@@ -23,7 +23,7 @@ import numpy as np
 
 from hmc_app.bench.fault_result import FaultResult, MotorWatch
 
-__all__ = ["page_faults", "TABS", "STALL"]
+__all__ = ["page_faults", "browser_faults", "TABS", "STALL", "BROWSER_STALE_AFTER"]
 
 #: Seconds the operator thread's IK solve blocks in the stall fault.
 STALL = 1.5
@@ -65,9 +65,7 @@ def page_faults(repeats: int) -> list[FaultResult]:
 
     from hmc_app.teleop.app import TeleopApp
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = _free_port()
     app = TeleopApp("lift_bottle", port=port, drive_without_client=True)
     app.start()
     watch = MotorWatch(app.engine.session)
@@ -232,31 +230,9 @@ def _operator_stall(repeats: int) -> FaultResult:
     target 10 cm. The watchdog must damp the arms 0.5 s after the last command, the
     simulation must run on at real time, and the first command after the stall must ask
     for where the palms are (not lunge to targets the robot was not following)."""
-    from hmc_app.teleop.app import TeleopApp
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    app = TeleopApp("lift_bottle", port=port, drive_without_client=True)
+    app, watch, ticks, log = _watched_app(drive_without_client=True)
     e = app.engine
-    watch = MotorWatch(e.session)
-    ticks: list[tuple] = []  # (robot time, wall time, mode, command, palm_pos, pelvis_pos, pelvis_rot)
-
-    def log(rec) -> None:
-        watch.check(rec)
-        snap = e.runner.snapshot()
-        ticks.append(
-            (
-                rec.state.time,
-                time.perf_counter(),
-                rec.mode,
-                rec.command,
-                snap.palm_pos,
-                snap.pelvis_pos,
-                snap.pelvis_rot,
-            )
-        )
-
     solve = e.ik.solve
     stall = threading.Event()
 
@@ -296,14 +272,7 @@ def _operator_stall(repeats: int) -> FaultResult:
             if resumed is None:
                 gaps.append(float("inf"))
                 continue
-            gap = 0.0  # the commands of the first 0.3 s after resuming: their targets against the palms
-            for t in window[resumed:]:
-                if t[0] > window[resumed][0] + 0.3:
-                    break
-                if t[3] is not None:
-                    target_w = t[5] + np.asarray(t[3].targets.palm_position).reshape(2, 3) @ t[6].T
-                    gap = max(gap, float(np.linalg.norm(target_w - t[4], axis=1).max()))
-            gaps.append(gap)
+            gaps.append(_command_gaps(window, resumed))  # the commands of the first 0.3 s after resuming
     finally:
         e.session.listeners.remove(log)
         app.stop()
@@ -328,3 +297,190 @@ def _operator_stall(repeats: int) -> FaultResult:
         outcome,
         ok,
     )
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _watched_app(**options):
+    """A bottle-scene `TeleopApp` (not started) on a free port, its `MotorWatch`, and the
+    tick log list with the listener that fills it (`_tick_log`; add it once started)."""
+    from hmc_app.teleop.app import TeleopApp
+
+    app = TeleopApp("lift_bottle", port=_free_port(), **options)
+    watch = MotorWatch(app.engine.session)
+    ticks: list[tuple] = []
+    return app, watch, ticks, _tick_log(app.engine, watch, ticks)
+
+
+def _tick_log(engine, watch: MotorWatch, ticks: list[tuple]):
+    """A session listener: the torque promise checked, and per tick (robot time, wall time,
+    mode, command, palm_pos, pelvis_pos, pelvis_rot) appended to `ticks`."""
+
+    def log(rec) -> None:
+        watch.check(rec)
+        snap = engine.runner.snapshot()
+        ticks.append(
+            (
+                rec.state.time,
+                time.perf_counter(),
+                rec.mode,
+                rec.command,
+                snap.palm_pos,
+                snap.pelvis_pos,
+                snap.pelvis_rot,
+            )
+        )
+
+    return log
+
+
+def _command_gaps(window: list[tuple], start: int, seconds: float = 0.3) -> float:
+    """Largest distance [m] from the palms of the hand targets of the commands in `seconds`
+    after `window[start]` (rows: robot time, wall time, mode, command, palm_pos,
+    pelvis_pos, pelvis_rot)."""
+    gap = 0.0
+    for t in window[start:]:
+        if t[0] > window[start][0] + seconds:
+            break
+        if t[3] is not None:
+            target_w = t[5] + np.asarray(t[3].targets.palm_position).reshape(2, 3) @ t[6].T
+            gap = max(gap, float(np.linalg.norm(target_w - t[4], axis=1).max()))
+    return gap
+
+
+#: The heartbeat's stall threshold [s] for the Chromium tabs of the browser faults: a
+#: software-rendered page on a loaded machine answers only at its next frame (see the
+#: browser tests); the page's 1 s default is tested headless.
+BROWSER_STALE_AFTER = 3.0
+
+
+def _kill_renderers(browser) -> list[int]:
+    """SIGKILL every renderer process of `browser` (its one tab's, and a spare's if any),
+    found through the DevTools protocol's process list: a tab killed as the OS kills one."""
+    import os
+    import signal
+
+    cdp = browser.new_browser_cdp_session()
+    try:
+        info = cdp.send("SystemInfo.getProcessInfo")
+    finally:
+        cdp.detach()
+    pids = [int(p["id"]) for p in info.get("processInfo", []) if p.get("type") == "renderer"]
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return pids
+
+
+def browser_faults(repeats: int) -> list[FaultResult]:
+    """A Chromium tab is killed in the middle of a gizmo drag (its renderer process gets
+    SIGKILL, the mouse button still down): the server must drop the tab, the
+    arms go to damping 0.5 s after the commands stop, the simulation run on; a new tab then
+    drives from where the palms are and its own drag moves the palm. Needs Chromium and
+    Playwright (`pip install -e '.[test]'`)."""
+    from hmc_app.bench.page_driver import drag_hand_arrow, tab_client, wait_for
+    from hmc_app.errors import ConfigError
+    from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
+
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise ConfigError("the browser faults need playwright: pip install -e '.[test]'") from None
+    import os
+
+    if not os.path.exists(CHROMIUM):
+        raise ConfigError(f"the browser faults need Chromium: {CHROMIUM} not found (apt-get install chromium)")
+    app, watch, ticks, log = _watched_app(stale_after=BROWSER_STALE_AFTER)
+    e = app.engine
+
+    gone, damped, gaps, followed, problems, palm_moves = [], [], [], [], [], []
+    app.start()
+    e.session.listeners.append(log)
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
+
+            def open_tab():
+                known = set(app.server.get_clients())
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+                page.wait_for_selector("canvas", timeout=60_000)
+                return page, tab_client(app, known=known, timeout=60)
+
+            home = e.operator.hand_targets()  # the hands' targets at the start (world frame)
+            for _ in range(repeats):
+                page, client = open_tab()
+                if not wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 60):
+                    problems.append("the tab never drove the robot")
+                    break
+                drag_hand_arrow(app, page, client=client, release=False)  # the button stays down
+                n0, t_kill = len(ticks), time.perf_counter()
+                killed = _kill_renderers(browser)  # the tab's renderer process dies mid-drag
+                if not killed:
+                    problems.append("no renderer process to kill")
+                    break
+                if not wait_for(lambda: len(app.server.get_clients()) == 0, 15):
+                    problems.append("the killed tab stayed connected")
+                    break
+                gone.append(time.perf_counter() - t_kill)
+                if not wait_for(lambda: e.session.controller.status.mode == "damping: watchdog", 5):
+                    problems.append("no damping after the tab was killed")
+                    break
+                window = ticks[n0:]
+                damp = next(k for k, t in enumerate(window) if t[2] == "damping: watchdog")
+                damped.append(window[damp][1] - t_kill)
+                with contextlib.suppress(Exception):
+                    page.close()
+                page, client = open_tab()  # the operator opens the page again
+                n1 = len(ticks)
+                if not wait_for(lambda: e.session.controller.status.mode == "active", 60):
+                    problems.append("a new tab did not drive again")
+                    break
+                time.sleep(0.5)
+                window = ticks[n1:]
+                resumed = next((k for k, t in enumerate(window) if t[2] == "active"), None)
+                gaps.append(float("inf") if resumed is None else _command_gaps(window, resumed))
+                palm0 = e.snapshot().palm_pos[1].copy()
+                axis, shift = drag_hand_arrow(app, page, client=client, hand=1)
+                # the palm follows as far as the arm reaches: 2 cm, or half the gizmo's move if less
+                need = min(0.5 * shift, 0.02)
+                moved = lambda p0=palm0, a=axis, d=need: (e.snapshot().palm_pos[1] - p0) @ a > d  # noqa: E731
+                followed.append(wait_for(moved, 15))
+                time.sleep(1.0)
+                palm_moves.append(float((e.snapshot().palm_pos[1] - palm0) @ axis))
+                if not followed[-1]:
+                    problems.append(
+                        f"the palm moved {palm_moves[-1] * 100:.1f} cm of the gizmo's {shift * 100:.1f} cm "
+                        f"(mode {e.session.controller.status.mode}, driving {app.link.driving()})"
+                    )
+                for h in range(2):  # the operator brings the hands back before the next repeat
+                    e.set_hand_target(h, home[0][h], home[1][h])
+                time.sleep(2.0)
+                page.close()
+                wait_for(lambda: len(app.server.get_clients()) == 0, 15)
+            browser.close()
+    finally:
+        e.session.listeners.remove(log)
+        running = e.runner.running and e.runner.error is None
+        app.stop()
+    ok = (
+        not problems
+        and running
+        and len(followed) == repeats
+        and all(followed)
+        and all(g <= 0.02 for g in gaps)
+        and not watch.violations
+    )
+    if ok:
+        outcome = (
+            f"the tab left the server {max(gone):.1f} s after the kill, damping {max(damped):.1f} s after the kill; "
+            f"simulation running; a new tab drove again from where the palms were ({100 * max(gaps):.1f} cm) and "
+            f"its drag moved the palm {100 * min(palm_moves):.1f} cm; motor commands within limits and rate"
+        )
+    else:
+        outcome = "; ".join(problems + watch.violations[:2]) or f"running={running} gaps={gaps} followed={followed}"
+    return [FaultResult("browser", "a Chromium tab killed in the middle of a gizmo drag", repeats, outcome, ok)]

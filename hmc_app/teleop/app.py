@@ -27,6 +27,7 @@ can reach the port can drive the robot, hence the 127.0.0.1 default.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from pathlib import Path
@@ -47,9 +48,11 @@ from hmc_app.teleop.runner import RateMeter
 from hmc_app.teleop.scene_view import SceneView
 from hmc_app.teleop.web_assets import apply_web_assets, load_web_assets, run_page_script, script_call
 
-__all__ = ["TeleopApp", "RENDER_RATE"]
+__all__ = ["TeleopApp", "RENDER_RATE", "SWITCH_INTERVAL"]
 
 RENDER_RATE = 40.0
+#: The interpreter's thread switch interval [s] while the page serves (`TeleopApp.start`).
+SWITCH_INTERVAL = 0.0005
 
 
 class TeleopApp:
@@ -91,6 +94,7 @@ class TeleopApp:
         self._last_task = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._switch_interval: float | None = None  # the interpreter's, while the page serves
         self.link = ControlLink(stale_after=stale_after)
         self._build_scene()
         self.gizmos = Gizmos(self.server, self.engine)
@@ -167,6 +171,13 @@ class TeleopApp:
 
     # -- threads -------------------------------------------------------------------------------
     def start(self) -> None:
+        """Start the simulation, operator and render threads. While the page serves, the
+        interpreter's thread switch interval is `SWITCH_INTERVAL` (0.5 ms instead of 5 ms):
+        a thread running Python code keeps the GIL up to that long, and the 500 Hz loop's
+        budget is 2 ms a tick (`stop` puts the previous interval back)."""
+        if self._switch_interval is None:
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(SWITCH_INTERVAL)
         self.engine.runner.start()
         for target, name in ((self._operator_loop, "hmc-operator"), (self._render_loop, "hmc-render")):
             t = threading.Thread(target=target, name=name, daemon=True)
@@ -182,6 +193,9 @@ class TeleopApp:
         if self.recording.recording:
             self.recording.stop()
         self.server.stop()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
 
     @property
     def url(self) -> str:

@@ -11,6 +11,7 @@ fast-forwarding).
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
@@ -22,7 +23,10 @@ from hmc_app.errors import HmcError
 from hmc_app.robot.g1_constants import PALM_SITES
 from hmc_app.session import ControlSession
 
-__all__ = ["SceneSnapshot", "SimRunner", "RateMeter"]
+__all__ = ["SceneSnapshot", "SimRunner", "RateMeter", "TICK_HISTORY"]
+
+#: Ticks whose compute time `SimRunner.tick_seconds` keeps (10 s at 500 Hz).
+TICK_HISTORY = 5000
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,12 @@ class SimRunner:
         self.hooks: list[Callable[[int], None]] = []
         self.before_tick: list[Callable[[], None]] = []
         self.hook_every = 10
+        # Loop health (`hmc bench soak`): the last ticks' compute times [s], the ticks begun
+        # more than one control period behind the wall clock, the re-anchors after a stall.
+        self.tick_seconds: collections.deque[float] = collections.deque(maxlen=TICK_HISTORY)
+        self.late_ticks = 0
+        self.reanchors = 0
+        self.ticks_run = 0
         self._snapshot: SceneSnapshot = self._read_snapshot(-1)
 
     # -- snapshots ---------------------------------------------------------------------------
@@ -133,12 +143,15 @@ class SimRunner:
 
     # -- stepping ----------------------------------------------------------------------------
     def _one_tick(self) -> None:
+        start = time.perf_counter()
         for hook in self.before_tick:
             hook()
         rec = self.session.step()
         self._take_snapshot(rec.tick)
         self._tick_count += 1
         now = time.perf_counter()
+        self.tick_seconds.append(now - start)
+        self.ticks_run += 1
         if now - self._rate_t0 >= 0.5:
             self.sim_rate = self._tick_count / (now - self._rate_t0)
             self._tick_count, self._rate_t0 = 0, now
@@ -195,5 +208,8 @@ class SimRunner:
                 ahead = (self.session.sim.time - sim0) - (time.perf_counter() - wall0)
                 if ahead > dt:
                     time.sleep(ahead)
-                elif ahead < -0.1:  # fell behind (stall): re-anchor instead of fast-forwarding
-                    wall0, sim0 = time.perf_counter(), self.session.sim.time
+                elif ahead < -dt:
+                    self.late_ticks += 1
+                    if ahead < -0.1:  # fell behind (stall): re-anchor instead of fast-forwarding
+                        self.reanchors += 1
+                        wall0, sim0 = time.perf_counter(), self.session.sim.time

@@ -8,8 +8,23 @@ import pytest
 from hmc_app.bench.fault_campaign import AREAS, format_campaign, run_campaign
 
 
+def _browser_missing() -> str | None:
+    import importlib.util
+    import os
+
+    from hmc_app.headless import CHROMIUM
+
+    if importlib.util.find_spec("playwright") is None:
+        return "playwright is not installed (pip install playwright)"
+    if not os.path.exists(CHROMIUM):
+        return f"{CHROMIUM} not found: install Debian's chromium package"
+    return None
+
+
 @pytest.mark.parametrize("area", AREAS)
 def test_every_fault_of_the_campaign_keeps_the_apps_promise(area):
+    if area == "browser" and (why := _browser_missing()):
+        pytest.skip(why)
     results = run_campaign(repeats=1, areas=(area,))
     assert results and all(r.injections >= 1 for r in results)
     failed = [r for r in results if not r.ok]

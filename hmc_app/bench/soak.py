@@ -1,0 +1,313 @@
+"""`hmc bench soak`: the page served for a long time, a headless Chromium tab driving it.
+
+The app serves the page (real time, its own threads) and one Chromium tab
+(`hmc_app.headless`, Playwright) does what operators do, in a cycle: drag a hand gizmo
+with the mouse (found on screen, `hmc_app.bench.page_driver`), press a mode button, start
+a recording and save it a few seconds later, and now and then reload the page (a
+reconnect). Every `sample_every` seconds a sample is taken of this process's resident
+memory, the simulation's rate, the 99th percentile of the loop's tick compute time since
+the last sample, the late ticks (begun more than one 2 ms period behind the wall clock)
+and the re-anchors after a stall (`SimRunner`).
+
+The promises checked (`SoakReport.ok`): the resident memory grows by at most
+`MEMORY_GROWTH` over its value at `baseline` seconds (default: the first minute); the
+tick's 99th percentile stays within the 2 ms budget; the loop never stopped and no
+operator-tick or render error was left standing. A loaded machine (the browser on the same
+cores) shows up as late ticks, not as a broken promise: the table says how many.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH", "TICK_BUDGET"]
+
+#: Largest allowed growth of resident memory after the baseline (10 %).
+MEMORY_GROWTH = 0.10
+#: The loop's tick budget [s] (one 500 Hz control period).
+TICK_BUDGET = 0.002
+#: The tab's size [px]: a laptop's browser window.
+VIEWPORT = (960, 600)
+_MODES = ("Cartesian impedance", "Joint impedance", "Hybrid force-position", "Position")
+
+
+@dataclass(frozen=True)
+class SoakSample:
+    """t [s] since the start; rss_mb [MiB]; sim_hz [Hz] over the interval; tick_p99_ms [ms]
+    of the interval's ticks; late, reanchors: counts in the interval; clients: tabs
+    connected."""
+
+    t: float
+    rss_mb: float
+    sim_hz: float
+    tick_p99_ms: float
+    late: int
+    reanchors: int
+    clients: int
+    reset: bool = False  # the scene was reset in the interval (its rate counts the new runner only)
+
+
+@dataclass
+class SoakReport:
+    """The samples, the operator actions done (counts by kind), the baseline [s], what went
+    wrong (one line each) and the verdict."""
+
+    seconds: float
+    baseline: float
+    samples: list[SoakSample] = field(default_factory=list)
+    actions: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    ticks: int = 0
+    action_seconds: dict[str, float] = field(default_factory=dict)
+    warm: float | None = None  # [s] when every kind of action had been done once
+    missed: list[str] = field(default_factory=list)  # actions the page was too slow for (what and when)
+
+    @property
+    def start(self) -> float:
+        """[s] from where memory growth is measured: the baseline, or when every action
+        had been done once if that is later (first uses allocate once: the head camera's
+        renderer when recording starts, a reconnecting tab's scene)."""
+        return max(self.baseline, self.warm or 0.0)
+
+    @property
+    def memory_growth(self) -> float:
+        """Growth of resident memory after `start`: the median of the last quarter of the
+        samples over the median of the first quarter, minus 1 (medians: a scene reset or a
+        recording's start allocates for a moment, which is not growth)."""
+        after = [s.rss_mb for s in self.samples if s.t >= self.start]
+        if len(after) < 4:
+            return float("nan")
+        q = len(after) // 4
+        return float(np.median(after[-q:]) / np.median(after[:q]) - 1.0)
+
+    @property
+    def tick_p99_ms(self) -> float:
+        return max((s.tick_p99_ms for s in self.samples), default=float("nan"))
+
+    @property
+    def ok(self) -> bool:
+        growth = self.memory_growth
+        return (
+            not self.problems
+            and np.isfinite(growth)
+            and growth <= MEMORY_GROWTH
+            and self.tick_p99_ms <= 1e3 * TICK_BUDGET
+        )
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: float) -> None:
+    """Every `every` seconds, one `SoakSample` (a scene reset makes a new `SimRunner`: its
+    counters start again, so each interval counts from the runner it ends on)."""
+    runner = app.engine.runner
+    ticks0, late0, re0, last_wall = runner.ticks_run, runner.late_ticks, runner.reanchors, time.perf_counter()
+    while not stop.wait(every):
+        now = time.perf_counter()
+        reset = app.engine.runner is not runner
+        if reset:  # the scene was reset
+            runner = app.engine.runner
+            ticks0 = late0 = re0 = 0
+        n = runner.ticks_run - ticks0
+        recent = list(runner.tick_seconds)[-max(1, n) :]
+        report.samples.append(
+            SoakSample(
+                now - t0,
+                _rss_mb(),
+                n / (now - last_wall),
+                1e3 * float(np.percentile(recent, 99)) if recent else float("nan"),
+                runner.late_ticks - late0,
+                runner.reanchors - re0,
+                len(app.server.get_clients()),
+                reset,
+            )
+        )
+        report.ticks += n
+        ticks0, late0, re0, last_wall = runner.ticks_run, runner.late_ticks, runner.reanchors, now
+
+
+def run_soak(
+    *,
+    seconds: float = 3600.0,
+    task: str = "lift_bottle",
+    sample_every: float = 5.0,
+    baseline: float = 60.0,
+    reload_every: int = 5,
+) -> SoakReport:
+    """Serve the page for `seconds` with a Chromium tab driving it (see the module's text).
+    Raises `ConfigError` when Chromium or Playwright is missing."""
+    from hmc_app.bench.page_driver import drag_hand_arrow, launch_browser, tab_client, wait_for
+    from hmc_app.errors import ConfigError
+    from hmc_app.headless import CHROMIUM
+    from hmc_app.teleop.app import TeleopApp
+
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise ConfigError("the soak drives the page in Chromium: pip install -e '.[test]' (playwright)") from None
+    if not os.path.exists(CHROMIUM):
+        raise ConfigError(f"the soak drives the page in Chromium: {CHROMIUM} not found (apt-get install chromium)")
+    report = SoakReport(float(seconds), min(float(baseline), float(seconds) / 3))
+    actions = report.actions
+    with tempfile.TemporaryDirectory() as tmp:
+        app = TeleopApp(task, port=_free_port(), recordings=tmp)
+        app.start()
+        stop = threading.Event()
+        t0 = time.perf_counter()
+        sampler = threading.Thread(target=_sampler, args=(app, report, stop, sample_every, t0), daemon=True)
+        sampler.start()
+        try:
+            with sync_playwright() as pw:
+                browser = launch_browser(pw, tmp)
+                page = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
+
+                def open_page() -> object:
+                    page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+                    page.wait_for_selector("canvas", timeout=60_000)
+                    return tab_client(app, timeout=60)
+
+                client = open_page()
+                cycle = 0
+
+                def act(kind: str, fn) -> bool:
+                    """Do one operator action; count it and its time [s]. False if it failed."""
+                    t = time.perf_counter()
+                    try:
+                        fn()
+                    except AssertionError as exc:  # the page was too slow for a wait, or a press missed
+                        actions[f"{kind} (missed)"] = actions.get(f"{kind} (missed)", 0) + 1
+                        report.missed.append(f"{kind} at {time.perf_counter() - t0:.0f} s: {exc}")
+                        return False
+                    except Exception as exc:  # the page did not answer (a Playwright timeout)
+                        actions[f"{kind} (failed)"] = actions.get(f"{kind} (failed)", 0) + 1
+                        report.problems.append(f"{kind}: {str(exc).splitlines()[0][:120]}")
+                        return False
+                    finally:
+                        report.action_seconds[kind] = report.action_seconds.get(kind, 0.0) + time.perf_counter() - t
+                    actions[kind] = actions.get(kind, 0) + 1
+                    return True
+
+                def record() -> None:
+                    """The Record tab's collection flow: record an episode, "Save and next"
+                    (saved; the scene resets and the next starts), then discard that one."""
+                    page.get_by_role("tab", name="Record", exact=True).press("Enter", timeout=30_000)
+                    if not app.dashboard.col_name.value:
+                        name = page.locator(
+                            "xpath=//label[normalize-space()='Dataset name']/following::*[self::input or self::textarea][1]"
+                        )
+                        name.fill("soak")
+                        name.press("Enter")
+                        assert wait_for(lambda: app.dashboard.col_name.value == "soak", 30), "the name was not taken"
+                    rows = len(app.collection.rows())
+                    page.get_by_role("button", name="Record episode").dispatch_event("click", timeout=30_000)
+                    assert wait_for(lambda: app.collection.recording_episode, 30), "no episode started in 30 s"
+                    time.sleep(2.0)
+                    page.get_by_role("button", name="Save and next").dispatch_event("click", timeout=30_000)
+                    saved = lambda: len(app.collection.rows()) == rows + 1 and app.collection.recording_episode  # noqa: E731
+                    assert wait_for(saved, 60), "the episode was not saved in 60 s"
+                    page.get_by_role("button", name="Discard and reset").dispatch_event("click", timeout=30_000)
+                    assert wait_for(lambda: not app.recording.recording, 30), "the recording did not stop in 30 s"
+                    page.get_by_role("tab", name="Mode", exact=True).press("Enter", timeout=30_000)
+
+                def reload() -> None:
+                    nonlocal client
+                    known = set(app.server.get_clients())
+                    page.reload(wait_until="domcontentloaded", timeout=60_000)
+                    page.wait_for_selector("canvas", timeout=60_000)
+                    client = tab_client(app, known=known, timeout=60)
+
+                while time.perf_counter() - t0 < seconds:
+                    cycle += 1
+                    act("gizmo drags", lambda h=cycle % 2: drag_hand_arrow(app, page, client=client, hand=h))
+                    mode = _MODES[cycle % len(_MODES)]
+                    act(
+                        "mode changes",
+                        lambda m=mode: page.get_by_role("button", name=m, exact=True).dispatch_event(
+                            "click", timeout=30_000
+                        ),
+                    )
+                    act("episodes saved", record)
+                    if reload_every and cycle % reload_every == 0:
+                        act("reconnects", reload)
+                    if report.warm is None:  # every action done once: what is allocated once is
+                        report.warm = time.perf_counter() - t0
+                    time.sleep(1.0)
+                browser.close()
+        finally:
+            stop.set()
+            sampler.join(timeout=2 * sample_every)
+            e = app.engine
+            if e.runner.error is not None:
+                report.problems.append(f"the simulation loop stopped: {e.runner.error}")
+            elif not e.runner.running:
+                report.problems.append("the simulation loop is not running")
+            if e.last_error and e.last_error.startswith(("operator tick", "render")):
+                report.problems.append(e.last_error)
+            app.stop()
+    return report
+
+
+def _memory_text(r: SoakReport) -> str:
+    after = [s.rss_mb for s in r.samples if s.t >= r.start]
+    if len(after) < 4:
+        return "too few samples"
+    q = len(after) // 4
+    return f"{np.median(after[:q]):.0f} -> {np.median(after[-q:]):.0f} MiB"
+
+
+def format_soak(r: SoakReport) -> str:
+    """The soak's figures as Markdown: the summary line and a table of samples (every one
+    for a short soak, about 20 spread over a long one)."""
+    s = r.samples
+    growth = r.memory_growth
+    late = sum(x.late for x in s)
+    lines = [
+        f"Soak: {r.seconds / 60:.1f} min, {', '.join(f'{v} {k}' for k, v in r.actions.items()) or 'no actions'}.",
+        "",
+        "| figure | value |",
+        "|---|---|",
+        f"| resident memory from {r.start:.0f} s (first quarter -> last quarter, medians) | "
+        + _memory_text(r)
+        + f" (growth {100 * growth:+.1f} %, limit {100 * MEMORY_GROWTH:.0f} %) |",
+        f"| simulation rate, median (lowest sample without a scene reset) | {np.median([x.sim_hz for x in s]):.0f} Hz "
+        f"({min((x.sim_hz for x in s if not x.reset), default=float('nan')):.0f} Hz) |"
+        if s
+        else "| simulation rate | - |",
+        f"| loop tick compute time, 99th percentile (worst sample) | {r.tick_p99_ms:.2f} ms "
+        f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
+        f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
+        f"| re-anchors after a stall (> 0.1 s behind) | {sum(x.reanchors for x in s)} |",
+        "| time per action (mean) | "
+        + ", ".join(f"{k} {v / max(1, r.actions.get(k, 0)):.1f} s" for k, v in r.action_seconds.items())
+        + " |",
+        f"| problems | {'; '.join(r.problems) or 'none'} |",
+        f"| promises held | {'yes' if r.ok else '**no**'} |",
+    ]
+    if s:
+        step = max(1, len(s) // 20)
+        lines += [
+            "",
+            "| t [s] | RSS [MiB] | sim [Hz] | tick p99 [ms] | late | re-anchors | tabs |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for x in s[::step]:
+            lines.append(
+                f"| {x.t:.0f} | {x.rss_mb:.0f} | {x.sim_hz:.0f}{' (reset)' if x.reset else ''} | {x.tick_p99_ms:.2f} | {x.late} | {x.reanchors} | {x.clients} |"
+            )
+    return "\n".join(lines)

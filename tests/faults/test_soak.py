@@ -1,0 +1,29 @@
+"""The soak, short (`hmc bench soak --minutes 60` is the long setting): the page served
+with a real headless Chromium tab doing what operators do, its figures sampled."""
+
+import os
+
+import pytest
+
+from hmc_app.headless import CHROMIUM
+
+if not os.path.exists(CHROMIUM):
+    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package", allow_module_level=True)
+pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+
+
+def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loop():
+    from hmc_app.bench.soak import MEMORY_GROWTH, format_soak, run_soak
+
+    r = run_soak(seconds=75.0, sample_every=3.0, baseline=20.0, reload_every=2)
+    text = format_soak(r)
+    print(text)
+    assert not r.problems, text
+    # every kind of action was done at least once, in the real page
+    for kind in ("gizmo drags", "mode changes", "episodes saved", "reconnects"):
+        assert r.actions.get(kind, 0) >= 1, text
+    assert r.warm is not None and len([s for s in r.samples if s.t >= r.start]) >= 4, text
+    assert r.memory_growth <= MEMORY_GROWTH, text
+    # the loop ran the whole time: every interval without a scene reset stepped the simulation
+    assert all(s.sim_hz > 100 for s in r.samples if not s.reset), text
+    assert r.ticks > 100 * r.seconds, text
