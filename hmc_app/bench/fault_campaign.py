@@ -14,7 +14,8 @@ checked against what the app promises:
   disk, the recording process killed, recordings of other schema versions), truncated,
   non-safetensors and wrong-model checkpoints, datasets with an array missing or of the
   wrong shape: a one-line `HmcError`, the file untouched, the completed chunks readable;
-* server: a second server on a port in use: a one-line error;
+* server: a second server on a port in use: a one-line error; a host that is not loopback:
+  the page serves and first warns that anyone who can reach the port can drive the robot;
 * page (`hmc_app.bench.page_faults`): a raw websocket client puts wrong types, NaN, ±inf,
   ±1e12, 100 kB strings and paths into every input of the page, floods a slider and sends
   undecodable bytes; twenty tabs come and go; the operator thread stalls;
@@ -295,8 +296,48 @@ def _server_faults(repeats: int) -> list[FaultResult]:
         lines = r.stderr.strip().splitlines()
         good = r.returncode == 2 and len(lines) == 1 and lines[0].startswith("hmc: error:")
         ok = ok and good
-        outcomes.append(lines[-1] if lines else f"exit {r.returncode}, no message")
-    return [FaultResult("server", "hmc teleop on a port already in use", repeats, outcomes[0][:150], ok)]
+        outcomes.append((lines[-1] if lines else f"exit {r.returncode}, no message").replace(str(port), "PORT"))
+    return [
+        FaultResult("server", "hmc teleop on a port already in use", repeats, outcomes[0][:150], ok),
+        _open_host(repeats),
+    ]
+
+
+def _open_host(repeats: int) -> FaultResult:
+    """`hmc teleop --host 0.0.0.0`: the page serves (it was asked to), and the first thing it
+    says, on stderr, is that anyone who can reach the port can drive the robot."""
+    import subprocess
+    import sys
+
+    outcomes, ok = [], True
+    for _ in range(repeats):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "hmc_app.cli",
+                "teleop",
+                "--host",
+                "0.0.0.0",
+                "--port",
+                str(port),
+                "--duration",
+                "0.5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        lines = r.stderr.strip().splitlines()
+        first = lines[0] if lines else ""
+        good = r.returncode == 0 and first.startswith("hmc: warning:") and "can drive the robot" in first
+        ok = ok and good
+        outcomes.append((first or f"exit {r.returncode}, no warning").replace(str(port), "PORT"))
+    outcome = f"served, first saying: {outcomes[0][:130]}" if ok else outcomes[0][:150]
+    return FaultResult("server", "hmc teleop on a host that is not loopback (0.0.0.0)", repeats, outcome, ok)
 
 
 def run_campaign(*, repeats: int = 1, areas: tuple[str, ...] = AREAS) -> list[FaultResult]:
