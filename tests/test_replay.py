@@ -107,6 +107,24 @@ def test_the_replay_poses_the_scene_where_the_simulator_had_it(recorded):
         page.stop()
 
 
+def test_a_folder_past_the_summary_limit_opens_with_names_and_fills_its_lines_in(recorded):
+    """A folder larger than the page lists at once opens with the file names; a thread then
+    fills in each episode's task, seed and outcome, and the episode on show stays shown."""
+    from hmc_app.teleop.replay import ReplayPage, replay_files
+
+    folder, files, _, _ = recorded
+    page = ReplayPage(replay_files([folder]), port=_free_port(), summary_limit=1)
+    try:
+        assert page.summaries_done.wait(60), "the episode lines were not filled in"
+        assert "lift_bottle seed 0" in page._labels[0] and "lift_bottle seed 1" in page._labels[1]
+        assert tuple(page.episode_list.options) == tuple(page._labels)
+        assert page.episode_list.value == page._labels[0] and page._shown == 0
+        page.episode_list.value = page._labels[1]
+        assert "seed 1" in page.info.content
+    finally:
+        page.stop()
+
+
 def test_a_discarded_episode_is_left_out_of_the_dataset_built_from_its_folder(recorded, tmp_path):
     from hmc_app.dataset import build_dataset
     from hmc_app.dataset.dataset import load_dataset

@@ -45,7 +45,8 @@ __all__ = ["ReplayPage", "replay_files", "SPEEDS", "PLOT_WINDOW_S", "FRAME_RATE"
 SPEEDS = ("0.25", "0.5", "1", "2", "4")
 #: The plots show this much [s] of the episode, ending at the cursor.
 PLOT_WINDOW_S = 10.0
-#: Folders of up to this many files list each episode's task, seed, length and outcome.
+#: Folders of up to this many files list each episode's task, seed, length and outcome when
+#: the page opens; a larger folder opens with the names and fills them in from a thread.
 SUMMARY_LIMIT = 200
 #: Playback frames per second of wall time.
 FRAME_RATE = 20.0
@@ -108,7 +109,9 @@ def _at(times: np.ndarray, t: float) -> int:
 class ReplayPage:
     """The replay page for `files` on http://host:port."""
 
-    def __init__(self, files: list[Path], *, host: str = DEFAULT_HOST, port: int = 8090) -> None:
+    def __init__(
+        self, files: list[Path], *, host: str = DEFAULT_HOST, port: int = 8090, summary_limit: int = SUMMARY_LIMIT
+    ) -> None:
         check_port_free(host, port)
         self.files = list(files)
         self.server = viser.ViserServer(host=host, port=port, label="hmc replay", verbose=False)
@@ -118,7 +121,11 @@ class ReplayPage:
         self._view: SceneView | None = None
         self._playing = False
         self._stop = threading.Event()
-        self._labels = self._summaries()
+        later = len(self.files) > summary_limit
+        self._labels = [f"{i + 1}. {p.name}" for i, p in enumerate(self.files)]
+        if not later:
+            self._labels = [self._summary(i) for i in range(len(self.files))]
+        self._shown = -1  # the episode loaded last
         g = self.server.gui
         with g.add_folder("Episodes"):
             self.episode_list = g.add_dropdown("Episode", self._labels)
@@ -136,7 +143,7 @@ class ReplayPage:
             self.camera = g.add_image(np.zeros((60, 80, 3), np.uint8), label="head camera")
         with g.add_folder("Plots"):
             self.plots = self._make_plots()
-        self.episode_list.on_update(lambda _: self.show(self._index()))
+        self.episode_list.on_update(lambda _: self._select())
         self.time_slider.on_update(lambda _: self.seek(self.time_slider.value))
         self.play.on_click(lambda _: self._toggle_play())
         self.keep.on_click(lambda _: self._mark(True))
@@ -145,38 +152,62 @@ class ReplayPage:
         self.show(0)
         self._player = threading.Thread(target=self._play_loop, name="hmc-replay-player", daemon=True)
         self._player.start()
+        self.summaries_done = threading.Event()
+        if later:
+            threading.Thread(target=self._fill_summaries, name="hmc-replay-summaries", daemon=True).start()
+        else:
+            self.summaries_done.set()
 
     # -- episodes ------------------------------------------------------------------------
     def _label(self, i: int) -> str:
         return self._labels[i]
 
     def _index(self) -> int:
-        return self._labels.index(self.episode_list.value)
+        """The selected episode: the number its label starts with, less one."""
+        return int(str(self.episode_list.value).split(".", 1)[0]) - 1
 
-    def _summaries(self) -> list[str]:
-        """One line per file: its task, seed, length and outcome (from a scan of the file;
-        names only past `SUMMARY_LIMIT` files, so a large folder opens at once)."""
+    def _select(self) -> None:
+        """The episode list's callback: load the selected episode unless it is on show."""
+        if self._index() != self._shown:
+            self.show(self._index())
+
+    def _summary(self, i: int) -> str:
+        """File `i`'s line: its task, seed, length and outcome, from a scan of the file."""
         from hmc_app.record import check_recording
 
-        out = []
-        for i, path in enumerate(self.files):
-            label = f"{i + 1}. {path.name}"
-            if len(self.files) <= SUMMARY_LIMIT:
-                try:
-                    r = check_recording(path)
-                    if r.result is None:
-                        outcome = "not closed cleanly"
-                    else:
-                        outcome = "success" if r.result.get("success") == "true" else "failure"
-                    label += f" · {r.meta.get('task')} seed {r.meta.get('seed')} · {r.duration:.1f} s · {outcome}"
-                except RecordingError as exc:
-                    label += f" · unreadable ({str(exc)[:60]})"
-            out.append(label)
-        return out
+        path = self.files[i]
+        label = f"{i + 1}. {path.name}"
+        try:
+            r = check_recording(path)
+        except RecordingError as exc:
+            return label + f" · unreadable ({str(exc)[:60]})"
+        if r.result is None:
+            outcome = "not closed cleanly"
+        else:
+            outcome = "success" if r.result.get("success") == "true" else "failure"
+        return label + f" · {r.meta.get('task')} seed {r.meta.get('seed')} · {r.duration:.1f} s · {outcome}"
+
+    def _fill_summaries(self, batch: int = 50) -> None:
+        """A large folder's lines, `batch` files at a time, into the episode list. The
+        selected episode stays selected (and is not reloaded): the list first holds the new
+        lines and the old selected one, the selection moves to its new line, then the old
+        line goes."""
+        for start in range(0, len(self.files), batch):
+            if self._stop.is_set():
+                return
+            for i in range(start, min(start + batch, len(self.files))):
+                self._labels[i] = self._summary(i)
+            selected = str(self.episode_list.value)
+            new = tuple(self._labels)
+            self.episode_list.options = (*new, selected) if selected not in new else new
+            self.episode_list.value = new[self._index()]
+            self.episode_list.options = new
+        self.summaries_done.set()
 
     def show(self, index: int) -> None:
         """Load episode `index` and put the cursor at its start."""
         path = self.files[index]
+        self._shown = index
         with self._lock:
             try:
                 episode = read_episode(path, recover=True)
