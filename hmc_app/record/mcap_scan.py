@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -34,6 +35,7 @@ READ_ERRORS = (
     EOFError,
     MemoryError,
     zlib.error,
+    zstandard.ZstdError,  # a damaged zstd chunk the decoder notices before its CRC is checked
     UnicodeDecodeError,
 )
 
