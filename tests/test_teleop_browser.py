@@ -333,17 +333,16 @@ def test_grabbing_a_gizmo_while_a_policy_drives_takes_over_and_hand_back_returns
     assert wait_for(lambda: e.policy is not None and e.control_owner == "policy", 60), "the policy did not start"
     op = e.policy
     assert wait_for(lambda: op.actions >= 5, 60)
-    palm0 = e.snapshot().palm_pos[1].copy()
-    axis, shift = _drag_right_hand_arrow(app, page)
+    # a short drag (20 px, a few cm here), so the gizmo stays where the arm can reach
+    drag_hand_arrow(app, page, hand=1, pixels=20.0)
     assert wait_for(lambda: e.control_owner == "operator", 10), e.control_owner
     assert e.policy is None and e.held_policy is op
+    gizmo = app.gizmos.hands[1]
 
-    def moved() -> float:  # [m] the simulated palm's move along the dragged arrow
-        return float((e.snapshot().palm_pos[1] - palm0) @ axis)
+    def gap() -> float:  # [m] from the simulated palm to where the operator's gizmo is
+        return float(np.linalg.norm(e.snapshot().palm_pos[1] - np.array(gizmo.position)))
 
-    # the palm follows the gizmo as far as the arm reaches: 2 cm, or half the drag if less
-    need = min(0.5 * shift, 0.02)
-    assert wait_for(lambda: moved() > need, 15), f"the palm moved {moved():.3f} m of the gizmo's {shift:.3f} m"
+    assert wait_for(lambda: gap() < 0.03, 15), f"the palm stayed {gap():.3f} m from the gizmo"
     page.get_by_role("button", name="Hand back").dispatch_event("click")
     assert wait_for(lambda: e.policy is op and e.control_owner == "policy", 30)
     actions = op.actions
