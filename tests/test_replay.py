@@ -7,7 +7,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import socket
 import time
 
 import numpy as np
@@ -20,14 +19,9 @@ from hmc_app.record.curation import CURATION_FILE, discarded, mark, verdict
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.session import SCENE_EVERY
+from hmc_app.teleop.address import free_port
 
 SECONDS = 2.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +69,7 @@ def test_the_replay_poses_the_scene_where_the_simulator_had_it(recorded):
     from hmc_app.teleop.replay import ReplayPage, replay_files
 
     folder, files, truth, sim = recorded
-    page = ReplayPage(replay_files([folder]), port=_free_port())
+    page = ReplayPage(replay_files([folder]), port=free_port())
     try:
         assert "lift_bottle (seen, seed 0)" in page.info.content and "failure" in page.info.content
         assert "lift_bottle seed 0" in page._labels[0] and page._labels[0].endswith("failure")
@@ -113,7 +107,7 @@ def test_a_folder_past_the_summary_limit_opens_with_names_and_fills_its_lines_in
     from hmc_app.teleop.replay import ReplayPage, replay_files
 
     folder, files, _, _ = recorded
-    page = ReplayPage(replay_files([folder]), port=_free_port(), summary_limit=1)
+    page = ReplayPage(replay_files([folder]), port=free_port(), summary_limit=1)
     try:
         assert page.summaries_done.wait(60), "the episode lines were not filled in"
         assert "lift_bottle seed 0" in page._labels[0] and "lift_bottle seed 1" in page._labels[1]
@@ -182,7 +176,7 @@ def test_the_replay_page_in_chromium_moves_the_robot_with_the_timeline(recorded)
     from PIL import Image
 
     folder, files, _, sim = recorded
-    page_server = ReplayPage(replay_files([files[0]]), port=_free_port())
+    page_server = ReplayPage(replay_files([files[0]]), port=free_port())
     try:
         with sync_api.sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 import os
-import socket
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import pytest
 
 from hmc_app.bench.page_driver import drag_hand_arrow, wait_for
 from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
+from hmc_app.teleop.address import free_port
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 STALE_AFTER = 3.0  # [s] see the module docstring
@@ -36,17 +36,11 @@ if not os.path.exists(CHROMIUM):
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def app():
     from hmc_app.teleop.app import TeleopApp
 
-    app = TeleopApp("wipe_table", port=_free_port(), stale_after=STALE_AFTER)
+    app = TeleopApp("wipe_table", port=free_port(), stale_after=STALE_AFTER)
     app.start()
     yield app
     app.stop()

@@ -19,6 +19,7 @@ import pytest
 from hmc_app.bench.page_driver import wait_for
 from hmc_app.errors import HmcError
 from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
+from hmc_app.teleop.address import free_port
 from hmc_app.teleop.heartbeat import FPS_WINDOW, ControlLink, PageReport, page_key, page_script_config
 from hmc_app.teleop.web_assets import (
     HEARTBEAT_SCRIPT,
@@ -33,12 +34,6 @@ from hmc_app.teleop.web_assets import (
 
 ROOT = Path(__file__).resolve().parent.parent
 ASSETS = ROOT / "web_assets"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _theme_data() -> dict:
@@ -165,7 +160,7 @@ def test_a_teleop_app_with_a_malformed_theme_fails_before_it_serves(tmp_path):
     from hmc_app.teleop.app import TeleopApp
 
     folder = _copy_assets(tmp_path, brand_color="teal")
-    port = _free_port()
+    port = free_port()
     with pytest.raises(WebAssetError, match="brand_color"):
         TeleopApp("lift_bottle", port=port, web_assets=folder)
     with socket.socket() as s:
@@ -271,7 +266,7 @@ def _receive_messages(url: str, wanted, timeout: float = 20.0) -> list[dict]:
 def served_app():
     from hmc_app.teleop.app import TeleopApp
 
-    app = TeleopApp("lift_bottle", port=_free_port())  # serves once built; no simulation thread
+    app = TeleopApp("lift_bottle", port=free_port())  # serves once built; no simulation thread
     yield app
     app.stop()
 

@@ -16,7 +16,17 @@ import time
 
 import numpy as np
 
-__all__ = ["project", "wait_for", "drag_hand_arrow", "tab_client", "launch_browser", "GIZMO_ARROW", "BROWSER_NICE"]
+__all__ = [
+    "browser_missing",
+    "sync_playwright_for",
+    "project",
+    "wait_for",
+    "drag_hand_arrow",
+    "tab_client",
+    "launch_browser",
+    "GIZMO_ARROW",
+    "BROWSER_NICE",
+]
 
 #: The hand gizmos' arrow length [m] (`hmc_app.teleop.gizmos`).
 GIZMO_ARROW = 0.18
@@ -24,6 +34,34 @@ GIZMO_ARROW = 0.18
 #: take every core of a small machine, which an operator's browser on its own machine
 #: does not take from the app; at 19 it gets what the app's threads leave.
 BROWSER_NICE = 19
+
+
+def browser_missing() -> str | None:
+    """Why a real browser tab cannot be driven here (a line saying what to install), or
+    None when Playwright and Debian's Chromium are both there."""
+    import importlib.util
+    import os
+
+    from hmc_app.headless import CHROMIUM
+
+    if importlib.util.find_spec("playwright") is None:
+        return "playwright is not installed: pip install -e '.[test]'"
+    if not os.path.exists(CHROMIUM):
+        return f"{CHROMIUM} not found: apt-get install chromium"
+    return None
+
+
+def sync_playwright_for(what: str):
+    """Playwright's sync API, for `what` (said in the error): `ConfigError` with the line of
+    `browser_missing` when it cannot run here."""
+    from hmc_app.errors import ConfigError
+
+    why = browser_missing()
+    if why is not None:
+        raise ConfigError(f"{what} drives the page in Chromium: {why}")
+    from playwright.sync_api import sync_playwright
+
+    return sync_playwright
 
 
 def launch_browser(playwright, folder: str, *, nice: int = BROWSER_NICE):

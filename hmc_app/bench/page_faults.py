@@ -15,13 +15,13 @@ made before the stall.
 from __future__ import annotations
 
 import contextlib
-import socket
 import threading
 import time
 
 import numpy as np
 
 from hmc_app.bench.fault_result import FaultResult, MotorWatch
+from hmc_app.teleop.address import free_port
 
 __all__ = ["page_faults", "browser_faults", "TABS", "STALL", "BROWSER_STALE_AFTER"]
 
@@ -65,7 +65,7 @@ def page_faults(repeats: int) -> list[FaultResult]:
 
     from hmc_app.teleop.app import TeleopApp
 
-    port = _free_port()
+    port = free_port()
     app = TeleopApp("lift_bottle", port=port, drive_without_client=True)
     app.start()
     watch = MotorWatch(app.engine.session)
@@ -299,18 +299,12 @@ def _operator_stall(repeats: int) -> FaultResult:
     )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _watched_app(**options):
     """A bottle-scene `TeleopApp` (not started) on a free port, its `MotorWatch`, and the
     tick log list with the listener that fills it (`_tick_log`; add it once started)."""
     from hmc_app.teleop.app import TeleopApp
 
-    app = TeleopApp("lift_bottle", port=_free_port(), **options)
+    app = TeleopApp("lift_bottle", port=free_port(), **options)
     watch = MotorWatch(app.engine.session)
     ticks: list[tuple] = []
     return app, watch, ticks, _tick_log(app.engine, watch, ticks)
@@ -382,18 +376,10 @@ def browser_faults(repeats: int) -> list[FaultResult]:
     arms go to damping 0.5 s after the commands stop, the simulation run on; a new tab then
     drives from where the palms are and its own drag moves the palm. Needs Chromium and
     Playwright (`pip install -e '.[test]'`)."""
-    from hmc_app.bench.page_driver import drag_hand_arrow, tab_client, wait_for
-    from hmc_app.errors import ConfigError
+    from hmc_app.bench.page_driver import drag_hand_arrow, sync_playwright_for, tab_client, wait_for
     from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        raise ConfigError("the browser faults need playwright: pip install -e '.[test]'") from None
-    import os
-
-    if not os.path.exists(CHROMIUM):
-        raise ConfigError(f"the browser faults need Chromium: {CHROMIUM} not found (apt-get install chromium)")
+    sync_playwright = sync_playwright_for("the browser faults")
     app, watch, ticks, log = _watched_app(stale_after=BROWSER_STALE_AFTER)
     e = app.engine
 

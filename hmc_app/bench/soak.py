@@ -19,13 +19,14 @@ cores) shows up as late ticks, not as a broken promise: the table says how many.
 from __future__ import annotations
 
 import os
-import socket
 import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from hmc_app.teleop.address import free_port
 
 __all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH", "TICK_BUDGET"]
 
@@ -76,16 +77,21 @@ class SoakReport:
         renderer when recording starts, a reconnecting tab's scene)."""
         return max(self.baseline, self.warm or 0.0)
 
-    @property
-    def memory_growth(self) -> float:
-        """Growth of resident memory after `start`: the median of the last quarter of the
-        samples over the median of the first quarter, minus 1 (medians: a scene reset or a
-        recording's start allocates for a moment, which is not growth)."""
+    def memory_quarters(self) -> tuple[float, float] | None:
+        """Resident memory [MiB] after `start`: the median of the first quarter of the
+        samples and of the last (medians: a scene reset or a recording's start allocates for
+        a moment, which is not growth); None with fewer than four samples."""
         after = [s.rss_mb for s in self.samples if s.t >= self.start]
         if len(after) < 4:
-            return float("nan")
+            return None
         q = len(after) // 4
-        return float(np.median(after[-q:]) / np.median(after[:q]) - 1.0)
+        return float(np.median(after[:q])), float(np.median(after[-q:]))
+
+    @property
+    def memory_growth(self) -> float:
+        """Last quarter over first quarter (`memory_quarters`), minus 1."""
+        quarters = self.memory_quarters()
+        return float("nan") if quarters is None else quarters[1] / quarters[0] - 1.0
 
     @property
     def tick_p99_ms(self) -> float:
@@ -105,12 +111,6 @@ class SoakReport:
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: float) -> None:
@@ -152,21 +152,14 @@ def run_soak(
 ) -> SoakReport:
     """Serve the page for `seconds` with a Chromium tab driving it (see the module's text).
     Raises `ConfigError` when Chromium or Playwright is missing."""
-    from hmc_app.bench.page_driver import drag_hand_arrow, launch_browser, tab_client, wait_for
-    from hmc_app.errors import ConfigError
-    from hmc_app.headless import CHROMIUM
+    from hmc_app.bench.page_driver import drag_hand_arrow, launch_browser, sync_playwright_for, tab_client, wait_for
     from hmc_app.teleop.app import TeleopApp
 
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        raise ConfigError("the soak drives the page in Chromium: pip install -e '.[test]' (playwright)") from None
-    if not os.path.exists(CHROMIUM):
-        raise ConfigError(f"the soak drives the page in Chromium: {CHROMIUM} not found (apt-get install chromium)")
+    sync_playwright = sync_playwright_for("the soak")
     report = SoakReport(float(seconds), min(float(baseline), float(seconds) / 3))
     actions = report.actions
     with tempfile.TemporaryDirectory() as tmp:
-        app = TeleopApp(task, port=_free_port(), recordings=tmp)
+        app = TeleopApp(task, port=free_port(), recordings=tmp)
         app.start()
         stop = threading.Event()
         t0 = time.perf_counter()
@@ -264,11 +257,8 @@ def run_soak(
 
 
 def _memory_text(r: SoakReport) -> str:
-    after = [s.rss_mb for s in r.samples if s.t >= r.start]
-    if len(after) < 4:
-        return "too few samples"
-    q = len(after) // 4
-    return f"{np.median(after[:q]):.0f} -> {np.median(after[-q:]):.0f} MiB"
+    quarters = r.memory_quarters()
+    return "too few samples" if quarters is None else f"{quarters[0]:.0f} -> {quarters[1]:.0f} MiB"
 
 
 def format_soak(r: SoakReport) -> str:

@@ -14,18 +14,13 @@ Goals: IK under 1 ms, a scene rate of 30 Hz or more, a latency under 50 ms.
 
 from __future__ import annotations
 
-import socket
 import time
 
 import numpy as np
 
+from hmc_app.teleop.address import free_port
+
 __all__ = ["bench_teleop", "format_teleop_bench"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds: float = 4.0, steps: int = 5) -> dict:
@@ -48,7 +43,7 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
         ik_times.append(engine.ik_seconds)
     ik = np.array(ik_times[10:]) * 1e3
 
-    app = TeleopApp(task, port=_free_port(), drive_without_client=True)
+    app = TeleopApp(task, port=free_port(), drive_without_client=True)
     app.start()
     try:
         time.sleep(scene_seconds)

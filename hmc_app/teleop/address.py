@@ -9,7 +9,7 @@ import socket
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LOOPBACK_HOSTS", "is_loopback", "check_port_free"]
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "LOOPBACK_HOSTS", "is_loopback", "check_port_free", "free_port"]
 
 #: The address the page is served on unless the user names another: this machine only.
 DEFAULT_HOST = "127.0.0.1"
@@ -22,6 +22,14 @@ LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 def is_loopback(host: str) -> bool:
     """Whether `host` serves this machine only."""
     return host in LOOPBACK_HOSTS
+
+
+def free_port(host: str = DEFAULT_HOST) -> int:
+    """A TCP port on `host` that nothing listens on now (the system's pick), for a page a
+    benchmark, a fault injection or a test serves."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def check_port_free(host: str, port: int) -> None:

@@ -6,24 +6,12 @@ no file, no server moved silently to another port."""
 import pytest
 
 from hmc_app.bench.fault_campaign import AREAS, format_campaign, run_campaign
-
-
-def _browser_missing() -> str | None:
-    import importlib.util
-    import os
-
-    from hmc_app.headless import CHROMIUM
-
-    if importlib.util.find_spec("playwright") is None:
-        return "playwright is not installed (pip install playwright)"
-    if not os.path.exists(CHROMIUM):
-        return f"{CHROMIUM} not found: install Debian's chromium package"
-    return None
+from hmc_app.bench.page_driver import browser_missing
 
 
 @pytest.mark.parametrize("area", AREAS)
 def test_every_fault_of_the_campaign_keeps_the_apps_promise(area):
-    if area == "browser" and (why := _browser_missing()):
+    if area == "browser" and (why := browser_missing()):
         pytest.skip(why)
     results = run_campaign(repeats=1, areas=(area,))
     assert results and all(r.injections >= 1 for r in results)

@@ -1,15 +1,12 @@
 """The soak, short (`hmc bench soak --minutes 60` is the long setting): the page served
 with a real headless Chromium tab doing what operators do, its figures sampled."""
 
-import os
-
 import pytest
 
-from hmc_app.headless import CHROMIUM
+from hmc_app.bench.page_driver import browser_missing
 
-if not os.path.exists(CHROMIUM):
-    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package", allow_module_level=True)
-pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+if why := browser_missing():
+    pytest.skip(why, allow_module_level=True)
 
 
 def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loop():
