@@ -124,9 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="teleop page: IK cost, scene rate, gizmo latency",
         description="IK solve time per 50 Hz tick, the scene update rate while the simulation runs "
         "in real time with the page serving, and the latency from a gizmo update to the "
-        "command and to the robot state reflecting it.",
+        "command and to the robot state reflecting it, and the loop's tick time and late ticks.",
     )
     bt.add_argument("--task", default=default_of(bench_teleop, "task"), help="task scene (default %(default)s)")
+    bt.add_argument(
+        "--tab",
+        action="store_true",
+        help="also time the loop with a headless Chromium tab showing the page (needs .[test])",
+    )
 
     bf = bsub.add_parser(
         "faults",
@@ -308,7 +313,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         task_class(args.task)
         with contextlib.redirect_stdout(sys.stderr):
-            result = bench_teleop(task=args.task)
+            result = bench_teleop(task=args.task, tab=args.tab)
         print(format_teleop_bench(result))
         return 0
     tasks = split_names(args.tasks)

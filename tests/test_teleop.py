@@ -441,14 +441,10 @@ def test_a_stalled_page_stops_the_commands_the_watchdog_damps_and_its_answer_res
 
 
 def _app():
-    import socket
-
+    from hmc_app.teleop.address import free_port
     from hmc_app.teleop.app import TeleopApp
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    return TeleopApp("lift_bottle", port=port)
+    return TeleopApp("lift_bottle", port=free_port())
 
 
 class _TabEvent:
@@ -518,6 +514,37 @@ def test_the_force_label_says_when_the_estimate_is_unreliable_and_not_in_the_def
         app.scene_view.update_forces(snap, forces, forces, np.array([0.1, 0.002]))
         left, right = (label.text for label in app.scene_view.labels)
         assert left == "5.0 N" and "unreliable" in right and "0.002" in right
+    finally:
+        app.server.stop()
+
+
+def test_the_page_shows_every_body_where_the_simulator_has_it_while_an_arm_reaches():
+    """The scene sends a body only when it moved past the deadband: after every frame, each
+    moving body's frame on the page is within the deadband of the simulator's pose, while
+    the right hand reaches 10 cm and once it has settled."""
+    from hmc_app.teleop.scene_view import POSE_DEADBAND
+    from hmc_app.vocabulary import PALM_SITES
+
+    app = _app()
+    try:
+        e, view = app.engine, app.scene_view
+        e.advance(0.2)
+        app.render_once(status=False, plots=False)
+        palm_body = int(e.sim.model.site_bodyid[e.sim.model.site(PALM_SITES[1]).id])
+        start = np.array(view.frames[palm_body].position)
+        e.set_hand_target(1, e.snapshot().palm_pos[1] + REACH)
+        worst = 0.0
+        for _ in range(60):  # 1.5 s of frames at 40 Hz
+            e.advance(0.025)
+            app.render_once(status=False, plots=False)
+            snap = e.snapshot()
+            for b in view.dynamic:
+                f = view.frames[b]
+                worst = max(worst, float(np.abs(np.array(f.position) - snap.body_pos[b]).max()))
+                q, q_sim = np.array(f.wxyz), snap.body_quat[b]
+                assert min(np.abs(q - q_sim).max(), np.abs(q + q_sim).max()) <= POSE_DEADBAND + 1e-12, b
+        assert worst <= POSE_DEADBAND + 1e-12
+        assert np.linalg.norm(np.array(view.frames[palm_body].position) - start) > 0.07  # the page followed the reach
     finally:
         app.server.stop()
 

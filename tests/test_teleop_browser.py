@@ -343,3 +343,35 @@ def test_grabbing_a_gizmo_while_a_policy_drives_takes_over_and_hand_back_returns
     assert wait_for(lambda: op.actions > actions, 30)  # acting again
     page.get_by_role("button", name="Stop policy (back to the gizmos)").dispatch_event("click")
     assert wait_for(lambda: e.policy is None, 30)
+
+
+def test_a_page_in_a_child_process_answers_like_the_page_and_reports_its_errors(app, tmp_path):
+    """`RemotePage`: the tab's Playwright client in its own process. Plain results come back
+    as data, other objects as proxies usable in a chain; a failing call raises one line in
+    the parent and the child goes on serving."""
+    from hmc_app.bench.page_driver import tab_client
+    from hmc_app.bench.remote_page import RemotePage, RemotePageError
+
+    known = set(app.server.get_clients())
+    with RemotePage(str(tmp_path), viewport=(800, 500), nice=0) as page:
+        page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+        page.wait_for_selector("canvas", timeout=60_000)
+        client = tab_client(app, known=known, timeout=60)  # the tab connected to this server
+        box = page.locator("canvas").first.bounding_box(timeout=60_000)
+        assert isinstance(box, dict) and box["width"] > 100 and box["height"] > 100
+        with pytest.raises(RemotePageError) as err:
+            page.get_by_role("button", name="no such button", exact=True).click(timeout=500)
+        assert "\n" not in str(err.value) and "Timeout" in str(err.value)
+        assert page.evaluate("1 + 2") == 3  # still serving
+        assert client.client_id in app.server.get_clients()
+    assert wait_for(lambda: client.client_id not in app.server.get_clients(), 30)  # closed with the context
+
+
+def test_the_teleop_bench_times_the_loop_with_and_without_a_tab():
+    from hmc_app.bench.teleop_bench import bench_teleop, format_teleop_bench
+
+    r = bench_teleop(task="lift_bottle", ik_ticks=20, scene_seconds=1.5, steps=1, tab=True)
+    assert set(r["loop"]) == {"no client", "one Chromium tab"}
+    for t in r["loop"].values():
+        assert t["ticks"] > 300 and 0.0 < t["tick_p99_ms"] < 1e3 and 0 <= t["late"] <= t["ticks"]
+    assert "one Chromium tab" in format_teleop_bench(r)

@@ -1,7 +1,8 @@
 """`hmc bench soak`: the page served for a long time, a headless Chromium tab driving it.
 
 The app serves the page (real time, its own threads) and one Chromium tab
-(`hmc_app.headless`, Playwright) does what operators do, in a cycle: drag a hand gizmo
+(`hmc_app.headless`, Playwright, its client in a child process: `remote_page`, so the app's
+interpreter is not the one decoding the tab's traffic) does what operators do, in a cycle: drag a hand gizmo
 with the mouse (found on screen, `hmc_app.bench.page_driver`), press a mode button, start
 a recording and save it a few seconds later, and now and then reload the page (a
 reconnect). Every `sample_every` seconds a sample is taken of this process's resident
@@ -152,10 +153,11 @@ def run_soak(
 ) -> SoakReport:
     """Serve the page for `seconds` with a Chromium tab driving it (see the module's text).
     Raises `ConfigError` when Chromium or Playwright is missing."""
-    from hmc_app.bench.page_driver import drag_hand_arrow, launch_browser, sync_playwright_for, tab_client, wait_for
+    from hmc_app.bench.page_driver import BROWSER_NICE, drag_hand_arrow, sync_playwright_for, tab_client, wait_for
+    from hmc_app.bench.remote_page import RemotePage
     from hmc_app.teleop.app import TeleopApp
 
-    sync_playwright = sync_playwright_for("the soak")
+    sync_playwright_for("the soak")  # a one-line error when Chromium or Playwright is missing
     report = SoakReport(float(seconds), min(float(baseline), float(seconds) / 3))
     actions = report.actions
     with tempfile.TemporaryDirectory() as tmp:
@@ -166,9 +168,7 @@ def run_soak(
         sampler = threading.Thread(target=_sampler, args=(app, report, stop, sample_every, t0), daemon=True)
         sampler.start()
         try:
-            with sync_playwright() as pw:
-                browser = launch_browser(pw, tmp)
-                page = browser.new_page(viewport={"width": VIEWPORT[0], "height": VIEWPORT[1]})
+            with RemotePage(tmp, viewport=VIEWPORT, nice=BROWSER_NICE) as page:
 
                 def open_page() -> object:
                     page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
@@ -241,7 +241,6 @@ def run_soak(
                     if report.warm is None:  # every action done once: what is allocated once is
                         report.warm = time.perf_counter() - t0
                     time.sleep(1.0)
-                browser.close()
         finally:
             stop.set()
             sampler.join(timeout=2 * sample_every)

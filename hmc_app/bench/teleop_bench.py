@@ -9,7 +9,13 @@
 * Latency: a 5 cm step of a hand target, as a gizmo callback sets it, to (a) the first
   control tick whose command carries it, (b) the palm having moved 1 mm toward it (the
   robot state reflecting it) and (c) 5 mm (most of it is the arm accelerating).
-Goals: IK under 1 ms, a scene rate of 30 Hz or more, a latency under 50 ms.
+* Loop timing: the simulation thread's tick compute time (99th percentile) and its late
+  ticks (begun more than one 2 ms period behind the wall clock) over the scene interval,
+  with no client; with ``tab=True`` also with a headless Chromium tab showing the page
+  (`hmc_app.bench.remote_page`: the tab's Playwright client in a child process, as an
+  operator's browser is outside the app's process).
+Goals: IK under 1 ms, a scene rate of 30 Hz or more, a latency under 50 ms, a tick p99
+within the 2 ms period.
 """
 
 from __future__ import annotations
@@ -23,7 +29,35 @@ from hmc_app.teleop.address import free_port
 __all__ = ["bench_teleop", "format_teleop_bench"]
 
 
-def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds: float = 4.0, steps: int = 5) -> dict:
+def _loop_timing(runner, seconds: float) -> dict:
+    """The runner's tick compute time p99 [ms] and late ticks over the next `seconds`."""
+    ticks0, late0 = runner.ticks_run, runner.late_ticks
+    time.sleep(seconds)
+    n = runner.ticks_run - ticks0
+    recent = list(runner.tick_seconds)[-max(1, n) :]
+    return {"ticks": n, "late": runner.late_ticks - late0, "tick_p99_ms": 1e3 * float(np.percentile(recent, 99))}
+
+
+def _tab_timing(app, seconds: float) -> dict:
+    """`_loop_timing` while one headless Chromium tab shows the page (opened, its canvas
+    drawn and its camera reported first)."""
+    import tempfile
+
+    from hmc_app.bench.page_driver import BROWSER_NICE, sync_playwright_for, tab_client
+    from hmc_app.bench.remote_page import RemotePage
+
+    sync_playwright_for("hmc bench teleop --tab")
+    with tempfile.TemporaryDirectory() as tmp, RemotePage(tmp, viewport=(960, 600), nice=BROWSER_NICE) as page:
+        page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+        page.wait_for_selector("canvas", timeout=60_000)
+        tab_client(app, timeout=60)
+        time.sleep(2.0)  # the scene's first full send is over
+        return _loop_timing(app.engine.runner, seconds)
+
+
+def bench_teleop(
+    *, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds: float = 4.0, steps: int = 5, tab: bool = False
+) -> dict:
     from hmc_app.teleop.app import TeleopApp
     from hmc_app.teleop.engine import TeleopEngine
 
@@ -46,8 +80,11 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
     app = TeleopApp(task, port=free_port(), drive_without_client=True)
     app.start()
     try:
-        time.sleep(scene_seconds)
+        time.sleep(1.0)
+        loop = {"no client": _loop_timing(app.engine.runner, scene_seconds)}
         render_hz, sim_hz = app.render_rate.rate, app.engine.runner.sim_rate
+        if tab:
+            loop["one Chromium tab"] = _tab_timing(app, scene_seconds)
         app.camera.set_shown(True)  # the head-camera panel on: its renders on the simulation thread
         frames0, t_cam = app.camera.frames, time.perf_counter()
         time.sleep(scene_seconds)
@@ -96,6 +133,7 @@ def bench_teleop(*, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds
         "motion_latency_ms": float(np.nanmedian(move_lat) * 1e3),
         **camera,
         "breakdown_ms": breakdown,
+        "loop": loop,
     }
 
 
@@ -120,6 +158,14 @@ def format_teleop_bench(r: dict) -> str:
                 f"IK {b['ik']:.0f} ms, command {b['command']:.0f} ms, torque {b['torque']:.0f} ms, "
                 f"on screen {b['on_screen']:.0f} ms",
                 "",
+            )
+        )
+    for who, t in r.get("loop", {}).items():
+        rows.append(
+            (
+                f"loop tick compute time p99, late ticks ({who})",
+                f"{t['tick_p99_ms']:.2f} ms, {t['late']} of {t['ticks']}",
+                "<= 2 ms",
             )
         )
     out = [f"hmc bench teleop ({r['task']})", "| measure | value | goal |", "|---|---|---|"]

@@ -25,6 +25,9 @@ __all__ = ["SceneView", "revolution_mesh", "capsule_mesh", "cylinder_mesh", "FOR
 
 #: Arrow length per newton [m/N].
 FORCE_SCALE = 0.01
+#: Smallest body motion the page is sent: 0.1 mm, or a quaternion component change of
+#: 1e-4 (about 0.01 degree). Below what a 1-2 m view of the robot can show.
+POSE_DEADBAND = 1e-4
 _ESTIMATE_RGB = (255, 140, 0)
 _TRUTH_RGB = (40, 200, 80)
 _ERASED_RGB = (235, 235, 225)
@@ -81,6 +84,9 @@ class SceneView:
         self._marker_geoms = np.asarray(marker_geoms) if marker_geoms is not None else np.zeros(0, int)
         self._marker_state = np.zeros(len(self._marker_geoms), bool)
         self._build(snapshot)
+        self._dynamic_index = np.asarray(self.dynamic, dtype=int)
+        self._sent_pos: np.ndarray | None = None  # (n, 3) the poses last sent, per moving body
+        self._sent_quat: np.ndarray | None = None
         self.estimate_arrows = server.scene.add_arrows(
             f"{root}/force_estimate",
             np.zeros((2, 2, 3)),
@@ -173,10 +179,32 @@ class SceneView:
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, snap: SceneSnapshot) -> None:
-        for b in self.dynamic:
-            f = self.frames[b]
-            f.position = snap.body_pos[b]
-            f.wxyz = snap.body_quat[b]
+        """Pose the moving bodies. A body is sent only when it moved more than
+        `POSE_DEADBAND` (a position component [m], or a quaternion component: about half
+        the rotation angle [rad]) since it was last sent, decided for all bodies in one array comparison: a
+        balancing robot's bodies move by micrometres most frames, and every pose a viser
+        handle is given costs a validation and a message (Python time the simulation
+        thread waits for)."""
+        dyn = self._dynamic_index
+        if not len(dyn):
+            return
+        pos, quat = snap.body_pos[dyn], snap.body_quat[dyn]
+        if self._sent_pos is None or self._sent_quat is None:
+            moved = np.ones(len(dyn), dtype=bool)
+        else:
+            dq = np.minimum(  # q and -q are one rotation
+                np.abs(quat - self._sent_quat).max(axis=1), np.abs(quat + self._sent_quat).max(axis=1)
+            )
+            moved = (np.abs(pos - self._sent_pos).max(axis=1) > POSE_DEADBAND) | (dq > POSE_DEADBAND)
+        for i in np.flatnonzero(moved):
+            f = self.frames[int(dyn[i])]
+            f.position = pos[i]
+            f.wxyz = quat[i]
+        if self._sent_pos is None or self._sent_quat is None:
+            self._sent_pos, self._sent_quat = pos.copy(), quat.copy()
+        else:
+            self._sent_pos[moved] = pos[moved]
+            self._sent_quat[moved] = quat[moved]
 
     def update_markers(self, erased: np.ndarray | None) -> None:
         if erased is None or not len(self._marker_geoms):
