@@ -105,7 +105,7 @@ def test_parquet_rows_equal_the_dataset_arrays(exported, built):
     assert np.array_equal(_column(frames, "hmc.router_target"), a["router_target"])
     assert np.array_equal(_column(frames, "hmc.router_valid"), a["router_valid"])
     assert np.array_equal(_column(frames, "hmc.whole_body"), a["whole_body"])
-    assert np.array_equal(_column(frames, "hmc.image_valid"), a["image_valid"])
+    assert np.array_equal(_column(frames, "hmc.camera_valid"), a["image_valid"])
     assert np.array_equal(_column(frames, "hmc.position_only"), a["position_only"])
     assert np.array_equal(_column(frames, "hmc.robot_time"), a["time"])
     assert np.array_equal(_column(frames, "episode_index"), a["episode_index"])
@@ -142,6 +142,14 @@ def test_images_decode_to_the_source_images(exported, built):
     assert built.arrays["image"][5].std() > 1.0  # real pictures
 
 
+def test_only_image_features_have_image_in_their_name(exported):
+    """LeRobot's statistics aggregation (used when episodes are deleted, merged or added)
+    takes every feature whose name contains "image" for an image and expects (3, 1, 1)
+    statistics; a bool named so made its dataset tools fail on the export."""
+    for name, ft in _info(exported)["features"].items():
+        assert ("image" in name) == (ft["dtype"] in ("image", "video")), name
+
+
 def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
     eps = pq.read_table(exported / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert [e["episode_index"] for e in eps] == [0, 1]
@@ -163,6 +171,12 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
         )
         assert e["stats/action/count"] == [src["length"]]
         assert np.array(e["stats/observation.images.head/mean"]).shape == (3, 1, 1)
+        # per-episode quantiles, as LeRobot's writer stores them: deleting or merging
+        # episodes re-aggregates the dataset's stats from these (quantile normalisation)
+        np.testing.assert_allclose(
+            e["stats/hmc.action_unified/q50"], np.quantile(built.arrays["action"][sl].astype(float), 0.5, axis=0)
+        )
+        assert np.array(e["stats/observation.images.head/q99"]).shape == (3, 1, 1)
     tasks = pq.read_table(exported / "meta" / "tasks.parquet")
     assert tasks.column("task").to_pylist() == [X.TASK_TEXT["lift_bottle"], X.TASK_TEXT["wipe_table"]]
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]  # pandas restores the index

@@ -52,8 +52,9 @@ def register(subparsers, bench_subparsers) -> None:
         "meta.json), or recordings (.mcap files or folders), which are first built with the build "
         "options below. One LeRobot frame per dataset sample, same values: observation.state "
         "(proprioception), observation.images.head (PNG inside the parquet, an `image` feature), action "
-        "(the 186-entry unified action, names from the action layout), and hmc.* features: the action "
-        "mask, the action split per expert group, modality, router target, whole-body command, robot "
+        "(the command the controller executed: the shared targets, the weights, the whole-body command and the "
+        "profile fields of the experts that apply somewhere in the data, names from the action "
+        "layout), and hmc.* features: the whole unified action and its mask, the action split per expert group, modality, router target, whole-body command, robot "
         "time. Writes OUT atomically (a failed export leaves nothing). See "
         "hmc_app/dataset/export_lerobot.py for the layout.",
     )

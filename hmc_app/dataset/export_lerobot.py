@@ -58,7 +58,7 @@ hmc.router_target           float32    4       low-pass filtered modality one-ho
 hmc.router_valid            bool       1       the router target is a training target
 hmc.whole_body              float32    7       whole-body command (vx, vy, yaw_rate, base_height,
                                                waist roll/pitch/yaw)
-hmc.image_valid             bool       1       a head-camera frame existed (else a black image)
+hmc.camera_valid            bool       1       a head-camera frame existed (else a black image)
 hmc.position_only           bool       1       the episode was built as position-only
 hmc.robot_time              float64    1       robot time of the sample's control tick [s]
 ==========================  =========  ======  ==================================================
@@ -207,7 +207,7 @@ def lerobot_features(ds: HmcDataset) -> dict[str, dict[str, Any]]:
             "hmc.router_target": {"dtype": "float32", "shape": [len(EXPERTS)], "names": list(EXPERTS)},
             "hmc.router_valid": {"dtype": "bool", "shape": [1], "names": None},
             "hmc.whole_body": {"dtype": "float32", "shape": [len(WHOLE_BODY_FIELDS)], "names": list(WHOLE_BODY_FIELDS)},
-            "hmc.image_valid": {"dtype": "bool", "shape": [1], "names": None},
+            "hmc.camera_valid": {"dtype": "bool", "shape": [1], "names": None},
             "hmc.position_only": {"dtype": "bool", "shape": [1], "names": None},
             "hmc.robot_time": {"dtype": "float64", "shape": [1], "names": None},
         }
@@ -330,7 +330,7 @@ def _episode_columns(
             "hmc.router_target": a["router_target"].astype(np.float32),
             "hmc.router_valid": a["router_valid"].astype(bool),
             "hmc.whole_body": a["whole_body"].astype(np.float32),
-            "hmc.image_valid": a["image_valid"].astype(bool),
+            "hmc.camera_valid": a["image_valid"].astype(bool),
             "hmc.position_only": a["position_only"].astype(bool),
             "hmc.robot_time": a["time"].astype(np.float64),
             "timestamp": (np.arange(n) / fps).astype(np.float32),
@@ -424,9 +424,9 @@ def _episode_stats(features: dict[str, dict], cols: dict[str, Any], images: np.n
         if ft["dtype"] == "image":
             s = _ImageStats(len(images))
             s.add(images)
-            out[name] = s.result(len(images), quantiles=False)
+            out[name] = s.result(len(images))
         else:
-            out[name] = _numeric_stats(cols[name], quantiles=False)
+            out[name] = _numeric_stats(cols[name], quantiles=True)
     return out
 
 
