@@ -90,7 +90,12 @@ class ControlSession:
     session's creator). Each states its own rate with `request_camera(owner, every)` and
     withdraws it with `release_camera(owner)`; the camera renders at the fastest request
     (the smallest `every`), so every owner gets an image at least as often as it asked, and
-    one owner's release never stops another's images. Thread-safe."""
+    one owner's release never stops another's images. An owner that predicts from the
+    image of the very tick it acts on (a policy) asks with ``same_tick=True``: while such a
+    request stands, images are rendered on the loop's thread in the tick itself; otherwise,
+    with ``camera_process=True`` (the page's real-time loop), they are rendered off the
+    loop (`hmc_app.sim.camera_process`) and arrive a few ticks later stamped with their
+    tick's time (`RobotState.rgb_time`). Thread-safe."""
 
     def __init__(
         self,
@@ -99,16 +104,19 @@ class ControlSession:
         config: MetaControllerConfig = MetaControllerConfig(),
         status_every: int = 10,
         camera_every: int = 0,
+        camera_process: bool = False,
     ) -> None:
         self.sim = sim
-        self.robot = SimRobot(sim)
+        self.robot = SimRobot(sim, camera_process=camera_process)
         self.model = RobotModel(sim.model)
         self.controller = MetaController(self.model, config, control_dt=sim.control_dt)
         self.status_every = max(1, int(status_every))
         self.listeners: list[Callable[[TickRecord], object]] = []  # return values are ignored
         self._lock = threading.Lock()
         self._camera_requests: dict[str, int] = {}
+        self._same_tick: set[str] = set()  # owners that need the image of the tick itself
         self._camera_every = 0
+        self._camera_same_tick = False
         self.request_camera(SESSION_CAMERA_OWNER, max(0, int(camera_every)))
         self._pending: OperatorCommand | None = None
         self._command: OperatorCommand | None = None
@@ -139,18 +147,24 @@ class ControlSession:
         return OperatorCommand(targets, ExpertProfiles(), np.array([0.0, 1.0, 0.0, 0.0]), wb, 1)
 
     # -- head camera ----------------------------------------------------------------------
-    def request_camera(self, owner: str, every: int) -> None:
-        """`owner` wants a head-camera image every `every` ticks (0 withdraws its request);
-        a second request from the same owner replaces its first."""
+    def request_camera(self, owner: str, every: int, *, same_tick: bool = False) -> None:
+        """`owner` wants a head-camera image every `every` ticks (0 withdraws its request),
+        with ``same_tick`` in the tick it was taken in; a second request from the same
+        owner replaces its first."""
         every = int(every)
         if every < 0:
             raise ConfigError(f"camera request every {every} ticks: must be >= 0")
+        owner = str(owner)
         with self._lock:
+            self._same_tick.discard(owner)
             if every:
-                self._camera_requests[str(owner)] = every
+                self._camera_requests[owner] = every
+                if same_tick:
+                    self._same_tick.add(owner)
             else:
-                self._camera_requests.pop(str(owner), None)
+                self._camera_requests.pop(owner, None)
             self._camera_every = min(self._camera_requests.values(), default=0)
+            self._camera_same_tick = bool(self._same_tick)
 
     def release_camera(self, owner: str) -> None:
         """Withdraw `owner`'s camera request (nothing happens if it has none)."""
@@ -191,7 +205,7 @@ class ControlSession:
         with self._lock:
             pending, self._pending = self._pending, None
         every = self._camera_every
-        state = self.robot.read(camera=bool(every) and self._tick % every == 0)
+        state = self.robot.read(camera=bool(every) and self._tick % every == 0, same_tick=self._camera_same_tick)
         scene = self.sim.scene_qpos() if self._tick % SCENE_EVERY == 0 else None
         if pending is not None:
             self.controller.set_command(pending.targets, pending.profiles, pending.weights)

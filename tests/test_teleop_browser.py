@@ -371,7 +371,7 @@ def test_the_teleop_bench_times_the_loop_with_and_without_a_tab():
     from hmc_app.bench.teleop_bench import bench_teleop, format_teleop_bench
 
     r = bench_teleop(task="lift_bottle", ik_ticks=20, scene_seconds=1.5, steps=1, tab=True)
-    assert set(r["loop"]) == {"no client", "one Chromium tab"}
+    assert set(r["loop"]) == {"no client", "no client, recording", "one Chromium tab"}
     for t in r["loop"].values():
         assert t["ticks"] > 300 and 0.0 < t["tick_p99_ms"] < 1e3 and 0 <= t["late"] <= t["ticks"]
     assert "one Chromium tab" in format_teleop_bench(r)

@@ -11,7 +11,8 @@
   robot state reflecting it) and (c) 5 mm (most of it is the arm accelerating).
 * Loop timing: the simulation thread's tick compute time (99th percentile) and its late
   ticks (begun more than one 2 ms period behind the wall clock) over the scene interval,
-  with no client; with ``tab=True`` also with a headless Chromium tab showing the page
+  with no client, then while a recording runs (the head camera at 25 Hz, rendered off the
+  loop); with ``tab=True`` also with a headless Chromium tab showing the page
   (`hmc_app.bench.remote_page`: the tab's Playwright client in a child process, as an
   operator's browser is outside the app's process).
 Goals: IK under 1 ms, a scene rate of 30 Hz or more, a latency under 50 ms, a tick p99
@@ -20,6 +21,7 @@ within the 2 ms period.
 
 from __future__ import annotations
 
+import tempfile
 import time
 
 import numpy as np
@@ -41,8 +43,6 @@ def _loop_timing(runner, seconds: float) -> dict:
 def _tab_timing(app, seconds: float) -> dict:
     """`_loop_timing` while one headless Chromium tab shows the page (opened, its canvas
     drawn and its camera reported first)."""
-    import tempfile
-
     from hmc_app.bench.page_driver import BROWSER_NICE, sync_playwright_for, tab_client
     from hmc_app.bench.remote_page import RemotePage
 
@@ -77,12 +77,17 @@ def bench_teleop(
         ik_times.append(engine.ik_seconds)
     ik = np.array(ik_times[10:]) * 1e3
 
-    app = TeleopApp(task, port=free_port(), drive_without_client=True)
+    tmp = tempfile.TemporaryDirectory()
+    app = TeleopApp(task, port=free_port(), drive_without_client=True, recordings=tmp.name)
     app.start()
     try:
         time.sleep(1.0)
         loop = {"no client": _loop_timing(app.engine.runner, scene_seconds)}
         render_hz, sim_hz = app.render_rate.rate, app.engine.runner.sim_rate
+        app.recording.start("bench")  # the head camera at the recording's rate, off the loop
+        time.sleep(1.0)
+        loop["no client, recording"] = _loop_timing(app.engine.runner, scene_seconds)
+        app.recording.discard()
         if tab:
             loop["one Chromium tab"] = _tab_timing(app, scene_seconds)
         app.camera.set_shown(True)  # the head-camera panel on: its renders on the simulation thread
@@ -122,6 +127,7 @@ def bench_teleop(
         breakdown = e.latency.medians()
     finally:
         app.stop()
+        tmp.cleanup()
     return {
         "task": task,
         "ik_ms_mean": float(ik.mean()),

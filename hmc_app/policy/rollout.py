@@ -189,7 +189,7 @@ class PolicyOperator:
         policy.reset()
         self.camera_owner = str(camera_owner)
         self.camera_every = self.ticks_per_action * (1 if frame_every_action else self.predict_every)
-        session.request_camera(self.camera_owner, self.camera_every)
+        session.request_camera(self.camera_owner, self.camera_every, same_tick=True)
         session.listeners.append(self.watch)
 
     def close(self) -> None:

@@ -185,6 +185,7 @@ class EpisodeRecorder:
         self._failed = False
         self._session = None
         self._last_time = 0.0
+        self._first_time: float | None = None  # [s] the first tick recorded
         self._last_cmd = None
         self._last_wb = None
         self._last_profiles = None
@@ -249,8 +250,12 @@ class EpisodeRecorder:
                     },
                 )
             )
+        if self._first_time is None:
+            self._first_time = t
         if st.rgb is not None:
-            self._pending.append(("image", t, st.rgb))
+            shot = t if st.rgb_time is None else float(st.rgb_time)  # a frame comes stamped with its tick's time
+            if shot >= self._first_time:  # not one rendered before this recording began
+                self._pending.append(("image", shot, st.rgb))
         scene = getattr(rec, "scene_qpos", None)
         if scene is not None:
             self._pending.append(("scene", t, scene))

@@ -27,7 +27,9 @@ class RobotState:
     orientation (w, x, y, z) in a gravity-aligned frame; imu_gyro: pelvis angular velocity
     in the pelvis frame [rad/s]; imu_acc: the pelvis accelerometer's specific force a - g in
     the pelvis frame [m/s^2], (0, 0, 9.81) standing still and upright. motor_temperature: winding temperature per joint [deg C].
-    rgb: head-camera image (H, W, 3) uint8 when asked for, else None.
+    rgb: head-camera image (H, W, 3) uint8 when asked for, else None; rgb_time: [s] the
+    time of the tick the image shows (a camera's capture time: earlier than `time` when
+    the frame arrived after its latency), None without an image.
     """
 
     time: float
@@ -40,6 +42,7 @@ class RobotState:
     imu_acc: np.ndarray
     motor_temperature: np.ndarray
     rgb: np.ndarray | None = None
+    rgb_time: float | None = None
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ import numpy as np
 
 from hmc_app.robot.g1_constants import HEAD_CAMERA, UPPER_BODY_JOINTS
 from hmc_app.robot.robot_interface import MotorCommand, RobotInterface, RobotState
+from hmc_app.sim.camera_process import CameraProcess
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import WholeBodyCommand
 
@@ -22,19 +23,45 @@ class SimRobot(RobotInterface):
     """A `RobotInterface` over a `Simulation`. `step()` advances one 500 Hz control tick
     (a real robot advances on its own clock)."""
 
-    def __init__(self, sim: Simulation, *, camera_size: tuple[int, int] = (240, 424)) -> None:
+    def __init__(
+        self, sim: Simulation, *, camera_size: tuple[int, int] = (240, 424), camera_process: bool = False
+    ) -> None:
         self.sim = sim
         self.control_dt = sim.control_dt
         self.camera_size = camera_size  # (height, width) of images returned by read(camera=True)
         self._renderer = None
+        self.camera_error: str | None = None  # why the camera process stopped, if it did
+        self.camera_process: CameraProcess | None = (
+            CameraProcess(sim.model, HEAD_CAMERA, camera_size) if camera_process else None
+        )
         m = sim.model
         self._quat_adr = m.sensor_adr[m.sensor("imu_quat").id]
         self._gyro_adr = m.sensor_adr[m.sensor("imu_gyro").id]
         self._acc_adr = m.sensor_adr[m.sensor("imu_acc").id]
 
-    def read(self, *, camera: bool = False) -> RobotState:
+    def read(self, *, camera: bool = False, same_tick: bool = False) -> RobotState:
+        """The robot's state now. With ``camera``, a head-camera image of this tick: in
+        `rgb` at once (without a camera process, or with ``same_tick``), or handed to the
+        camera process, and a later reading carries the frame in `rgb` with its tick's time
+        in `rgb_time` (the loop never waits for it; if the process fails, frames are
+        rendered here again). `rgb_time` is the image's tick time in both cases."""
         sim = self.sim
         d = sim.data
+        rgb = rgb_time = None
+        proc = self.camera_process
+        if proc is not None and not proc.alive:
+            self.camera_error = proc.error
+            proc.close()
+            proc = self.camera_process = None
+        if camera:
+            if proc is not None and not same_tick:
+                proc.submit(sim.time, d)
+            else:
+                rgb, rgb_time = self.render_head_camera(), sim.time
+        if rgb is None and proc is not None and proc.pending:
+            frame = proc.poll()
+            if frame is not None:
+                rgb_time, rgb = frame
         return RobotState(
             time=sim.time,
             joints=UPPER_BODY_JOINTS,
@@ -45,7 +72,8 @@ class SimRobot(RobotInterface):
             imu_gyro=d.sensordata[self._gyro_adr : self._gyro_adr + 3].copy(),
             imu_acc=d.sensordata[self._acc_adr : self._acc_adr + 3].copy(),
             motor_temperature=sim.upper_temperature(),
-            rgb=self.render_head_camera() if camera else None,
+            rgb=rgb,
+            rgb_time=rgb_time,
         )
 
     def write(self, command: MotorCommand) -> None:
@@ -70,6 +98,9 @@ class SimRobot(RobotInterface):
         return self._renderer.render().copy()
 
     def close(self) -> None:
+        if self.camera_process is not None:
+            self.camera_process.close()
+            self.camera_process = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -139,7 +139,7 @@ class TeleopEngine:
         """previous: the operator state before a rebuild, whose settings carry over (None at the start)."""
         self.task_name, self.variation, self.seed = task, variation, int(seed)
         self.sim = Simulation(task, variation=variation, seed=int(seed), robot_xml=self.robot_xml)
-        self.session = ControlSession(self.sim)
+        self.session = ControlSession(self.sim, camera_process=self.realtime)  # the page: frames off the loop
         self.runner = SimRunner(self.session, realtime=self.realtime)
         self.runner.before_tick.append(self._policy_tick)
         self.session.listeners.append(self.latency.ticked)
