@@ -10,12 +10,13 @@ import time
 
 import mujoco
 import numpy as np
-import pytest
 
+from hmc_app.bench.page_driver import wait_for
 from hmc_app.record import EpisodeMeta, EpisodeRecorder, read_episode
 from hmc_app.robot.g1_constants import HEAD_CAMERA
 from hmc_app.session import ControlSession
 from hmc_app.sim import SimRobot, Simulation
+from hmc_app.sim.camera_process import SLOTS
 
 SIZE = (240, 424)
 
@@ -42,6 +43,9 @@ def test_a_frame_from_the_camera_process_is_the_render_of_its_own_tick():
     try:
         proc = robot.camera_process
         assert proc is not None
+        st = robot.read(camera=True)  # before the child is ready, the frame is rendered here
+        assert not proc.ready and st.rgb is not None and st.rgb_time == sim.time
+        assert wait_for(lambda: proc.ready, 60)
         states, frames = {}, []
         for tick in range(200):
             camera = tick % 20 == 0
@@ -57,7 +61,7 @@ def test_a_frame_from_the_camera_process_is_the_render_of_its_own_tick():
             frame = proc.wait(30)
             assert frame is not None
             frames.append(frame)
-        assert proc.dropped == 0 and [round(t, 6) for t, _ in frames] == sorted(states)  # every frame, in order
+        assert [round(t, 6) for t, _ in frames] == sorted(states)  # every frame, in order
         for t, image in frames:
             assert np.array_equal(image, _render(sim.model, states[round(t, 6)], renderer)), t
         assert frames[0][1].std() > 10  # a real picture
@@ -82,11 +86,9 @@ def test_a_recording_stores_each_frame_at_the_time_of_the_tick_it_shows(tmp_path
                 states[round(sim.time, 6)] = _state(sim)  # the state the tick's frame will show
             session.step()
             time.sleep(0.002)
-        proc = session.robot.camera_process
-        assert proc is not None and proc.dropped == 0
         ep = read_episode(rec.close())
         times = [round(float(t), 6) for t in ep.images.times]
-        assert len(times) >= len(states) - 2  # the last frames may still have been rendering
+        assert len(times) >= len(states) - SLOTS  # the last frames may still have been rendering
         assert times == sorted(times) and set(times) <= set(states)
         for i in (0, len(times) // 2, len(times) - 1):
             truth = _render(sim.model, states[times[i]], renderer).astype(float)
@@ -101,18 +103,47 @@ def test_when_the_camera_process_dies_the_robot_renders_on_its_own_again():
     robot = SimRobot(sim, camera_size=SIZE, camera_process=True)
     try:
         proc = robot.camera_process
-        assert proc is not None
-        robot.read(camera=True)
-        assert proc.wait(30) is not None  # it works
+        assert proc is not None and wait_for(lambda: proc.ready, 60)
+        assert robot.read(camera=True).rgb is None and proc.wait(30) is not None  # it works
         pid = proc._process.pid
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
         proc._process.join(10)
-        st = robot.read(camera=True)  # the loop notices and renders here, at once
-        while st.rgb is None and robot.camera_process is not None:
-            sim.step()
-            st = robot.read(camera=True)
-        assert robot.camera_process is None and robot.camera_error is not None
-        assert st.rgb is not None and st.rgb_time == pytest.approx(sim.time) and st.rgb.std() > 10
+        st = robot.read(camera=True)  # the hand-over fails: this tick's frame is rendered here
+        assert st.rgb is not None and st.rgb_time == sim.time and st.rgb.std() > 10
+        sim.step()
+        st = robot.read(camera=True)  # and from now on every frame
+        assert robot.camera_process is None and "gone" in str(robot.camera_error)
+        assert st.rgb is not None and st.rgb_time == sim.time
     finally:
         robot.close()
+
+
+def test_frames_the_process_cannot_take_are_rendered_in_the_tick_and_come_back_in_tick_order():
+    """A camera asked for every tick outruns the child: once its slots are busy the robot
+    renders the frame itself and queues it behind those in flight; every frame comes back,
+    in tick order, each the render of its own tick."""
+    sim = Simulation("lift_bottle")
+    robot = SimRobot(sim, camera_size=SIZE, camera_process=True)
+    renderer = mujoco.Renderer(sim.model, *SIZE)
+    try:
+        proc = robot.camera_process
+        assert proc is not None and wait_for(lambda: proc.ready, 60)
+        states, frames = {}, []
+        for _ in range(40):
+            states[round(sim.time, 6)] = _state(sim)
+            st = robot.read(camera=True)
+            if st.rgb is not None:
+                frames.append((st.rgb_time, st.rgb))
+            sim.step()
+        while proc.pending:
+            frame = proc.wait(30)
+            assert frame is not None
+            frames.append(frame)
+        assert proc.behind > 0  # some frames were rendered in the tick
+        assert [round(t, 6) for t, _ in frames] == sorted(states)
+        for t, image in frames[:: max(1, len(frames) // 8)]:
+            assert np.array_equal(image, _render(sim.model, states[round(t, 6)], renderer)), t
+    finally:
+        robot.close()
+        renderer.close()

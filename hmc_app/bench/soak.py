@@ -96,7 +96,14 @@ class SoakReport:
 
     @property
     def tick_p99_ms(self) -> float:
-        return max((s.tick_p99_ms for s in self.samples), default=float("nan"))
+        """The worst sample's tick p99 [ms] (a sample without ticks has none: it counts as
+        a stalled loop in `stalled`)."""
+        return max((s.tick_p99_ms for s in self.samples if np.isfinite(s.tick_p99_ms)), default=float("nan"))
+
+    @property
+    def stalled(self) -> int:
+        """Samples in which the loop ran no tick at all."""
+        return sum(1 for s in self.samples if s.sim_hz == 0)
 
     @property
     def ok(self) -> bool:
@@ -282,6 +289,7 @@ def format_soak(r: SoakReport) -> str:
         f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
         f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
         f"| re-anchors after a stall (> 0.1 s behind) | {sum(x.reanchors for x in s)} |",
+        f"| intervals without a tick | {r.stalled} of {len(s)} |",
         "| time per action (mean) | "
         + ", ".join(f"{k} {v / max(1, r.actions.get(k, 0)):.1f} s" for k, v in r.action_seconds.items())
         + " |",

@@ -186,6 +186,7 @@ class EpisodeRecorder:
         self._session = None
         self._last_time = 0.0
         self._first_time: float | None = None  # [s] the first tick recorded
+        self._last_image = -np.inf  # [s] the time of the last image recorded
         self._last_cmd = None
         self._last_wb = None
         self._last_profiles = None
@@ -254,8 +255,9 @@ class EpisodeRecorder:
             self._first_time = t
         if st.rgb is not None:
             shot = t if st.rgb_time is None else float(st.rgb_time)  # a frame comes stamped with its tick's time
-            if shot >= self._first_time:  # not one rendered before this recording began
-                self._pending.append(("image", shot, st.rgb))
+            if shot >= max(self._first_time, self._last_image):  # not one from before the recording began,
+                self._pending.append(("image", shot, st.rgb))  # nor an older one after a newer (policy mode's start)
+                self._last_image = shot
         scene = getattr(rec, "scene_qpos", None)
         if scene is not None:
             self._pending.append(("scene", t, scene))

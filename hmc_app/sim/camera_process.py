@@ -11,18 +11,21 @@ What the camera sees depends on the state only through `qpos`, `mocap_pos` and
 `mocap_quat` (kinematics, `mj_kinematics` + `mj_camlight`, then `mjv_updateScene`), so that
 is all that is handed over: written into one of `SLOTS` shared-memory slots, the slot's
 number sent through a pipe. The frame is written by the child into the slot's image
-buffer and the slot's number sent back. `submit` never waits: when every slot is busy (the
-renderer fell behind) the frame is dropped and counted. A frame is the same image the
-loop's own renderer would give for that tick (same model, same renderer, same state).
-
-If the child dies or fails, `error` says why and `submit`/`poll` report nothing more; the
-owner (`SimRobot`) then renders on its own thread again.
+buffer and the slot's number sent back. `submit` never waits: until the child is ready,
+when every slot is busy (the renderer fell `SLOTS` frames behind) and after the child
+died or failed (`error` says why), it says no and the owner (`SimRobot`) renders that
+frame on its own thread, as without a process, and queues it behind the frames in flight:
+no frame is lost and frames come back in tick order. A frame is MuJoCo's render of its
+tick's state (same model, same renderer). Only frames in flight when the child dies are
+lost.
 """
 
 from __future__ import annotations
 
+import collections
 import multiprocessing as mp
 import os
+import threading
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -81,9 +84,11 @@ def _serve(conn, model, camera: str, size: tuple[int, int], state_name: str, ima
 class CameraProcess:
     """Renders `camera` of `model` at `size` (height, width) in a child process.
 
-    `submit(time, data)` hands a state over (returns False when it was dropped);
-    `poll()` returns the oldest finished frame as (time [s], image (H, W, 3) uint8), or
-    None. `dropped` counts the frames dropped because the renderer was behind."""
+    `submit(time, data)` hands a state over (False: the caller renders it itself);
+    `poll()` returns the oldest frame once it is finished, as (time [s], image (H, W, 3)
+    uint8), or None. `queue(time, image)` puts a frame the caller rendered itself behind
+    those in flight, so frames always come back in the order of their ticks. `behind`
+    counts the submissions refused because every slot was busy (the renderer behind)."""
 
     def __init__(self, model, camera: str, size: tuple[int, int]) -> None:
         self.size = (int(size[0]), int(size[1]))
@@ -93,11 +98,11 @@ class CameraProcess:
         self._image_shm = shared_memory.SharedMemory(create=True, size=SLOTS * self.size[0] * self.size[1] * 3)
         self._states = np.ndarray((SLOTS, width), dtype=np.float64, buffer=self._state_shm.buf)
         self._images = np.ndarray((SLOTS, *self.size, 3), dtype=np.uint8, buffer=self._image_shm.buf)
-        self._times = [0.0] * SLOTS
         self._free = list(range(SLOTS))
-        self._done: list[int] = []  # finished, in submission order
-        self._busy: list[int] = []  # submitted, in order
-        self.dropped = 0
+        # every frame not yet returned, in tick order: [time, image or None, slot or None]
+        self._frames: collections.deque[list] = collections.deque()
+        self._rendering: dict[int, list] = {}  # slot -> its entry in _frames
+        self.behind = 0
         self.error: str | None = None
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
@@ -107,22 +112,39 @@ class CameraProcess:
             name="hmc-head-camera",
             daemon=True,
         )
-        self._process.start()
-        child.close()
         self._ready = False
+        self._closed = False
+
+        def start() -> None:  # the child's start reads the model's pickle: seconds on a busy machine
+            self._process.start()
+            child.close()
+
+        self._starter = threading.Thread(target=start, name="hmc-head-camera-start", daemon=True)
+        self._starter.start()
+
+    @property
+    def ready(self) -> bool:
+        """The child has opened its renderer (frames go to it from now on)."""
+        self._collect()
+        return self._ready
 
     @property
     def alive(self) -> bool:
         return self.error is None
 
     def submit(self, time: float, data) -> bool:
-        """Hand over the state of `data` (MjData) at `time` [s]; False when dropped (no
-        free slot) or the process has failed."""
+        """Hand over the state of `data` (MjData) at `time` [s]; never waits. False when
+        the caller must render this frame itself (and `queue` it if `pending`): the child
+        is not ready yet (it starts in the background: importing MuJoCo and opening its GL
+        context take a second or more), every slot is busy (the renderer fell `SLOTS`
+        frames behind; counted in `behind`), or the process has failed."""
         if self.error is not None:
             return False
         self._collect()
+        if not self._ready:
+            return False
         if not self._free:
-            self.dropped += 1
+            self.behind += 1
             return False
         slot = self._free.pop(0)
         s = self._states[slot]
@@ -131,34 +153,36 @@ class CameraProcess:
         if nm:
             s[nq : nq + 3 * nm] = data.mocap_pos.ravel()
             s[nq + 3 * nm :] = data.mocap_quat.ravel()
-        self._times[slot] = float(time)
         try:
             self._conn.send(("render", slot))
         except OSError as exc:
+            self._free.append(slot)
             self._fail(f"the head-camera process is gone ({exc})")
             return False
-        self._busy.append(slot)
+        entry = [float(time), None, slot]
+        self._frames.append(entry)
+        self._rendering[slot] = entry
         return True
 
+    def queue(self, time: float, image: np.ndarray) -> None:
+        """A frame rendered by the caller, returned by `poll` after those in flight."""
+        self._frames.append([float(time), image, None])
+
     def poll(self) -> tuple[float, np.ndarray] | None:
-        """The oldest finished frame (time [s], a copy of the image), or None."""
-        if self.error is not None:
-            return None
+        """The oldest frame (time [s], a copy of the image) once it is finished, or None."""
         self._collect()
-        if not self._done:
-            return None
-        slot = self._done.pop(0)
-        frame = (self._times[slot], self._images[slot].copy())
-        self._free.append(slot)
-        return frame
+        if self._frames and self._frames[0][1] is not None:
+            t, image, _ = self._frames.popleft()
+            return t, image
+        return None
 
     @property
     def pending(self) -> int:
-        """Frames submitted and not yet returned by `poll`."""
-        return len(self._busy) + len(self._done)
+        """Frames submitted or queued and not yet returned by `poll`."""
+        return len(self._frames)
 
     def _collect(self) -> None:
-        if not self._busy and self._ready:
+        if (self._ready and not self._rendering) or self.error is not None:
             return
         try:
             while self._conn.poll():
@@ -166,8 +190,9 @@ class CameraProcess:
                 if kind == "ready":
                     self._ready = True
                 elif kind == "done":
-                    self._busy.remove(value)
-                    self._done.append(value)
+                    entry = self._rendering.pop(value)
+                    entry[1] = self._images[value].copy()
+                    self._free.append(value)
                 else:
                     self._fail(f"the head-camera process failed: {value}")
                     return
@@ -175,7 +200,12 @@ class CameraProcess:
             self._fail("the head-camera process ended")
 
     def _fail(self, why: str) -> None:
+        """Stop using the process; the frames it was rendering are dropped (the caller
+        renders from now on)."""
         self.error = why
+        for entry in self._rendering.values():
+            self._frames.remove(entry)
+        self._rendering.clear()
 
     def wait(self, timeout: float = 30.0) -> tuple[float, np.ndarray] | None:
         """Block until the oldest pending frame is back (for tests and a clean close)."""
@@ -190,17 +220,17 @@ class CameraProcess:
         return self.poll()
 
     def close(self) -> None:
-        """Stop the child and free the shared memory."""
-        if self._process.is_alive():
-            try:
-                self._conn.send(("close", None))
-            except OSError:
-                pass
-            self._process.join(10)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join(5)
-        self._conn.close()
+        """Tell the child to stop and free the shared memory (the child's mapping stays
+        valid until it exits); a thread waits for the child to end, so the caller (the
+        loop, a scene reset) does not."""
+        if self._closed:
+            return
+        self._closed = True
+        self.error = self.error or "closed"
+        try:
+            self._conn.send(("close", None))
+        except OSError:
+            pass
         del self._states, self._images
         for shm in (self._state_shm, self._image_shm):
             shm.close()
@@ -208,3 +238,14 @@ class CameraProcess:
                 shm.unlink()
             except FileNotFoundError:
                 pass
+        process, starter, conn = self._process, self._starter, self._conn
+
+        def reap() -> None:
+            starter.join()
+            process.join(10)
+            if process.is_alive():
+                process.kill()
+                process.join(5)
+            conn.close()
+
+        threading.Thread(target=reap, name="hmc-head-camera-reaper", daemon=True).start()

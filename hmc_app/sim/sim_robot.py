@@ -30,6 +30,7 @@ class SimRobot(RobotInterface):
         self.control_dt = sim.control_dt
         self.camera_size = camera_size  # (height, width) of images returned by read(camera=True)
         self._renderer = None
+        self._pose = None  # the camera's own MjData (posed from the tick's state)
         self.camera_error: str | None = None  # why the camera process stopped, if it did
         self.camera_process: CameraProcess | None = (
             CameraProcess(sim.model, HEAD_CAMERA, camera_size) if camera_process else None
@@ -49,15 +50,16 @@ class SimRobot(RobotInterface):
         d = sim.data
         rgb = rgb_time = None
         proc = self.camera_process
-        if proc is not None and not proc.alive:
+        if proc is not None and not proc.alive and not proc.pending:
             self.camera_error = proc.error
             proc.close()
             proc = self.camera_process = None
-        if camera:
-            if proc is not None and not same_tick:
-                proc.submit(sim.time, d)
+        if camera and (proc is None or same_tick or not proc.submit(sim.time, d)):
+            image = self.render_head_camera()
+            if proc is not None and proc.pending and not same_tick:
+                proc.queue(sim.time, image)  # behind the frames still rendering
             else:
-                rgb, rgb_time = self.render_head_camera(), sim.time
+                rgb, rgb_time = image, sim.time
         if rgb is None and proc is not None and proc.pending:
             frame = proc.poll()
             if frame is not None:
@@ -88,13 +90,24 @@ class SimRobot(RobotInterface):
 
     def render_head_camera(self) -> np.ndarray:
         """RGB image (H, W, 3) uint8 from the D435i-like head camera (needs an OpenGL
-        context: set MUJOCO_GL=egl on a machine without a screen)."""
+        context: set MUJOCO_GL=egl on a machine without a screen), of the state now: a
+        scratch MjData posed by this tick's `qpos` and mocap poses (`mj_kinematics`,
+        `mj_camlight`), as the camera process poses its own (after `mj_step` the
+        simulator's body poses are those of the step's start)."""
         import mujoco
 
+        m, d = self.sim.model, self.sim.data
         if self._renderer is None:
             h, w = self.camera_size
-            self._renderer = mujoco.Renderer(self.sim.model, height=h, width=w)
-        self._renderer.update_scene(self.sim.data, camera=HEAD_CAMERA)
+            self._renderer = mujoco.Renderer(m, height=h, width=w)
+            self._pose = mujoco.MjData(m)
+        pose = self._pose
+        pose.qpos[:] = d.qpos
+        pose.mocap_pos[:] = d.mocap_pos
+        pose.mocap_quat[:] = d.mocap_quat
+        mujoco.mj_kinematics(m, pose)
+        mujoco.mj_camlight(m, pose)
+        self._renderer.update_scene(pose, camera=HEAD_CAMERA)
         return self._renderer.render().copy()
 
     def close(self) -> None:
