@@ -100,8 +100,9 @@ class SimRobot(RobotInterface):
         if self._renderer is None:
             h, w = self.camera_size
             self._renderer = mujoco.Renderer(m, height=h, width=w)
-            self._pose = mujoco.MjData(m)
         pose = self._pose
+        if pose is None:
+            pose = self._pose = mujoco.MjData(m)
         pose.qpos[:] = d.qpos
         pose.mocap_pos[:] = d.mocap_pos
         pose.mocap_quat[:] = d.mocap_quat
