@@ -16,7 +16,7 @@ from hmc_app.record import EpisodeMeta, EpisodeRecorder, read_episode
 from hmc_app.robot.g1_constants import HEAD_CAMERA
 from hmc_app.session import ControlSession
 from hmc_app.sim import SimRobot, Simulation
-from hmc_app.sim.camera_process import SLOTS
+from hmc_app.sim.camera_process import SLOTS, WAITING
 
 SIZE = (240, 424)
 
@@ -43,10 +43,10 @@ def test_a_frame_from_the_camera_process_is_the_render_of_its_own_tick():
     try:
         proc = robot.camera_process
         assert proc is not None
-        st = robot.read(camera=True)  # before the child is ready, the frame is rendered here
-        assert not proc.ready and st.rgb is not None and st.rgb_time == sim.time
+        states, frames = {round(sim.time, 6): _state(sim)}, []
+        assert robot.read(camera=True).rgb is None and not proc.ready  # waits for the child to be ready
+        sim.step()
         assert wait_for(lambda: proc.ready, 60)
-        states, frames = {}, []
         for tick in range(200):
             camera = tick % 20 == 0
             if camera:
@@ -73,6 +73,8 @@ def test_a_frame_from_the_camera_process_is_the_render_of_its_own_tick():
 def test_a_recording_stores_each_frame_at_the_time_of_the_tick_it_shows(tmp_path):
     sim = Simulation("lift_bottle")
     session = ControlSession(sim, camera_every=20, camera_process=True)
+    proc = session.robot.camera_process
+    assert proc is not None and wait_for(lambda: proc.ready, 60)  # a page's scene is up for a while first
     states = {}
     rec = EpisodeRecorder("cam", folder=tmp_path, meta=EpisodeMeta.from_session(session), chunk_seconds=0.25)
     rec.attach(session)
@@ -120,9 +122,9 @@ def test_when_the_camera_process_dies_the_robot_renders_on_its_own_again():
 
 
 def test_frames_the_process_cannot_take_are_rendered_in_the_tick_and_come_back_in_tick_order():
-    """A camera asked for every tick outruns the child: once its slots are busy the robot
-    renders the frame itself and queues it behind those in flight; every frame comes back,
-    in tick order, each the render of its own tick."""
+    """A camera asked for every tick outruns the child: states wait for it, and past
+    `WAITING` of them the robot renders the frame itself and queues it behind those in
+    flight; every frame comes back, in tick order, each the render of its own tick."""
     sim = Simulation("lift_bottle")
     robot = SimRobot(sim, camera_size=SIZE, camera_process=True)
     renderer = mujoco.Renderer(sim.model, *SIZE)
@@ -130,7 +132,7 @@ def test_frames_the_process_cannot_take_are_rendered_in_the_tick_and_come_back_i
         proc = robot.camera_process
         assert proc is not None and wait_for(lambda: proc.ready, 60)
         states, frames = {}, []
-        for _ in range(40):
+        for _ in range(WAITING + 40):
             states[round(sim.time, 6)] = _state(sim)
             st = robot.read(camera=True)
             if st.rgb is not None:
@@ -142,7 +144,7 @@ def test_frames_the_process_cannot_take_are_rendered_in_the_tick_and_come_back_i
             frames.append(frame)
         assert proc.behind > 0  # some frames were rendered in the tick
         assert [round(t, 6) for t, _ in frames] == sorted(states)
-        for t, image in frames[:: max(1, len(frames) // 8)]:
+        for t, image in [*frames[:: max(1, len(frames) // 8)], frames[-1]]:
             assert np.array_equal(image, _render(sim.model, states[round(t, 6)], renderer)), t
     finally:
         robot.close()

@@ -11,12 +11,13 @@ What the camera sees depends on the state only through `qpos`, `mocap_pos` and
 `mocap_quat` (kinematics, `mj_kinematics` + `mj_camlight`, then `mjv_updateScene`), so that
 is all that is handed over: written into one of `SLOTS` shared-memory slots, the slot's
 number sent through a pipe. The frame is written by the child into the slot's image
-buffer and the slot's number sent back. `submit` never waits: until the child is ready,
-when every slot is busy (the renderer fell `SLOTS` frames behind) and after the child
+buffer and the slot's number sent back. `submit` never waits: a state that finds the
+child not ready yet or every slot busy waits in a queue (a copy of a few hundred numbers)
+and is rendered when its turn comes. Past `WAITING` waiting states, and after the child
 died or failed (`error` says why), it says no and the owner (`SimRobot`) renders that
-frame on its own thread, as without a process, and queues it behind the frames in flight:
-no frame is lost and frames come back in tick order. A frame is MuJoCo's render of its
-tick's state (same model, same renderer). Only frames in flight when the child dies are
+frame on its own thread, as without a process, and queues the image behind the frames in
+flight: frames come back in tick order. A frame is MuJoCo's render of its tick's state
+(same model, same renderer). Only frames in flight or waiting when the child dies are
 lost.
 """
 
@@ -34,6 +35,9 @@ __all__ = ["CameraProcess", "SLOTS"]
 
 #: Frames in flight at once (at 25 Hz and ~18 ms a frame, one is the usual).
 SLOTS = 4
+#: States that may wait for a slot or for the child to be ready (4 s at 25 Hz); past
+#: that the caller renders the frame itself.
+WAITING = 100
 #: Threads Mesa's software rasteriser (llvmpipe) may use in the child (`LP_NUM_THREADS`,
 #: unless set already): one, so a frame never takes every core from the control loop.
 RENDER_THREADS = 1
@@ -99,9 +103,10 @@ class CameraProcess:
         self._states = np.ndarray((SLOTS, width), dtype=np.float64, buffer=self._state_shm.buf)
         self._images = np.ndarray((SLOTS, *self.size, 3), dtype=np.uint8, buffer=self._image_shm.buf)
         self._free = list(range(SLOTS))
-        # every frame not yet returned, in tick order: [time, image or None, slot or None]
+        # every frame not yet returned, in tick order: [time, image or None, state or None]
         self._frames: collections.deque[list] = collections.deque()
         self._rendering: dict[int, list] = {}  # slot -> its entry in _frames
+        self._waiting: collections.deque[list] = collections.deque()  # entries not yet sent
         self.behind = 0
         self.error: str | None = None
         ctx = mp.get_context("spawn")
@@ -133,36 +138,45 @@ class CameraProcess:
         return self.error is None
 
     def submit(self, time: float, data) -> bool:
-        """Hand over the state of `data` (MjData) at `time` [s]; never waits. False when
-        the caller must render this frame itself (and `queue` it if `pending`): the child
-        is not ready yet (it starts in the background: importing MuJoCo and opening its GL
-        context take a second or more), every slot is busy (the renderer fell `SLOTS`
-        frames behind; counted in `behind`), or the process has failed."""
+        """Hand over the state of `data` (MjData) at `time` [s]; never waits. The state is
+        copied and rendered as soon as the child is ready and a slot is free (it starts in
+        the background: importing MuJoCo and opening its GL context take a second or
+        more). False when the caller must render this frame itself (and `queue` it if
+        `pending`): more than `WAITING` states already wait (the renderer far behind;
+        counted in `behind`), or the process has failed."""
         if self.error is not None:
             return False
         self._collect()
-        if not self._ready:
-            return False
-        if not self._free:
+        if len(self._waiting) >= WAITING:
             self.behind += 1
             return False
-        slot = self._free.pop(0)
-        s = self._states[slot]
         nq, nm = self._nq, self._nm
-        s[:nq] = data.qpos
+        state = np.empty(nq + 7 * nm)
+        state[:nq] = data.qpos
         if nm:
-            s[nq : nq + 3 * nm] = data.mocap_pos.ravel()
-            s[nq + 3 * nm :] = data.mocap_quat.ravel()
-        try:
-            self._conn.send(("render", slot))
-        except OSError as exc:
-            self._free.append(slot)
-            self._fail(f"the head-camera process is gone ({exc})")
-            return False
-        entry = [float(time), None, slot]
+            state[nq : nq + 3 * nm] = data.mocap_pos.ravel()
+            state[nq + 3 * nm :] = data.mocap_quat.ravel()
+        entry = [float(time), None, state]
         self._frames.append(entry)
-        self._rendering[slot] = entry
-        return True
+        self._waiting.append(entry)
+        self._dispatch()
+        return self.error is None
+
+    def _dispatch(self) -> None:
+        """Send waiting states to free slots, oldest first."""
+        while self._ready and self._free and self._waiting and self.error is None:
+            entry = self._waiting.popleft()
+            slot = self._free.pop(0)
+            self._states[slot] = entry[2]
+            try:
+                self._conn.send(("render", slot))
+            except OSError as exc:
+                self._free.append(slot)
+                self._waiting.appendleft(entry)  # dropped with the others by _fail
+                self._fail(f"the head-camera process is gone ({exc})")
+                return
+            self._rendering[slot] = entry
+            entry[2] = None  # the slot holds it now
 
     def queue(self, time: float, image: np.ndarray) -> None:
         """A frame rendered by the caller, returned by `poll` after those in flight."""
@@ -182,17 +196,19 @@ class CameraProcess:
         return len(self._frames)
 
     def _collect(self) -> None:
-        if (self._ready and not self._rendering) or self.error is not None:
+        if (self._ready and not self._rendering and not self._waiting) or self.error is not None:
             return
         try:
             while self._conn.poll():
                 kind, value = self._conn.recv()
                 if kind == "ready":
                     self._ready = True
+                    self._dispatch()
                 elif kind == "done":
                     entry = self._rendering.pop(value)
                     entry[1] = self._images[value].copy()
                     self._free.append(value)
+                    self._dispatch()
                 else:
                     self._fail(f"the head-camera process failed: {value}")
                     return
@@ -203,9 +219,10 @@ class CameraProcess:
         """Stop using the process; the frames it was rendering are dropped (the caller
         renders from now on)."""
         self.error = why
-        for entry in self._rendering.values():
+        for entry in [*self._rendering.values(), *self._waiting]:
             self._frames.remove(entry)
         self._rendering.clear()
+        self._waiting.clear()
 
     def wait(self, timeout: float = 30.0) -> tuple[float, np.ndarray] | None:
         """Block until the oldest pending frame is back (for tests and a clean close)."""
