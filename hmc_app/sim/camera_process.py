@@ -31,7 +31,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-__all__ = ["CameraProcess", "SLOTS"]
+__all__ = ["CameraProcess", "SLOTS", "WAITING", "RENDER_THREADS"]
 
 #: Frames in flight at once (at 25 Hz and ~18 ms a frame, one is the usual).
 SLOTS = 4
