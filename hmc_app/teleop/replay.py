@@ -222,7 +222,7 @@ class ReplayPage:
                 self._view = None
             if model is not None and data is not None:
                 self._pose(0)
-                self._view = SceneView(self.server, model, self._snapshot())
+                self._view = SceneView(self.server, model, self._snapshot(), deadband=0.0)  # exact poses
         self._playing = False
         self.play.label = "Play"
         self.time_slider.max = max(duration, 0.02)

@@ -73,8 +73,10 @@ class SceneView:
         *,
         root: str = "/scene",
         marker_geoms: np.ndarray | None = None,
+        deadband: float = POSE_DEADBAND,
     ) -> None:
         self.server = server
+        self.deadband = float(deadband)  # 0: every change is sent (a replay's exact poses)
         self.model = model
         self.root = root
         self.frames: dict[int, viser.FrameHandle] = {}
@@ -179,8 +181,8 @@ class SceneView:
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, snap: SceneSnapshot) -> None:
-        """Pose the moving bodies. A body is sent only when it moved more than
-        `POSE_DEADBAND` (a position component [m], or a quaternion component: about half
+        """Pose the moving bodies. A body is sent only when it moved more than the
+        deadband (`POSE_DEADBAND` by default; a position component [m], or a quaternion component: about half
         the rotation angle [rad]) since it was last sent, decided for all bodies in one array comparison: a
         balancing robot's bodies move by micrometres most frames, and every pose a viser
         handle is given costs a validation and a message (Python time the simulation
@@ -195,7 +197,7 @@ class SceneView:
             dq = np.minimum(  # q and -q are one rotation
                 np.abs(quat - self._sent_quat).max(axis=1), np.abs(quat + self._sent_quat).max(axis=1)
             )
-            moved = (np.abs(pos - self._sent_pos).max(axis=1) > POSE_DEADBAND) | (dq > POSE_DEADBAND)
+            moved = (np.abs(pos - self._sent_pos).max(axis=1) > self.deadband) | (dq > self.deadband)
         for i in np.flatnonzero(moved):
             f = self.frames[int(dyn[i])]
             f.position = pos[i]
