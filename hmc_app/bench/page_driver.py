@@ -23,6 +23,7 @@ __all__ = [
     "wait_for",
     "drag_hand_arrow",
     "tab_client",
+    "open_tab",
     "launch_browser",
     "GIZMO_ARROW",
     "BROWSER_NICE",
@@ -122,6 +123,14 @@ def tab_client(app, known: set[int] | None = None, timeout: float = 30.0):
     if not wait_for(found, timeout) or client is None:
         raise AssertionError("the tab never connected or never reported its camera")
     return client
+
+
+def open_tab(app, page, known: set[int] | None = None):
+    """Load the app's page in `page` (a Playwright page), wait for its canvas, and return
+    its viser client (`tab_client`: the one not in `known`)."""
+    page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+    page.wait_for_selector("canvas", timeout=60_000)
+    return tab_client(app, known=known, timeout=60)
 
 
 def drag_hand_arrow(

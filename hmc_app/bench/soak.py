@@ -133,13 +133,12 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
             runner = app.engine.runner
             ticks0 = late0 = re0 = 0
         n = runner.ticks_run - ticks0
-        recent = list(runner.tick_seconds)[-max(1, n) :]
         report.samples.append(
             SoakSample(
                 now - t0,
                 _rss_mb(),
                 n / (now - last_wall),
-                1e3 * float(np.percentile(recent, 99)) if recent else float("nan"),
+                runner.tick_p99_ms(n),
                 runner.late_ticks - late0,
                 runner.reanchors - re0,
                 len(app.server.get_clients()),
@@ -160,7 +159,14 @@ def run_soak(
 ) -> SoakReport:
     """Serve the page for `seconds` with a Chromium tab driving it (see the module's text).
     Raises `ConfigError` when Chromium or Playwright is missing."""
-    from hmc_app.bench.page_driver import BROWSER_NICE, drag_hand_arrow, sync_playwright_for, tab_client, wait_for
+    from hmc_app.bench.page_driver import (
+        BROWSER_NICE,
+        drag_hand_arrow,
+        open_tab,
+        sync_playwright_for,
+        tab_client,
+        wait_for,
+    )
     from hmc_app.bench.remote_page import RemotePage
     from hmc_app.teleop.app import TeleopApp
 
@@ -176,13 +182,7 @@ def run_soak(
         sampler.start()
         try:
             with RemotePage(tmp, viewport=VIEWPORT, nice=BROWSER_NICE) as page:
-
-                def open_page() -> object:
-                    page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
-                    page.wait_for_selector("canvas", timeout=60_000)
-                    return tab_client(app, timeout=60)
-
-                client = open_page()
+                client = open_tab(app, page)
                 cycle = 0
 
                 def act(kind: str, fn) -> bool:

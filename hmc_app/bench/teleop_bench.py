@@ -36,21 +36,18 @@ def _loop_timing(runner, seconds: float) -> dict:
     ticks0, late0 = runner.ticks_run, runner.late_ticks
     time.sleep(seconds)
     n = runner.ticks_run - ticks0
-    recent = list(runner.tick_seconds)[-max(1, n) :]
-    return {"ticks": n, "late": runner.late_ticks - late0, "tick_p99_ms": 1e3 * float(np.percentile(recent, 99))}
+    return {"ticks": n, "late": runner.late_ticks - late0, "tick_p99_ms": runner.tick_p99_ms(n)}
 
 
 def _tab_timing(app, seconds: float) -> dict:
     """`_loop_timing` while one headless Chromium tab shows the page (opened, its canvas
     drawn and its camera reported first)."""
-    from hmc_app.bench.page_driver import BROWSER_NICE, sync_playwright_for, tab_client
+    from hmc_app.bench.page_driver import BROWSER_NICE, open_tab, sync_playwright_for
     from hmc_app.bench.remote_page import RemotePage
 
     sync_playwright_for("hmc bench teleop --tab")
     with tempfile.TemporaryDirectory() as tmp, RemotePage(tmp, viewport=(960, 600), nice=BROWSER_NICE) as page:
-        page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
-        page.wait_for_selector("canvas", timeout=60_000)
-        tab_client(app, timeout=60)
+        open_tab(app, page)
         time.sleep(2.0)  # the scene's first full send is over
         return _loop_timing(app.engine.runner, seconds)
 

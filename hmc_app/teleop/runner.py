@@ -137,6 +137,12 @@ class SimRunner:
         with self._lock:
             self._snapshot = snap
 
+    def tick_p99_ms(self, last: int) -> float:
+        """The 99th percentile [ms] of the compute time of the `last` ticks kept (nan with
+        none)."""
+        recent = list(self.tick_seconds)[-last:] if last > 0 else []
+        return 1e3 * float(np.percentile(recent, 99)) if recent else float("nan")
+
     def snapshot(self) -> SceneSnapshot:
         with self._lock:
             return self._snapshot
