@@ -16,7 +16,9 @@ def test_the_pipeline_bench_times_every_part_of_a_recorded_episode():
     assert row.stage_us["head camera"] > row.stage_us["robot read"]  # a render costs more than the state's copies
     assert row.rtf > row.rtf_camera > 0.0
     assert row.mb_per_second > 0.0 and row.read_s_per_second > 0.0
+    assert row.mb_per_second_camera > row.mb_per_second  # the images are in the camera run's file
+    assert row.build_s > 0.0
     text = format_pipeline_bench([row])
     for stage in STAGES:
         assert f"| {stage} |" in text
-    assert "session tick" in text and "real-time factor" in text
+    assert "session tick" in text and "real-time factor" in text and "episodes per second" in text

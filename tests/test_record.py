@@ -72,18 +72,21 @@ def test_recorded_episode_matches_the_ticks_of_the_same_run(recorded):
     ep = read_episode(path)
     assert ep.closed_cleanly and len(ep.state) == len(ticks) == 500
     stack = lambda f: np.array([f(r) for r in ticks])  # noqa: E731
+    # What the robot reports and is sent, and the palm wrenches, are stored as float32 (as
+    # SDK2 carries them): exactly the float32 of the tick's value. Times and weights exactly.
+    f32 = lambda f: stack(f).astype(np.float32).astype(np.float64)  # noqa: E731
     assert np.array_equal(ep.state.time, stack(lambda r: r.state.time))
     for name in ("q", "dq", "tau", "imu_quat", "imu_gyro", "imu_acc", "motor_temperature"):
-        assert np.array_equal(ep.state[name], stack(lambda r, name=name: getattr(r.state, name))), name
+        assert np.array_equal(ep.state[name], f32(lambda r, name=name: getattr(r.state, name))), name
     for name in ("q_d", "dq_d", "kp", "kd", "tau_ff"):
-        assert np.array_equal(ep.motor[name], stack(lambda r, name=name: getattr(r.motor, name))), name
+        assert np.array_equal(ep.motor[name], f32(lambda r, name=name: getattr(r.motor, name))), name
     assert np.array_equal(ep.weights, stack(lambda r: r.weights))
     assert list(ep.status.mode) == [r.mode for r in ticks]
     assert np.array_equal(ep.modality, stack(lambda r: r.command.modality))
     assert np.array_equal(ep.status.tick, np.arange(500))
-    est = stack(lambda r: r.palm_wrench_estimate)
+    est = f32(lambda r: r.palm_wrench_estimate)
     assert np.array_equal(ep.wrench_estimate.left, est[:, 0]) and np.array_equal(ep.wrench_estimate.right, est[:, 1])
-    truth = stack(lambda r: r.palm_force_truth)
+    truth = f32(lambda r: r.palm_force_truth)
     assert np.array_equal(ep.force_truth.left, truth[:, 0]) and np.array_equal(ep.force_truth.right, truth[:, 1])
 
 
@@ -418,17 +421,64 @@ def _structural_errors(value, schema: dict, where: str = "$") -> list[str]:
     return errors
 
 
+def _as_dict(msg) -> dict:
+    """A decoded protobuf message as plain values (sub-messages as dicts, arrays as lists)."""
+    out: dict = {}
+    for fd, value in msg.ListFields():
+        if fd.is_repeated:
+            out[fd.name] = list(value)
+        else:
+            out[fd.name] = _as_dict(value) if fd.message_type is not None else value
+    return out
+
+
 def _raw_messages(path: Path) -> dict[str, tuple[str, dict, list[dict]]]:
-    """topic -> (schema name, the schema stored in the file, decoded messages)."""
+    """topic -> (schema name, its JSON schema, messages decoded by the mcap library from the
+    schema stored in the file: JSON, or protobuf by mcap's protobuf decoder from the file's
+    FileDescriptorSet, as Foxglove decodes them). A protobuf channel's JSON schema is the one
+    `schema` documents its fields with."""
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     out: dict[str, tuple[str, dict, list[dict]]] = {}
+    factory, decoders = DecoderFactory(), {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            assert schema is not None  # every channel of a recording has its JSON schema
-            entry = out.setdefault(channel.topic, (schema.name, json.loads(schema.data), []))
-            entry[2].append(json.loads(message.data))
+            assert schema is not None  # every channel of a recording has its schema
+            if channel.message_encoding == "protobuf":
+                assert schema.encoding == "protobuf"
+                decode = decoders.get(channel.id) or decoders.setdefault(
+                    channel.id, factory.decoder_for("protobuf", schema)
+                )
+                entry = out.setdefault(channel.topic, (schema.name, S.CHANNELS[channel.topic].schema, []))
+                entry[2].append(_as_dict(decode(message.data)))
+            else:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                entry = out.setdefault(channel.topic, (schema.name, json.loads(schema.data), []))
+                entry[2].append(json.loads(message.data))
     return out
+
+
+def test_the_per_tick_channels_are_protobuf_that_the_mcap_library_decodes_from_the_file(recorded):
+    """The 500 Hz channels and the scene are protobuf; decoded by mcap's own protobuf decoder
+    from the schema stored in the file, they hold what `read_episode` returns."""
+    path, _, _ = recorded
+    raw, ep = _raw_messages(path), read_episode(path)
+    for topic, series in (
+        (S.STATE, ep.state),
+        (S.MOTOR, ep.motor),
+        (S.WRENCH, ep.wrench_estimate),
+        (S.SCENE, ep.scene),
+    ):
+        assert S.CHANNELS[topic].encoding == "protobuf"
+        messages = raw[topic][2]
+        assert len(messages) == len(series) > 0, topic
+        for name in series.keys():
+            assert np.array_equal([m[name] for m in messages], series[name]), (topic, name)
+    status = raw[S.STATUS][2]
+    assert [m["mode"] for m in status] == list(ep.status.mode)
+    assert np.array_equal([[m["weights"][e] for e in S.EXPERTS] for m in status], ep.weights)
+    assert np.array_equal([m["tick"] for m in status], ep.status.tick)
 
 
 def test_recorded_messages_validate_against_the_published_foxglove_schemas(recorded):
@@ -544,7 +594,7 @@ def test_a_version_2_file_whose_commands_lack_palm_targets_is_one_clear_error(tm
             cid = w.register_channel(
                 topic,
                 "json",
-                w.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec)),
+                w.register_schema(spec.schema_name, "jsonschema", json.dumps(spec.schema).encode()),
                 {"schema_version": "2"},
             )
             w.add_message(cid, 0, json.dumps(src[topic][2][0]).encode(), 0)
@@ -575,7 +625,7 @@ def test_reader_reads_a_null_number_as_nan():
 def test_the_chunk_reader_cuts_the_same_records_as_the_mcap_library(recorded):
     """Every chunk of a real recording: the scan's own message cutting gives the records the
     mcap library's `breakup_chunk` gives; a damaged chunk fails its CRC."""
-    from mcap.records import Chunk
+    from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     from hmc_app.record.mcap_scan import READ_ERRORS, _chunk_records
@@ -586,9 +636,13 @@ def test_the_chunk_reader_cuts_the_same_records_as_the_mcap_library(recorded):
     assert chunks
     total = 0
     for chunk in chunks:
-        ours, theirs = _chunk_records(chunk), breakup_chunk(chunk, validate_crc=True)
-        assert ours == theirs
-        total += len(ours)
+        (records, messages), theirs = _chunk_records(chunk), breakup_chunk(chunk, validate_crc=True)
+        assert records == [r for r in theirs if not isinstance(r, Message)]
+        for cid in {r.channel_id for r in theirs if isinstance(r, Message)} | set(messages):
+            mine = [m for m in theirs if isinstance(m, Message) and m.channel_id == cid]
+            assert messages[cid].log_time == [m.log_time for m in mine]
+            assert messages[cid].data == [m.data for m in mine]
+            total += len(mine)
     assert total > 2500  # 500 ticks of five channels, and more
     bad = chunks[0]
     damaged = bytearray(bad.data)
@@ -613,3 +667,33 @@ def test_reader_fields_keep_their_types_on_the_columnar_path():
     assert np.isnan(ragged.fields["a"][1])
     with pytest.raises(RecordingError, match="changes shape between messages"):
         _series(Path("x.mcap"), "/t", [b'{"time":0.0,"q":[1.0]}', b'{"time":0.1,"q":[1.0,2.0]}'])
+
+
+def test_a_protobuf_channel_decodes_at_once_and_names_a_message_that_does_not_fit():
+    """The batch decode of a channel gives each message's values; a message whose array
+    changes length, one that lacks a field and one that is not protobuf are named."""
+    from hmc_app.record.protobuf_schema import decode_channel, message_class
+
+    wrench = message_class("PalmWrenches")
+    good = [wrench(time=0.002 * i, left=[float(i)] * 6, right=[-float(i)] * 6).SerializeToString() for i in range(5)]
+    fields = decode_channel("hmc.PalmWrenches", good)
+    assert np.array_equal(fields["time"], 0.002 * np.arange(5))
+    assert fields["left"].shape == (5, 6) and np.array_equal(fields["right"][:, 0], -np.arange(5.0))
+    status = message_class("ControlStatus")
+    blend = message_class("BlendWeights")
+    weights = [dict(position=1.0 - i / 4, joint_impedance=0.0, cartesian_impedance=0.0, hybrid=i / 4) for i in range(5)]
+    rows = [status(time=0.0, tick=i, weights=blend(**weights[i]), mode="active", modality=i % 2) for i in range(5)]
+    rows = [r.SerializeToString() for r in rows]
+    blend_fields = decode_channel("ControlStatus", rows)
+    assert np.array_equal(blend_fields["weights"][:, 3], np.arange(5) / 4) and blend_fields["weights"][:, 1].sum() == 0
+    assert list(blend_fields["mode"]) == ["active"] * 5 and np.array_equal(blend_fields["modality"], [0, 1, 0, 1, 0])
+    unset = status(time=0.0, tick=5, weights=blend(position=1.0), mode="active", modality=0).SerializeToString()
+    with pytest.raises(ValueError, match="message 5 has no weights.joint_impedance"):
+        decode_channel("ControlStatus", rows + [unset])
+    longer = wrench(time=1.0, left=[0.0] * 7, right=[0.0] * 6).SerializeToString()
+    with pytest.raises(ValueError, match=r"field 'left' changes length at message 5 \(6 -> 7\)"):
+        decode_channel("PalmWrenches", good + [longer])
+    with pytest.raises(ValueError, match="message 2 has no time"):
+        decode_channel("PalmWrenches", good[:2] + [wrench(left=[0.0] * 6, right=[0.0] * 6).SerializeToString()])
+    with pytest.raises(ValueError, match="message 1 is not a valid hmc.PalmWrenches"):
+        decode_channel("PalmWrenches", good[:1] + [b"\xff\xff\xff"])

@@ -25,7 +25,9 @@ figures compare across machines. The parts:
 whole body, task, truth, recorder, with no operator and no camera. The stage clock costs
 some 0.3 us per timed call, so the episode's real-time factor (simulated / wall time) comes
 from two more runs of the same episode without it: one without the camera and one with it
-at 25 Hz. Last, the recording's size per robot-second and `read_episode`'s time for it.
+at 25 Hz. Last, the recordings' size per robot-second (without and with the camera),
+`read_episode`'s time for the one without (the best of three reads) and `build_dataset`'s
+time for the one with the camera (one episode, its images resized, one process).
 """
 
 from __future__ import annotations
@@ -66,8 +68,9 @@ class PipelineRow:
     `STAGES`; mj_step_us: a bare `mj_step` of the scene in a tight loop [us], for reference;
     ticks: control ticks of the instrumented episode; rtf / rtf_camera: simulated over wall
     time of the episode without and with the head camera at 25 Hz; mb_per_second: recording
-    size per second of robot time [MB/s]; read_s_per_second: `read_episode` wall time per
-    second of robot time [s/s]."""
+    size per second of robot time [MB/s] without the camera, mb_per_second_camera with it;
+    read_s_per_second: `read_episode` wall time per second of robot time [s/s]; build_s:
+    `build_dataset` wall time for the camera run's episode [s]."""
 
     task: str
     kind: str
@@ -79,6 +82,8 @@ class PipelineRow:
     rtf_camera: float
     mb_per_second: float
     read_s_per_second: float
+    mb_per_second_camera: float = 0.0
+    build_s: float = 0.0
     success: bool = field(default=False)
 
     @property
@@ -176,6 +181,7 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
     import mujoco
 
     from hmc_app.bench.sim_bench import time_per_call
+    from hmc_app.dataset.build import build_dataset
     from hmc_app.demos.demos import run_episode
     from hmc_app.record import read_episode
     from hmc_app.sim.simulation import Simulation
@@ -197,11 +203,11 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
         totals = clock.finish()
         plain, plain_wall = _run_timed(run_episode, task, kind, Path(tmp) / "plain", max_time, 0)
         camera, camera_wall = _run_timed(run_episode, task, kind, Path(tmp) / "camera", max_time, CAMERA_EVERY)
-        assert plain.path is not None
+        assert plain.path is not None and camera.path is not None
         size = Path(plain.path).stat().st_size
-        t0 = time.perf_counter()
-        read_episode(plain.path)
-        read_s = time.perf_counter() - t0
+        read_s = min(_wall(read_episode, plain.path) for _ in range(3))
+        build_s = _wall(build_dataset, [camera.path], Path(tmp) / "dataset")
+        camera_size = Path(camera.path).stat().st_size
     n = max(1, len(ticks))
     stage_us = {s: totals.get(s, 0.0) / n * 1e6 for s in STAGES}
     sim = Simulation(task)
@@ -219,8 +225,16 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
         camera.duration / camera_wall,
         size / 1e6 / max(plain.duration, 1e-9),
         read_s / max(plain.duration, 1e-9),
+        camera_size / 1e6 / max(camera.duration, 1e-9),
+        build_s,
         timed.success,
     )
+
+
+def _wall(fn: Callable, *args: Any) -> float:
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
 
 
 def _run_timed(run_episode: Callable, task: str, kind: str, out: Path, max_time: float | None, camera_every: int):
@@ -263,6 +277,16 @@ def format_pipeline_bench(rows: list[PipelineRow]) -> str:
     )
     lines.append("| recording size per robot-second | " + " | ".join(f"{r.mb_per_second:.2f} MB" for r in rows) + " |")
     lines.append(
-        "| read_episode per robot-second | " + " | ".join(f"{r.read_s_per_second * 1e3:.0f} ms" for r in rows) + " |"
+        f"| recording size per robot-second, camera every {CAMERA_EVERY} ticks | "
+        + " | ".join(f"{r.mb_per_second_camera:.2f} MB" for r in rows)
+        + " |"
+    )
+    lines.append(
+        "| read_episode per robot-second | " + " | ".join(f"{r.read_s_per_second * 1e3:.1f} ms" for r in rows) + " |"
+    )
+    lines.append(
+        "| hmc data build, episodes per second (camera run) | "
+        + " | ".join(f"{1 / max(r.build_s, 1e-9):.2f}" for r in rows)
+        + " |"
     )
     return "\n".join(lines)

@@ -59,23 +59,34 @@ class Moments:
 
 
 class ImageMoments:
-    """Per-channel pixel statistics in [0, 1], from exact integer sums (no float copy of the images)."""
+    """Per-channel pixel statistics in [0, 1], exact: from each channel's histogram of the
+    256 pixel values (sum = sum_v n_v v, sum of squares = sum_v n_v v^2)."""
 
     def __init__(self) -> None:
         self.count = 0
-        self.sum = np.zeros(3, dtype=np.int64)
-        self.sumsq = np.zeros(3, dtype=np.int64)
-        self.min = np.full(3, 255)
-        self.max = np.zeros(3, dtype=np.int64)
+        self.hist = np.zeros((3, 256), dtype=np.int64)
 
     def add(self, images: np.ndarray) -> None:
-        for img in images:  # one image at a time keeps the int64 temporaries small
-            px = img.reshape(-1, 3).astype(np.int64)
-            self.count += len(px)
-            self.sum += px.sum(axis=0)
-            self.sumsq += (px * px).sum(axis=0)
-            self.min = np.minimum(self.min, px.min(axis=0))
-            self.max = np.maximum(self.max, px.max(axis=0))
+        px = np.ascontiguousarray(images, dtype=np.uint8).reshape(-1, 3)
+        self.count += len(px)
+        for c in range(3):
+            self.hist[c] += np.bincount(px[:, c], minlength=256)
+
+    @property
+    def sum(self) -> np.ndarray:
+        return self.hist @ np.arange(256, dtype=np.int64)
+
+    @property
+    def sumsq(self) -> np.ndarray:
+        return self.hist @ np.arange(256, dtype=np.int64) ** 2
+
+    @property
+    def min(self) -> np.ndarray:
+        return np.array([np.flatnonzero(h)[0] if h.any() else 255 for h in self.hist])
+
+    @property
+    def max(self) -> np.ndarray:
+        return np.array([np.flatnonzero(h)[-1] if h.any() else 0 for h in self.hist])
 
     def result(self) -> dict[str, list]:
         if self.count == 0:

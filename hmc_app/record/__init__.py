@@ -1,5 +1,5 @@
-"""Episode recording: one MCAP file per episode (JSON messages with JSON schemas that
-Foxglove shows), written by `EpisodeRecorder` while the control loop runs, read back by
+"""Episode recording: one MCAP file per episode (protobuf per-tick channels, JSON for the
+rest, with the schemas Foxglove reads), written by `EpisodeRecorder` while the control loop runs, read back by
 `read_episode`, checked by `check_recording` (`hmc record check`). The format is described
 in `hmc_app.record.schema`.
 

@@ -1,4 +1,4 @@
-"""The recorder's writer process: JSON encoding (orjson), JPEG compression and MCAP writing.
+"""The recorder's writer process: protobuf and JSON encoding, JPEG compression and MCAP writing.
 
 It runs in its own process (`python -m hmc_app.record._writer_process`) so that encoding at 500 Hz does not
 compete with the control loop for the GIL. It imports neither MuJoCo nor the controller.
@@ -38,6 +38,7 @@ from mcap.writer import CompressionType, Writer
 
 from hmc_app.geometry import matrix_to_quaternion_xyzw
 from hmc_app.record import schema as S
+from hmc_app.record.protobuf_schema import message_class
 
 EXPERTS = S.EXPERTS
 _OPTIONS = orjson.OPT_SERIALIZE_NUMPY
@@ -96,7 +97,7 @@ class _EpisodeWriter:
         self.writer.start(profile=S.PROFILE, library=f"hmc_app {episode.get('software_version', '')}")
         self.ids: dict[str, int] = {}
         for spec in S.CHANNELS.values():
-            sid = self.writer.register_schema(spec.schema_name, "jsonschema", S.schema_bytes(spec))
+            sid = self.writer.register_schema(spec.schema_name, S.schema_encoding(spec), S.schema_bytes(spec))
             md = {"schema_version": str(S.SCHEMA_VERSION)}
             if spec.topic in (S.STATE, S.MOTOR):
                 md["joints"] = json.dumps(joints)
@@ -105,7 +106,7 @@ class _EpisodeWriter:
             if spec.topic == S.PALM_TARGETS:
                 md["frame_id"] = S.PELVIS_FRAME
                 md["hands"] = json.dumps(list(S.HANDS))
-            self.ids[spec.topic] = self.writer.register_channel(spec.topic, "json", sid, md)
+            self.ids[spec.topic] = self.writer.register_channel(spec.topic, spec.encoding, sid, md)
         self.writer.add_metadata(S.EPISODE_METADATA, episode)
         self.writer.flush()
         self.file.flush()
@@ -128,59 +129,47 @@ class _EpisodeWriter:
 
     def ticks(self, block: np.ndarray, modes: list[str]) -> None:
         block = np.ascontiguousarray(block, dtype=np.float64)
-        cols = {name: block[:, sl] for name, sl in self.layout}  # rows of these are contiguous views
+        cols = {name: block[:, sl] for name, sl in self.layout}
         time_, tick, modality = (
             cols["time"][:, 0].tolist(),
             cols["tick"][:, 0].astype(int).tolist(),
             cols["modality"][:, 0].astype(int).tolist(),
         )
+        # rows as lists: the message constructors take lists several times faster than arrays
         q, dq, tau, quat, gyro, acc, temp = (
-            cols[k] for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "imu_acc", "motor_temperature")
+            cols[k].tolist() for k in ("q", "dq", "tau", "imu_quat", "imu_gyro", "imu_acc", "motor_temperature")
         )
-        q_d, dq_d, kp, kd, tau_ff = (cols[k] for k in ("q_d", "dq_d", "kp", "kd", "tau_ff"))
-        weights, wrench, truth = cols["weights"].tolist(), cols["wrench"], cols["force_truth"]
+        q_d, dq_d, kp, kd, tau_ff = (cols[k].tolist() for k in ("q_d", "dq_d", "kp", "kd", "tau_ff"))
+        weights, wrench, truth = cols["weights"].tolist(), cols["wrench"].tolist(), cols["force_truth"].tolist()
         w = self.write
+        state, motor, status, wrenches, forces, blend = (
+            message_class(n)
+            for n in ("RobotState", "MotorCommand", "ControlStatus", "PalmWrenches", "PalmForces", "BlendWeights")
+        )
         for i, mode in enumerate(modes):
             t = time_[i]
-            w(
-                S.STATE,
-                t,
-                _dumps(
-                    {
-                        "time": t,
-                        "q": q[i],
-                        "dq": dq[i],
-                        "tau": tau[i],
-                        "imu_quat": quat[i],
-                        "imu_gyro": gyro[i],
-                        "imu_acc": acc[i],
-                        "motor_temperature": temp[i],
-                    }
-                ),
+            msg = state(
+                time=t,
+                q=q[i],
+                dq=dq[i],
+                tau=tau[i],
+                imu_quat=quat[i],
+                imu_gyro=gyro[i],
+                imu_acc=acc[i],
+                motor_temperature=temp[i],
             )
-            w(
-                S.MOTOR,
-                t,
-                _dumps({"time": t, "q_d": q_d[i], "dq_d": dq_d[i], "kp": kp[i], "kd": kd[i], "tau_ff": tau_ff[i]}),
-            )
+            w(S.STATE, t, msg.SerializeToString())
+            msg = motor(time=t, q_d=q_d[i], dq_d=dq_d[i], kp=kp[i], kd=kd[i], tau_ff=tau_ff[i])
+            w(S.MOTOR, t, msg.SerializeToString())
             g = weights[i]
-            w(
-                S.STATUS,
-                t,
-                _dumps(
-                    {
-                        "time": t,
-                        "tick": tick[i],
-                        "weights": {EXPERTS[0]: g[0], EXPERTS[1]: g[1], EXPERTS[2]: g[2], EXPERTS[3]: g[3]},
-                        "mode": mode,
-                        "modality": modality[i],
-                    }
-                ),
-            )
-            w(S.WRENCH, t, _dumps({"time": t, "left": wrench[i, :6], "right": wrench[i, 6:]}))
-            w(S.TRUTH_FORCE, t, _dumps({"time": t, "left": truth[i, :3], "right": truth[i, 3:]}))
+            msg = status(time=t, tick=tick[i], weights=blend(**dict(zip(EXPERTS, g))), mode=mode, modality=modality[i])
+            w(S.STATUS, t, msg.SerializeToString())
+            e = wrench[i]
+            w(S.WRENCH, t, wrenches(time=t, left=e[:6], right=e[6:]).SerializeToString())
+            f = truth[i]
+            w(S.TRUTH_FORCE, t, forces(time=t, left=f[:3], right=f[3:]).SerializeToString())
             if tick[i] % S.TF_EVERY == 0:
-                qw, qx, qy, qz = quat[i].tolist()
+                qw, qx, qy, qz = quat[i]
                 w(
                     S.TF,
                     t,
@@ -368,7 +357,8 @@ def _handle(w: _EpisodeWriter, item: tuple) -> bool:
     elif kind == "event":
         w.write(S.EVENTS, item[1], item[2])
     elif kind == "scene":
-        w.write(S.SCENE, item[1], _dumps({"time": item[1], "qpos": item[2]}))
+        scene = message_class("SceneState")(time=item[1], qpos=np.asarray(item[2], dtype=float).tolist())
+        w.write(S.SCENE, item[1], scene.SerializeToString())
     elif kind in ("command", "profiles", "whole_body", "task", "image"):
         getattr(w, kind)(item[1], item[2])
     else:

@@ -53,11 +53,12 @@ def check_recording(path: str | Path) -> CheckReport:
     start = int(meta.get("start_time_ns", "0") or 0)
     infos = []
     for cid, ch in sorted(scan.channels.items()):
-        msgs = scan.messages.get(cid, [])
+        msgs = scan.messages.get(cid)
+        times = msgs.log_time if msgs is not None else []
         schema = scan.schemas.get(ch.schema_id)
-        first = (msgs[0].log_time - start) / 1e9 if msgs else float("nan")
-        last = (msgs[-1].log_time - start) / 1e9 if msgs else float("nan")
-        infos.append(ChannelInfo(ch.topic, schema.name if schema else "?", len(msgs), first, last))
+        first = (times[0] - start) / 1e9 if times else float("nan")
+        last = (times[-1] - start) / 1e9 if times else float("nan")
+        infos.append(ChannelInfo(ch.topic, schema.name if schema else "?", len(times), first, last))
     state = next((i for i in infos if i.topic == S.STATE), None)
     duration = (state.last - state.first) if state and state.messages else 0.0
     result = scan.metadata.get(S.RESULT_METADATA)

@@ -25,12 +25,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import orjson
-from mcap.records import Message
 
 from hmc_app.geometry import quaternion_xyzw_to_matrix
 from hmc_app.record import schema as S
 from hmc_app.record.episode_meta import RecordingError
-from hmc_app.record.mcap_scan import scan_file, validate_scan
+from hmc_app.record.mcap_scan import ChannelMessages, scan_file, validate_scan
+from hmc_app.record.protobuf_schema import MESSAGES, PACKAGE, decode_channel
 from hmc_app.record.schema import EXPERTS
 
 __all__ = ["Episode", "Series", "ImageSequence", "OperatorEvent", "read_episode", "episode_files"]
@@ -279,6 +279,17 @@ def _series(path: Path, topic: str, payloads: list[bytes]) -> Series:
     return Series(topic, fields)
 
 
+def _protobuf_series(path: Path, topic: str, message: str, payloads: list[bytes]) -> Series:
+    """A protobuf channel's messages as a Series (`protobuf_schema.decode_channel`)."""
+    if message.removeprefix(f"{PACKAGE}.") not in MESSAGES:
+        raise RecordingError(f"{path}: {topic} holds {message!r} messages, which this hmc_app does not know")
+    try:
+        fields = decode_channel(message, payloads)
+    except ValueError as exc:
+        raise RecordingError(f"{path}: {topic}: {exc}") from None
+    return Series(topic, fields)
+
+
 def _typed_meta(meta: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = dict(meta)
     for k, conv in (
@@ -334,26 +345,38 @@ def read_episode(path: str | Path, *, recover: bool = False) -> Episode:
             f"{scan.chunks} complete chunks can be recovered: read it with recover=True, "
             f"or see `hmc record check {p}`"
         )
-    by_topic: dict[str, list[Message]] = {}
+    by_topic: dict[str, tuple[str, ChannelMessages]] = {}
     for cid, ch in scan.channels.items():
-        by_topic.setdefault(ch.topic, []).extend(scan.messages.get(cid, []))
+        kept = scan.messages.get(cid, ChannelMessages())
+        schema = scan.schemas.get(ch.schema_id)
+        encoding = f"protobuf:{schema.name}" if ch.message_encoding == "protobuf" and schema else ch.message_encoding
+        if ch.topic in by_topic:
+            _, before = by_topic[ch.topic]
+            kept = ChannelMessages(before.log_time + kept.log_time, before.data + kept.data)
+        by_topic[ch.topic] = (encoding, kept)
+
+    def payloads(topic: str) -> list[bytes]:
+        return by_topic[topic][1].data if topic in by_topic else []
 
     def series(topic: str) -> Series:
-        return _series(p, topic, [m.data for m in by_topic.get(topic, [])])
+        encoding = by_topic[topic][0] if topic in by_topic else "json"
+        if encoding.startswith("protobuf:"):
+            return _protobuf_series(p, topic, encoding.removeprefix("protobuf:"), payloads(topic))
+        return _series(p, topic, payloads(topic))
 
     events = []
-    for i, m in enumerate(by_topic.get(S.EVENTS, [])):
+    for i, raw in enumerate(payloads(S.EVENTS)):
         try:
-            e = json.loads(m.data)
+            e = json.loads(raw)
             events.append(OperatorEvent(float(e["time"]), str(e["kind"]), dict(e.get("data") or {})))
         except (ValueError, KeyError, TypeError) as exc:
             raise RecordingError(f"{p}: event {i} on {S.EVENTS} cannot be decoded ({exc})") from None
     start = int(meta.get("start_time_ns", "0") or 0)
-    img_msgs = by_topic.get(S.IMAGE, [])
-    images = ImageSequence(p, np.array([(m.log_time - start) / 1e9 for m in img_msgs]), [m.data for m in img_msgs])
+    img = by_topic.get(S.IMAGE, ("json", ChannelMessages()))[1]
+    images = ImageSequence(p, (np.array(img.log_time, dtype=np.int64) - start) / 1e9, img.data)
     command = series(S.COMMAND)
     if meta.get("schema_version") != "1":  # version 2 on: the palm targets are foxglove.PosesInFrame
-        command = _with_palm_targets(p, command, [m.data for m in by_topic.get(S.PALM_TARGETS, [])], clean)
+        command = _with_palm_targets(p, command, payloads(S.PALM_TARGETS), clean)
     return Episode(
         p,
         _typed_meta(meta),

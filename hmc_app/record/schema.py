@@ -1,9 +1,14 @@
-"""The episode file format: channel names, JSON schemas and the schema version.
+"""The episode file format: channel names, schemas and the schema version.
 
-One MCAP file per episode (profile ``hmc``). Every message is JSON (``message_encoding``
-``json``) described by a JSON Schema (``schema_encoding`` ``jsonschema``), so Foxglove can
-open a file and plot any field (for example ``/control/status.weights.hybrid`` or
-``/truth/palm_force.left[2]``). Images, poses and transforms use Foxglove's published schemas
+One MCAP file per episode (profile ``hmc``). The per-tick channels (``/robot/state``,
+``/robot/motor_command``, ``/control/status``, ``/control/palm_wrench_estimate``,
+``/truth/palm_force``) and ``/truth/scene`` are protobuf (``message_encoding``
+``protobuf``, the schema a FileDescriptorSet: `hmc_app.record.protobuf_schema`); the
+others are JSON (``message_encoding`` ``json``) described by a JSON Schema
+(``schema_encoding`` ``jsonschema``). Foxglove opens both and plots any field (for example
+``/control/status.weights.hybrid`` or ``/truth/palm_force.left[2]``). The JSON Schemas below
+describe the protobuf channels' fields too (names, units; the same fields in both
+encodings). Images, poses and transforms use Foxglove's published schemas
 (``foxglove.CompressedImage``: JPEG, base64 in JSON, as Foxglove's JSON encoding of bytes
 fields expects; ``foxglove.PosesInFrame``; ``foxglove.FrameTransforms``), so Foxglove's
 Image and 3D panels show them; each such message carries one extra field, ``time`` (the
@@ -62,7 +67,9 @@ not closed cleanly; its complete chunks still read back.
 versions they do not know (`READABLE_VERSIONS`). Version 1 stored the palm targets as
 plain arrays inside ``hmc.OperatorCommand`` (``palm_position``, ``palm_rotation`` (2, 3, 3))
 and had neither ``/operator/palm_targets`` nor ``/tf``; version 2 moved them to
-``foxglove.PosesInFrame``. `read_episode` reads both into the same `Episode`.
+``foxglove.PosesInFrame``; version 3 made the per-tick channels and ``/truth/scene``
+protobuf (a third of the size, read in a few milliseconds per robot-second; before, they
+were JSON with the same fields). `read_episode` reads all three into the same `Episode`.
 """
 
 from __future__ import annotations
@@ -86,12 +93,14 @@ __all__ = [
     "RESULT_METADATA",
     "ChannelSpec",
     "schema_bytes",
+    "schema_encoding",
 ]
 
 #: Version of the message layouts below; stored in ``hmc.episode`` and in each channel's metadata.
-SCHEMA_VERSION = 2
-#: Versions `read_episode` and `check_recording` read (1: palm targets inside hmc.OperatorCommand).
-READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+SCHEMA_VERSION = 3
+#: Versions `read_episode` and `check_recording` read (1: palm targets inside hmc.OperatorCommand;
+#: 2: every channel JSON).
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
 #: Ticks between ``/tf`` messages (the IMU orientation for Foxglove's 3D panel): 50 Hz.
 TF_EVERY = 10
 #: Frame ids of the pose channels.
@@ -405,14 +414,16 @@ FRAME_TRANSFORMS = {
 
 
 class ChannelSpec:
-    """A channel: topic, schema name and JSON schema."""
+    """A channel: topic, schema name, JSON schema (its fields) and message encoding
+    ('json', or 'protobuf' for the message type of the same name in `protobuf_schema`)."""
 
-    __slots__ = ("topic", "schema_name", "schema")
+    __slots__ = ("topic", "schema_name", "schema", "encoding")
 
-    def __init__(self, topic: str, schema: dict[str, Any]) -> None:
+    def __init__(self, topic: str, schema: dict[str, Any], encoding: str = "json") -> None:
         self.topic = topic
         self.schema_name = schema["title"]
         self.schema = schema
+        self.encoding = encoding
 
 
 STATE = "/robot/state"
@@ -434,11 +445,11 @@ SCENE = "/truth/scene"
 CHANNELS: dict[str, ChannelSpec] = {
     c.topic: c
     for c in (
-        ChannelSpec(STATE, ROBOT_STATE),
-        ChannelSpec(MOTOR, MOTOR_COMMAND),
-        ChannelSpec(STATUS, CONTROL_STATUS),
-        ChannelSpec(WRENCH, PALM_WRENCHES),
-        ChannelSpec(TRUTH_FORCE, PALM_FORCES),
+        ChannelSpec(STATE, ROBOT_STATE, "protobuf"),
+        ChannelSpec(MOTOR, MOTOR_COMMAND, "protobuf"),
+        ChannelSpec(STATUS, CONTROL_STATUS, "protobuf"),
+        ChannelSpec(WRENCH, PALM_WRENCHES, "protobuf"),
+        ChannelSpec(TRUTH_FORCE, PALM_FORCES, "protobuf"),
         ChannelSpec(COMMAND, OPERATOR_COMMAND),
         ChannelSpec(PALM_TARGETS, POSES_IN_FRAME),
         ChannelSpec(PROFILES, EXPERT_PROFILES),
@@ -447,7 +458,7 @@ CHANNELS: dict[str, ChannelSpec] = {
         ChannelSpec(TASK, TASK_STATUS),
         ChannelSpec(IMAGE, COMPRESSED_IMAGE),
         ChannelSpec(TF, FRAME_TRANSFORMS),
-        ChannelSpec(SCENE, SCENE_STATE),
+        ChannelSpec(SCENE, SCENE_STATE, "protobuf"),
     )
 }
 
@@ -457,5 +468,16 @@ REQUIRED_CHANNELS: tuple[str, ...] = (STATE, MOTOR, STATUS, WRENCH, TRUTH_FORCE)
 SCHEMAS: dict[str, dict[str, Any]] = {c.schema_name: c.schema for c in CHANNELS.values()}
 
 
+def schema_encoding(spec: ChannelSpec) -> str:
+    """The MCAP schema encoding of `spec`'s channel."""
+    return "protobuf" if spec.encoding == "protobuf" else "jsonschema"
+
+
 def schema_bytes(spec: ChannelSpec) -> bytes:
+    """The schema record's data: the FileDescriptorSet of a protobuf channel, the compact
+    JSON Schema of a JSON one."""
+    if spec.encoding == "protobuf":
+        from hmc_app.record.protobuf_schema import descriptor_set
+
+        return descriptor_set()
     return json.dumps(spec.schema, separators=(",", ":")).encode()
