@@ -4,6 +4,9 @@
 * the disk fills while the page records: the writer process's file-size limit
   (RLIMIT_FSIZE, set on the running process with prlimit) is put `DISK_LEFT` bytes above
   what it has written, so its next writes fail (EFBIG) as they do on a full disk (ENOSPC);
+* a real full disk: the page records into a size-limited filesystem (a tmpfs of
+  `TMPFS_BYTES`, mounted for the fault) until it is full (ENOSPC); where this process may
+  not mount one (not root), the row is left out and `tmpfs_missing` says why;
 * the recording process itself is killed with SIGKILL (its writer lives on and finishes
   the file);
 * a recording of another schema version is read by `hmc record check`, `hmc data build`
@@ -29,11 +32,20 @@ from pathlib import Path
 
 from hmc_app.bench.fault_result import FaultResult, file_fault
 
-__all__ = ["recorder_faults", "record_until_killed", "start_recorder_process", "DISK_LEFT"]
+__all__ = [
+    "recorder_faults",
+    "record_until_killed",
+    "start_recorder_process",
+    "tmpfs_missing",
+    "DISK_LEFT",
+    "TMPFS_BYTES",
+]
 
 #: Bytes the writer may still write once the disk "fills" (about a third of a second of
 #: the page's recording).
 DISK_LEFT = 64 * 1024
+#: Size of the filesystem the page fills [bytes]: a few seconds of the page's recording.
+TMPFS_BYTES = 1024 * 1024
 _BEFORE = 1.0  # robot seconds recorded before the fault [s]
 _PAGE_CHUNK = 0.5  # the page's chunk length [s] (EpisodeRecorder's default chunk_seconds)
 
@@ -150,6 +162,75 @@ def _disk_full(repeats: int) -> FaultResult:
         else "see the outcome"
     )
     fault = f"the disk fills while the page records (the writer's writes fail {DISK_LEFT // 1024} kB later)"
+    return FaultResult("files", fault, repeats, outcome, ok, lost)
+
+
+def _mount_tmpfs(folder: str, size: int) -> str:
+    """Mount a tmpfs of `size` bytes on `folder`; '' when mounted, else why not."""
+    try:
+        r = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size},mode=0700", "tmpfs", folder],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"cannot run mount ({exc})"
+    return "" if r.returncode == 0 else f"mount failed: {(r.stderr or r.stdout).strip()[:120]}"
+
+
+def tmpfs_missing() -> str:
+    """Why a size-limited filesystem cannot be mounted here ('' when it can)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        why = _mount_tmpfs(tmp, 64 * 1024)
+        if not why:
+            subprocess.run(["umount", tmp], capture_output=True, timeout=30)
+        return why
+
+
+def _disk_full_mounted(repeats: int) -> FaultResult | None:
+    """The page records into a tmpfs of `TMPFS_BYTES` until it is full: the recording stops
+    saying the disk is full, the simulation runs on, the chunks completed before read back.
+    None where no tmpfs can be mounted."""
+    from hmc_app.record import check_recording
+
+    ok, outcome, lost_s = True, "", []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            if _mount_tmpfs(tmp, TMPFS_BYTES):
+                return None
+            try:
+                engine, rc = _page_recording("disk_full_tmpfs", tmp)
+                rec = rc.recorder
+                assert rec is not None
+                t0 = engine.sim.time
+                while rc.recording and engine.sim.time < t0 + 30.0:
+                    engine.advance(0.1)
+                t_full = engine.sim.time
+                runs, why = _runs_on(engine)
+                good = runs and not rc.recording and rc.failure is not None and "disk is full" in rc.failure
+                outcome = why or f"recording still on after 30 s (failure: {rc.failure})"
+                if good and rc.last_path is not None:
+                    while _alive(rec.writer_pid):
+                        time.sleep(0.01)
+                    report = check_recording(rc.last_path)
+                    lost = t_full - report.duration
+                    lost_s.append(lost)
+                    good = not report.closed_cleanly and report.duration > 0.4 and lost <= 2 * _PAGE_CHUNK + 0.1
+                    outcome = (
+                        f"simulation ran on; recording stopped ({_reason(rc.failure)}); "
+                        f"{report.duration:.1f} s of {t_full:.1f} s readable, {report.chunks} chunks"
+                    )
+                ok = ok and good
+            finally:
+                subprocess.run(["umount", "-l", tmp], capture_output=True, timeout=30)
+    lost = (
+        f"{max(lost_s):.2f} s at most: the chunk that did not fit and what was recorded until the page "
+        f"heard (at most {2 * _PAGE_CHUNK:.1f} s)"
+        if lost_s
+        else "see the outcome"
+    )
+    fault = f"the disk is really full: the page records into a {TMPFS_BYTES // 1024} kB tmpfs until no byte is left"
     return FaultResult("files", fault, repeats, outcome, ok, lost)
 
 
@@ -302,7 +383,11 @@ def _replay(folder: Path) -> object:
 
 def recorder_faults(repeats: int) -> list[FaultResult]:
     """The recorder's rows of the campaign."""
-    out = [_writer_dies(repeats), _disk_full(repeats), _process_killed(repeats)]
+    out = [_writer_dies(repeats), _disk_full(repeats)]
+    mounted = _disk_full_mounted(repeats)
+    if mounted is not None:
+        out.append(mounted)
+    out.append(_process_killed(repeats))
     for version, when in (("0", "an older"), ("99", "a newer")):
         for what, load in (("hmc record check", _check), ("hmc data build", _build), ("hmc replay", _replay)):
             fault = f"{when} schema version ({version}) read by {what}"

@@ -35,3 +35,16 @@ def test_the_campaign_injects_every_field_of_an_operator_command():
     }
     results = run_campaign(repeats=1, areas=("control",))
     assert sum(r.injections for r in results if r.fault.startswith("NaN")) == len(paths) * len(BAD_VALUES)
+
+
+def test_a_real_full_disk_stops_the_recording_and_keeps_its_chunks():
+    """The page records into a size-limited filesystem until it is full (where this process
+    may mount one): the recording stops saying so, the simulation runs on, the complete
+    chunks read back."""
+    from hmc_app.bench.recorder_faults import _disk_full_mounted, tmpfs_missing
+
+    if why := tmpfs_missing():
+        pytest.skip(why)
+    result = _disk_full_mounted(1)
+    assert result is not None and result.ok, format_campaign([result] if result else [])
+    assert "disk is full" in result.outcome
