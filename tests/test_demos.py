@@ -219,3 +219,30 @@ def test_hmc_demos_runs_episodes_in_parallel_and_prints_rates(capsys, tmp_path):
         ]
     assert "lift_bottle multi seen: success" in out and "/2 =" in out
     assert "stages:" in out
+
+
+def test_a_demo_with_its_camera_in_a_process_records_the_same_episode(tmp_path):
+    """The head camera rendered by a camera process while the loop runs on: the recording
+    has every frame, each at its tick's time and byte for byte the JPEG of the in-loop
+    render, and the same ticks (the frames still rendering at the end are waited for)."""
+    from hmc_app.record import read_episode
+
+    runs = {}
+    for proc in (False, True):
+        r = run_episode(
+            "lift_bottle",
+            "multi",
+            "seen",
+            0,
+            out=tmp_path / str(proc),
+            max_time=0.6,
+            camera_every=20,
+            camera_process=proc,
+        )
+        assert r.path is not None
+        runs[proc] = read_episode(r.path)
+    inline, child = runs[False], runs[True]
+    assert len(inline.images) == 15  # 0.6 s at 25 Hz
+    assert np.array_equal(child.images.times, inline.images.times)
+    assert all(child.images.jpeg(i) == inline.images.jpeg(i) for i in range(len(inline.images)))
+    assert np.array_equal(child.state.q, inline.state.q) and np.array_equal(child.motor.tau_ff, inline.motor.tau_ff)

@@ -17,7 +17,7 @@ def test_the_pipeline_bench_times_every_part_of_a_recorded_episode():
     assert row.rtf > row.rtf_camera > 0.0
     assert row.mb_per_second > 0.0 and row.read_s_per_second > 0.0
     assert row.mb_per_second_camera > row.mb_per_second  # the images are in the camera run's file
-    assert row.build_s > 0.0
+    assert row.build_s > 0.0 and row.rtf_camera_process > 0.0
     text = format_pipeline_bench([row])
     for stage in STAGES:
         assert f"| {stage} |" in text

@@ -24,8 +24,9 @@ figures compare across machines. The parts:
 "session tick" sums the parts inside `ControlSession.step` but the camera: controller,
 whole body, task, truth, recorder, with no operator and no camera. The stage clock costs
 some 0.3 us per timed call, so the episode's real-time factor (simulated / wall time) comes
-from two more runs of the same episode without it: one without the camera and one with it
-at 25 Hz. Last, the recordings' size per robot-second (without and with the camera),
+from three more runs of the same episode without it: one without the camera, one with it
+at 25 Hz rendered in the loop, and one with it rendered by a camera process beside the loop
+(`run_episode(camera_process=True)`, what `hmc demos` does where a core is free). Last, the recordings' size per robot-second (without and with the camera),
 `read_episode`'s time for the one without (the best of three reads) and `build_dataset`'s
 time for the one with the camera (one episode, its images resized, one process).
 """
@@ -70,7 +71,8 @@ class PipelineRow:
     time of the episode without and with the head camera at 25 Hz; mb_per_second: recording
     size per second of robot time [MB/s] without the camera, mb_per_second_camera with it;
     read_s_per_second: `read_episode` wall time per second of robot time [s/s]; build_s:
-    `build_dataset` wall time for the camera run's episode [s]."""
+    `build_dataset` wall time for the camera run's episode [s]; rtf_camera_process: as
+    rtf_camera with the camera rendered by a camera process beside the loop."""
 
     task: str
     kind: str
@@ -84,6 +86,7 @@ class PipelineRow:
     read_s_per_second: float
     mb_per_second_camera: float = 0.0
     build_s: float = 0.0
+    rtf_camera_process: float = 0.0
     success: bool = field(default=False)
 
     @property
@@ -203,6 +206,9 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
         totals = clock.finish()
         plain, plain_wall = _run_timed(run_episode, task, kind, Path(tmp) / "plain", max_time, 0)
         camera, camera_wall = _run_timed(run_episode, task, kind, Path(tmp) / "camera", max_time, CAMERA_EVERY)
+        child, child_wall = _run_timed(
+            run_episode, task, kind, Path(tmp) / "child", max_time, CAMERA_EVERY, camera_process=True
+        )
         assert plain.path is not None and camera.path is not None
         size = Path(plain.path).stat().st_size
         read_s = min(_wall(read_episode, plain.path) for _ in range(3))
@@ -227,6 +233,7 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
         read_s / max(plain.duration, 1e-9),
         camera_size / 1e6 / max(camera.duration, 1e-9),
         build_s,
+        child.duration / child_wall,
         timed.success,
     )
 
@@ -237,7 +244,15 @@ def _wall(fn: Callable, *args: Any) -> float:
     return time.perf_counter() - t0
 
 
-def _run_timed(run_episode: Callable, task: str, kind: str, out: Path, max_time: float | None, camera_every: int):
+def _run_timed(
+    run_episode: Callable,
+    task: str,
+    kind: str,
+    out: Path,
+    max_time: float | None,
+    camera_every: int,
+    camera_process: bool = False,
+):
     """The episode and its wall time [s] from the session's creation to the recording's
     close (the scene's compilation before it is not part of the loop)."""
     start: list[float] = []
@@ -249,6 +264,7 @@ def _run_timed(run_episode: Callable, task: str, kind: str, out: Path, max_time:
         out=out,
         max_time=max_time,
         camera_every=camera_every,
+        camera_process=camera_process,
         on_session=lambda session: start.append(time.perf_counter()),
     )
     return result, max(time.perf_counter() - start[0], 1e-9)
@@ -273,6 +289,11 @@ def format_pipeline_bench(rows: list[PipelineRow]) -> str:
     lines.append(
         f"| episode real-time factor, camera every {CAMERA_EVERY} ticks | "
         + " | ".join(f"{r.rtf_camera:.1f}x" for r in rows)
+        + " |"
+    )
+    lines.append(
+        f"| episode real-time factor, camera every {CAMERA_EVERY} ticks in a camera process | "
+        + " | ".join(f"{r.rtf_camera_process:.1f}x" for r in rows)
         + " |"
     )
     lines.append("| recording size per robot-second | " + " | ".join(f"{r.mb_per_second:.2f} MB" for r in rows) + " |")

@@ -59,6 +59,14 @@ def register(subparsers, bench_subparsers) -> None:
         metavar="TICKS",
         help="control ticks between recorded head-camera images (default %(default)s: 10 Hz; 0: none)",
     )
+    p.add_argument(
+        "--camera-process",
+        choices=("auto", "yes", "no"),
+        default="auto",
+        help="render the head camera in a process of its own beside each worker, the loop running on (the "
+        "recordings are the same); auto: yes where the machine has more cores than local workers "
+        "(default %(default)s)",
+    )
     add_dataclass_options(
         p,
         PushConfig,
@@ -106,7 +114,7 @@ def register(subparsers, bench_subparsers) -> None:
 
 def cmd_demos(args: argparse.Namespace) -> int:
     from hmc_app.cli_options import backend_of, parse_dataclass
-    from hmc_app.demos.demos import check_episode_names, recorder_available, run_demos
+    from hmc_app.demos.demos import camera_process_wanted, check_episode_names, recorder_available, run_demos
     from hmc_app.demos.hand_pushes import PushConfig
 
     check_episode_names(args.task, args.experts, args.variation)
@@ -134,6 +142,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
         camera_every=args.camera_every,
         push=push,
         backend=backend,
+        camera_process=camera_process_wanted(args.camera_process, backend),
     )
     print(format_rates(results))
     where = f"{args.workers} worker(s)" if backend.name == "local" else f"Ray ({backend.address or 'local instance'})"

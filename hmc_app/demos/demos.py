@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -39,6 +40,7 @@ __all__ = [
     "make_expert",
     "run_episode",
     "run_demos",
+    "camera_process_wanted",
     "recorder_available",
 ]
 
@@ -147,6 +149,7 @@ def run_episode(
     on_session: Callable[[Any], object] | None = None,
     controller: MetaControllerConfig | None = None,
     phase_experts: Mapping[str, str] | None = None,
+    camera_process: bool = False,
 ) -> EpisodeResult:
     """Run one scripted episode. out: directory for the MCAP recording (skipped when the
     recorder is not installed); max_time: cut the episode after this much simulated time
@@ -157,7 +160,10 @@ def run_episode(
     the episode's `ControlSession` before the first tick (benchmarks read its simulator's
     ground truth); controller: the HMC-Controller's configuration (default: its defaults);
     phase_experts: multi kind only, phases run by another expert than the task's phase
-    table says (see `ScriptedExpert`).
+    table says (see `ScriptedExpert`); camera_process: render the head camera in a process
+    of its own (`CameraProcess`) while the loop runs on, for a machine with a core to
+    spare (the recording is the same: every frame is MuJoCo's render of its tick's state,
+    stamped with its tick's time, and the last ones are waited for at the end).
 
     The recording carries the script's phase plan (metadata ``phase_plan``: JSON, per
     phase its expert and the sensed event that ends it) and a ``phase`` event at every
@@ -168,7 +174,12 @@ def run_episode(
     check_episode_names(task, kind, variation)
     wall0 = time.perf_counter()
     sim = Simulation(task, variation=variation, seed=seed)
-    session = ControlSession(sim, camera_every=camera_every, config=controller or MetaControllerConfig())
+    session = ControlSession(
+        sim,
+        camera_every=camera_every,
+        config=controller or MetaControllerConfig(),
+        camera_process=bool(camera_process and camera_every > 0),
+    )
     expert = make_expert(task, kind, seed=seed, noise_scale=noise_scale, phase_experts=phase_experts)
     modality_ticks = np.zeros(4, dtype=int)
     session.listeners.append(
@@ -272,7 +283,10 @@ def run_episode(
         elif not status.success:
             failure = "timeout" if sim.time >= limit - 1e-9 else "script finished"
     success = failure is None and status.success
+    late_frames = session.robot.finish_camera()  # the camera process's last frames
     if recorder is not None:
+        for shot, image in late_frames:
+            recorder.add_image(shot, image)
         path = str(recorder.close(success=success, stages=dict(status.stages)))
     session.robot.close()  # the head camera's GL context, now, not when another episode's is current
     return EpisodeResult(
@@ -308,10 +322,20 @@ def _push_meta(push: PushConfig | None) -> dict[str, str]:
     }
 
 
+def camera_process_wanted(choice: str, backend: Backend) -> bool:
+    """--camera-process: 'yes', 'no', or 'auto' (yes for local workers that leave a core of
+    the machine free; no on Ray, whose scheduler counts only the worker's own CPU)."""
+    if choice == "auto":
+        return backend.name == "local" and (os.cpu_count() or 1) > backend.workers
+    return choice == "yes"
+
+
 def _worker(args: tuple) -> EpisodeResult:
-    task, kind, variation, seed, out, camera_every, push = args
+    task, kind, variation, seed, out, camera_every, push, camera_process = args
     try:
-        return run_episode(task, kind, variation, seed, out=out, camera_every=camera_every, push=push)
+        return run_episode(
+            task, kind, variation, seed, out=out, camera_every=camera_every, push=push, camera_process=camera_process
+        )
     except HmcError as exc:  # a failed episode is a result, not a crash of the whole batch
         return EpisodeResult(task, kind, variation, int(seed), False, f"error: {exc}", {}, 0.0, 0.0)
 
@@ -329,10 +353,11 @@ def run_demos(
     camera_every: int = 0,
     push: PushConfig | None = None,
     backend: Backend | None = None,
+    camera_process: bool = False,
 ) -> list[EpisodeResult]:
     """`episodes` scripted episodes (seeds `seed`, `seed + 1`, ...) on `backend` (default:
     `workers` local processes; see `hmc_app.job_runner`), with a progress bar on stderr,
-    each with `push` (see `run_episode`). Results in seed order."""
+    each with `push` and `camera_process` (see `run_episode`). Results in seed order."""
     check_episode_names(task, kind, variation)
     if episodes < 1:
         raise ConfigError("--episodes must be at least 1")
@@ -342,7 +367,7 @@ def run_demos(
     from tqdm import tqdm
 
     jobs = [
-        (task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push)
+        (task, kind, variation, seed + i, None if out is None else str(out), int(camera_every), push, camera_process)
         for i in range(episodes)
     ]
     bar = tqdm(total=episodes, desc=f"{task} {kind} {variation}", unit="ep", disable=not progress, file=sys.stderr)

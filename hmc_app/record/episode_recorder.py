@@ -254,10 +254,7 @@ class EpisodeRecorder:
         if self._first_time is None:
             self._first_time = t
         if st.rgb is not None:
-            shot = t if st.rgb_time is None else float(st.rgb_time)  # a frame comes stamped with its tick's time
-            if shot >= max(self._first_time, self._last_image):  # not one from before the recording began,
-                self._pending.append(("image", shot, st.rgb))  # nor an older one after a newer (policy mode's start)
-                self._last_image = shot
+            self.add_image(t if st.rgb_time is None else float(st.rgb_time), st.rgb)  # stamped with its tick's time
         scene = getattr(rec, "scene_qpos", None)
         if scene is not None:
             self._pending.append(("scene", t, scene))
@@ -294,6 +291,17 @@ class EpisodeRecorder:
         # otherwise keep every tick in memory until close, none of it crash-safe on disk.
         if self._unsent >= self.block_ticks:
             self._hand_over()
+
+    def add_image(self, time: float, rgb: np.ndarray) -> None:
+        """A head-camera image of the tick at `time` [s] (one that arrives after its tick:
+        the camera process's last frames at the end of an episode). Left out: one from
+        before the recording's first tick, or older than the last image taken (policy
+        mode's start)."""
+        if self._closed or self._failed or self._first_time is None:
+            return
+        if time >= max(self._first_time, self._last_image):
+            self._pending.append(("image", float(time), rgb))
+            self._last_image = time
 
     def _start_layout(self, rec) -> np.ndarray:
         st = rec.state

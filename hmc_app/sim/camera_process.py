@@ -120,9 +120,15 @@ class CameraProcess:
         self._ready = False
         self._closed = False
 
+        self._start_error: str | None = None
+
         def start() -> None:  # the child's start reads the model's pickle: seconds on a busy machine
-            self._process.start()
-            child.close()
+            try:
+                self._process.start()
+            except BaseException as exc:  # reported by the next poll (`error`)
+                self._start_error = f"the head-camera process did not start ({type(exc).__name__}: {exc})"
+            finally:
+                child.close()
 
         self._starter = threading.Thread(target=start, name="hmc-head-camera-start", daemon=True)
         self._starter.start()
@@ -198,6 +204,9 @@ class CameraProcess:
     def _collect(self) -> None:
         if (self._ready and not self._rendering and not self._waiting) or self.error is not None:
             return
+        if self._start_error is not None:
+            self._fail(self._start_error)
+            return
         try:
             while self._conn.poll():
                 kind, value = self._conn.recv()
@@ -235,6 +244,39 @@ class CameraProcess:
                 return frame
             self._conn.poll(0.01)
         return self.poll()
+
+    def finish(self, timeout: float, render) -> list[tuple[float, np.ndarray]]:
+        """Every frame not yet returned, in tick order, once done (time [s], image): what a
+        recording's last ticks still need. Frames the child does not finish within
+        `timeout` [s] (or at all: it failed) are rendered by `render(state)`, the state
+        as submitted (qpos, mocap positions, mocap quaternions), so none is lost."""
+        import time as _time
+
+        slots = {id(entry): slot for slot, entry in self._rendering.items()}
+        left = []  # every pending entry with the state it shows (its own, or its slot's)
+        for entry in self._frames:
+            state = entry[2]
+            if entry[1] is None and state is None and id(entry) in slots:
+                state = self._states[slots[id(entry)]].copy()
+            left.append((entry, state))
+        out: list[tuple[float, np.ndarray]] = []
+        end = _time.monotonic() + timeout
+        while left and self.error is None and _time.monotonic() < end:
+            frame = self.poll()
+            if frame is None:
+                try:
+                    self._conn.poll(0.01)
+                except (EOFError, OSError):
+                    self._fail("the head-camera process ended")
+                continue
+            out.append(frame)
+            left.pop(0)
+        for entry, state in left:  # the child failed or is too slow: render the rest here
+            image = entry[1] if entry[1] is not None else render(state)
+            out.append((entry[0], image))
+        self._frames.clear()
+        self._waiting.clear()
+        return out
 
     def close(self) -> None:
         """Tell the child to stop and free the shared memory (the child's mapping stays

@@ -78,6 +78,19 @@ class SimRobot(RobotInterface):
             rgb_time=rgb_time,
         )
 
+    def finish_camera(self, timeout: float = 120.0) -> list[tuple[float, np.ndarray]]:
+        """The camera process's frames still rendering or waiting, in tick order, once they
+        are done (time [s], image): what a recording of the last ticks still needs. Frames
+        the process cannot finish (it failed, or `timeout` [s] passed) are rendered here,
+        from the states they were submitted with, so none is lost. Empty without a camera
+        process."""
+        proc = self.camera_process
+        out: list[tuple[float, np.ndarray]] = []
+        if proc is None:
+            return out
+        out.extend(proc.finish(timeout, self._render_state))
+        return out
+
     def write(self, command: MotorCommand) -> None:
         self.sim.set_upper_command(command)
 
@@ -94,18 +107,29 @@ class SimRobot(RobotInterface):
         scratch MjData posed by this tick's `qpos` and mocap poses (`mj_kinematics`,
         `mj_camlight`), as the camera process poses its own (after `mj_step` the
         simulator's body poses are those of the step's start)."""
+        d = self.sim.data
+        return self._render(d.qpos, d.mocap_pos, d.mocap_quat)
+
+    def _render_state(self, state: np.ndarray) -> np.ndarray:
+        """The head camera of a state as `CameraProcess` holds it (qpos, mocap positions,
+        mocap quaternions, flat)."""
+        m = self.sim.model
+        nq, nm = m.nq, m.nmocap
+        return self._render(state[:nq], state[nq : nq + 3 * nm].reshape(nm, 3), state[nq + 3 * nm :].reshape(nm, 4))
+
+    def _render(self, qpos: np.ndarray, mocap_pos: np.ndarray, mocap_quat: np.ndarray) -> np.ndarray:
         import mujoco
 
-        m, d = self.sim.model, self.sim.data
+        m = self.sim.model
         if self._renderer is None:
             h, w = self.camera_size
             self._renderer = mujoco.Renderer(m, height=h, width=w)
         pose = self._pose
         if pose is None:
             pose = self._pose = mujoco.MjData(m)
-        pose.qpos[:] = d.qpos
-        pose.mocap_pos[:] = d.mocap_pos
-        pose.mocap_quat[:] = d.mocap_quat
+        pose.qpos[:] = qpos
+        pose.mocap_pos[:] = mocap_pos
+        pose.mocap_quat[:] = mocap_quat
         mujoco.mj_kinematics(m, pose)
         mujoco.mj_camlight(m, pose)
         self._renderer.update_scene(pose, camera=HEAD_CAMERA)
