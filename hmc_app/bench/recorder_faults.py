@@ -117,13 +117,50 @@ def _runs_on(engine, seconds: float = 2.0) -> tuple[bool, str]:
     return engine.sim.time > t0 + seconds - 0.1, ""
 
 
+def _until_full(engine, rc, patience: float) -> tuple[bool, str, float | None]:
+    """Advance the page until its recording stops (at most `patience` robot seconds [s]),
+    then check the promise: the simulation runs on, the Record tab says the disk is full,
+    the file's complete chunks read back and at most two chunks are lost (the one being
+    written and what the page recorded until it heard). (held, outcome, seconds lost)."""
+    from hmc_app.record import check_recording
+
+    rec = rc.recorder
+    assert rec is not None
+    t0 = engine.sim.time
+    while rc.recording and engine.sim.time < t0 + patience:
+        engine.advance(0.1)
+    t_full = engine.sim.time
+    runs, why = _runs_on(engine)
+    stopped = runs and not rc.recording and rc.failure is not None and "disk is full" in rc.failure
+    if not stopped or rc.last_path is None:
+        return False, why or f"recording still on after {patience:.0f} s (failure: {rc.failure})", None
+    while _alive(rec.writer_pid):
+        time.sleep(0.01)
+    report = check_recording(rc.last_path)
+    lost = t_full - report.duration
+    held = not report.closed_cleanly and report.duration > 0.4 and lost <= 2 * _PAGE_CHUNK + 0.1
+    outcome = (
+        f"simulation ran on; recording stopped ({_reason(rc.failure)}); "
+        f"{report.duration:.1f} s of {t_full:.1f} s readable, {report.chunks} chunks"
+    )
+    return held, outcome, lost
+
+
+def _lost(lost_s: list[float], chunk: str) -> str:
+    """The data-lost cell of a full disk's row."""
+    if not lost_s:
+        return "see the outcome"
+    return (
+        f"{max(lost_s):.2f} s at most: the chunk {chunk} and what was recorded until the page heard "
+        f"(at most {2 * _PAGE_CHUNK:.1f} s), and all after"
+    )
+
+
 def _disk_full(repeats: int) -> FaultResult:
     """The disk fills while the page records: the writer's writes fail. The recording
     stops saying the disk is full, the simulation runs on, the chunks completed before the
     disk filled read back."""
     import resource
-
-    from hmc_app.record import check_recording
 
     ok, outcome, lost_s = True, "", []
     for _ in range(repeats):
@@ -131,38 +168,13 @@ def _disk_full(repeats: int) -> FaultResult:
             engine, rc = _page_recording("disk_full", tmp)
             rec, path = rc.recorder, rc.path
             assert rec is not None and path is not None
-            # lost: the chunk being written when the writes failed, and what the page
-            # recorded until it heard (the next chunk at most); the chunks before stay
-            allowed = 2 * _PAGE_CHUNK
             size = path.stat().st_size
             resource.prlimit(rec.writer_pid, resource.RLIMIT_FSIZE, (size + DISK_LEFT, size + DISK_LEFT))
-            t0 = engine.sim.time
-            while rc.recording and engine.sim.time < t0 + 10.0:
-                engine.advance(0.1)
-            t_full = engine.sim.time
-            runs, why = _runs_on(engine)
-            good = runs and not rc.recording and rc.failure is not None and "disk is full" in rc.failure
-            outcome = why or f"recording still on after 10 s (failure: {rc.failure})"
-            if good and rc.last_path is not None:
-                while _alive(rec.writer_pid):
-                    time.sleep(0.01)
-                report = check_recording(rc.last_path)
-                lost = t_full - report.duration
-                lost_s.append(lost)
-                good = not report.closed_cleanly and report.duration > 0.4 and lost <= allowed + 0.1
-                outcome = (
-                    f"simulation ran on; recording stopped ({_reason(rc.failure)}); "
-                    f"{report.duration:.1f} s of {t_full:.1f} s readable, {report.chunks} chunks"
-                )
+            good, outcome, lost = _until_full(engine, rc, 10.0)
+            lost_s += [] if lost is None else [lost]
             ok = ok and good
-    lost = (
-        f"{max(lost_s):.2f} s at most: the chunk being written when the disk filled and what was "
-        f"recorded until the page heard (at most {2 * _PAGE_CHUNK:.1f} s), and all after"
-        if lost_s
-        else "see the outcome"
-    )
     fault = f"the disk fills while the page records (the writer's writes fail {DISK_LEFT // 1024} kB later)"
-    return FaultResult("files", fault, repeats, outcome, ok, lost)
+    return FaultResult("files", fault, repeats, outcome, ok, _lost(lost_s, "being written when the disk filled"))
 
 
 def _mount_tmpfs(folder: str, size: int) -> str:
@@ -192,8 +204,6 @@ def _disk_full_mounted(repeats: int) -> FaultResult | None:
     """The page records into a tmpfs of `TMPFS_BYTES` until it is full: the recording stops
     saying the disk is full, the simulation runs on, the chunks completed before read back.
     None where no tmpfs can be mounted."""
-    from hmc_app.record import check_recording
-
     ok, outcome, lost_s = True, "", []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
@@ -201,37 +211,13 @@ def _disk_full_mounted(repeats: int) -> FaultResult | None:
                 return None
             try:
                 engine, rc = _page_recording("disk_full_tmpfs", tmp)
-                rec = rc.recorder
-                assert rec is not None
-                t0 = engine.sim.time
-                while rc.recording and engine.sim.time < t0 + 30.0:
-                    engine.advance(0.1)
-                t_full = engine.sim.time
-                runs, why = _runs_on(engine)
-                good = runs and not rc.recording and rc.failure is not None and "disk is full" in rc.failure
-                outcome = why or f"recording still on after 30 s (failure: {rc.failure})"
-                if good and rc.last_path is not None:
-                    while _alive(rec.writer_pid):
-                        time.sleep(0.01)
-                    report = check_recording(rc.last_path)
-                    lost = t_full - report.duration
-                    lost_s.append(lost)
-                    good = not report.closed_cleanly and report.duration > 0.4 and lost <= 2 * _PAGE_CHUNK + 0.1
-                    outcome = (
-                        f"simulation ran on; recording stopped ({_reason(rc.failure)}); "
-                        f"{report.duration:.1f} s of {t_full:.1f} s readable, {report.chunks} chunks"
-                    )
+                good, outcome, lost = _until_full(engine, rc, 30.0)
+                lost_s += [] if lost is None else [lost]
                 ok = ok and good
             finally:
                 subprocess.run(["umount", "-l", tmp], capture_output=True, timeout=30)
-    lost = (
-        f"{max(lost_s):.2f} s at most: the chunk that did not fit and what was recorded until the page "
-        f"heard (at most {2 * _PAGE_CHUNK:.1f} s)"
-        if lost_s
-        else "see the outcome"
-    )
     fault = f"the disk is really full: the page records into a {TMPFS_BYTES // 1024} kB tmpfs until no byte is left"
-    return FaultResult("files", fault, repeats, outcome, ok, lost)
+    return FaultResult("files", fault, repeats, outcome, ok, _lost(lost_s, "that did not fit"))
 
 
 def record_until_killed(path: str, chunk_seconds: float = 0.2) -> None:
