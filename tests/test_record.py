@@ -697,3 +697,53 @@ def test_a_protobuf_channel_decodes_at_once_and_names_a_message_that_does_not_fi
         decode_channel("PalmWrenches", good[:2] + [wrench(left=[0.0] * 6, right=[0.0] * 6).SerializeToString()])
     with pytest.raises(ValueError, match="message 1 is not a valid hmc.PalmWrenches"):
         decode_channel("PalmWrenches", good[:1] + [b"\xff\xff\xff"])
+
+
+def test_a_version_2_file_with_every_channel_json_reads_as_the_version_3_file(tmp_path, recorded):
+    """Older recordings still read: the same episode written as schema version 2 wrote it
+    (every channel JSON with its JSON schema) reads into the same Episode as the protobuf
+    file, field for field."""
+    from mcap.reader import make_reader
+
+    src = recorded[0]
+    decoded = _raw_messages(src)
+    path = tmp_path / "v2.mcap"
+    with open(src, "rb") as f, open(path, "wb") as g:
+        reader = make_reader(f)
+        w = Writer(g)
+        w.start(profile="hmc")
+        ids = {}
+        for topic in decoded:
+            spec = S.CHANNELS[topic]
+            sid = w.register_schema(spec.schema_name, "jsonschema", json.dumps(spec.schema).encode())
+            ids[topic] = w.register_channel(topic, "json", sid, {"schema_version": "2"})
+        index = {t: 0 for t in decoded}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            body = decoded[channel.topic][2][index[channel.topic]]
+            index[channel.topic] += 1
+            w.add_message(ids[channel.topic], message.log_time, json.dumps(body).encode(), message.publish_time)
+        for md in reader.iter_metadata():
+            w.add_metadata(
+                md.name, dict(md.metadata, schema_version="2") if md.name == S.EPISODE_METADATA else md.metadata
+            )
+        w.finish()
+    new, old = read_episode(src), read_episode(path)
+    assert old.meta["schema_version"] == 2 and new.meta["schema_version"] == S.SCHEMA_VERSION == 3
+    for name in (
+        "state",
+        "motor",
+        "status",
+        "wrench_estimate",
+        "force_truth",
+        "scene",
+        "command",
+        "task",
+        "whole_body",
+    ):
+        a, b = getattr(new, name), getattr(old, name)
+        assert sorted(a.keys()) == sorted(b.keys()), name
+        for k in a.keys():
+            assert a[k].shape == b[k].shape and a[k].dtype.kind == b[k].dtype.kind, (name, k)
+            assert np.array_equal(a[k], b[k]), (name, k)
+    assert len(old.images) == len(new.images) and old.images.jpeg(0) == new.images.jpeg(0)
+    assert old.events == new.events
