@@ -69,7 +69,8 @@ class ContactTable:
         self._force = np.zeros((size, 3))
         self._force_world = np.zeros((size, 3))
         self._rows = np.zeros(size, dtype=np.int64)
-        self._side = np.zeros(size, dtype=np.int64)
+        self._side = np.zeros(size)
+        self._a_geom = np.zeros(size, dtype=np.int64)
 
     def _set_rows(self, n: int) -> None:
         self.n = n
@@ -112,10 +113,15 @@ class ContactTable:
         over geom ids), in contact order: (rows, the A-side geom id of each, +1 where that
         geom is the contact's geom2 (the world force is on it) else -1). The arrays are
         valid until the next call."""
-        k = _between(self._geom, self.n, geoms_a, geoms_b, self._rows, self._side)
-        rows = self._rows[:k]
-        a_geom = np.where(self._side[:k] > 0, self._geom[rows, 1], self._geom[rows, 0])
-        return rows, a_geom, self._side[:k].astype(float)
+        k = _between(self._geom, self.n, geoms_a, geoms_b, self._rows, self._side, self._a_geom)
+        return self._rows[:k], self._a_geom[:k], self._side[:k]
+
+    def force_on(self, geoms_a: np.ndarray, geoms_b: np.ndarray, group: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Add to `out[group[g]]` the world force [N] on each A-side geom g of the contacts
+        between set A and set B (as `between` finds them, in contact order) and return
+        `out` ((groups, 3); `group` maps geom ids to rows of `out`)."""
+        _force_on(self._geom, self.n, geoms_a, geoms_b, group, self._force_world, out)
+        return out
 
 
 @njit(cache=True)
@@ -151,16 +157,30 @@ def _fill(
 
 
 @njit(cache=True)
-def _between(geom, n, geoms_a, geoms_b, rows, side):
+def _between(geom, n, geoms_a, geoms_b, rows, side, a_geom):
     k = 0
     for r in range(n):
         g1, g2 = geom[r, 0], geom[r, 1]
         if geoms_a[g1] and geoms_b[g2]:
-            rows[k] = r
-            side[k] = -1
+            rows[k], side[k], a_geom[k] = r, -1.0, g1
             k += 1
         elif geoms_a[g2] and geoms_b[g1]:
-            rows[k] = r
-            side[k] = 1
+            rows[k], side[k], a_geom[k] = r, 1.0, g2
             k += 1
     return k
+
+
+@njit(cache=True)
+def _force_on(geom, n, geoms_a, geoms_b, group, force_world, out):
+    # the contact frame's normal points from geom1 to geom2: the force on geom2 is +f
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if geoms_a[g1] and geoms_b[g2]:
+            sign, g = -1.0, g1
+        elif geoms_a[g2] and geoms_b[g1]:
+            sign, g = 1.0, g2
+        else:
+            continue
+        h = group[g]
+        for a in range(3):
+            out[h, a] += sign * force_world[r, a]

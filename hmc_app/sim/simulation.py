@@ -102,6 +102,7 @@ class Simulation:
         hand_bodies = {side: _subtree(m, m.body(f"{side}_wrist_roll_link").id) for side in ("left", "right")}
         self._hand_geom_left = np.isin(m.geom_bodyid, list(hand_bodies["left"]))
         self._hand_geom_any = self._hand_geom_left | np.isin(m.geom_bodyid, list(hand_bodies["right"]))
+        self._hand_of_geom = np.where(self._hand_geom_left, 0, 1)  # row of a hand geom's force: left 0, right 1
         self.whole_body = WholeBodyStandIn(m)
         self.thermal = MotorThermalModel(torque_limits(ALL_JOINTS))
         self.task.bind(m)
@@ -258,11 +259,7 @@ class Simulation:
         environment applies to each hand (left, right), summed over the contacts of the
         bodies from the wrist-roll link outward, world frame (the contacts as of the last
         step, reset or `task_status`)."""
-        out = np.zeros((2, 3))
-        rows, hands, signs = self._hand_contacts()
-        if len(rows):
-            np.add.at(out, hands, signs[:, None] * self.contacts.force_world[rows])
-        return out
+        return self.contacts.force_on(self._hand_geom_any, self._not_robot_geom, self._hand_of_geom, np.zeros((2, 3)))
 
     def palm_contact_normals(self) -> np.ndarray:
         """Ground truth, not available on a real robot: per hand (left, right), the unit
