@@ -65,12 +65,20 @@ def _begin(step: Step) -> None:
 
 # -- demos ------------------------------------------------------------------------------------
 def _demo_job(job: tuple) -> dict:
-    task, kind, variation, seed, out, camera_every, push, max_seconds = job
+    task, kind, variation, seed, out, camera_every, push, max_seconds, camera_process = job
     from hmc_app.demos.demos import run_episode
 
     try:
         r = run_episode(
-            task, kind, variation, seed, out=out, camera_every=camera_every, push=push, max_time=max_seconds
+            task,
+            kind,
+            variation,
+            seed,
+            out=out,
+            camera_every=camera_every,
+            push=push,
+            max_time=max_seconds,
+            camera_process=camera_process,
         )
     except HmcError as exc:  # a failed episode is a row, not the end of the step
         return {"seed": seed, "success": False, "failure": f"error: {exc}", "path": None, "duration": 0.0}
@@ -107,8 +115,11 @@ def _run_demos(step: Step, config: ExperimentConfig, backend: Backend, log) -> N
     seeds = [d.seed + i for i in range(d.episodes) if d.seed + i not in done]
     for seed in seeds:  # a recording an interrupted run left half-written
         (recordings / f"{p['task']}_{p['experts']}_{p['variation']}_{seed:05d}.mcap").unlink(missing_ok=True)
+    from hmc_app.demos.demos import camera_process_wanted
+
+    child = camera_process_wanted("auto", backend)  # the camera beside each worker where a core is free
     jobs = [
-        (p["task"], p["experts"], p["variation"], s, str(recordings), d.camera_every, d.push, d.max_seconds)
+        (p["task"], p["experts"], p["variation"], s, str(recordings), d.camera_every, d.push, d.max_seconds, child)
         for s in seeds
     ]
     log(f"  {len(done)} episodes there, {len(jobs)} to run")
