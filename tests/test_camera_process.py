@@ -149,3 +149,30 @@ def test_frames_the_process_cannot_take_are_rendered_in_the_tick_and_come_back_i
     finally:
         robot.close()
         renderer.close()
+
+
+def test_a_page_recording_stopped_while_frames_render_keeps_every_frame_up_to_its_last_tick(tmp_path):
+    """The page records with the camera process; stopping waits for the frames still
+    rendering, so the recording holds a frame for every camera tick from its first tick to
+    its last (before, the last one or two were not in it)."""
+    from hmc_app.teleop.engine import TeleopEngine
+    from hmc_app.teleop.recording import RECORD_CAMERA_EVERY, RecordingControl
+
+    engine = TeleopEngine("lift_bottle", realtime=True)
+    proc = engine.session.robot.camera_process
+    assert proc is not None
+    try:
+        engine.runner.start()
+        assert wait_for(lambda: proc.ready, 60)
+        rc = RecordingControl(engine, folder=tmp_path)
+        rc.start("grace")
+        time.sleep(1.5)
+        path = rc.stop()
+    finally:
+        engine.runner.stop()
+    assert path is not None
+    ep = read_episode(path)
+    ticks = np.round(ep.time / engine.sim.control_dt).astype(int)
+    camera_ticks = [t for t in range(ticks[0], ticks[-1] + 1) if t % RECORD_CAMERA_EVERY == 0]
+    shown = np.round(ep.images.times / engine.sim.control_dt).astype(int)
+    assert len(camera_ticks) >= 20 and list(shown) == camera_ticks

@@ -13,13 +13,22 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["RecordingControl", "sanitize_episode_name", "recorder_available", "RECORD_CAMERA_EVERY", "CAMERA_OWNER"]
+__all__ = [
+    "RecordingControl",
+    "sanitize_episode_name",
+    "recorder_available",
+    "RECORD_CAMERA_EVERY",
+    "CAMERA_OWNER",
+    "FRAME_GRACE",
+]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_-]+")
 
 
 #: Control ticks between head-camera images while recording (25 Hz, the policy rate).
 RECORD_CAMERA_EVERY = 20
+#: Longest wait [s] for the camera process's last frames when a recording stops.
+FRAME_GRACE = 1.0
 #: The owner name of the recording's head-camera request (`ControlSession.request_camera`).
 CAMERA_OWNER = "recording"
 
@@ -56,6 +65,7 @@ class RecordingControl:
         #: writer process gone), or None. The simulation runs on; the file keeps what was
         #: written (`hmc record check` reads its complete chunks).
         self.failure: str | None = None
+        self._stopped_at: float | None = None  # robot time of a stop waiting for its last frames
 
     def path_for(self, name: str, folder: str | None = None) -> Path:
         """Where episode `name` goes: the recordings folder, or its sub-folder `folder`
@@ -119,13 +129,19 @@ class RecordingControl:
     def _on_tick(self, record) -> None:
         """The session's listener: one tick into the recorder. A recorder that fails (its
         writer gone, a full disk) stops the recording, not the simulation: the loop thread
-        must never die of a log."""
+        must never die of a log. While `stop` waits for the camera's last frames, only the
+        frames of ticks up to the stop are taken."""
         from hmc_app.record import RecordingError
 
         rec = self.recorder
         if rec is None:
             return
         try:
+            if self._stopped_at is not None:
+                st = record.state
+                if st.rgb is not None and st.rgb_time is not None and st.rgb_time <= self._stopped_at:
+                    rec.add_image(st.rgb_time, st.rgb)
+                return
             rec.on_tick(record)
         except RecordingError as exc:
             self.failure = str(exc)
@@ -149,8 +165,11 @@ class RecordingControl:
         return rec
 
     def stop(self) -> Path | None:
+        if self.recorder is None:
+            return None
+        self._last_frames()
         rec = self._detach()
-        if rec is None:
+        if rec is None:  # it failed while the frames came
             return None
         last = self.engine.session.last
         status = last.task if last is not None and last.task is not None else self.engine.sim.task_status()
@@ -160,6 +179,27 @@ class RecordingControl:
         self.last_result = {"success": success, "source": source, "stages": dict(status.stages)}
         self.last_path, self.path = self.path, None
         return self.last_path
+
+    def _last_frames(self, timeout: float = FRAME_GRACE) -> None:
+        """Wait (at most `timeout` [s] of wall time) for the head-camera frames still
+        rendering in the camera process when the recording stops: the loop, ticking on,
+        hands them to the recorder (`_on_tick`), so the recording has every frame up to its
+        last tick. Not on the loop's own thread, nor with the loop paused: it would wait for
+        itself."""
+        engine = self.engine
+        runner = engine.runner
+        proc = engine.session.robot.camera_process
+        t_stop = engine.sim.time
+        self._stopped_at = t_stop
+        try:
+            engine.session.release_camera(CAMERA_OWNER)  # no new frames for the recording
+            if proc is None or not runner.running or runner.paused.is_set() or runner.on_loop_thread():
+                return
+            end = time.monotonic() + timeout
+            while proc.pending and proc.alive and self.recorder is not None and time.monotonic() < end:
+                time.sleep(0.005)
+        finally:
+            self._stopped_at = None
 
     def discard(self) -> None:
         rec = self._detach()

@@ -184,6 +184,10 @@ class SimRunner:
         self._thread = threading.Thread(target=self._loop, name="hmc-sim", daemon=True)
         self._thread.start()
 
+    def on_loop_thread(self) -> bool:
+        """The caller is the loop's own thread (a listener, a before-tick hook)."""
+        return self._thread is not None and threading.current_thread() is self._thread
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
