@@ -48,8 +48,11 @@ def _serve(conn, model, camera: str, size: tuple[int, int], state_name: str, ima
     import mujoco
 
     os.environ.setdefault("LP_NUM_THREADS", str(RENDER_THREADS))  # before the GL context exists
-    state_shm = shared_memory.SharedMemory(name=state_name)  # the parent's tracker owns them
-    image_shm = shared_memory.SharedMemory(name=image_name)
+    try:
+        state_shm = shared_memory.SharedMemory(name=state_name)  # the parent's tracker owns them
+        image_shm = shared_memory.SharedMemory(name=image_name)
+    except FileNotFoundError:  # the parent closed before this child started (a scene reset): nothing to do
+        return
     nq, nm = model.nq, model.nmocap
     states = np.ndarray((SLOTS, nq + 7 * nm), dtype=np.float64, buffer=state_shm.buf)
     images = np.ndarray((SLOTS, size[0], size[1], 3), dtype=np.uint8, buffer=image_shm.buf)
