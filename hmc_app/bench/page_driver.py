@@ -158,9 +158,10 @@ def drag_hand_arrow(
     axis = axes[k]
     ends = project(client.camera, box, np.stack([origin, origin + GIZMO_ARROW * axis]))
     along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
-    for frac in (0.75, 0.6, 0.9):  # along the arrow's pickable length
+    for frac in (0.75, 0.6, 0.9, 0.5):  # along the arrow's pickable length
         start = ends[0] + frac * (ends[1] - ends[0])
         page.mouse.move(*start)
+        time.sleep(0.3)  # a page drawing a frame a second sees the hover before the press
         page.mouse.down()
         for step in range(1, 11):
             page.mouse.move(*(start + along * pixels / 10 * step))
