@@ -177,6 +177,11 @@ def test_episode_table_stats_and_tasks_agree_with_the_dataset(exported, built):
             e["stats/hmc.action_unified/q50"], np.quantile(built.arrays["action"][sl].astype(float), 0.5, axis=0)
         )
         assert np.array(e["stats/observation.images.head/q99"]).shape == (3, 1, 1)
+        px = np.asarray(built.arrays["image"][sl]).reshape(-1, 3).astype(float) / 255.0
+        for q in ("q01", "q50", "q99"):  # image quantiles over every pixel, as numpy's default rule
+            np.testing.assert_allclose(
+                np.ravel(e[f"stats/observation.images.head/{q}"]), np.quantile(px, int(q[1:]) / 100, axis=0), atol=1e-12
+            )
     tasks = pq.read_table(exported / "meta" / "tasks.parquet")
     assert tasks.column("task").to_pylist() == [X.TASK_TEXT["lift_bottle"], X.TASK_TEXT["wipe_table"]]
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]  # pandas restores the index

@@ -91,6 +91,7 @@ import numpy as np
 from hmc_app.dataset.action_layout import EXPERTS, GROUPS, WHOLE_BODY_FIELDS, ActionField
 from hmc_app.dataset.dataset import HmcDataset, is_dataset, load_dataset
 from hmc_app.dataset.output_folder import check_out, move_into_place, staging_folder
+from hmc_app.dataset.statistics import ImageMoments
 from hmc_app.errors import DatasetError
 
 __all__ = [
@@ -116,7 +117,6 @@ QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 #: A numeric feature entry whose std over the frames is at most this is constant; its std
 #: is written as 1 in the statistics.
 STD_FLOOR = 1e-8
-_IMAGE_STATS_SAMPLE = 2000  # frames the image quantiles are estimated from (mean/std/min/max use all)
 
 #: The natural-language task of each hmc task (LeRobot's ``task``); others use the task's name.
 TASK_TEXT = {
@@ -379,42 +379,28 @@ def _numeric_stats(x: np.ndarray, quantiles: bool) -> dict[str, list]:
 
 
 class _ImageStats:
-    """Per-channel stats of uint8 images in [0, 1], shaped (3, 1, 1) as LeRobot stores them."""
+    """Per-channel stats of uint8 images in [0, 1], shaped (3, 1, 1) as LeRobot stores them:
+    exact, quantiles included, from the pixel histograms (`ImageMoments`)."""
 
-    def __init__(self, total: int) -> None:
-        self.n = 0
-        self.sum = np.zeros(3)
-        self.sumsq = np.zeros(3)
-        self.min = np.full(3, 255.0)
-        self.max = np.zeros(3)
-        self.sample: list[np.ndarray] = []
-        self.every = max(1, total // _IMAGE_STATS_SAMPLE)
-        self.seen = 0
+    def __init__(self) -> None:
+        self.moments = ImageMoments()
 
     def add(self, imgs: np.ndarray) -> None:
-        for img in imgs:
-            px = img.reshape(-1, 3).astype(np.float64)
-            self.n += len(px)
-            self.sum += px.sum(axis=0)
-            self.sumsq += (px * px).sum(axis=0)
-            self.min = np.minimum(self.min, px.min(axis=0))
-            self.max = np.maximum(self.max, px.max(axis=0))
-            if self.seen % self.every == 0:
-                self.sample.append(img.reshape(-1, 3))
-            self.seen += 1
+        self.moments.add(imgs)
 
     def result(self, frames: int, quantiles: bool = True) -> dict[str, list]:
-        mean = self.sum / max(self.n, 1)
-        std = np.sqrt(np.maximum(self.sumsq / max(self.n, 1) - mean**2, 0.0))
+        m = self.moments
 
         def c(v) -> list:
             return (np.asarray(v, dtype=float) / 255.0).reshape(3, 1, 1).tolist()
 
-        out = {"min": c(self.min), "max": c(self.max), "mean": c(mean), "std": c(std), "count": [int(frames)]}
-        if quantiles and self.sample:
-            px = np.concatenate(self.sample)
-            for q, v in zip(QUANTILES, np.quantile(px, QUANTILES, axis=0)):
-                out[f"q{round(q * 100):02d}"] = c(v)
+        n = max(m.count, 1)
+        mean = m.sum / n
+        std = np.sqrt(np.maximum(m.sumsq / n - mean**2, 0.0))
+        out = {"min": c(m.min), "max": c(m.max), "mean": c(mean), "std": c(std), "count": [int(frames)]}
+        if quantiles and m.count:
+            for q in QUANTILES:
+                out[f"q{round(q * 100):02d}"] = c(m.quantile(q))
         return out
 
 
@@ -422,7 +408,7 @@ def _episode_stats(features: dict[str, dict], cols: dict[str, Any], images: np.n
     out = {}
     for name, ft in features.items():
         if ft["dtype"] == "image":
-            s = _ImageStats(len(images))
+            s = _ImageStats()
             s.add(images)
             out[name] = s.result(len(images))
         else:
@@ -553,7 +539,7 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
         if text not in tasks:
             tasks.append(text)
 
-    image_stats = _ImageStats(len(ds))
+    image_stats = _ImageStats()
     numeric: dict[str, list[np.ndarray]] = {k: [] for k, ft in features.items() if ft["dtype"] != "image"}
     episode_rows: list[dict[str, Any]] = []
     chunk, file = 0, 0

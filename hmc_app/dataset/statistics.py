@@ -88,6 +88,23 @@ class ImageMoments:
     def max(self) -> np.ndarray:
         return np.array([np.flatnonzero(h)[-1] if h.any() else 0 for h in self.hist])
 
+    def quantile(self, q: float) -> np.ndarray:
+        """Per channel, the q-quantile of the pixel values (0-255) with numpy's default
+        ("linear") rule over all pixels: sorted values x_0 <= ... <= x_{n-1}, position
+        h = (n - 1) q, x_floor(h) + (h - floor(h)) (x_floor(h)+1 - x_floor(h)); the value
+        of sorted index i is the first v whose cumulative count exceeds i."""
+        if self.count == 0:
+            return np.zeros(3)
+        h = (self.count - 1) * float(q)
+        i0 = int(np.floor(h))
+        i1 = min(i0 + 1, self.count - 1)
+        cum = np.cumsum(self.hist, axis=1)
+        out = np.empty(3)
+        for c in range(3):
+            v0, v1 = np.searchsorted(cum[c], [i0, i1], side="right")
+            out[c] = v0 + (h - i0) * (v1 - v0)
+        return out
+
     def result(self) -> dict[str, list]:
         if self.count == 0:
             return {"mean": [0.0] * 3, "std": [1.0] * 3, "min": [0.0] * 3, "max": [0.0] * 3, "count": [0] * 3}

@@ -85,11 +85,7 @@ class SimRobot(RobotInterface):
         from the states they were submitted with, so none is lost. Empty without a camera
         process."""
         proc = self.camera_process
-        out: list[tuple[float, np.ndarray]] = []
-        if proc is None:
-            return out
-        out.extend(proc.finish(timeout, self._render_state))
-        return out
+        return [] if proc is None else proc.finish(timeout, self._render_state)
 
     def write(self, command: MotorCommand) -> None:
         self.sim.set_upper_command(command)

@@ -66,6 +66,7 @@ class RecordingControl:
         #: written (`hmc record check` reads its complete chunks).
         self.failure: str | None = None
         self._stopped_at: float | None = None  # robot time of a stop waiting for its last frames
+        self._frames_in = threading.Event()  # set by the loop once a stopping recording has them
 
     def path_for(self, name: str, folder: str | None = None) -> Path:
         """Where episode `name` goes: the recordings folder, or its sub-folder `folder`
@@ -141,10 +142,14 @@ class RecordingControl:
                 st = record.state
                 if st.rgb is not None and st.rgb_time is not None and st.rgb_time <= self._stopped_at:
                     rec.add_image(st.rgb_time, st.rgb)
+                proc = self.engine.session.robot.camera_process
+                if proc is None or not proc.pending or not proc.alive:
+                    self._frames_in.set()
                 return
             rec.on_tick(record)
         except RecordingError as exc:
             self.failure = str(exc)
+            self._frames_in.set()  # a stop waiting for frames has nothing left to wait for
             self._detach()
             self.last_path, self.path = self.path, None
             # The writer ends off the loop thread (it may take a moment); the file keeps its
@@ -183,21 +188,19 @@ class RecordingControl:
     def _last_frames(self, timeout: float = FRAME_GRACE) -> None:
         """Wait (at most `timeout` [s] of wall time) for the head-camera frames still
         rendering in the camera process when the recording stops: the loop, ticking on,
-        hands them to the recorder (`_on_tick`), so the recording has every frame up to its
-        last tick. Not on the loop's own thread, nor with the loop paused: it would wait for
-        itself."""
+        hands them to the recorder (`_on_tick`) and says when it has them all, so the
+        recording has every frame up to its last tick. Not on the loop's own thread, nor
+        with the loop paused: it would wait for itself."""
         engine = self.engine
         runner = engine.runner
         proc = engine.session.robot.camera_process
-        t_stop = engine.sim.time
-        self._stopped_at = t_stop
+        self._frames_in.clear()
+        self._stopped_at = engine.sim.time
         try:
             engine.session.release_camera(CAMERA_OWNER)  # no new frames for the recording
             if proc is None or not runner.running or runner.paused.is_set() or runner.on_loop_thread():
                 return
-            end = time.monotonic() + timeout
-            while proc.pending and proc.alive and self.recorder is not None and time.monotonic() < end:
-                time.sleep(0.005)
+            self._frames_in.wait(timeout)
         finally:
             self._stopped_at = None
 
