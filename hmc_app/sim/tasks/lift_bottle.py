@@ -68,6 +68,7 @@ from types import MappingProxyType
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.contacts import ContactTable
@@ -301,14 +302,16 @@ class LiftBottle(Task):
     def _contacts(self, contacts: ContactTable) -> tuple[float, bool, bool]:
         """Squeeze force [N] (sum of the normal forces of robot-bottle contacts) and
         whether the left and right hands touch the bottle."""
-        squeeze = 0.0
-        rows, robot_geoms, _ = contacts.between(self._robot_geom, self._is_bottle_geom)
-        normal = contacts.force[:, 0]
-        for r in rows:
-            squeeze += abs(float(normal[r]))
-        left = bool(self._hand_geom["left"][robot_geoms].any())
-        right = bool(self._hand_geom["right"][robot_geoms].any())
-        return squeeze, left, right
+        squeeze, left, right = _squeeze_scan(
+            contacts.geom,
+            contacts.force,
+            contacts.n,
+            self._robot_geom,
+            self._bottle_geom,
+            self._hand_geom["left"],
+            self._hand_geom["right"],
+        )
+        return squeeze, bool(left), bool(right)
 
     def _pose(self, data: mujoco.MjData) -> tuple[float, float, np.ndarray]:
         """Lowest point of the bottle above the table top [m], tilt from upright [rad] and
@@ -371,3 +374,24 @@ class LiftBottle(Task):
 
     def initial_arm_posture(self) -> dict[str, float]:
         return dict(PREGRASP_POSTURE)
+
+
+@njit(cache=True)
+def _squeeze_scan(geom, force, n, robot, bottle, left_hand, right_hand):
+    """One pass over the contact table: the sum of |normal force| [N] of the contacts
+    between a robot geom (mask `robot`) and the bottle geom, in contact order, and whether
+    a geom of each hand (masks) is among them."""
+    squeeze = 0.0
+    left = right = False
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if robot[g1] and g2 == bottle:
+            g = g1
+        elif robot[g2] and g1 == bottle:
+            g = g2
+        else:
+            continue
+        squeeze += abs(force[r, 0])
+        left = left or left_hand[g]
+        right = right or right_hand[g]
+    return squeeze, left, right

@@ -69,6 +69,7 @@ from typing import ClassVar
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.robot.g1_constants import ARM_JOINTS
@@ -273,6 +274,9 @@ class WipeTable(Task):
         self._hand_bodies = tuple(int(model.geom_bodyid[g]) for g in self._hand_geoms)
         self.marker_geom_ids = np.array([model.geom(f"marker_{i}").id for i in range(len(self.cell_centers))])
         self._jacp = np.zeros((3, model.nv))
+        self._hand_geoms_arr = np.array(self._hand_geoms, dtype=np.int64)
+        self._hand_rows = np.zeros((2, _MAX_HAND_CONTACTS), dtype=np.int64)  # per hand: its table contacts' rows
+        self._hand_counts = np.zeros(2, dtype=np.int64)
 
     def _clear_state(self) -> None:
         self.erased[:] = False
@@ -313,14 +317,12 @@ class WipeTable(Task):
         v = self._jacp @ data.qvel
         return float(np.hypot(v[0], v[1]))  # the table top's normal is +z
 
-    def _erase_near(self, point: np.ndarray) -> None:
-        # Distance from the point to each cell's square (0 inside it).
-        d = np.maximum(np.abs(self.cell_centers - point[:2]) - CELL_SIZE / 2, 0.0)
-        self.erased |= np.hypot(d[:, 0], d[:, 1]) <= WIPE_RADIUS
-
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
-        contacts = self.table_contacts(ctx.contacts)
-        total = float(sum(np.linalg.norm(f) for _, _, f in contacts))
+        table = ctx.contacts
+        hand_rows = self._hand_rows
+        total = _table_contact_scan(
+            table.geom, table.force, table.n, self._table_geom, self._hand_geoms_arr, hand_rows, self._hand_counts
+        )
         self.max_force = max(self.max_force, total)
         self._over_force_ticks = self._over_force_ticks + 1 if total > EXCESSIVE_FORCE else 0
         if self._failure is None and self._over_force_ticks >= EXCESSIVE_FORCE_TICKS:
@@ -328,14 +330,17 @@ class WipeTable(Task):
 
         hand_normal = 0.0
         speed = 0.0
-        for h, (hand_geom, body) in enumerate(zip(self._hand_geoms, self._hand_bodies)):
-            mine = [(pos, f) for g, pos, f in contacts if g == hand_geom]
-            if not mine:
+        for h, body in enumerate(self._hand_bodies):
+            k = int(self._hand_counts[h])
+            if k == 0:
                 self._band_ticks[h] = 0
                 continue
-            normal = float(sum(f[0] for _, f in mine))
+            rows = hand_rows[h, :k]
+            normal = 0.0
+            for r in rows:  # in contact order, as the sum of the contacts' normal forces
+                normal += float(table.force[r, 0])
             hand_normal += normal
-            v = max(self._point_speed_tangential(model, data, body, pos) for pos, _ in mine)
+            v = max(self._point_speed_tangential(model, data, body, table.pos[r]) for r in rows)
             speed = max(speed, v)
             if normal >= _TOUCH_FORCE:
                 self._stages["contact"] = True
@@ -344,8 +349,7 @@ class WipeTable(Task):
             if self._band_ticks[h] >= ERASE_MIN_TICKS:
                 self._stages["wiping_force"] = True
                 if v >= ERASE_MIN_SLIDE_SPEED:
-                    for pos, _ in mine:
-                        self._erase_near(pos)
+                    _erase_near_rows(self.cell_centers, table.pos, rows, CELL_SIZE / 2, WIPE_RADIUS, self.erased)
         self.normal_force = hand_normal
         self.slide_speed = speed
 
@@ -384,3 +388,46 @@ class WipeTable(Task):
         return TaskStatus(
             success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure, stages=stages, metrics=metrics
         )
+
+
+#: Table contacts of one hand that `after_step` reads (more are summed into the total only).
+_MAX_HAND_CONTACTS = 64
+
+
+@njit(cache=True)
+def _table_contact_scan(geom, force, n, table, hand_geoms, hand_rows, hand_counts):
+    """One pass over the contact table: the sum of the table contacts' force magnitudes
+    [N] (returned), and per hand (`hand_geoms`) the rows of its contacts with the table,
+    in contact order (`hand_rows[h, :hand_counts[h]]`)."""
+    hand_counts[:] = 0
+    total = 0.0
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if g1 == table:
+            other = g2
+        elif g2 == table:
+            other = g1
+        else:
+            continue
+        f0, f1, f2 = force[r, 0], force[r, 1], force[r, 2]
+        total += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        for h in range(hand_geoms.shape[0]):
+            k = hand_counts[h]
+            if other == hand_geoms[h] and k < hand_rows.shape[1]:
+                hand_rows[h, k] = r
+                hand_counts[h] = k + 1
+    return total
+
+
+@njit(cache=True)
+def _erase_near_rows(cells, pos, rows, half, radius, erased):
+    """Mark erased every cell (centres (n, 2) [m], squares of half side `half`) whose square
+    lies within `radius` [m] of a contact point `pos[r]` (r in `rows`), in the table's
+    plane: the distance from a point to a square is hypot of max(|c - p| - half, 0) per axis."""
+    for r in rows:
+        px, py = pos[r, 0], pos[r, 1]
+        for i in range(cells.shape[0]):
+            dx = max(abs(cells[i, 0] - px) - half, 0.0)
+            dy = max(abs(cells[i, 1] - py) - half, 0.0)
+            if np.hypot(dx, dy) <= radius:
+                erased[i] = True
