@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import signal
 import sys
+import threading
 import time
 
 from hmc_app.bench import TICKS
@@ -395,8 +397,17 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. SIGTERM (`kill`, a service manager's stop) ends it as Ctrl-C does, so
+    its clean-up runs: a page stops its server and closes its recording, shared memory is
+    freed. An interrupted command exits with status 130 and one line, without a traceback."""
     args = build_parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     try:
         if getattr(args, "func", None) is not None:
             return int(args.func(args) or 0)
@@ -405,6 +416,12 @@ def main(argv: list[str] | None = None) -> int:
     except HmcError as exc:
         print(f"hmc: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("hmc: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -49,6 +51,32 @@ def test_teleop_runs_the_simulation_in_real_time_and_reports_status():
     result = _hmc("teleop", "--task", "lift_bottle", "--duration", "1.2")
     assert result.returncode == 0, result.stderr
     assert "t=  1.0 s" in result.stdout and "success=no" in result.stdout
+
+
+def test_teleop_stopped_by_sigterm_shuts_down_cleanly():
+    # A service manager's stop (or `kill`): the page stops as with Ctrl-C, its shared memory
+    # freed (no resource-tracker warning of leaked segments), exit status 0.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hmc_app.cli", "teleop", "--task", "lift_bottle", "--port", "8097"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = ""
+        deadline = time.monotonic() + 120
+        while "Ctrl-C stops" not in line and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        time.sleep(2.0)  # the loop runs and the head-camera process has started
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "leaked" not in err, err
 
 
 def test_teleop_warns_when_serving_beyond_this_machine():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -170,6 +171,23 @@ def test_record_check_reports_channels_counts_and_a_clean_close(recorded):
         assert topic in out
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("/robot/state"))
     assert "500" in line.split() and "500.0" in line
+
+
+def test_record_check_of_a_folder_checks_each_of_its_recordings(tmp_path, recorded):
+    folder = tmp_path / "session"
+    folder.mkdir()
+    for name in ("episode_000001.mcap", "episode_000002.mcap"):
+        shutil.copy(recorded[0], folder / name)
+    (folder / "notes.txt").write_text("not a recording")
+    result = _hmc("record", "check", str(folder))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.count("closed cleanly") == 3  # two reports and the summary
+    assert "episode_000001.mcap: closed cleanly" in result.stdout and "episode_000002.mcap" in result.stdout
+    assert "2 recordings: 2 closed cleanly, 0 recovered, 0 unreadable" in result.stdout
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = _hmc("record", "check", str(empty))
+    assert result.returncode == 2 and result.stderr.strip() == f"hmc: error: {empty}: folder holds no .mcap recordings"
 
 
 # -- crashes -----------------------------------------------------------------------------------

@@ -71,7 +71,7 @@ def _bench_sim_task(name: str, ticks: int, robot_xml: str | None) -> SimBenchRes
 
 
 def format_sim_bench(results: list[SimBenchResult]) -> str:
-    lines = ["| task | mj_step (us) | control tick via RobotInterface (us) | real-time factor |", "|---|---|---|---|"]
+    lines = ["| task | mj_step (us) | PD-hold tick: read, write, step (us) | real-time factor |", "|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r.task} | {r.mj_step_us:.1f} | {r.tick_us:.1f} | {r.real_time_factor:.1f}x |")
     return "\n".join(lines)

@@ -416,7 +416,12 @@ def _eval(args: argparse.Namespace) -> int:
         ensemble=args.ensemble,
     )
     paths = write_tables(results, args.out, keep=earlier)
-    for p in paths.values():
+    titles = {
+        "table_success": "Table I: success rate [%] per task, all variations",
+        "table_seen_unseen": "Table II: success rate [%] per task and variation",
+    }
+    for name, p in paths.items():
+        print(f"{titles.get(name, name)} ({p.name})\n")
         print(p.read_text())
     print(f"tables and trials in {args.out}/")
     return 0

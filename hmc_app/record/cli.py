@@ -1,4 +1,4 @@
-"""`hmc record check FILE...` and `hmc bench record` (plugged into `hmc_app.cli`)."""
+"""`hmc record check PATH...` and `hmc bench record` (plugged into `hmc_app.cli`)."""
 
 from __future__ import annotations
 
@@ -24,11 +24,16 @@ def register(subparsers, bench_subparsers) -> None:
     cp = rsub.add_parser(
         "check",
         help="report what recordings hold and whether they were closed cleanly",
-        description="For each FILE: channels, message counts and rates, duration, whether the file "
+        description="For each episode file (a folder: each of its .mcap files): channels, message counts and rates, duration, whether the file "
         "was closed cleanly and, if not, what its complete chunks recovered. Exit status: "
         "0 all closed cleanly, 1 some had to be recovered, 2 some could not be read.",
     )
-    cp.add_argument("files", nargs="+", metavar="FILE", help="episode files (.mcap)")
+    cp.add_argument(
+        "files",
+        nargs="+",
+        metavar="PATH",
+        help="episode files (.mcap), or folders of them (each folder's *.mcap files)",
+    )
     cp.set_defaults(func=_cmd_check)
 
     bp = bench_subparsers.add_parser(
@@ -74,20 +79,35 @@ def register(subparsers, bench_subparsers) -> None:
 def _cmd_check(args: argparse.Namespace) -> int:
     from hmc_app.record.check import check_recording
     from hmc_app.record.episode_meta import RecordingError
+    from hmc_app.record.episode_reader import episode_files
 
     status = 0
-    for i, name in enumerate(args.files):
+    counts = {"closed cleanly": 0, "recovered": 0, "unreadable": 0}
+    shown = 0
+    for name in args.files:
         try:
-            report = check_recording(name)
+            files = [p for p, _ in episode_files([name])]
         except RecordingError as exc:
             print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
-            status = 2
+            status, counts["unreadable"] = 2, counts["unreadable"] + 1
             continue
-        if i:
-            print()
-        print(format_check(report), flush=True)
-        if not report.closed_cleanly:
-            status = max(status, 1)
+        for path in files:
+            try:
+                report = check_recording(path)
+            except RecordingError as exc:
+                print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
+                status, counts["unreadable"] = 2, counts["unreadable"] + 1
+                continue
+            if shown:
+                print()
+            shown += 1
+            print(format_check(report), flush=True)
+            if report.closed_cleanly:
+                counts["closed cleanly"] += 1
+            else:
+                status, counts["recovered"] = max(status, 1), counts["recovered"] + 1
+    if sum(counts.values()) > 1:
+        print(f"\n{sum(counts.values())} recordings: " + ", ".join(f"{n} {k}" for k, n in counts.items()), flush=True)
     return status
 
 

@@ -198,7 +198,7 @@ class EpisodeCollection:
         t = self.totals()
         now = f"recording `{self.recording.path.name}`" if self.recording_episode and self.recording.path else "idle"
         text = (
-            f"Dataset `{self.name}`: **{t.episodes}** episodes, **{t.successes}** successful, "
+            f"Dataset `{self.name}`: **{t.episodes}** episode{'' if t.episodes == 1 else 's'}, **{t.successes}** successful, "
             f"{t.seconds / 60:.1f} min" + (f", {t.flagged} flagged" if t.flagged else "") + f" | {now}"
         )
         if self.last_row is not None:
