@@ -41,6 +41,9 @@ WAITING = 100
 #: Threads Mesa's software rasteriser (llvmpipe) may use in the child (`LP_NUM_THREADS`,
 #: unless set already): one, so a frame never takes every core from the control loop.
 RENDER_THREADS = 1
+#: The child's scheduling niceness above its parent's: with the cores busy, the 500 Hz loop
+#: (and the recorder) go first; a frame waits a little longer (it carries its tick's time).
+CHILD_NICE = 10
 
 
 def _serve(conn, model, camera: str, size: tuple[int, int], state_name: str, image_name: str) -> None:
@@ -48,6 +51,10 @@ def _serve(conn, model, camera: str, size: tuple[int, int], state_name: str, ima
     import mujoco
 
     os.environ.setdefault("LP_NUM_THREADS", str(RENDER_THREADS))  # before the GL context exists
+    try:
+        os.nice(CHILD_NICE)
+    except OSError:  # a platform without it: the child runs at its parent's priority
+        pass
     try:
         state_shm = shared_memory.SharedMemory(name=state_name)  # the parent's tracker owns them
         image_shm = shared_memory.SharedMemory(name=image_name)
