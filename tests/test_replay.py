@@ -175,12 +175,14 @@ def test_the_replay_page_in_chromium_moves_the_robot_with_the_timeline(recorded)
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     from PIL import Image
 
+    from hmc_app.bench.page_driver import TAB_VIEWPORT
+
     folder, files, _, sim = recorded
     page_server = ReplayPage(replay_files([files[0]]), port=free_port())
     try:
         with sync_api.sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
-            page = browser.new_page(viewport={"width": 1200, "height": 800})
+            page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
             page.goto(page_server.url, wait_until="domcontentloaded", timeout=60_000)
             page.wait_for_selector("canvas", timeout=60_000)
             page.get_by_text("Time [s]").first.wait_for(timeout=60_000)
@@ -204,8 +206,15 @@ def test_the_replay_page_in_chromium_moves_the_robot_with_the_timeline(recorded)
             while time.monotonic() < end and page_server.time_slider.value < SECONDS - 0.1:
                 time.sleep(0.1)
             assert page_server.time_slider.value >= SECONDS - 0.1, page_server.time_slider.value
-            view = page_server._view
-            assert view is not None and np.linalg.norm(np.array(view.frames[wrist].position) - start) > 0.02
+
+            def wrist_moved() -> bool:  # the scene is posed by the slider's callback, just after the value
+                view = page_server._view
+                return view is not None and np.linalg.norm(np.array(view.frames[wrist].position) - start) > 0.02
+
+            end = time.monotonic() + 10
+            while time.monotonic() < end and not wrist_moved():
+                time.sleep(0.1)
+            assert wrist_moved(), "the replayed scene did not move with the timeline"
             after = canvas()
             assert np.abs(after - before).mean() > 0.5, "the rendered scene did not change"
             browser.close()

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hmc_app.bench.page_driver import drag_hand_arrow, wait_for
+from hmc_app.bench.page_driver import TAB_VIEWPORT, drag_hand_arrow, wait_for
 from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 from hmc_app.teleop.address import free_port
 
@@ -50,7 +50,7 @@ def app():
 def page(app):
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
         page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
         page.wait_for_selector("canvas", timeout=60_000)
         yield page

@@ -27,6 +27,7 @@ __all__ = [
     "launch_browser",
     "GIZMO_ARROW",
     "BROWSER_NICE",
+    "TAB_VIEWPORT",
 ]
 
 #: The hand gizmos' arrow length [m] (`hmc_app.teleop.gizmos`).
@@ -35,6 +36,9 @@ GIZMO_ARROW = 0.18
 #: take every core of a small machine, which an operator's browser on its own machine
 #: does not take from the app; at 19 it gets what the app's threads leave.
 BROWSER_NICE = 19
+#: The measuring tab's viewport (width, height) [px]: a laptop-sized window with the
+#: dashboard beside the 3-D view; a software-rendered canvas costs in proportion to its pixels.
+TAB_VIEWPORT = (960, 600)
 
 
 def browser_missing() -> str | None:

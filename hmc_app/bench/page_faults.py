@@ -376,7 +376,8 @@ def browser_faults(repeats: int) -> list[FaultResult]:
     arms go to damping 0.5 s after the commands stop, the simulation run on; a new tab then
     drives from where the palms are and its own drag moves the palm. Needs Chromium and
     Playwright (`pip install -e '.[test]'`)."""
-    from hmc_app.bench.page_driver import drag_hand_arrow, sync_playwright_for, tab_client, wait_for
+    from hmc_app.bench.page_driver import TAB_VIEWPORT, drag_hand_arrow, sync_playwright_for, wait_for
+    from hmc_app.bench.page_driver import open_tab as open_page
     from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 
     sync_playwright = sync_playwright_for("the browser faults")
@@ -392,10 +393,8 @@ def browser_faults(repeats: int) -> list[FaultResult]:
 
             def open_tab():
                 known = set(app.server.get_clients())
-                page = browser.new_page(viewport={"width": 1400, "height": 900})
-                page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
-                page.wait_for_selector("canvas", timeout=60_000)
-                return page, tab_client(app, known=known, timeout=60)
+                page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
+                return page, open_page(app, page, known)
 
             home = e.operator.hand_targets()  # the hands' targets at the start (world frame)
             for _ in range(repeats):

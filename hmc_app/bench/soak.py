@@ -35,8 +35,6 @@ __all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH
 MEMORY_GROWTH = 0.10
 #: The loop's tick budget [s] (one 500 Hz control period).
 TICK_BUDGET = 0.002
-#: The tab's size [px]: a laptop's browser window.
-VIEWPORT = (960, 600)
 _MODES = ("Cartesian impedance", "Joint impedance", "Hybrid force-position", "Position")
 
 
@@ -161,6 +159,7 @@ def run_soak(
     Raises `ConfigError` when Chromium or Playwright is missing."""
     from hmc_app.bench.page_driver import (
         BROWSER_NICE,
+        TAB_VIEWPORT,
         drag_hand_arrow,
         open_tab,
         sync_playwright_for,
@@ -181,7 +180,7 @@ def run_soak(
         sampler = threading.Thread(target=_sampler, args=(app, report, stop, sample_every, t0), daemon=True)
         sampler.start()
         try:
-            with RemotePage(tmp, viewport=VIEWPORT, nice=BROWSER_NICE) as page:
+            with RemotePage(tmp, viewport=TAB_VIEWPORT, nice=BROWSER_NICE) as page:
                 client = open_tab(app, page)
                 cycle = 0
 

@@ -42,11 +42,11 @@ def _loop_timing(runner, seconds: float) -> dict:
 def _tab_timing(app, seconds: float) -> dict:
     """`_loop_timing` while one headless Chromium tab shows the page (opened, its canvas
     drawn and its camera reported first)."""
-    from hmc_app.bench.page_driver import BROWSER_NICE, open_tab, sync_playwright_for
+    from hmc_app.bench.page_driver import BROWSER_NICE, TAB_VIEWPORT, open_tab, sync_playwright_for
     from hmc_app.bench.remote_page import RemotePage
 
     sync_playwright_for("hmc bench teleop --tab")
-    with tempfile.TemporaryDirectory() as tmp, RemotePage(tmp, viewport=(960, 600), nice=BROWSER_NICE) as page:
+    with tempfile.TemporaryDirectory() as tmp, RemotePage(tmp, viewport=TAB_VIEWPORT, nice=BROWSER_NICE) as page:
         open_tab(app, page)
         time.sleep(2.0)  # the scene's first full send is over
         return _loop_timing(app.engine.runner, seconds)
