@@ -209,7 +209,7 @@ def test_the_replay_page_in_chromium_moves_the_robot_with_the_timeline(recorded)
 
             def wrist_moved() -> bool:  # the scene is posed by the slider's callback, just after the value
                 view = page_server._view
-                return view is not None and np.linalg.norm(np.array(view.frames[wrist].position) - start) > 0.02
+                return view is not None and bool(np.linalg.norm(np.array(view.frames[wrist].position) - start) > 0.02)
 
             end = time.monotonic() + 10
             while time.monotonic() < end and not wrist_moved():
