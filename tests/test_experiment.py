@@ -137,6 +137,10 @@ def test_a_tiny_experiment_runs_end_to_end_resumes_and_reports(tmp_path, capsys)
     assert docs.count("<!-- experiment tiny -->") == 1
     report_experiment(config, docs=tmp_path / "results.md")  # replaced, not appended twice
     assert (tmp_path / "results.md").read_text().count("<!-- experiment tiny -->") == 1
+    (tmp_path / "docs").mkdir()
+    report_experiment(config, docs=tmp_path / "docs" / "results.md")  # the plot's link from another folder
+    link = re.search(r"!\[success against demonstrations\]\(([^)]+)\)", (tmp_path / "docs" / "results.md").read_text())
+    assert link is not None and link.group(1) == "../sweep.png" and (tmp_path / "docs" / link.group(1)).is_file()
 
 
 def test_a_changed_setting_remakes_only_the_steps_it_decides(tmp_path):

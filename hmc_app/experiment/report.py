@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -293,7 +294,10 @@ def report_experiment(config: ExperimentConfig, *, docs: str | Path | None = Non
     text = "\n".join(lines)
     (out / "report.md").write_text(text)
     if docs is not None:
-        _splice(Path(docs), config.name, text)
+        docs = Path(docs)
+        # the plot's link, relative to the Markdown file it is spliced into
+        plot = Path(os.path.relpath((out / "sweep.png").resolve(), docs.resolve().parent)).as_posix()
+        _splice(docs, config.name, text.replace("](sweep.png)", f"]({plot})"))
     return out / "report.md"
 
 
