@@ -13,6 +13,7 @@ is tested headless (tests/test_teleop.py).
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import time
@@ -297,6 +298,22 @@ def test_head_camera_panel_shows_live_frames_on_the_page(app, page):
     assert wait_for(lambda: app.camera._thread is None, 30)
 
 
+#: A larger tab [px] for a drag onto a moving gizmo.
+LARGE_VIEWPORT = (1400, 900)
+
+
+@contextlib.contextmanager
+def _viewport(page, size: tuple[int, int]):
+    """The tab resized to `size` for the block (the page's camera follows the new canvas),
+    then back to `TAB_VIEWPORT`."""
+    page.set_viewport_size({"width": size[0], "height": size[1]})
+    time.sleep(1.0)  # the canvas and the client's camera take the new size
+    try:
+        yield
+    finally:
+        page.set_viewport_size({"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
+
+
 def _drag_right_hand_arrow(app, page) -> tuple[np.ndarray, float]:
     """The mouse drags the right hand gizmo's arrow, found on screen through the tab's own
     camera (`hmc_app.bench.page_driver`), and lets go."""
@@ -327,8 +344,10 @@ def test_grabbing_a_gizmo_while_a_policy_drives_takes_over_and_hand_back_returns
     assert wait_for(lambda: e.policy is not None and e.control_owner == "policy", 60), "the policy did not start"
     op = e.policy
     assert wait_for(lambda: op.actions >= 5, 60)
-    # a short drag (20 px, a few cm here), so the gizmo stays where the arm can reach
-    drag_hand_arrow(app, page, hand=1, pixels=20.0)
+    # a short drag (20 px, a few cm here), so the gizmo stays where the arm can reach; the arms
+    # move under the policy, so the tab is made larger for it (its arrows longer on screen)
+    with _viewport(page, LARGE_VIEWPORT):
+        drag_hand_arrow(app, page, hand=1, pixels=20.0)
     assert wait_for(lambda: e.control_owner == "operator", 10), e.control_owner
     assert e.policy is None and e.held_policy is op
     gizmo = app.gizmos.hands[1]
