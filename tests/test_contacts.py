@@ -25,6 +25,11 @@ def _check_table(model: mujoco.MjModel, data: mujoco.MjData, table: ContactTable
     np.testing.assert_array_equal(table.index[rows], want_idx)
     np.testing.assert_array_equal(a_geom, want_geom)
     np.testing.assert_array_equal(sides, np.where(data.contact.geom[want_idx, 1] == want_geom, 1.0, -1.0))
+    # sums and a yes/no over the same contacts, from MuJoCo's own forces
+    forces = [contact_force(model, data, i) for i in want_idx]
+    assert table.normal_sum(robot, ~robot) == sum((abs(f[0]) for f in forces), 0.0)
+    np.testing.assert_allclose(table.magnitude_sum(robot, ~robot), sum(np.linalg.norm(f) for f in forces), atol=1e-9)
+    assert table.touches(robot, ~robot) == (len(want_idx) > 0) and not table.touches(robot, np.zeros_like(robot))
     return len(idx)
 
 

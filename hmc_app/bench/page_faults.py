@@ -376,8 +376,7 @@ def browser_faults(repeats: int) -> list[FaultResult]:
     arms go to damping 0.5 s after the commands stop, the simulation run on; a new tab then
     drives from where the palms are and its own drag moves the palm. Needs Chromium and
     Playwright (`pip install -e '.[test]'`)."""
-    from hmc_app.bench.page_driver import TAB_VIEWPORT, drag_hand_arrow, sync_playwright_for, wait_for
-    from hmc_app.bench.page_driver import open_tab as open_page
+    from hmc_app.bench.page_driver import TAB_VIEWPORT, drag_hand_arrow, open_tab, sync_playwright_for, wait_for
     from hmc_app.headless import CHROMIUM, CHROMIUM_ARGS
 
     sync_playwright = sync_playwright_for("the browser faults")
@@ -391,14 +390,14 @@ def browser_faults(repeats: int) -> list[FaultResult]:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
 
-            def open_tab():
+            def new_tab():
                 known = set(app.server.get_clients())
                 page = browser.new_page(viewport={"width": TAB_VIEWPORT[0], "height": TAB_VIEWPORT[1]})
-                return page, open_page(app, page, known)
+                return page, open_tab(app, page, known)
 
             home = e.operator.hand_targets()  # the hands' targets at the start (world frame)
             for _ in range(repeats):
-                page, client = open_tab()
+                page, client = new_tab()
                 if not wait_for(lambda: app.link.driving() and e.session.controller.status.mode == "active", 60):
                     problems.append("the tab never drove the robot")
                     break
@@ -420,7 +419,7 @@ def browser_faults(repeats: int) -> list[FaultResult]:
                 damped.append(window[damp][1] - t_kill)
                 with contextlib.suppress(Exception):
                     page.close()
-                page, client = open_tab()  # the operator opens the page again
+                page, client = new_tab()  # the operator opens the page again
                 n1 = len(ticks)
                 if not wait_for(lambda: e.session.controller.status.mode == "active", 60):
                     problems.append("a new tab did not drive again")

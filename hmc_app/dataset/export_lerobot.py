@@ -378,39 +378,29 @@ def _numeric_stats(x: np.ndarray, quantiles: bool) -> dict[str, list]:
     return out
 
 
-class _ImageStats:
-    """Per-channel stats of uint8 images in [0, 1], shaped (3, 1, 1) as LeRobot stores them:
-    exact, quantiles included, from the pixel histograms (`ImageMoments`)."""
+def _image_stats(m: ImageMoments, frames: int) -> dict[str, list]:
+    """LeRobot's per-channel stats of uint8 images in [0, 1], shaped (3, 1, 1), from their
+    pixel histograms (exact, quantiles included); count: the frames."""
 
-    def __init__(self) -> None:
-        self.moments = ImageMoments()
+    def shaped(v) -> list:
+        return np.asarray(v, dtype=float).reshape(3, 1, 1).tolist()
 
-    def add(self, imgs: np.ndarray) -> None:
-        self.moments.add(imgs)
-
-    def result(self, frames: int, quantiles: bool = True) -> dict[str, list]:
-        m = self.moments
-
-        def c(v) -> list:
-            return (np.asarray(v, dtype=float) / 255.0).reshape(3, 1, 1).tolist()
-
-        n = max(m.count, 1)
-        mean = m.sum / n
-        std = np.sqrt(np.maximum(m.sumsq / n - mean**2, 0.0))
-        out = {"min": c(m.min), "max": c(m.max), "mean": c(mean), "std": c(std), "count": [int(frames)]}
-        if quantiles and m.count:
-            for q in QUANTILES:
-                out[f"q{round(q * 100):02d}"] = c(m.quantile(q))
-        return out
+    r = m.result()  # mean, std, min, max, already in [0, 1]
+    out = {k: shaped(r[k]) for k in ("min", "max", "mean", "std")}
+    out["count"] = [int(frames)]
+    if m.count:
+        for q in QUANTILES:
+            out[f"q{round(q * 100):02d}"] = shaped(m.quantile(q) / 255.0)
+    return out
 
 
 def _episode_stats(features: dict[str, dict], cols: dict[str, Any], images: np.ndarray) -> dict[str, dict]:
     out = {}
     for name, ft in features.items():
         if ft["dtype"] == "image":
-            s = _ImageStats()
-            s.add(images)
-            out[name] = s.result(len(images))
+            m = ImageMoments()
+            m.add(images)
+            out[name] = _image_stats(m, len(images))
         else:
             out[name] = _numeric_stats(cols[name], quantiles=True)
     return out
@@ -539,7 +529,7 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
         if text not in tasks:
             tasks.append(text)
 
-    image_stats = _ImageStats()
+    image_moments = ImageMoments()
     numeric: dict[str, list[np.ndarray]] = {k: [] for k, ft in features.items() if ft["dtype"] != "image"}
     episode_rows: list[dict[str, Any]] = []
     chunk, file = 0, 0
@@ -563,7 +553,7 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
             writer.write_table(table)
             written += table.nbytes
             images = np.asarray(ds.arrays["image"][ds.episode_slice(e)])
-            image_stats.add(images)
+            image_moments.add(images)
             for k in numeric:
                 numeric[k].append(np.asarray(cols[k]))
             n = len(cols["index"])
@@ -612,7 +602,7 @@ def _export_into(pa, pq, ds: HmcDataset, root: Path, data_file_mb: float, log: C
     stats = {}
     for name, ft in features.items():
         if ft["dtype"] == "image":
-            stats[name] = image_stats.result(len(ds))
+            stats[name] = _image_stats(image_moments, len(ds))
         else:
             stats[name] = _numeric_stats(np.concatenate(numeric[name]), quantiles=True)
     _write_json(root / "meta" / "stats.json", stats)

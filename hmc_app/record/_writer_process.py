@@ -41,10 +41,6 @@ from hmc_app.record import schema as S
 from hmc_app.record.protobuf_schema import message_class
 
 EXPERTS = S.EXPERTS
-#: The writer's niceness above the recording process's: it buffers, so with the cores busy the
-#: 500 Hz loop goes first. It needs about an eighth of a core (a 500 Hz recording with the
-#: camera at 25 Hz) and keeps about a quarter beside two busy processes on two cores.
-WRITER_NICE = 5
 _OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 
@@ -306,10 +302,6 @@ def _reply(line: str) -> None:
 def main() -> int:
     """Entry point of the writer process (`python -m hmc_app.record._writer_process`)."""
     frames = _frames(sys.stdin.buffer)
-    try:
-        os.nice(WRITER_NICE)
-    except OSError:  # a platform without it: the writer runs at its parent's priority
-        pass
     try:
         init = next(frames)
         w = _EpisodeWriter(Path(init["path"]), init["start_ns"], init["episode"], init["joints"], **init["options"])

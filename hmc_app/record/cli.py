@@ -81,34 +81,32 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from hmc_app.record.episode_meta import RecordingError
     from hmc_app.record.episode_reader import episode_files
 
-    status = 0
-    counts = {"closed cleanly": 0, "recovered": 0, "unreadable": 0}
-    shown = 0
+    outcomes: list[str] = []  # per recording: "closed cleanly", "recovered" or "unreadable"
+
+    def unreadable(exc: RecordingError) -> None:
+        print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
+        outcomes.append("unreadable")
+
     for name in args.files:
         try:
             files = [p for p, _ in episode_files([name])]
         except RecordingError as exc:
-            print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
-            status, counts["unreadable"] = 2, counts["unreadable"] + 1
+            unreadable(exc)
             continue
         for path in files:
             try:
                 report = check_recording(path)
             except RecordingError as exc:
-                print(f"hmc: error: {exc}", file=sys.stderr, flush=True)
-                status, counts["unreadable"] = 2, counts["unreadable"] + 1
+                unreadable(exc)
                 continue
-            if shown:
-                print()
-            shown += 1
+            if len(outcomes) > outcomes.count("unreadable"):
+                print()  # between reports
             print(format_check(report), flush=True)
-            if report.closed_cleanly:
-                counts["closed cleanly"] += 1
-            else:
-                status, counts["recovered"] = max(status, 1), counts["recovered"] + 1
-    if sum(counts.values()) > 1:
-        print(f"\n{sum(counts.values())} recordings: " + ", ".join(f"{n} {k}" for k, n in counts.items()), flush=True)
-    return status
+            outcomes.append("closed cleanly" if report.closed_cleanly else "recovered")
+    if len(outcomes) > 1:
+        kinds = ("closed cleanly", "recovered", "unreadable")
+        print(f"\n{len(outcomes)} recordings: " + ", ".join(f"{outcomes.count(k)} {k}" for k in kinds), flush=True)
+    return 2 if "unreadable" in outcomes else 1 if "recovered" in outcomes else 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

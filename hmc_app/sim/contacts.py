@@ -116,6 +116,20 @@ class ContactTable:
         k = _between(self._geom, self.n, geoms_a, geoms_b, self._rows, self._side, self._a_geom)
         return self._rows[:k], self._a_geom[:k], self._side[:k]
 
+    def normal_sum(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> float:
+        """Sum of |normal force| [N] over the contacts between set A and set B (as `between`
+        finds them), added in contact order."""
+        return float(_sum_between(self._geom, self.n, geoms_a, geoms_b, self._force, False))
+
+    def touches(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> bool:
+        """Whether any contact is between a geom of set A and a geom of set B."""
+        return bool(_touches(self._geom, self.n, geoms_a, geoms_b))
+
+    def magnitude_sum(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> float:
+        """Sum of the contact forces' magnitudes |f| [N] (normal and friction) over the
+        contacts between set A and set B, added in contact order."""
+        return float(_sum_between(self._geom, self.n, geoms_a, geoms_b, self._force, True))
+
     def force_on(self, geoms_a: np.ndarray, geoms_b: np.ndarray, group: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Add to `out[group[g]]` the world force [N] on each A-side geom g of the contacts
         between set A and set B (as `between` finds them, in contact order) and return
@@ -184,3 +198,27 @@ def _force_on(geom, n, geoms_a, geoms_b, group, force_world, out):
         h = group[g]
         for a in range(3):
             out[h, a] += sign * force_world[r, a]
+
+
+@njit(cache=True)
+def _sum_between(geom, n, geoms_a, geoms_b, force, magnitude):
+    total = 0.0
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if (geoms_a[g1] and geoms_b[g2]) or (geoms_a[g2] and geoms_b[g1]):
+            f0 = force[r, 0]
+            if magnitude:
+                f1, f2 = force[r, 1], force[r, 2]
+                total += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+            else:
+                total += abs(f0)
+    return total
+
+
+@njit(cache=True)
+def _touches(geom, n, geoms_a, geoms_b):
+    for r in range(n):
+        g1, g2 = geom[r, 0], geom[r, 1]
+        if (geoms_a[g1] and geoms_b[g2]) or (geoms_a[g2] and geoms_b[g1]):
+            return True
+    return False

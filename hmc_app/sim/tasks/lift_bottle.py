@@ -68,7 +68,6 @@ from types import MappingProxyType
 
 import mujoco
 import numpy as np
-from numba import njit
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.sim.contacts import ContactTable
@@ -302,16 +301,9 @@ class LiftBottle(Task):
     def _contacts(self, contacts: ContactTable) -> tuple[float, bool, bool]:
         """Squeeze force [N] (sum of the normal forces of robot-bottle contacts) and
         whether the left and right hands touch the bottle."""
-        squeeze, left, right = _squeeze_scan(
-            contacts.geom,
-            contacts.force,
-            contacts.n,
-            self._robot_geom,
-            self._bottle_geom,
-            self._hand_geom["left"],
-            self._hand_geom["right"],
-        )
-        return squeeze, bool(left), bool(right)
+        squeeze = contacts.normal_sum(self._robot_geom, self._is_bottle_geom)
+        left = contacts.touches(self._hand_geom["left"], self._is_bottle_geom)  # a hand geom is a robot geom
+        return squeeze, left, contacts.touches(self._hand_geom["right"], self._is_bottle_geom)
 
     def _pose(self, data: mujoco.MjData) -> tuple[float, float, np.ndarray]:
         """Lowest point of the bottle above the table top [m], tilt from upright [rad] and
@@ -374,24 +366,3 @@ class LiftBottle(Task):
 
     def initial_arm_posture(self) -> dict[str, float]:
         return dict(PREGRASP_POSTURE)
-
-
-@njit(cache=True)
-def _squeeze_scan(geom, force, n, robot, bottle, left_hand, right_hand):
-    """One pass over the contact table: the sum of |normal force| [N] of the contacts
-    between a robot geom (mask `robot`) and the bottle geom, in contact order, and whether
-    a geom of each hand (masks) is among them."""
-    squeeze = 0.0
-    left = right = False
-    for r in range(n):
-        g1, g2 = geom[r, 0], geom[r, 1]
-        if robot[g1] and g2 == bottle:
-            g = g1
-        elif robot[g2] and g1 == bottle:
-            g = g2
-        else:
-            continue
-        squeeze += abs(force[r, 0])
-        left = left or left_hand[g]
-        right = right or right_hand[g]
-    return squeeze, left, right

@@ -403,12 +403,7 @@ class OpenDrawer(Task):
 
     def _contact_force(self, contacts: ContactTable) -> float:
         """Sum of normal forces [N] of robot-cabinet/drawer contacts in the current state."""
-        total = 0.0
-        rows, _, _ = contacts.between(self._robot_geom, self._task_geom)
-        normal = contacts.force[:, 0]
-        for r in rows:
-            total += abs(float(normal[r]))
-        return total
+        return contacts.normal_sum(self._robot_geom, self._task_geom)
 
     def status(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> TaskStatus:
         opening = self._opening(data)

@@ -274,9 +274,7 @@ class WipeTable(Task):
         self._hand_bodies = tuple(int(model.geom_bodyid[g]) for g in self._hand_geoms)
         self.marker_geom_ids = np.array([model.geom(f"marker_{i}").id for i in range(len(self.cell_centers))])
         self._jacp = np.zeros((3, model.nv))
-        self._hand_geoms_arr = np.array(self._hand_geoms, dtype=np.int64)
-        self._hand_rows = np.zeros((2, _MAX_HAND_CONTACTS), dtype=np.int64)  # per hand: its table contacts' rows
-        self._hand_counts = np.zeros(2, dtype=np.int64)
+        self._is_hand = tuple(np.arange(model.ngeom) == g for g in self._hand_geoms)
 
     def _clear_state(self) -> None:
         self.erased[:] = False
@@ -319,10 +317,7 @@ class WipeTable(Task):
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
         table = ctx.contacts
-        hand_rows = self._hand_rows
-        total = _table_contact_scan(
-            table.geom, table.force, table.n, self._table_geom, self._hand_geoms_arr, hand_rows, self._hand_counts
-        )
+        total = table.magnitude_sum(self._is_table, self._any_geom)
         self.max_force = max(self.max_force, total)
         self._over_force_ticks = self._over_force_ticks + 1 if total > EXCESSIVE_FORCE else 0
         if self._failure is None and self._over_force_ticks >= EXCESSIVE_FORCE_TICKS:
@@ -331,11 +326,10 @@ class WipeTable(Task):
         hand_normal = 0.0
         speed = 0.0
         for h, body in enumerate(self._hand_bodies):
-            k = int(self._hand_counts[h])
-            if k == 0:
+            rows = table.between(self._is_hand[h], self._is_table)[0]  # valid until the next hand's call
+            if len(rows) == 0:
                 self._band_ticks[h] = 0
                 continue
-            rows = hand_rows[h, :k]
             normal = 0.0
             for r in rows:  # in contact order, as the sum of the contacts' normal forces
                 normal += float(table.force[r, 0])
@@ -388,35 +382,6 @@ class WipeTable(Task):
         return TaskStatus(
             success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure, stages=stages, metrics=metrics
         )
-
-
-#: Table contacts of one hand that `after_step` reads (more are summed into the total only).
-_MAX_HAND_CONTACTS = 64
-
-
-@njit(cache=True)
-def _table_contact_scan(geom, force, n, table, hand_geoms, hand_rows, hand_counts):
-    """One pass over the contact table: the sum of the table contacts' force magnitudes
-    [N] (returned), and per hand (`hand_geoms`) the rows of its contacts with the table,
-    in contact order (`hand_rows[h, :hand_counts[h]]`)."""
-    hand_counts[:] = 0
-    total = 0.0
-    for r in range(n):
-        g1, g2 = geom[r, 0], geom[r, 1]
-        if g1 == table:
-            other = g2
-        elif g2 == table:
-            other = g1
-        else:
-            continue
-        f0, f1, f2 = force[r, 0], force[r, 1], force[r, 2]
-        total += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-        for h in range(hand_geoms.shape[0]):
-            k = hand_counts[h]
-            if other == hand_geoms[h] and k < hand_rows.shape[1]:
-                hand_rows[h, k] = r
-                hand_counts[h] = k + 1
-    return total
 
 
 @njit(cache=True)
