@@ -228,8 +228,11 @@ def _operator_stall(repeats: int) -> FaultResult:
     """The page's operator thread stalls: its IK solve blocks for `STALL` seconds while the
     page drives (no tab needed: ``drive_without_client``) and the operator drags a hand
     target 10 cm. The watchdog must damp the arms 0.5 s after the last command, the
-    simulation must run on at real time, and the first command after the stall must ask
-    for where the palms are (not lunge to targets the robot was not following)."""
+    simulation must run on through it (no wall-clock gap between ticks near the stall's
+    length, and the rate through it at least 90 % of real time or of the rate the same
+    machine ran just before it: a loaded machine's own pace is not the stall's doing), and
+    the first command after the stall must ask for where the palms are (not lunge to
+    targets the robot was not following)."""
 
     app, watch, ticks, log = _watched_app(drive_without_client=True)
     e = app.engine
@@ -245,13 +248,15 @@ def _operator_stall(repeats: int) -> FaultResult:
     e.ik.solve = stalled
     timeout = e.session.controller.config.watchdog_timeout
     dt = e.sim.control_dt
-    delays, rates, gaps = [], [], []
+    delays, rates, paces, holes, gaps = [], [], [], [], []
     app.start()
     e.session.listeners.append(log)
     try:
         time.sleep(1.0)
         for _ in range(repeats):
             n0 = len(ticks)
+            before_stall = [t for t in ticks[:n0] if t[1] >= ticks[n0 - 1][1] - 0.8]
+            paces.append((before_stall[-1][0] - before_stall[0][0]) / (before_stall[-1][1] - before_stall[0][1]))
             stall.set()
             time.sleep(0.2)
             start = e.operator.hand_targets()[0][0].copy()
@@ -268,6 +273,7 @@ def _operator_stall(repeats: int) -> FaultResult:
             last_cmd = max((k for k in range(1, len(before)) if before[k][3] is not before[k - 1][3]), default=0)
             delays.append(window[damp][0] - before[last_cmd][0] if before else float("inf"))
             rates.append((window[-1][0] - window[0][0]) / (window[-1][1] - window[0][1]))
+            holes.append(max(b[1] - a[1] for a, b in zip(window, window[1:])))
             resumed = next((k for k in range(damp, len(window)) if window[k][2] == "active"), None)
             if resumed is None:
                 gaps.append(float("inf"))
@@ -279,13 +285,15 @@ def _operator_stall(repeats: int) -> FaultResult:
     ok = (
         len(gaps) == repeats
         and all(d <= timeout + 2 * dt for d in delays)
-        and all(r >= 0.9 for r in rates)
+        and all(r >= 0.9 * min(1.0, p) for r, p in zip(rates, paces))
+        and all(h < STALL / 3 for h in holes)
         and all(g <= 0.02 for g in gaps)
         and not watch.violations
     )
     outcome = (
         f"damping {max(delays):.3f} s after the last command; simulation at {min(rates, default=0):.2f}x real time "
-        f"or more through the stall; the commands of the 0.3 s after it {100 * max(gaps, default=float('inf')):.1f} cm "
+        f"or more through the stall ({min(paces, default=0):.2f}x just before it; longest pause between ticks "
+        f"{1000 * max(holes, default=float('inf')):.0f} ms); the commands of the 0.3 s after it {100 * max(gaps, default=float('inf')):.1f} cm "
         "from the palms at most; motor commands within limits and rate"
     )
     if watch.violations:
