@@ -34,6 +34,7 @@ from hmc_app.errors import ConfigError, HmcError
 from hmc_app.headless import use_egl_without_display
 from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT, is_loopback
 from hmc_app.teleop.heartbeat import STALE_AFTER
+from hmc_app.teleop.loop_priority import LOOP_PRIORITY
 from hmc_app.vocabulary import TASK_NAMES, VARIATIONS
 
 use_egl_without_display()
@@ -96,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds without an answer from the controlling tab before its commands stop and the arms "
         f"damp (default {STALE_AFTER:g}; raise it for a page that renders slowly, e.g. software WebGL)",
     )
+    _add_loop_priority(tp)
 
     bp = sub.add_parser(
         "bench",
@@ -134,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also time the loop with a headless Chromium tab showing the page (needs .[test])",
     )
+    _add_loop_priority(bt)
 
     bf = bsub.add_parser(
         "faults",
@@ -261,6 +264,27 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"a SCHED_FIFO priority is an integer in 0-99, got {text!r}")
+    return value
+
+
+def _add_loop_priority(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--loop-priority",
+        type=_priority,
+        default=LOOP_PRIORITY,
+        metavar="N",
+        help="SCHED_FIFO priority of the simulation loop's thread, 1-99, where the user may have it "
+        "(an rtprio limit or CAP_SYS_NICE); 0 runs it at the default policy (default %(default)s)",
+    )
+
+
 def _cmd_teleop(args: argparse.Namespace) -> int:
     from hmc_app.teleop.app import serve
 
@@ -280,6 +304,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
         port=args.port,
         duration=args.duration,
         stale_after=args.stale_after,
+        loop_priority=args.loop_priority,
     )
 
 
@@ -315,7 +340,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         task_class(args.task)
         with contextlib.redirect_stdout(sys.stderr):
-            result = bench_teleop(task=args.task, tab=args.tab)
+            result = bench_teleop(task=args.task, tab=args.tab, loop_priority=args.loop_priority)
         print(format_teleop_bench(result))
         return 0
     tasks = split_names(args.tasks)

@@ -64,7 +64,7 @@ def test_the_operators_mark_overrides_the_checker_and_an_idle_episode_is_flagged
     rc.mark(True)
     row = col.save_and_next(record_next=True)
     assert row["success"] is True and row["outcome"] == "operator"
-    assert row["flags"] == ["no operator commands"]
+    assert row["flags"] == ["no operator input"]
     _nudge(engine)
     engine.advance(MIN_EPISODE_SECONDS + 0.1)
     row = col.save()
@@ -105,3 +105,26 @@ def test_a_script_driven_episode_is_not_flagged_for_missing_commands(tmp_path):
     engine.advance(MIN_EPISODE_SECONDS + 0.1)
     row = col.save()
     assert row["driven"] is True and row["flags"] == []
+
+
+def test_the_record_tabs_recorder_line_follows_a_recording_the_collection_makes(tmp_path):
+    """The Record tab shows the collection's dataset and the plain recorder together: the
+    recorder's line must not say "Not recording" while the collection records."""
+    from hmc_app.teleop.address import free_port
+    from hmc_app.teleop.app import TeleopApp
+
+    app = TeleopApp("lift_bottle", port=free_port(), recordings=str(tmp_path))
+    try:
+        d, col = app.dashboard, app.collection
+        idle = f"Not recording. Files go to {tmp_path.name}/."
+        assert d.rec_text.content == idle
+        col.open("demos")
+        col.start()
+        d.update_status("", "")
+        assert d.rec_text.content == "Recording to `demos/episode_000001.mcap`"
+        app.engine.advance(0.2)
+        col.discard()
+        d.update_status("", "")
+        assert d.rec_text.content == idle
+    finally:
+        app.stop()

@@ -68,6 +68,7 @@ class SoakReport:
     action_seconds: dict[str, float] = field(default_factory=dict)
     warm: float | None = None  # [s] when every kind of action had been done once
     missed: list[str] = field(default_factory=list)  # actions the page was too slow for (what and when)
+    priorities: list[str] = field(default_factory=list)  # the loop thread's scheduling, each one seen
 
     @property
     def start(self) -> float:
@@ -144,6 +145,8 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
             )
         )
         report.ticks += n
+        if runner.priority_status not in (*report.priorities, "not started"):
+            report.priorities.append(runner.priority_status)
         ticks0, late0, re0, last_wall = runner.ticks_run, runner.late_ticks, runner.reanchors, now
 
 
@@ -266,12 +269,17 @@ def _memory_text(r: SoakReport) -> str:
     return "too few samples" if quarters is None else f"{quarters[0]:.0f} -> {quarters[1]:.0f} MiB"
 
 
+def _worst(values: list[float]) -> float:
+    return max(values, default=float("nan"))
+
+
 def format_soak(r: SoakReport) -> str:
     """The soak's figures as Markdown: the summary line and a table of samples (every one
     for a short soak, about 20 spread over a long one)."""
     s = r.samples
     growth = r.memory_growth
     late = sum(x.late for x in s)
+    steady = [x.tick_p99_ms for x in s if not x.reset and np.isfinite(x.tick_p99_ms)]
     lines = [
         f"Soak: {r.seconds / 60:.1f} min, {', '.join(f'{v} {k}' for k, v in r.actions.items()) or 'no actions'}.",
         "",
@@ -286,8 +294,11 @@ def format_soak(r: SoakReport) -> str:
         else "| simulation rate | - |",
         f"| loop tick compute time, 99th percentile (worst sample) | {r.tick_p99_ms:.2f} ms "
         f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
+        f"| the same, samples without a scene reset: worst, median | {_worst(steady):.2f} ms, "
+        f"{np.median(steady) if steady else float('nan'):.2f} ms |",
         f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
         f"| re-anchors after a stall (> 0.1 s behind) | {sum(x.reanchors for x in s)} |",
+        f"| the loop thread's scheduling | {'; '.join(r.priorities) or '-'} |",
         f"| intervals without a tick | {r.stalled} of {len(s)} |",
         "| time per action (mean) | "
         + ", ".join(f"{k} {v / max(1, r.actions.get(k, 0)):.1f} s" for k, v in r.action_seconds.items())

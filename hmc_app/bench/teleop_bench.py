@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from hmc_app.teleop.address import free_port
+from hmc_app.teleop.loop_priority import LOOP_PRIORITY
 
 __all__ = ["bench_teleop", "format_teleop_bench"]
 
@@ -53,7 +54,13 @@ def _tab_timing(app, seconds: float) -> dict:
 
 
 def bench_teleop(
-    *, task: str = "wipe_table", ik_ticks: int = 250, scene_seconds: float = 4.0, steps: int = 5, tab: bool = False
+    *,
+    task: str = "wipe_table",
+    ik_ticks: int = 250,
+    scene_seconds: float = 4.0,
+    steps: int = 5,
+    tab: bool = False,
+    loop_priority: int = LOOP_PRIORITY,
 ) -> dict:
     from hmc_app.teleop.app import TeleopApp
     from hmc_app.teleop.engine import TeleopEngine
@@ -75,11 +82,12 @@ def bench_teleop(
     ik = np.array(ik_times[10:]) * 1e3
 
     tmp = tempfile.TemporaryDirectory()
-    app = TeleopApp(task, port=free_port(), drive_without_client=True, recordings=tmp.name)
+    app = TeleopApp(task, port=free_port(), drive_without_client=True, recordings=tmp.name, loop_priority=loop_priority)
     app.start()
     try:
         time.sleep(1.0)
         loop = {"no client": _loop_timing(app.engine.runner, scene_seconds)}
+        priority = app.engine.runner.priority_status
         render_hz, sim_hz = app.render_rate.rate, app.engine.runner.sim_rate
         app.recording.start("bench")  # the head camera at the recording's rate, off the loop
         time.sleep(1.0)
@@ -137,6 +145,7 @@ def bench_teleop(
         **camera,
         "breakdown_ms": breakdown,
         "loop": loop,
+        "loop_priority": priority,
     }
 
 
@@ -172,6 +181,8 @@ def format_teleop_bench(r: dict) -> str:
             )
         )
     out = [f"hmc bench teleop ({r['task']})", "| measure | value | goal |", "|---|---|---|"]
+    if "loop_priority" in r:
+        rows.append(("the loop thread's scheduling", r["loop_priority"], "SCHED_FIFO"))
     out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(out)
 

@@ -18,13 +18,19 @@ PELVIS_TARGET = "pelvis_target"
 def build_scene(task: Task | None = None, robot_spec: mujoco.MjSpec | None = None) -> mujoco.MjSpec:
     """An `MjSpec` with the G1 (or `robot_spec`), a floor, lights, the pelvis target mocap
     body welded softly to the pelvis, and the task's objects. Physics: 2 ms steps with the
-    implicit-in-velocity integrator (`implicitfast`), elliptic friction cones."""
+    implicit-in-velocity integrator (`implicitfast`), elliptic friction cones. Off-screen
+    rendering (the head camera): 848 x 480 at most, no multisampling."""
     spec = robot_spec if robot_spec is not None else build_g1_spec()
     spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.visual.global_.offwidth = 848
     spec.visual.global_.offheight = 480
+    # No multisampling off screen: the head camera is rendered in software where no GPU is
+    # (llvmpipe), and 4x MSAA made a 240 x 424 frame cost 22 ms of CPU instead of 8, a
+    # core at the recordings' 25 Hz. The policy sees the frame resized to 96 px, where the
+    # anti-aliasing changes a pixel by 0.1-0.4 grey levels on average (of 255).
+    spec.visual.quality.offsamples = 0
 
     world = spec.worldbody
     floor = world.add_geom()

@@ -43,6 +43,7 @@ from hmc_app.teleop.dashboard import Dashboard, saturation_text
 from hmc_app.teleop.engine import OPERATOR_RATE, TeleopEngine
 from hmc_app.teleop.gizmos import Gizmos
 from hmc_app.teleop.heartbeat import STALE_AFTER, ControlLink, page_script_config, run_heartbeat
+from hmc_app.teleop.loop_priority import LOOP_PRIORITY
 from hmc_app.teleop.recording import RecordingControl
 from hmc_app.teleop.runner import RateMeter
 from hmc_app.teleop.scene_view import SceneView
@@ -76,10 +77,13 @@ class TeleopApp:
         drive_without_client: bool = False,
         stale_after: float = STALE_AFTER,
         web_assets: str | Path | None = None,
+        loop_priority: int = LOOP_PRIORITY,
     ) -> None:
         check_port_free(host, port)  # before anything starts: viser would move to the next free port
         self.assets = load_web_assets(web_assets)
-        self.engine = TeleopEngine(task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True)
+        self.engine = TeleopEngine(
+            task, variation=variation, seed=seed, robot_xml=robot_xml, realtime=True, loop_priority=loop_priority
+        )
         self.recording = RecordingControl(self.engine, recordings)
         self.collection = EpisodeCollection(
             self.recording,
@@ -332,13 +336,25 @@ def serve(
     port: int = DEFAULT_PORT,
     duration: float | None = None,
     stale_after: float = STALE_AFTER,
+    loop_priority: int = LOOP_PRIORITY,
 ) -> int:
     """Run the page until Ctrl-C (or for `duration` simulated seconds)."""
     app = TeleopApp(
-        task, variation=variation, seed=seed, robot_xml=robot_xml, host=host, port=port, stale_after=stale_after
+        task,
+        variation=variation,
+        seed=seed,
+        robot_xml=robot_xml,
+        host=host,
+        port=port,
+        stale_after=stale_after,
+        loop_priority=loop_priority,
     )
     app.start()
     print(f"hmc teleop: {task} ({variation}, seed {seed}) at {app.url}  (Ctrl-C stops)", flush=True)
+    runner, waited = app.engine.runner, time.monotonic() + 2.0
+    while runner.priority_status == "not started" and time.monotonic() < waited:
+        time.sleep(0.01)
+    print(f"hmc teleop: the simulation loop runs at {runner.priority_status}", flush=True)
     next_report = 1.0
     last_actions: tuple[object, int] | None = None  # (policy, its action count) at the last report
     try:

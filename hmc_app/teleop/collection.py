@@ -157,7 +157,7 @@ class EpisodeCollection:
         if seconds < MIN_EPISODE_SECONDS:
             flags.append(f"too short ({seconds:.1f} s)")
         if inputs == 0 and not driven:
-            flags.append("no operator commands")
+            flags.append("no operator input")
         row = {
             "episode": path.name,
             "success": bool(result.get("success")),

@@ -56,6 +56,7 @@ class Dashboard:
         self.app = app
         self._touched: dict[int, float] = {}  # id(widget) -> when a tab last moved it
         self._good: dict[int, object] = {}  # id(widget) -> its last accepted value (`_accept`)
+        self._rec_shown: Path | None = None  # the recording the Record tab's line last showed
         engine = app.engine
         op = engine.operator
         gui = server.gui
@@ -382,12 +383,13 @@ class Dashboard:
         self.rec_text = gui.add_markdown(
             "Recording is unavailable: the recorder (hmc_app.record) is not installed."
             if disabled
-            else "Not recording. Files go to recordings/."
+            else _not_recording(rc)
         )
         if disabled:
             return
         self._on_click(
-            self.rec_start, lambda: self._rec(lambda: f"Recording to `{rc.start(self.rec_name.value).name}`")
+            self.rec_start,
+            lambda: self._rec(lambda: f"Recording to `{_recording_name(rc, rc.start(self.rec_name.value))}`"),
         )
         self._on_click(
             self.rec_stop, lambda: self._rec(lambda: f"Saved `{p.name}`" if (p := rc.stop()) else "Not recording.")
@@ -402,6 +404,7 @@ class Dashboard:
             self.rec_text.content = action()
         except Exception as exc:  # shown to the operator, the app keeps running
             self.rec_text.content = f"Recording error: {exc}"
+        self._rec_shown = self.app.recording.path
 
     def _download(self, event, rc: RecordingControl) -> None:
         path = rc.last_path
@@ -467,11 +470,30 @@ class Dashboard:
         )
         if self.mode_text.content != mode_text:
             self.mode_text.content = mode_text
-        failure = self.app.recording.failure
+        rc = self.app.recording
+        failure = rc.failure
         if failure is not None:
             text = f"Recording stopped by itself, the simulation runs on: {failure}"
             if self.rec_text.content != text:
                 self.rec_text.content = text
+        elif rc.path != self._rec_shown:  # a recording began or ended elsewhere (the dataset collection)
+            if rc.path is not None:
+                self.rec_text.content = f"Recording to `{_recording_name(rc, rc.path)}`"
+            elif self.rec_text.content.startswith("Recording to"):
+                self.rec_text.content = _not_recording(rc)
+        self._rec_shown = rc.path
+
+
+def _recording_name(rc: RecordingControl, path: Path) -> str:
+    """A recording's path as the operator knows it: relative to the recordings folder."""
+    try:
+        return str(path.relative_to(rc.folder))
+    except ValueError:
+        return path.name
+
+
+def _not_recording(rc: RecordingControl) -> str:
+    return f"Not recording. Files go to {rc.folder.name}/."
 
 
 def saturation_text(saturated: np.ndarray) -> str:

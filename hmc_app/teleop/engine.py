@@ -58,6 +58,7 @@ from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import waist_joint_targets
 from hmc_app.teleop.latency import LatencyTrace
+from hmc_app.teleop.loop_priority import LOOP_PRIORITY
 from hmc_app.teleop.operator_state import OperatorState
 from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
 from hmc_app.vocabulary import PalmWrenchSolve
@@ -105,9 +106,11 @@ class TeleopEngine:
         seed: int = 0,
         robot_xml: str | None = None,
         realtime: bool = True,
+        loop_priority: int = LOOP_PRIORITY,
     ) -> None:
         self.robot_xml = robot_xml
         self.realtime = realtime
+        self.loop_priority = int(loop_priority)  # SCHED_FIFO of the loop thread (`loop_priority`; 0: none)
         self.lock = threading.RLock()  # held while the scene is rebuilt
         self.ik_time = RateMeter()
         self.command_rate = RateMeter()
@@ -140,7 +143,7 @@ class TeleopEngine:
         self.task_name, self.variation, self.seed = task, variation, int(seed)
         self.sim = Simulation(task, variation=variation, seed=int(seed), robot_xml=self.robot_xml)
         self.session = ControlSession(self.sim, camera_process=self.realtime)  # the page: frames off the loop
-        self.runner = SimRunner(self.session, realtime=self.realtime)
+        self.runner = SimRunner(self.session, realtime=self.realtime, priority=self.loop_priority)
         self.runner.before_tick.append(self._policy_tick)
         self.session.listeners.append(self.latency.ticked)
         self._gravity_model = RobotModel(self.sim.model)  # the operator thread's own copy

@@ -22,6 +22,7 @@ import numpy as np
 from hmc_app.errors import HmcError
 from hmc_app.robot.g1_constants import PALM_SITES
 from hmc_app.session import ControlSession
+from hmc_app.teleop.loop_priority import BEHIND_TICKS, LOOP_PRIORITY, drop_loop_priority, raise_loop_priority
 
 __all__ = ["SceneSnapshot", "SimRunner", "RateMeter", "TICK_HISTORY"]
 
@@ -86,12 +87,16 @@ class SimRunner:
     loop thread every `hook_every` ticks with the tick number, after the tick (used by the
     headless lockstep mode to interleave operator ticks; keep it cheap). `before_tick`:
     called on the loop thread before every tick (the page's policy mode acts there, on the
-    tick it is due, as a rollout does).
+    tick it is due, as a rollout does). priority: the loop thread's SCHED_FIFO priority
+    while it runs in real time (0: the default policy; see `loop_priority`); `priority_status`
+    says what it got.
     """
 
-    def __init__(self, session: ControlSession, *, realtime: bool = True) -> None:
+    def __init__(self, session: ControlSession, *, realtime: bool = True, priority: int = LOOP_PRIORITY) -> None:
         self.session = session
         self.realtime = bool(realtime)
+        self.priority = int(priority)
+        self.priority_status = "not started"
         m = session.sim.model
         self._palm_sites = np.array([m.site(s).id for s in PALM_SITES])
         self._pelvis = m.body("pelvis").id
@@ -202,12 +207,15 @@ class SimRunner:
 
     def _run(self) -> None:
         dt = self.session.sim.control_dt
+        fifo, self.priority_status = raise_loop_priority(self.priority if self.realtime else 0)
+        unslept = 0  # ticks in a row without a sleep
         wall0 = time.perf_counter()
         sim0 = self.session.sim.time
         while not self._stop.is_set():
             if self.paused.is_set() or self.error is not None:
                 time.sleep(0.02)
                 wall0, sim0 = time.perf_counter(), self.session.sim.time
+                unslept = 0
                 continue
             try:
                 self._one_tick()
@@ -218,7 +226,13 @@ class SimRunner:
                 ahead = (self.session.sim.time - sim0) - (time.perf_counter() - wall0)
                 if ahead > dt:
                     time.sleep(ahead)
-                elif ahead < -dt:
+                    unslept = 0
+                    continue
+                unslept += 1
+                if fifo and unslept > BEHIND_TICKS:
+                    self.priority_status = drop_loop_priority(f"{unslept} ticks in a row without a sleep")
+                    fifo = False
+                if ahead < -dt:
                     self.late_ticks += 1
                     if ahead < -0.1:  # fell behind (stall): re-anchor instead of fast-forwarding
                         self.reanchors += 1
