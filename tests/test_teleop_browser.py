@@ -316,8 +316,10 @@ def _viewport(page, size: tuple[int, int]):
 
 def _drag_right_hand_arrow(app, page) -> tuple[np.ndarray, float]:
     """The mouse drags the right hand gizmo's arrow, found on screen through the tab's own
-    camera (`hmc_app.bench.page_driver`), and lets go."""
-    return drag_hand_arrow(app, page, hand=1)
+    camera (`hmc_app.bench.page_driver`), and lets go. In the larger tab: at `TAB_VIEWPORT`
+    the arrow can be about 30 px long on screen, a target the press missed now and then."""
+    with _viewport(page, LARGE_VIEWPORT):
+        return drag_hand_arrow(app, page, hand=1)
 
 
 def test_dragging_a_hand_gizmos_arrow_with_the_mouse_moves_the_palm(app, page):
