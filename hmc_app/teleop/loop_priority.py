@@ -3,13 +3,14 @@
 The page's loop shares the machine with its own operator and render threads, the head
 camera's renderer process, the recording's writer process and a browser. Under the
 default time-sharing policy a burst of that work delays a tick by a scheduler slice
-(several milliseconds), which is what broke the 2 ms budget while recording. A
-``SCHED_FIFO`` thread runs whenever it is runnable, ahead of every time-shared thread, so
-the loop's delay is its own compute time. This is what robot control stacks do on a real
-robot (a real-time priority for the control thread, from the user's ``rtprio`` limit).
+(several milliseconds): more than the 2 ms budget. A ``SCHED_FIFO`` thread runs whenever
+it is runnable, ahead of every time-shared thread, so a tick never waits for a core (it
+may still wait for the interpreter lock another thread holds). This is what robot control
+stacks do on a real robot (a real-time priority for the control thread, from the user's
+``rtprio`` limit).
 
 Safety: a FIFO thread that never sleeps starves time-shared threads on its core (Linux
-keeps 5 % for them by default). The loop sleeps every tick while it keeps up; if it runs
+keeps 5 % for them by default). The loop sleeps between ticks while it keeps up; if it runs
 `BEHIND_TICKS` ticks in a row without sleeping (the ticks cost more than 2 ms), it drops
 back to the default policy for good and says why.
 
