@@ -693,7 +693,9 @@ def test_a_base_that_drives_back_and_stops_is_not_read_as_contact():
     """The whole-body stand-in drives the base back at 0.4 m/s and stops; the pelvis
     accelerates and rocks (0.5 rad/s of pitch rate). Nothing touches the hands (the
     simulator's hand contact force is zero throughout), so the estimate should stay near
-    zero: without the gyro and accelerometer terms its 90th percentile is 10-14 N."""
+    zero: without the gyro and accelerometer terms its 90th percentile is 10-14 N. With them
+    what is left grows with the observer's bandwidth (90th percentile 1.6 N at K_o = 40 1/s,
+    2.9 N at the default 80), the price of reading a hooked pull without lag."""
     from hmc_app.session import ControlSession
 
     sim = Simulation("open_drawer", seed=0)
@@ -710,7 +712,7 @@ def test_a_base_that_drives_back_and_stops_is_not_read_as_contact():
             estimates.append(np.linalg.norm(rec.palm_wrench_estimate[:, :3], axis=1).max())
     assert sim.data.qpos[0] < -0.3  # the base did move back
     estimates = np.array(estimates)
-    assert np.median(estimates) < 0.5 and np.percentile(estimates, 90) < 2.5, np.percentile(estimates, [50, 90])
+    assert np.median(estimates) < 0.5 and np.percentile(estimates, 90) < 3.5, np.percentile(estimates, [50, 90])
 
 
 def test_the_tick_matches_the_pinocchio_path_tick_by_tick():

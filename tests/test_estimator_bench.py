@@ -120,3 +120,33 @@ def test_the_hooked_pull_on_the_drawer_handle_is_read_up_to_the_observers_lag():
     assert row.success and row.contact_ticks > 1000 and row.self_contact_share == 0.0, row
     assert row.median_lag_free_error <= 0.05, row
     assert row.median_rel_error <= FLOORS[0] and row.median_normal_error <= FLOORS[2], row
+
+
+def test_a_hand_hooking_the_drawer_handle_does_not_make_and_break_contact_every_step():
+    """The unseen drawer (seed 0) whose hand brushes and hooks the handle with 5-30 N. With
+    MuJoCo's default contact impedance the true force jumped between 0 and 5-8 N from one
+    2 ms step to the next, so 40 % of its contact ticks came within 24 ms of a tick without
+    contact, where no observer of finite bandwidth can follow; the hands' soft skin makes a
+    contact that begins and ends smoothly. Over the whole episode, the estimate then meets
+    the floors (median, 90th percentile, normal error)."""
+    from hmc_app.demos.demos import run_episode
+    from hmc_app.geometry import quaternion_wxyz_to_matrix
+
+    truth: list[np.ndarray] = []
+    estimate: list[np.ndarray] = []
+
+    def listener(rec) -> None:
+        truth.append(rec.palm_force_truth[1].copy())
+        estimate.append(quaternion_wxyz_to_matrix(rec.state.imu_quat) @ rec.palm_wrench_estimate[1, :3])
+
+    result = run_episode("open_drawer", "multi", "unseen", 0, listener=listener)
+    assert result.success
+    force = np.linalg.norm(truth, axis=1)
+    contact = force > CONTACT_FORCE
+    since_free = np.zeros(len(force), dtype=int)  # ticks since the last tick without contact
+    for i in range(1, len(force)):
+        since_free[i] = 0 if force[i] < 0.5 else since_free[i - 1] + 1
+    flicker = float(np.mean(since_free[contact] <= 12))
+    assert contact.sum() > 1000 and flicker < 0.05, (int(contact.sum()), flicker)
+    rel = np.linalg.norm(np.array(estimate) - np.array(truth), axis=1)[contact] / force[contact]
+    assert np.median(rel) <= FLOORS[0] and np.percentile(rel, 90) <= FLOORS[1], (np.median(rel), np.percentile(rel, 90))

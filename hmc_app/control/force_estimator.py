@@ -8,8 +8,9 @@ With the generalized momentum p = M dq, dp/dt = tau + C^T dq - g + tau_ext, so t
     r(t) = K_o [ p(t) - p(0) - integral_0^t (tau + C^T dq - g + r) ds ]
 
 obeys dr/dt = K_o (tau_ext - r): a first-order low-pass of tau_ext with cutoff
-K_o / (2 pi). Default K_o = 40 1/s (about 6 Hz, time constant 25 ms): fast enough for a
-teleoperator's force cue, slow enough to reject the 500 Hz torque ripple. tau is the torque
+K_o / (2 pi). Default K_o = `OBSERVER_GAIN` = 80 1/s (about 13 Hz, time constant 12.5 ms):
+fast enough to follow a hand hooking a handle and a latch letting go, slow enough to reject
+the 500 Hz torque ripple. tau is the torque
 the motors actually applied (RobotState.tau); p = M dq, C^T dq and g come from the
 robot-side model (in the meta-controller's tick from its compiled rigid-body pass,
 `hmc_app.control.rigid_body`, which yields M dq and C^T dq without forming M or C;
@@ -65,15 +66,16 @@ Where it fails (measured by `hmc bench estimator`, tables in docs/benchmarks.md)
   the prior pulls the unseen directions of that palm's wrench to zero. The arm solve does
   not leave them out.
 * Fast-changing forces: the residual is the external torque low-passed at K_o, so a
-  force that changes within tens of milliseconds (a latch letting go, a hand hitting an
-  edge, a hand that bounces on a handle from tick to tick in the 2 ms step) is read late or
-  as its average. Against the true force low-passed the same way, the estimate is within
-  0-3 % (median) in every task's scripted contact (`hmc bench estimator`, the lag-free
-  column); the rest of its error is this lag, most of it in the drawer.
-* A moving base: the robot-side model is fixed at the pelvis and knows only its orientation,
-  so the pelvis's own acceleration reads as a palm force (0.4 N median, up to 4 N, for the
-  drawer task's 9 cm/s step back with nothing touched), which is 10-20 % of the drawer's
-  2-4 N pull.
+  force that changes within about 1 / K_o (a latch letting go, a hand hitting an edge) is
+  read late, and a contact made and broken from one 2 ms step to the next is read as its
+  average. The hands' soft skin (`hmc_app.robot.g1_description.HAND_SKIN_SOLIMP`) keeps the
+  simulated hand from doing the latter on a handle; against the true force low-passed the
+  same way, the estimate is within 0-3 % (median) in every task's scripted contact
+  (`hmc bench estimator`, the lag-free column).
+* A moving base: the pelvis's turn (the gyro) and its acceleration (the accelerometer) enter
+  the model, its linear velocity does not, and what a base that drives and stops leaves in
+  the estimate grows with K_o (0.4 m/s back and a stop, nothing touched: 1.4 N median and
+  3.7 N at the 90th percentile while driving at K_o = 80 1/s, 0.6 N and 1.8 N at 40).
 """
 
 from __future__ import annotations
@@ -87,6 +89,7 @@ from hmc_app.robot.robot_model import RobotModel
 
 __all__ = [
     "MomentumObserver",
+    "OBSERVER_GAIN",
     "apparent_gravity_into",
     "palm_wrenches",
     "palm_wrenches_into",
@@ -102,6 +105,14 @@ __all__ = [
 ]
 
 
+#: [1/s] The observer's default gain K_o (a time constant of 12.5 ms). At 40 1/s a hooked pull
+#: on the drawer read 35-52 % at the 90th percentile from lag alone (`hmc bench estimator
+#: --observer-gain 40`); at 80 every succeeding scripted episode meets the floors. The price:
+#: what the base's own motion leaves in the estimate grows with K_o (a base driving back at
+#: 0.4 m/s and stopping, nothing touched: 90th percentile 1.6 N at 40 1/s, 2.9 N at 80).
+OBSERVER_GAIN = 80.0
+
+
 class MomentumObserver:
     """External joint torque estimate r [N m] for the 17 upper-body joints.
 
@@ -111,7 +122,7 @@ class MomentumObserver:
     `hmc_app.control.rigid_body`.)
     """
 
-    def __init__(self, n: int, *, gain: float = 40.0) -> None:
+    def __init__(self, n: int, *, gain: float = OBSERVER_GAIN) -> None:
         if not np.isfinite(gain) or gain <= 0:
             raise ConfigError("MomentumObserver.gain must be positive [1/s]")
         self.gain = float(gain)

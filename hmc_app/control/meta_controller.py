@@ -60,6 +60,7 @@ from hmc_app.control.cartesian_impedance import CartesianImpedanceProfile, carte
 from hmc_app.control.force_estimator import (
     JOINT_WORK,
     LIMIT_BAND,
+    OBSERVER_GAIN,
     MomentumObserver,
     apparent_gravity_into,
     joint_palm_wrenches_into,
@@ -160,7 +161,7 @@ class MetaControllerConfig:
     watchdog_timeout: float = 0.5
     damping_kd: float = 8.0
     parameter_time_constant: float = 0.05
-    observer_gain: float = 40.0
+    observer_gain: float = OBSERVER_GAIN
     hard_switch: bool = False
     palm_wrench_solve: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 

@@ -37,7 +37,16 @@ from hmc_app.robot.g1_constants import (
     JOINT_MOTOR,
 )
 
-__all__ = ["build_g1_spec", "equip_g1_spec", "G1_MODEL_NAME", "HEAD_CAMERA_FOVY_DEG", "HEAD_CAMERA_RESOLUTION"]
+__all__ = [
+    "build_g1_spec",
+    "equip_g1_spec",
+    "HAND_SKIN_SOLIMP",
+    "HAND_SKIN_PRIORITY",
+    "TASK_SURFACE_PRIORITY",
+    "G1_MODEL_NAME",
+    "HEAD_CAMERA_FOVY_DEG",
+    "HEAD_CAMERA_RESOLUTION",
+]
 
 G1_MODEL_NAME = "hmc_g1_29dof_rev_1_0"
 #: Intel RealSense D435i colour stream: 848 x 480 at about 87 deg x 58 deg.
@@ -45,6 +54,19 @@ HEAD_CAMERA_FOVY_DEG = 58.0
 HEAD_CAMERA_RESOLUTION = (848, 480)
 #: Head camera pitched down toward the workspace in front of the robot, [rad].
 HEAD_CAMERA_PITCH = 0.75
+
+#: The hands' skin (MuJoCo solimp: impedance d0 at zero penetration, d_width at `width` [m]
+#: and beyond): a contact on a hand is soft where it begins and stiffens over 4 mm, as the
+#: rubber pads of a real hand do, instead of MuJoCo's default (0.9 to 0.95 over 1 mm), under
+#: which a hand brushing a handle with 5-8 N made and broke contact from one 2 ms step to the
+#: next (the force jumping between 0 and 8 N). The hand capsules' MuJoCo `priority` is
+#: `HAND_SKIN_PRIORITY`, so the skin (with the hand's friction and contact dimension) governs a
+#: hand's contacts with every geom of a lower priority: the drawer, the cabinet, the robot's
+#: own capsules. A task geom whose own friction must win (the wipe's table, the bottle) sits
+#: above it, at `TASK_SURFACE_PRIORITY`, and its contacts keep MuJoCo's default impedance.
+HAND_SKIN_SOLIMP = (0.01, 0.95, 0.004, 0.5, 2.0)
+HAND_SKIN_PRIORITY = 1
+TASK_SURFACE_PRIORITY = 2
 
 _Vec = TypeVar("_Vec", bound=tuple[float, ...])
 
@@ -437,6 +459,9 @@ def _add_capsule(body: mujoco.MjsBody, cap: _Capsule) -> None:
     g.rgba = cap.rgba
     g.group = 0
     g.friction = [1.0, 0.02, 0.002]
+    if cap.name.endswith("_hand_collision"):
+        g.solimp = list(HAND_SKIN_SOLIMP)
+        g.priority = HAND_SKIN_PRIORITY
 
 
 def _add_visual_box(body: mujoco.MjsBody, name: str, pos, half, rgba) -> None:

@@ -15,8 +15,10 @@ Scene (world frame: floor z = 0, pelvis at x = y = 0 facing +x; lengths in [m]):
 
 Contact physics (MuJoCo terms): the bottle geom has ``condim`` 4 (tangential plus torsional
 friction), so a two-point squeeze resists the bottle spinning about the line between the
-palms, and ``priority`` 1, so its own friction and condim are used for every contact it
-makes (the robot's capsules have friction 1.0, which would otherwise win the max-mixing).
+palms, and a ``priority`` above the hands' (`TASK_SURFACE_PRIORITY`), so its own friction,
+condim and MuJoCo's default contact impedance are used for every contact it makes (the
+robot's capsules have friction 1.0, which would otherwise win the max-mixing, and the hands'
+soft skin, `HAND_SKIN_SOLIMP`, would otherwise soften the squeeze).
 The scene uses elliptic friction cones; this task raises ``option.impratio`` to
 ``IMPRATIO`` = 10 so that a squeezed bottle does not creep down the palms (with the
 default 1 it slid ~5 mm/s at twice the needed squeeze).
@@ -70,6 +72,7 @@ import mujoco
 import numpy as np
 
 from hmc_app.errors import UnknownNameError
+from hmc_app.robot.g1_description import TASK_SURFACE_PRIORITY
 from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 
@@ -248,7 +251,7 @@ class LiftBottle(Task):
         g.mass = p.mass  # solid-cylinder inertia for this mass (a full bottle of water)
         g.friction = [p.friction, _TORSIONAL_FRICTION, _ROLLING_FRICTION]
         g.condim = 4
-        g.priority = 1
+        g.priority = TASK_SURFACE_PRIORITY
         g.rgba = [0.3, 0.6, 0.9, 0.85]
 
     def bind(self, model: mujoco.MjModel) -> None:

@@ -11,8 +11,9 @@ Scene (world frame: floor z = 0, pelvis at x = y = 0 facing +x; lengths in [m])
   x = `TABLE_NEAR_EDGE_X`, centred on y = 0, top at the episode's `table_height`; four
   collision legs `table_leg_<k>` at its corners, wide of the feet. The top's friction is
   `TABLE_FRICTION` (sliding 0.5, a wiping pad on a laminate table) and its geom
-  `priority` is above the robot's, so MuJoCo uses the table's friction for hand contacts
-  instead of the robot capsules' 1.0.
+  `priority` is above the hands' (`TASK_SURFACE_PRIORITY`), so MuJoCo uses the table's
+  friction and its default contact impedance for hand contacts instead of the robot
+  capsules' 1.0 and the hands' soft skin.
 * Marker traces: `MARKER_ROWS` x `MARKER_COLS` square cells of side `CELL_SIZE` on the top,
   centred on the episode's `region_center` (x, y). Each cell is a visual-only thin box
   geom `marker_<i>` (contype = conaffinity = 0, i = row * MARKER_COLS + col, rows along +x,
@@ -73,6 +74,7 @@ from numba import njit
 
 from hmc_app.errors import UnknownNameError
 from hmc_app.robot.g1_constants import ARM_JOINTS
+from hmc_app.robot.g1_description import TASK_SURFACE_PRIORITY
 from hmc_app.sim.contacts import ContactTable
 from hmc_app.sim.tasks.task import VARIATIONS, Task, TaskContext, TaskStatus
 from hmc_app.sim.whole_body import BASE_HEIGHT_RANGE, WholeBodyCommand
@@ -241,7 +243,7 @@ class WipeTable(Task):
         g.size = [TABLE_DEPTH / 2, TABLE_WIDTH / 2, TABLE_THICKNESS / 2]
         g.rgba = [0.93, 0.92, 0.88, 1.0]
         g.friction = list(TABLE_FRICTION)
-        g.priority = 1  # its friction wins over the robot capsules' in hand contacts
+        g.priority = TASK_SURFACE_PRIORITY  # its friction wins over the robot capsules' in hand contacts
 
         leg_len = top - TABLE_THICKNESS
         for k, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
