@@ -27,6 +27,7 @@ __all__ = [
     "PALM_WRENCH_SOLVES",
     "DEFAULT_PALM_WRENCH_SOLVE",
     "UNNAMED_PALM_WRENCH_SOLVE",
+    "UNNAMED_OBSERVER_GAIN",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -66,3 +67,7 @@ DEFAULT_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "joint"
 #: The solve of a recording, dataset or checkpoint that does not name one: made before the
 #: joint solve existed, when the arm-only solve was the only one.
 UNNAMED_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "arm"
+#: The momentum observer's gain K_o [1/s] of a recording, dataset or checkpoint that does not
+#: name one: made when 40 1/s was the controller's only gain. With the solve it defines what
+#: the recorded estimate means (the observer low-passes the contact torque at K_o).
+UNNAMED_OBSERVER_GAIN: Final[float] = 40.0

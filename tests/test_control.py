@@ -794,3 +794,24 @@ def test_the_tick_matches_the_pinocchio_path_tick_by_tick():
         )
         np.testing.assert_allclose(mc.expert_torques[:3], ref, rtol=0, atol=1e-8)
     assert np.linalg.norm(mc.palm_wrench[1, :3]) > 5.0  # the push was seen
+
+
+def test_changing_the_observer_gain_under_a_push_does_not_jump_the_estimate():
+    """A 15 N push held on the right palm, read at K_o = 40 1/s; the gain is set to 80 1/s
+    in mid-push (as the page does when a policy of another gain takes over): the estimate
+    carries over (a plain change of K_o would scale it by 2 on that tick) and stays on the
+    push."""
+    rig = Rig(ArmScene(REACH), dataclasses.replace(MetaControllerConfig(), observer_gain=40.0))
+    profiles = ExpertProfiles(joint_impedance=JointImpedanceProfile.from_joints())
+    command = lambda s: (rig.start, profiles, _weights("joint_impedance"))  # noqa: E731
+    push = rig.push_palm(np.array([0.0, 0.0, 15.0]))
+    rig.run(1.0, command, push)
+    before = rig.mc.palm_wrench[1, :3].copy()
+    rig.mc.set_observer_gain(80.0)
+    rig.run(rig.sim.control_dt, command, push)
+    after = rig.mc.palm_wrench[1, :3].copy()
+    rig.run(0.5, command, push)
+    assert rig.mc.observer.gain == 80.0 and rig.mc.config.observer_gain == 80.0
+    assert np.linalg.norm(before) > 12.0, before
+    assert np.linalg.norm(after - before) < 0.02 * np.linalg.norm(before), (before, after)
+    np.testing.assert_allclose(rig.mc.palm_wrench[1, :3], before, atol=0.1 * float(np.linalg.norm(before)))

@@ -25,13 +25,17 @@ ROOT = Path(__file__).resolve().parents[1]
 TICKS = 500  # 1 s at 500 Hz
 
 
-def _record(folder: Path, name: str, task: str, schedule, *, success: bool = True, solve: str = "arm") -> Path:
+def _record(
+    folder: Path, name: str, task: str, schedule, *, success: bool = True, solve: str = "arm", gain: float | None = None
+) -> Path:
     """Record `TICKS` ticks of `task`; `schedule(i, hold)` gives the command streamed at tick i
     (every 10th tick, as an operator at 50 Hz), with joint targets drifting so they change;
-    solve: the controller's palm-wrench solve."""
+    solve: the controller's palm-wrench solve; gain: its observer gain (None: the default)."""
     from hmc_app.control import MetaControllerConfig
 
     config = MetaControllerConfig(palm_wrench_solve=solve)  # pyright: ignore[reportArgumentType]
+    if gain is not None:
+        config = dataclasses.replace(config, observer_gain=gain)
     session = ControlSession(Simulation(task), camera_every=20, config=config)
     hold = session.hold_command()
     rec = EpisodeRecorder(
@@ -429,4 +433,19 @@ def test_a_dataset_keeps_its_recordings_palm_wrench_solve_and_refuses_to_mix_two
     assert ds.meta["palm_wrench_solve"] == "joint"
     with pytest.raises(D.DatasetError, match="mix palm-wrench solves"):
         D.build_dataset([recordings[0], joint], tmp_path / "mixed", image_size=16)
+    assert not (tmp_path / "mixed").exists()
+
+
+def test_a_dataset_keeps_its_recordings_observer_gain_and_refuses_to_mix_two(recordings, built, tmp_path):
+    """The observer's gain decides how fast the recorded palm wrenches follow a contact: a
+    dataset names its recordings' one gain, and recordings of two gains are refused."""
+    from hmc_app.control.force_estimator import OBSERVER_GAIN
+
+    assert built.meta["observer_gain"] == OBSERVER_GAIN
+    assert {e["observer_gain"] for e in built.episodes} == {OBSERVER_GAIN}
+    slow = _record(tmp_path, "slow", "lift_bottle", _position, gain=40.0)
+    ds = D.load_dataset(D.build_dataset([slow], tmp_path / "slow_ds", image_size=16))
+    assert ds.meta["observer_gain"] == 40.0
+    with pytest.raises(D.DatasetError, match="mix observer gains"):
+        D.build_dataset([recordings[0], slow], tmp_path / "mixed", image_size=16)
     assert not (tmp_path / "mixed").exists()

@@ -766,3 +766,29 @@ def test_a_policy_carries_its_datasets_palm_wrench_solve_into_its_rollouts(datas
     save_checkpoint(tmp_path / "joint", joint)
     with pytest.raises(ConfigError, match="palm wrenches of the 'joint' solve"):
         train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(tmp_path / "joint"), steps=1), None)
+
+
+def test_a_policy_carries_its_datasets_observer_gain_into_its_rollouts(dataset, tmp_path):
+    """The same for the observer's gain: the policy config takes the dataset's, a rollout
+    runs the controller's observer at it, a checkpoint without one (made before the key)
+    reads as 40 1/s, and a dataset of another gain is refused for finetuning."""
+    from hmc_app.control.force_estimator import OBSERVER_GAIN
+    from hmc_app.policy.checkpoint import save_checkpoint
+    from hmc_app.policy.config import HMCPolicyConfig
+    from hmc_app.policy.hmc_policy import HMCPolicy
+    from hmc_app.policy.rollout import rollout_operator
+    from hmc_app.policy.train import policy_config_for
+    from hmc_app.sim.simulation import Simulation
+
+    ds = load_dataset(dataset)
+    config = policy_config_for(ds, model_config("tiny"))
+    assert config.observer_gain == OBSERVER_GAIN
+    legacy = {k: v for k, v in json.loads(config.to_json()).items() if k != "observer_gain"}
+    assert HMCPolicyConfig.from_json(json.dumps(legacy)).observer_gain == 40.0
+    slow = HMCPolicy(config.replace(observer_gain=40.0))
+    operator = rollout_operator(slow, Simulation("lift_bottle"))
+    assert operator.session.controller.config.observer_gain == 40.0
+    assert operator.session.controller.observer.gain == 40.0
+    save_checkpoint(tmp_path / "slow", slow)
+    with pytest.raises(ConfigError, match="observer at 40 1/s"):
+        train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(tmp_path / "slow"), steps=1), None)

@@ -193,7 +193,7 @@ def test_policy_mode_reads_palm_wrenches_as_the_policy_was_trained_to(random_che
     arm-only solve gets that solve while it drives (the tick's wrenches are the arm solve's
     of the same residual), the page's own comes back when it stops, and during a recording
     (whose metadata names one solve) such a policy is refused."""
-    from hmc_app.control.force_estimator import palm_wrenches
+    from hmc_app.control.force_estimator import OBSERVER_GAIN, palm_wrenches
 
     engine = TeleopEngine("lift_bottle", realtime=False)
     engine.advance(0.1)
@@ -203,12 +203,14 @@ def test_policy_mode_reads_palm_wrenches_as_the_policy_was_trained_to(random_che
         engine.start_policy(random_checkpoint, recording=True)
     assert engine.policy is None and controller.config.palm_wrench_solve == "joint"
     engine.start_policy(random_checkpoint)  # trained on "arm" wrenches
+    assert engine.policy is not None
     assert controller.config.palm_wrench_solve == "arm"
+    assert controller.observer.gain == engine.policy.policy.config.observer_gain == controller.config.observer_gain
     engine.advance(0.2)
     arm = palm_wrenches(controller.observer.residual, controller.hands)
     np.testing.assert_allclose(controller.palm_wrench, arm, atol=1e-9)
     engine.stop_policy()
-    assert controller.config.palm_wrench_solve == "joint"
+    assert controller.config.palm_wrench_solve == "joint" and controller.observer.gain == OBSERVER_GAIN
     engine.advance(0.2)
     arm = palm_wrenches(controller.observer.residual, controller.hands)
     assert np.abs(controller.palm_wrench - arm).max() > 1e-6  # the joint solve again

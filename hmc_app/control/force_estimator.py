@@ -138,6 +138,15 @@ class MomentumObserver:
         self._p0[:] = 0.0
         self._primed[0] = False
 
+    def set_gain(self, gain: float) -> None:
+        """K_o [1/s] from the next update on, without a jump: r = K_o e with
+        e = p - p0 - integral, so the integral takes up the difference, e' = r / K_o',
+        and the residual carries over."""
+        if not np.isfinite(gain) or gain <= 0:
+            raise ConfigError("MomentumObserver.gain must be positive [1/s]")
+        self._integral += self.residual / self.gain - self.residual / gain
+        self.gain = float(gain)
+
     def update(
         self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float, imu_acc: np.ndarray | None = None
     ) -> np.ndarray:

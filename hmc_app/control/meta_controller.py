@@ -856,6 +856,13 @@ class MetaController:
         self.config = dataclasses.replace(self.config, palm_wrench_solve=solve)  # validates
         self._params[_P_JOINT_WRENCH] = 1.0 if solve == "joint" else 0.0
 
+    def set_observer_gain(self, gain: float) -> None:
+        """The momentum observer's gain K_o [1/s] from the next tick on; the residual carries
+        over (`MomentumObserver.set_gain`), so the estimate does not jump."""
+        self.config = dataclasses.replace(self.config, observer_gain=float(gain))  # validates
+        self.observer.set_gain(self.config.observer_gain)
+        self._params[_P_OBSERVER_GAIN] = self.config.observer_gain
+
     def palm_wrench_conditioning(self) -> np.ndarray:
         """Per hand (2,), the smallest singular value [-] of the Jacobian its palm wrench was
         solved through at the last tick: the palm's 6 x 7 over its arm (palm_wrench_solve

@@ -30,7 +30,7 @@ from hmc_app.errors import ConfigError, DatasetError
 from hmc_app.record.curation import CURATION_FILE, discarded
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.episode_reader import episode_files
-from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
+from hmc_app.vocabulary import UNNAMED_OBSERVER_GAIN, UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = ["build_dataset", "collect_recordings"]
 
@@ -61,15 +61,17 @@ def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def _check_inputs(files: list[Path], recover: bool) -> str:
-    """Fail on the first unusable file, or on recordings of two palm-wrench solves, before
-    any building starts; returns the recordings' one solve."""
+def _check_inputs(files: list[Path], recover: bool) -> tuple[str, float]:
+    """Fail on the first unusable file, or on recordings of two palm-wrench solves or two
+    observer gains, before any building starts; returns the recordings' one solve and gain."""
     from hmc_app.record import check_recording
 
     solves: set[str] = set()
+    gains: set[float] = set()
     for p in files:
         report = check_recording(p)  # RecordingError (an HmcError) for missing / not MCAP / foreign files
         solves.add(_palm_wrench_solve(report.meta))
+        gains.add(_observer_gain(p, report.meta))
         if not report.closed_cleanly and not recover:
             raise DatasetError(
                 f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
@@ -81,13 +83,34 @@ def _check_inputs(files: list[Path], recover: bool) -> str:
             f"the recordings mix palm-wrench solves ({', '.join(sorted(solves))}): their estimated palm wrenches, part "
             "of the proprioception, mean different things; build one dataset per solve"
         )
-    return solves.pop()
+    if len(gains) > 1:
+        raise DatasetError(
+            f"the recordings mix observer gains ({', '.join(f'{g:g} 1/s' for g in sorted(gains))}): their estimated "
+            "palm wrenches, part of the proprioception, follow contact at different speeds; build one dataset per gain"
+        )
+    return solves.pop(), gains.pop()
 
 
 def _palm_wrench_solve(meta: dict) -> str:
     """A recording's palm-wrench solve; recordings made before the key existed all used the
     arm-only solve."""
     return meta.get("palm_wrench_solve") or UNNAMED_PALM_WRENCH_SOLVE
+
+
+def _observer_gain(path: Path | None, meta: dict) -> float:
+    """A recording's momentum-observer gain K_o [1/s]; recordings made before the key existed
+    all used `UNNAMED_OBSERVER_GAIN`."""
+    raw = meta.get("observer_gain")
+    if not raw:
+        return UNNAMED_OBSERVER_GAIN
+    try:
+        gain = float(raw)
+    except ValueError:
+        gain = float("nan")
+    if not (0 < gain < float("inf")):
+        where = f"{path}: " if path is not None else ""
+        raise DatasetError(f"{where}its observer_gain metadata {raw!r} is not a positive number [1/s]")
+    return gain
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -142,7 +165,7 @@ def build_dataset(
     files = collect_recordings(recordings)
     out = Path(out)
     _check_out(out, overwrite)
-    solve = _check_inputs(files, recover)
+    solve, gain = _check_inputs(files, recover)
     settings = SampleSettings(
         float(rate),
         int(image_size),
@@ -160,7 +183,7 @@ def build_dataset(
 
     tmp = staging_folder(out)
     try:
-        _build_into(tmp, files, settings, solve, log, workers)
+        _build_into(tmp, files, settings, solve, gain, log, workers)
         move_into_place(tmp, out, holds=is_dataset)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -219,6 +242,7 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
         "closed_cleanly": ep.closed_cleanly,
         "position_only": s.position_only,
         "palm_wrench_solve": _palm_wrench_solve(meta),
+        "observer_gain": _observer_gain(None, meta),
         "duration": ep.duration,
         "phases": phases,
     }
@@ -265,7 +289,13 @@ def _read_parts(jobs: list, workers: int):
 
 
 def _build_into(
-    tmp: Path, files: list[Path], s: SampleSettings, solve: str, log: Callable[[str], None], workers: int = 1
+    tmp: Path,
+    files: list[Path],
+    s: SampleSettings,
+    solve: str,
+    gain: float,
+    log: Callable[[str], None],
+    workers: int = 1,
 ) -> None:
     parts = tmp / "parts"
     parts.mkdir()
@@ -326,6 +356,7 @@ def _build_into(
         "interventions_only": s.interventions_only,
         "recover": s.recover,
         "palm_wrench_solve": solve,
+        "observer_gain": gain,
         "router_filter": {
             "kind": "first-order low-pass of the modality one-hot, run forward at the control rate",
             "time_constant_s": s.router_tau,

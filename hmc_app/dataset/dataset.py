@@ -75,7 +75,7 @@ A directory with one ``<array>.npy`` per array above (plain NumPy format, opened
 ``np.load(mmap_mode='r')``) and ``meta.json``: ``format`` ("hmc-dataset"),
 ``schema_version``, build settings (rate_hz, image_size, chunk_size, router_filter,
 position_only, recover), ``palm_wrench_solve`` (the recordings' one solve, "arm" or
-"joint"), ``arrays`` (dtype, shape, description), ``experts``,
+"joint") and ``observer_gain`` (their one momentum-observer gain K_o [1/s]), ``arrays`` (dtype, shape, description), ``experts``,
 ``action_layout`` (name, group, shape, offset, size, unit, source per field),
 ``proprio_layout``, ``episodes`` (file, task, variation, seed, success, stages,
 closed_cleanly, position_only, recording_schema_version, phases (the script's phase

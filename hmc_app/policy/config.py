@@ -11,7 +11,13 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Literal, get_args
 
 from hmc_app.errors import ConfigError
-from hmc_app.vocabulary import EXPERTS, PALM_WRENCH_SOLVES, UNNAMED_PALM_WRENCH_SOLVE, PalmWrenchSolve
+from hmc_app.vocabulary import (
+    EXPERTS,
+    PALM_WRENCH_SOLVES,
+    UNNAMED_OBSERVER_GAIN,
+    UNNAMED_PALM_WRENCH_SOLVE,
+    PalmWrenchSolve,
+)
 
 __all__ = [
     "HMCPolicyConfig",
@@ -88,7 +94,9 @@ class HMCPolicyConfig:
     Fourier encoding of that time, fed to the trunk as a token of its own (0: none, the time
     is only a proprioception entry; see `HMCPolicy.time_features`); palm_wrench_solve: how
     the controller solved the palm wrenches of the training data's proprioception (the
-    dataset's; a rollout plays the policy under the same solve)."""
+    dataset's; a rollout plays the policy under the same solve); observer_gain: the momentum
+    observer's gain K_o [1/s] behind those palm wrenches (the dataset's; a rollout plays the
+    policy with the same gain)."""
 
     image_size: int = 96
     vis_grid: int = 4
@@ -112,6 +120,7 @@ class HMCPolicyConfig:
     time_input: bool = False
     time_token: int = 0
     palm_wrench_solve: PalmWrenchSolve = UNNAMED_PALM_WRENCH_SOLVE
+    observer_gain: float = UNNAMED_OBSERVER_GAIN
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
@@ -119,6 +128,8 @@ class HMCPolicyConfig:
             raise ConfigError(
                 f"palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, got {self.palm_wrench_solve!r}"
             )
+        if not (isinstance(self.observer_gain, (int, float)) and 0 < self.observer_gain < float("inf")):
+            raise ConfigError(f"observer_gain must be a positive number [1/s], got {self.observer_gain!r}")
         positive = (
             "image_size",
             "vis_grid",

@@ -80,6 +80,7 @@ def describe(policy: HMCPolicy, weights_sha256: str = "") -> dict:
         "routing": c.router,
         "single_head": c.single_head,
         "palm_wrench_solve": c.palm_wrench_solve,
+        "observer_gain": c.observer_gain,
         "weights_sha256": weights_sha256,
     }
 

@@ -34,7 +34,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
 from hmc_app.policy.config import LR_SCHEDULES, HMCPolicyConfig, TrainConfig
 from hmc_app.policy.hmc_policy import HMCPolicy
-from hmc_app.vocabulary import UNNAMED_PALM_WRENCH_SOLVE
+from hmc_app.vocabulary import UNNAMED_OBSERVER_GAIN, UNNAMED_PALM_WRENCH_SOLVE
 
 __all__ = [
     "TrainConfig",
@@ -82,6 +82,7 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
         wbc_dim=int(ds.arrays["whole_body"].shape[1]),
         action_names=tuple(layout.names),
         palm_wrench_solve=dataset_palm_wrench_solve(ds),
+        observer_gain=dataset_observer_gain(ds),
     )
 
 
@@ -89,6 +90,12 @@ def dataset_palm_wrench_solve(ds) -> str:
     """How the palm wrenches of dataset `ds`'s proprioception were solved (datasets built
     before the key: the arm-only solve, the only one then)."""
     return str(ds.meta.get("palm_wrench_solve", UNNAMED_PALM_WRENCH_SOLVE))
+
+
+def dataset_observer_gain(ds) -> float:
+    """The momentum-observer gain K_o [1/s] behind dataset `ds`'s palm wrenches (datasets
+    built before the key: `UNNAMED_OBSERVER_GAIN`, the only gain then)."""
+    return float(ds.meta.get("observer_gain", UNNAMED_OBSERVER_GAIN))
 
 
 def episode_time(ds, indices: np.ndarray) -> np.ndarray:
@@ -235,6 +242,11 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         raise ConfigError(
             f"the model reads palm wrenches of the {model.config.palm_wrench_solve!r} solve, the dataset holds "
             f"{dataset_palm_wrench_solve(ds)!r} ones: train on a dataset recorded with the same solve"
+        )
+    if model.config.observer_gain != dataset_observer_gain(ds):
+        raise ConfigError(
+            f"the model reads palm wrenches of an observer at {model.config.observer_gain:g} 1/s, the dataset holds "
+            f"ones at {dataset_observer_gain(ds):g} 1/s: train on a dataset recorded with the same gain"
         )
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(

@@ -152,8 +152,8 @@ class EpisodeMeta:
     @classmethod
     def from_session(cls, session, **kw) -> EpisodeMeta:
         """Metadata of a `ControlSession`'s scene (task, variation, seed, hashes, rates), and
-        how its controller solves the palm wrenches it records (``palm_wrench_solve``, in
-        `extra`: what ``/control/palm_wrench_estimate`` means)."""
+        how its controller estimates the palm wrenches it records (``palm_wrench_solve`` and
+        ``observer_gain`` [1/s], in `extra`: what ``/control/palm_wrench_estimate`` means)."""
         sim = session.sim
         base = dict(
             task=sim.task.name,
@@ -164,6 +164,7 @@ class EpisodeMeta:
             control_dt=sim.control_dt,
             camera_every=session.camera_every,
             palm_wrench_solve=session.controller.config.palm_wrench_solve,
+            observer_gain=session.controller.config.observer_gain,
         )
         base.update(kw)
         return cls.from_dict(base)

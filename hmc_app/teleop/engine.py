@@ -125,7 +125,8 @@ class TeleopEngine:
         self._script_started = False
         self._script_ticks = 0
         self._script_logged = 0
-        self._page_solve: PalmWrenchSolve | None = None  # the controller's own solve, while a policy's is in use
+        # The controller's own palm-wrench solve and observer gain, while a policy's are in use.
+        self._page_estimate: tuple[PalmWrenchSolve, float] | None = None
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
@@ -248,28 +249,35 @@ class TeleopEngine:
         """Let the policy at `checkpoint` drive the robot (the gizmos stop commanding); the
         head camera is rendered at the policy's rate. `ensemble`: ACT's temporal ensembling
         coefficient (a chunk predicted at every action, as `hmc rollout --ensemble`; None:
-        each chunk is played whole). The controller solves the palm wrenches as the policy
-        was trained to read them (its `palm_wrench_solve`) until `stop_policy`; `recording`:
-        a recording is running, whose metadata names the page's solve, so a policy of another
-        solve is refused. Returns a one-line description."""
+        each chunk is played whole). The controller estimates the palm wrenches as the policy
+        was trained to read them (its `palm_wrench_solve` and `observer_gain`) until
+        `stop_policy`; `recording`: a recording is running, whose metadata names the page's
+        solve and gain, so a policy of another solve or gain is refused. Returns a one-line
+        description."""
         from hmc_app.policy.checkpoint import load_policy, read_meta
         from hmc_app.policy.rollout import PolicyOperator, ensemble_coefficient
 
         m = ensemble_coefficient(ensemble, None)  # a bad coefficient fails before the policy loads
         policy = load_policy(checkpoint)
         controller = self.session.controller
-        solve = policy.config.palm_wrench_solve
+        solve, gain = policy.config.palm_wrench_solve, policy.config.observer_gain
         if solve != controller.config.palm_wrench_solve and recording:
             raise ConfigError(
                 f"{Path(checkpoint).name} reads palm wrenches of the {solve!r} solve and this recording holds "
                 f"{controller.config.palm_wrench_solve!r} ones: stop the recording first"
             )
+        if gain != controller.config.observer_gain and recording:
+            raise ConfigError(
+                f"{Path(checkpoint).name} reads palm wrenches of an observer at {gain:g} 1/s and this recording "
+                f"holds ones at {controller.config.observer_gain:g} 1/s: stop the recording first"
+            )
         with self.lock:
             self.stop_policy(snap=False)
             self.stop_script(snap=False)
-            # The policy's proprioception means what it meant in training: its own solve.
-            self._page_solve = controller.config.palm_wrench_solve
+            # The policy's proprioception means what it meant in training: its own solve and gain.
+            self._page_estimate = (controller.config.palm_wrench_solve, controller.config.observer_gain)
             controller.set_palm_wrench_solve(solve)
+            controller.set_observer_gain(gain)
             # The simulation thread renders (it owns EGL) a frame every action's period; the
             # first action waits for a tick with a frame, so every action has one of its own.
             op = PolicyOperator(
@@ -282,6 +290,14 @@ class TeleopEngine:
         playing = "whole chunks" if m is None else f"temporal ensembling m={m:g}"
         return f"{Path(checkpoint).name}: stage {meta.get('stage', '?')}, step {meta.get('step', '?')}, {playing}"
 
+    def _restore_page_estimate(self) -> None:
+        """The controller's own palm-wrench solve and observer gain again, after a policy's."""
+        if self._page_estimate is not None:
+            solve, gain = self._page_estimate
+            self.session.controller.set_palm_wrench_solve(solve)
+            self.session.controller.set_observer_gain(gain)
+            self._page_estimate = None
+
     def stop_policy(self, *, snap: bool = True) -> None:
         """Back to the gizmos, from where the robot is now (a policy taken over is dropped too)."""
         with self.lock:
@@ -292,9 +308,7 @@ class TeleopEngine:
                 self.policy = None
                 self.held_policy = None
             op.close()  # its camera request only: a recording keeps its images
-            if self._page_solve is not None:
-                self.session.controller.set_palm_wrench_solve(self._page_solve)
-                self._page_solve = None
+            self._restore_page_estimate()
             if snap:
                 self.snap_to_hands()
         self._announce("operator", "policy stopped")
@@ -504,9 +518,7 @@ class TeleopEngine:
         op, reason = refused
         self._refused = None
         op.close()
-        if self._page_solve is not None:
-            self.session.controller.set_palm_wrench_solve(self._page_solve)
-            self._page_solve = None
+        self._restore_page_estimate()
         self.session.command(self.session.hold_command())  # nothing of the refused action reaches a motor
         self.last_error = f"policy stopped: its action was refused ({reason})"
         self._needs_snap = True

@@ -239,7 +239,8 @@ class ReplayPage:
         lines = [
             f"**{ld.path.name}**: {m.get('task')} ({m.get('variation')}, seed {m.get('seed')}), "
             f"{ld.duration:.1f} s, {outcome}",
-            f"source {m.get('source')}, operator {m.get('operator') or '-'}, solve {m.get('palm_wrench_solve', '-')}",
+            f"source {m.get('source')}, operator {m.get('operator') or '-'}, solve {m.get('palm_wrench_solve', '-')}, "
+            f"observer {m.get('observer_gain', '-')} 1/s",
         ]
         if ld.scene_note:
             lines.append(f"*{ld.scene_note}*")
