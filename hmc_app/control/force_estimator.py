@@ -105,9 +105,10 @@ __all__ = [
 ]
 
 
-#: [1/s] The observer's default gain K_o (a time constant of 12.5 ms). At 40 1/s a hooked pull
-#: on the drawer read 35-52 % at the 90th percentile from lag alone (`hmc bench estimator
-#: --observer-gain 40`); at 80 every succeeding scripted episode meets the floors. The price:
+#: [1/s] The observer's default gain K_o (a time constant of 12.5 ms). At 40 1/s two of the
+#: drawer's nine succeeding scripted episodes read 37-46 % at the 90th percentile, lag in the
+#: hooked pull (`hmc bench estimator --observer-gain 40`); at 80 every succeeding scripted
+#: episode of every task meets the floors. The price:
 #: what the base's own motion leaves in the estimate grows with K_o (a base driving back at
 #: 0.4 m/s and stopping, nothing touched: 90th percentile 1.6 N at 40 1/s, 2.9 N at 80).
 OBSERVER_GAIN = 80.0
