@@ -114,6 +114,13 @@ __all__ = [
 OBSERVER_GAIN = 80.0
 
 
+def _positive_gain(gain: float) -> float:
+    """gain as a float, or `ConfigError` unless it is a finite positive K_o [1/s]."""
+    if not np.isfinite(gain) or gain <= 0:
+        raise ConfigError("MomentumObserver.gain must be positive [1/s]")
+    return float(gain)
+
+
 class MomentumObserver:
     """External joint torque estimate r [N m] for the 17 upper-body joints.
 
@@ -124,9 +131,7 @@ class MomentumObserver:
     """
 
     def __init__(self, n: int, *, gain: float = OBSERVER_GAIN) -> None:
-        if not np.isfinite(gain) or gain <= 0:
-            raise ConfigError("MomentumObserver.gain must be positive [1/s]")
-        self.gain = float(gain)
+        self.gain = _positive_gain(gain)
         self.residual = np.zeros(n)
         self._integral = np.zeros(n)
         self._p0 = np.zeros(n)
@@ -143,10 +148,9 @@ class MomentumObserver:
         """K_o [1/s] from the next update on, without a jump: r = K_o e with
         e = p - p0 - integral, so the integral takes up the difference, e' = r / K_o',
         and the residual carries over."""
-        if not np.isfinite(gain) or gain <= 0:
-            raise ConfigError("MomentumObserver.gain must be positive [1/s]")
+        gain = _positive_gain(gain)
         self._integral += self.residual / self.gain - self.residual / gain
-        self.gain = float(gain)
+        self.gain = gain
 
     def update(
         self, model: RobotModel, dq: np.ndarray, tau: np.ndarray, dt: float, imu_acc: np.ndarray | None = None
