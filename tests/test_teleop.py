@@ -662,3 +662,41 @@ def test_taking_over_from_a_policy_and_handing_back_is_recorded_without_a_jump(t
     assert t.min() >= took - 1e-9 and t.max() < back
     everything = load_dataset(build_dataset([saved], tmp_path / "all"))
     assert len(everything.arrays["time"]) > len(t) + 10  # the policy's and the idle operator's samples too
+
+
+def test_a_scene_reset_resends_only_what_changed_and_leaves_nothing_behind():
+    """Save and next rebuilds the scene: the robot's nodes keep their handles (its meshes are
+    not sent again), the cabinet's frame moves to where the new seed put it, and a task
+    switch removes every node of the old task's objects; the server keeps no node that the
+    view does not own."""
+    from hmc_app.teleop.address import free_port
+    from hmc_app.teleop.app import TeleopApp
+
+    app = TeleopApp("open_drawer", port=free_port())
+    try:
+        view = app.scene_view
+        model = app.engine.sim.model
+        robot = model.body_rootid[model.body("pelvis").id]
+        robot_geoms = {g: h for g, h in view.geom_handles.items() if model.body_rootid[model.geom_bodyid[g]] == robot}
+        assert len(robot_geoms) > 20
+        cabinet = model.body("cabinet").id
+        before = dict(view.geom_handles)
+        app.reset_scene("open_drawer", "unseen", 7)
+        assert app.scene_view is view
+        model = app.engine.sim.model
+        assert all(view.geom_handles[g] is h for g, h in robot_geoms.items())
+        assert not any(h._impl.removed for h in robot_geoms.values())
+        sim_pos = app.engine.sim.data.xpos[model.body("cabinet").id]
+        assert np.allclose(view.frames[cabinet].position, sim_pos)
+        app.reset_scene("lift_bottle", "seen", 0)
+        model = app.engine.sim.model
+        now = {id(h) for h in view.geom_handles.values()}
+        gone = [h for h in before.values() if id(h) not in now]
+        assert len(gone) >= 10 and all(h._impl.removed for h in gone)  # the cabinet's and drawer's geoms
+        assert all(not h._impl.removed for h in view.geom_handles.values())
+        assert "bottle" in {model.body(int(model.geom_bodyid[g])).name for g in view.geom_handles}
+        owned = {h._impl.name for h in view.geom_handles.values()} | {f._impl.name for f in view.frames.values()}
+        on_server = {n for n in app.server.scene._handle_from_node_name if n.startswith(view.root + "/body_")}
+        assert on_server == owned
+    finally:
+        app.server.stop()

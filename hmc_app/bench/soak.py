@@ -51,7 +51,7 @@ class SoakSample:
     late: int
     reanchors: int
     clients: int
-    reset: bool = False  # the scene was reset in the interval (its rate counts the new runner only)
+    reset: bool = False  # the scene was reset in the interval (its rate includes the reset's pause)
 
 
 @dataclass
@@ -69,6 +69,7 @@ class SoakReport:
     warm: float | None = None  # [s] when every kind of action had been done once
     missed: list[str] = field(default_factory=list)  # actions the page was too slow for (what and when)
     priorities: list[str] = field(default_factory=list)  # the loop thread's scheduling, each one seen
+    pauses: list[float] = field(default_factory=list)  # [s] each scene reset's stop of the loop
 
     @property
     def start(self) -> float:
@@ -121,25 +122,42 @@ def _rss_mb() -> float:
 
 
 def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: float) -> None:
-    """Every `every` seconds, one `SoakSample` (a scene reset makes a new `SimRunner`: its
-    counters start again, so each interval counts from the runner it ends on)."""
-    runner = app.engine.runner
+    """Every `every` seconds, one `SoakSample` over the interval's ticks. A scene reset
+    replaces the `SimRunner` (`engine.on_rebuild`): an interval with resets counts the
+    ticks of every runner that ran in it (the old one's up to its stop, the new ones' from
+    their start), so its rate includes the reset's pause, which is also kept on its own
+    (`SoakReport.pauses`: the new runner's first tick after the old one's last)."""
+    engine = app.engine
+    fresh: list = []  # runners started since the last sample, in order (on_rebuild's thread)
+    engine.on_rebuild.append(lambda: fresh.append(engine.runner))
+    runner = engine.runner
     ticks0, late0, re0, last_wall = runner.ticks_run, runner.late_ticks, runner.reanchors, time.perf_counter()
     while not stop.wait(every):
         now = time.perf_counter()
-        reset = app.engine.runner is not runner
-        if reset:  # the scene was reset
-            runner = app.engine.runner
-            ticks0 = late0 = re0 = 0
+        started, fresh[:] = list(fresh), []
         n = runner.ticks_run - ticks0
+        times = runner.recent_tick_seconds(n)
+        late, reanchors = runner.late_ticks - late0, runner.reanchors - re0
+        previous = runner
+        for new in started:
+            if new is previous:
+                continue
+            if new.first_tick_at is not None and previous.last_tick_at is not None:
+                report.pauses.append(new.first_tick_at - previous.last_tick_at)
+            n += new.ticks_run
+            times += new.recent_tick_seconds(new.ticks_run)
+            late, reanchors = late + new.late_ticks, reanchors + new.reanchors
+            previous = new
+        reset = previous is not runner
+        runner = previous
         report.samples.append(
             SoakSample(
                 now - t0,
                 _rss_mb(),
                 n / (now - last_wall),
-                runner.tick_p99_ms(n),
-                runner.late_ticks - late0,
-                runner.reanchors - re0,
+                1e3 * float(np.percentile(times, 99)) if times else float("nan"),
+                late,
+                reanchors,
                 len(app.server.get_clients()),
                 reset,
             )
@@ -298,6 +316,8 @@ def format_soak(r: SoakReport) -> str:
         f"{np.median(steady) if steady else float('nan'):.2f} ms |",
         f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
         f"| re-anchors after a stall (> 0.1 s behind) | {sum(x.reanchors for x in s)} |",
+        f"| scene resets: the loop stopped while the next scene was built (median, worst) | {len(r.pauses)}"
+        + (f": {1e3 * np.median(r.pauses):.0f} ms, {1e3 * max(r.pauses):.0f} ms |" if r.pauses else " |"),
         f"| the loop thread's scheduling | {'; '.join(r.priorities) or '-'} |",
         f"| intervals without a tick | {r.stalled} of {len(s)} |",
         "| time per action (mean) | "

@@ -117,10 +117,16 @@ class TeleopApp:
         self.server.on_client_disconnect(self._on_disconnect)
 
     # -- scene ---------------------------------------------------------------------------------
-    def _build_scene(self) -> None:
+    def _build_scene(self, reuse: SceneView | None = None) -> None:
+        """The 3-D view of the engine's scene: `reuse`, the previous scene's view, keeps
+        what the new scene shares with it (`SceneView.rebuild`)."""
         e = self.engine
         markers = getattr(e.sim.task, "marker_geom_ids", None)
-        self.scene_view = SceneView(self.server, e.sim.model, e.snapshot(), marker_geoms=markers)
+        if reuse is None:
+            self.scene_view = SceneView(self.server, e.sim.model, e.snapshot(), marker_geoms=markers)
+        else:
+            reuse.rebuild(e.sim.model, e.snapshot(), marker_geoms=markers)
+            self.scene_view = reuse
         e.session.listeners.append(self._on_tick)
 
     def _on_tick(self, rec) -> None:  # on the 500 Hz loop: keep the task status only
@@ -131,11 +137,13 @@ class TeleopApp:
         self.recording.stop() if self.recording.recording else None
         with self.engine.lock:
             show = self.scene_view.show_truth
-            self.scene_view.remove()
-            self.engine.rebuild(task, variation, seed)
-            self._last_task = None
-            self._build_scene()
-            self.scene_view.show_truth = show
+
+            def view() -> None:  # the new scene's view, built while its loop waits
+                self._last_task = None
+                self._build_scene(reuse=self.scene_view)
+                self.scene_view.show_truth = show
+
+            self.engine.rebuild(task, variation, seed, before_start=view)
         self.snap_gizmos()
 
     def snap_gizmos(self) -> None:

@@ -183,8 +183,18 @@ class TeleopEngine:
                 self.operator.hold_weights(self.operator._w_to)
         self.snap_to_hands()
 
-    def rebuild(self, task: str | None = None, variation: str | None = None, seed: int | None = None) -> None:
-        """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran."""
+    def rebuild(
+        self,
+        task: str | None = None,
+        variation: str | None = None,
+        seed: int | None = None,
+        *,
+        before_start: Callable[[], object] | None = None,
+    ) -> None:
+        """A new scene (or the same one reset): stops the loop, builds, restarts it if it ran.
+        before_start: called once the new scene is built, before its loop starts (the page
+        builds its 3-D view of the new scene there, so that work does not compete with the
+        new loop's first ticks for the interpreter)."""
         with self._policy_lock:
             self.policy = None  # policy and script mode end with their scene
             self.held_policy = None
@@ -198,6 +208,8 @@ class TeleopEngine:
                 self.seed if seed is None else seed,
                 previous=self.operator,
             )
+            if before_start is not None:
+                before_start()
             if was_running:
                 self.runner.start()
         for cb in self.on_rebuild:

@@ -118,6 +118,10 @@ class SimRunner:
         self.late_ticks = 0
         self.reanchors = 0
         self.ticks_run = 0
+        # perf_counter [s] at the end of the first and of the latest tick (None before any):
+        # the gap between one runner's last tick and the next one's first is a scene reset's pause.
+        self.first_tick_at: float | None = None
+        self.last_tick_at: float | None = None
         self._snapshot: SceneSnapshot = self._read_snapshot(-1)
 
     # -- snapshots ---------------------------------------------------------------------------
@@ -142,10 +146,14 @@ class SimRunner:
         with self._lock:
             self._snapshot = snap
 
+    def recent_tick_seconds(self, last: int) -> list[float]:
+        """The compute times [s] of the `last` ticks kept (oldest first)."""
+        return list(self.tick_seconds)[-last:] if last > 0 else []
+
     def tick_p99_ms(self, last: int) -> float:
         """The 99th percentile [ms] of the compute time of the `last` ticks kept (nan with
         none)."""
-        recent = list(self.tick_seconds)[-last:] if last > 0 else []
+        recent = self.recent_tick_seconds(last)
         return 1e3 * float(np.percentile(recent, 99)) if recent else float("nan")
 
     def snapshot(self) -> SceneSnapshot:
@@ -163,6 +171,9 @@ class SimRunner:
         now = time.perf_counter()
         self.tick_seconds.append(now - start)
         self.ticks_run += 1
+        self.last_tick_at = now
+        if self.first_tick_at is None:
+            self.first_tick_at = now
         if now - self._rate_t0 >= 0.5:
             self.sim_rate = self._tick_count / (now - self._rate_t0)
             self._tick_count, self._rate_t0 = 0, now

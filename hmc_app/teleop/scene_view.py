@@ -82,13 +82,9 @@ class SceneView:
         self.frames: dict[int, viser.FrameHandle] = {}
         self.dynamic: list[int] = []
         self.geom_handles: dict[int, viser.BoxHandle | viser.IcosphereHandle | viser.MeshHandle] = {}
-        self._extra: list = []
-        self._marker_geoms = np.asarray(marker_geoms) if marker_geoms is not None else np.zeros(0, int)
-        self._marker_state = np.zeros(len(self._marker_geoms), bool)
-        self._build(snapshot)
-        self._dynamic_index = np.asarray(self.dynamic, dtype=int)
-        self._sent_pos: np.ndarray | None = None  # (n, 3) the poses last sent, per moving body
-        self._sent_quat: np.ndarray | None = None
+        # Scene-node name -> (what it looks like, its handles): what `rebuild` keeps.
+        self._nodes: dict[str, tuple[tuple, list]] = {}
+        self._start(snapshot, marker_geoms, {})
         self.estimate_arrows = server.scene.add_arrows(
             f"{root}/force_estimate",
             np.zeros((2, 2, 3)),
@@ -109,7 +105,65 @@ class SceneView:
         self.labels = [server.scene.add_label(f"{root}/force_label_{h}", "", font_screen_scale=0.7) for h in range(2)]
         self.show_truth = False
 
-    def _build(self, snap: SceneSnapshot) -> None:
+    def rebuild(
+        self, model: mujoco.MjModel, snapshot: SceneSnapshot, *, marker_geoms: np.ndarray | None = None
+    ) -> None:
+        """Show a new scene (a reset or another task) on the same server. A geom whose node
+        name and look (type, size, colour, local pose, mesh) are unchanged keeps its handle,
+        so a reset re-sends only what changed (the task's objects), not the robot's meshes;
+        every body frame is re-posed from `snapshot`, the rest removed or added."""
+        old, self._nodes = self._nodes, {}
+        self.model = model
+        self.frames, self.dynamic, self.geom_handles = {}, [], {}
+        self._start(snapshot, marker_geoms, old)
+        _drop(old)
+        for g in self._marker_geoms:  # a kept marker may still show the last scene's erasing
+            h = self.geom_handles.get(int(g))
+            if h is not None:
+                h.color = _rgb(model.geom_rgba[g])
+
+    def _start(self, snap: SceneSnapshot, marker_geoms, reuse: dict[str, tuple[tuple, list]]) -> None:
+        self._marker_geoms = np.asarray(marker_geoms) if marker_geoms is not None else np.zeros(0, int)
+        self._marker_state = np.zeros(len(self._marker_geoms), bool)
+        self._build(snap, reuse)
+        self._dynamic_index = np.asarray(self.dynamic, dtype=int)
+        self._sent_pos: np.ndarray | None = None  # (n, 3) the poses last sent, per moving body
+        self._sent_quat: np.ndarray | None = None
+
+    def _frame(self, b: int, snap: SceneSnapshot, reuse: dict[str, tuple[tuple, list]]) -> None:
+        m = self.model
+        name = f"{self.root}/body_{b}"
+        kept = reuse.pop(name, None)
+        if kept is not None:
+            frame = kept[1][0]
+            frame.position, frame.wxyz = snap.body_pos[b], snap.body_quat[b]
+        else:
+            frame = self.server.scene.add_frame(
+                name, show_axes=False, position=snap.body_pos[b], wxyz=snap.body_quat[b]
+            )
+        self.frames[b] = frame
+        self._nodes[name] = ((), [frame])
+        if m.body_weldid[b] != 0 or m.body_mocapid[b] >= 0:
+            self.dynamic.append(b)
+
+    def _look(self, g: int) -> tuple:
+        """What geom `g` looks like: type, size, colour, local pose and, for a mesh, its data."""
+        m = self.model
+        look = (
+            int(m.geom_type[g]),
+            *np.round(m.geom_size[g], 6),
+            *np.round(m.geom_rgba[g], 4),
+            *np.round(m.geom_pos[g], 6),
+            *np.round(m.geom_quat[g], 6),
+        )
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            mid = int(m.geom_dataid[g])
+            va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
+            fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
+            look += (hash(m.mesh_vert[va : va + vn].tobytes()), hash(m.mesh_face[fa : fa + fn].tobytes()))
+        return look
+
+    def _build(self, snap: SceneSnapshot, reuse: dict[str, tuple[tuple, list]]) -> None:
         m = self.model
         s = self.server.scene
         s.set_up_direction("+z")
@@ -118,12 +172,19 @@ class SceneView:
                 continue
             b = int(m.geom_bodyid[g])
             if b not in self.frames:
-                self.frames[b] = s.add_frame(
-                    f"{self.root}/body_{b}", show_axes=False, position=snap.body_pos[b], wxyz=snap.body_quat[b]
-                )
-                if m.body_weldid[b] != 0 or m.body_mocapid[b] >= 0:
-                    self.dynamic.append(b)
+                self._frame(b, snap, reuse)
             name = f"{self.root}/body_{b}/geom_{g}"
+            look = self._look(g)
+            kept = reuse.get(name)
+            if kept is not None and kept[0] == look:
+                del reuse[name]
+                self._nodes[name] = kept
+                self.geom_handles[g] = kept[1][0]
+                continue
+            if kept is not None:  # the same node with another look: replaced (removed before the
+                for old_handle in reuse.pop(name)[1]:  # new one is added under its name)
+                    old_handle.remove()
+            extra: list = []
             rgb = _rgb(m.geom_rgba[g])
             alpha = float(m.geom_rgba[g, 3])
             opacity = None if alpha >= 1.0 else alpha
@@ -153,7 +214,7 @@ class SceneView:
                     position=m.geom_pos[g] - [0, 0, 0.001],
                     wxyz=m.geom_quat[g].copy(),
                 )
-                self._extra.append(
+                extra.append(
                     s.add_grid(
                         f"{self.root}/grid_{g}",
                         width=2 * half[0],
@@ -178,6 +239,7 @@ class SceneView:
             else:
                 continue
             self.geom_handles[g] = h
+            self._nodes[name] = (look, [h, *extra])
 
     # -- per frame -----------------------------------------------------------------------------
     def update(self, snap: SceneSnapshot) -> None:
@@ -252,7 +314,20 @@ class SceneView:
                 lbl.text = text
 
     def remove(self) -> None:
-        for f in self.frames.values():
-            f.remove()
-        for h in (self.estimate_arrows, self.truth_arrows, *self.labels, *self._extra):
+        _drop(self._nodes)
+        self._nodes = {}
+        for h in (self.estimate_arrows, self.truth_arrows, *self.labels):
             h.remove()
+
+
+def _drop(nodes: dict[str, tuple[tuple, list]]) -> None:
+    """Remove the nodes' handles: the geoms (and their grids) first, then the body frames
+    (look ``()``), so that no child is left behind on a tab that joins later."""
+    for look, handles in nodes.values():
+        if look:
+            for h in handles:
+                h.remove()
+    for look, handles in nodes.values():
+        if not look:
+            for h in handles:
+                h.remove()

@@ -21,6 +21,9 @@ def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loo
         assert r.actions.get(kind, 0) >= 1, text
     assert r.warm is not None and len([s for s in r.samples if s.t >= r.start]) >= 4, text
     assert r.memory_growth <= MEMORY_GROWTH, text
-    # the loop ran the whole time: every interval without a scene reset stepped the simulation
-    assert all(s.sim_hz > 100 for s in r.samples if not s.reset), text
+    # the loop ran the whole time: every interval stepped the simulation, those with a scene
+    # reset too (they count the old runner's ticks and the new one's), and each reset
+    # stopped it only while the next scene was built
+    assert all(s.sim_hz > 100 for s in r.samples), text
+    assert r.pauses and max(r.pauses) < 1.5, text
     assert r.ticks > 100 * r.seconds, text
