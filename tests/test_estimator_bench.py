@@ -150,3 +150,16 @@ def test_a_hand_hooking_the_drawer_handle_does_not_make_and_break_contact_every_
     assert contact.sum() > 1000 and flicker < 0.05, (int(contact.sum()), flicker)
     rel = np.linalg.norm(np.array(estimate) - np.array(truth), axis=1)[contact] / force[contact]
     assert np.median(rel) <= FLOORS[0] and np.percentile(rel, 90) <= FLOORS[1], (np.median(rel), np.percentile(rel, 90))
+
+
+def test_a_reach_that_jams_the_elbow_into_the_torso_is_flagged_as_unreliable():
+    """The unseen drawer whose reach rams the drawer front (seed 1): the elbow is pressed
+    into the torso, a second contact no palm-wrench solve separates, and the estimate is off
+    by a third or more. The robot's own self-contact check flags those contact ticks (the
+    page says "unreliable" there); in the episode that succeeds it flags none."""
+    rows = bench_estimator(["open_drawer"], kinds=["multi"], variations=["unseen"], seeds=2)
+    ok, jam = sorted(rows, key=lambda r: r.seed)
+    assert ok.success and ok.flagged_share == 0.0, ok
+    assert ok.median_rel_error_unflagged == ok.median_rel_error, ok
+    assert not jam.success and jam.self_contact_share > 0.5 and jam.median_rel_error > 0.3, jam
+    assert jam.flagged_share >= jam.self_contact_share, jam

@@ -28,7 +28,11 @@ controller uses in that run, so the hybrid expert's force loop closes on it too.
 Beside the errors, the self-contact column is the share of the contact ticks on which that
 side's arm (shoulder to hand) presses on another part of the robot with more than
 `CONTACT_FORCE` (the simulator's normal forces, summed): a load on the arm's joints that no
-palm-wrench solve can tell from a palm force.
+palm-wrench solve can tell from a palm force. The flagged column is what the robot itself
+can know of that: the share of the contact ticks on which its own self-contact check
+(`hmc_app.robot.self_contact`, the robot's collision model at the reported joint angles)
+says the arm touches the body, the ticks on which the page labels the estimate unreliable;
+the next column gives the errors over the ticks it does not flag.
 
 The bias at rest: each task scene held in its initial posture (the page's starting posture)
 for `REST_SECONDS` after `SETTLE_SECONDS`, median |f_est| per hand, nothing touching.
@@ -44,6 +48,7 @@ import numpy as np
 
 from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
+from hmc_app.robot.self_contact import SelfContactCheck
 from hmc_app.vocabulary import (
     DEFAULT_PALM_WRENCH_SOLVE,
     EXPERTS,
@@ -81,9 +86,12 @@ _DEFAULT_SOLVE: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 class EstimatorRow:
     """One hand in one episode: contact ticks, mean true force [N], median / 90th percentile
     relative error [-], median normal error [N], median smallest singular value of the palm
-    Jacobian in contact [-], the median relative error against the low-passed truth [-], the share of contact ticks with the arm pressing on the robot
-    itself [-], and where the hybrid expert pressed: ticks, median set-point
-    [N] and median true normal force [N] (NaN where it did not)."""
+    Jacobian in contact [-], the median relative error against the low-passed truth [-],
+    the share of contact ticks with the arm pressing on the robot itself [-], and where the
+    hybrid expert pressed: ticks, median set-point [N] and median true normal force [N]
+    (NaN where it did not); the share of contact ticks the robot's own self-contact check
+    flagged [-] and the median / 90th percentile relative error over the others [-] (NaN
+    with none)."""
 
     task: str
     kind: str
@@ -102,6 +110,9 @@ class EstimatorRow:
     pressing_ticks: int = 0
     setpoint: float = float("nan")
     true_normal: float = float("nan")
+    flagged_share: float = 0.0
+    median_rel_error_unflagged: float = float("nan")
+    p90_rel_error_unflagged: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -122,6 +133,7 @@ class _Trace:
     normal: list[float] = field(default_factory=list)
     sigma: list[float] = field(default_factory=list)
     self_contact: list[float] = field(default_factory=list)
+    flagged: list[bool] = field(default_factory=list)
     setpoint: list[float] = field(default_factory=list)
     true_normal: list[float] = field(default_factory=list)
 
@@ -172,6 +184,7 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
     def on_session(session) -> None:
         holder["session"] = session
         holder["arms"] = _arm_geoms(session.sim.model)
+        holder["check"] = SelfContactCheck()
 
     def listener(rec) -> None:
         session = holder["session"]
@@ -184,6 +197,7 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
         normals = session.sim.palm_contact_normals()
         jacobian = session.controller.hands.jacobian
         self_contact = _self_contact(session.sim, holder["arms"])
+        flagged = holder["check"].touching(rec.state.q)
         wrench = rec.palm_wrench_estimate
         for h in range(2):
             if magnitude[h] <= CONTACT_FORCE:
@@ -197,6 +211,7 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
             t.normal.append(float(abs(normals[h] @ error)))
             t.sigma.append(float(np.linalg.svd(jacobian[h], compute_uv=False)[-1]))
             t.self_contact.append(float(self_contact[h]))
+            t.flagged.append(bool(flagged[h]))
             cmd = rec.command
             if cmd is not None and rec.weights[_HYBRID] >= HYBRID_WEIGHT:
                 hy = cmd.profiles.hybrid
@@ -219,6 +234,7 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
     for h, t in enumerate(traces):
         if not t.true:
             continue
+        trusted = np.array(t.rel)[~np.array(t.flagged)]
         rows.append(
             EstimatorRow(
                 task,
@@ -238,9 +254,16 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
                 len(t.setpoint),
                 float(np.median(t.setpoint)) if t.setpoint else float("nan"),
                 float(np.median(t.true_normal)) if t.true_normal else float("nan"),
+                float(np.mean(t.flagged)),
+                float(np.median(trusted)) if trusted.size else float("nan"),
+                float(np.percentile(trusted, 90)) if trusted.size else float("nan"),
             )
         )
     return rows
+
+
+def _percent(x: float) -> str:
+    return "-" if not np.isfinite(x) else f"{100 * x:.0f} %"
 
 
 def _controller(solve: PalmWrenchSolve, observer_gain: float | None):
@@ -329,8 +352,8 @@ def format_estimator_bench(
         "",
         "| task | kind | variation | seed | hand | success | contact ticks | mean true force [N] | median rel. error "
         "| p90 rel. error | median normal error [N] | median lag-free error | median sigma_min(J) | self-contact "
-        "| hybrid set-point [N] | true normal [N] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| flagged: arm on the body | median / p90 rel. error, not flagged | hybrid set-point [N] | true normal [N] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         pressing = f"{r.setpoint:.1f} | {r.true_normal:.1f} ({r.pressing_ticks} ticks)" if r.pressing_ticks else "- | -"
@@ -339,7 +362,8 @@ def format_estimator_bench(
             f"| {r.contact_ticks} | {r.mean_force:.1f} | {100 * r.median_rel_error:.0f} % "
             f"| {100 * r.p90_rel_error:.0f} % | {r.median_normal_error:.1f} | {100 * r.median_lag_free_error:.0f} % "
             f"| {r.median_sigma_min:.4f} "
-            f"| {100 * r.self_contact_share:.0f} % | {pressing} |"
+            f"| {100 * r.self_contact_share:.0f} % | {100 * r.flagged_share:.0f} % "
+            f"| {_percent(r.median_rel_error_unflagged)} / {_percent(r.p90_rel_error_unflagged)} | {pressing} |"
         )
     lines += [
         "",

@@ -31,7 +31,7 @@ import numpy as np
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import LEG_JOINTS, PALM_SITES, UPPER_BODY_JOINTS
 
-__all__ = ["ArmWaistIK", "IKObstacle", "HAND_GEOMS", "TORSO_GEOMS"]
+__all__ = ["ArmWaistIK", "IKObstacle", "HAND_GEOMS", "TORSO_GEOMS", "robot_only_spec"]
 
 #: Robot collision geoms that the hands must keep out of (and the geoms that count as hands).
 HAND_GEOMS: tuple[tuple[str, ...], tuple[str, ...]] = (
@@ -49,7 +49,7 @@ class IKObstacle:
     half_size: tuple[float, float, float]
 
 
-def _robot_only_spec(spec: mujoco.MjSpec, obstacles: tuple[IKObstacle, ...]) -> mujoco.MjSpec:
+def robot_only_spec(spec: mujoco.MjSpec, obstacles: tuple[IKObstacle, ...] = ()) -> mujoco.MjSpec:
     """The robot with the floating base and legs removed and the pelvis at the origin."""
     spec = spec.copy()
     for act in list(spec.actuators):
@@ -111,7 +111,7 @@ class ArmWaistIK:
 
             robot_spec = build_g1_spec()
         self.obstacles = tuple(obstacles)
-        self.model = _robot_only_spec(robot_spec, self.obstacles).compile()
+        self.model = robot_only_spec(robot_spec, self.obstacles).compile()
         m = self.model
         names = tuple(m.joint(i).name for i in range(m.njnt))
         missing = [j for j in UPPER_BODY_JOINTS if j not in names]

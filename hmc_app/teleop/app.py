@@ -261,7 +261,11 @@ class TeleopApp:
                     r = snap.pelvis_rot
                     est_world = rec.palm_wrench_estimate[:, :3] @ r.T
                     view.update_forces(
-                        snap, est_world, rec.palm_force_truth, e.session.controller.palm_wrench_conditioning()
+                        snap,
+                        est_world,
+                        rec.palm_force_truth,
+                        e.session.controller.palm_wrench_conditioning(),
+                        e.self_contact.touching(rec.state.q),
                     )
                 erased = getattr(e.sim.task, "erased", None)
                 view.update_markers(None if erased is None else np.asarray(erased).copy())

@@ -52,8 +52,10 @@ from hmc_app.control import EXPERTS, ControlTargets
 from hmc_app.control.position_controller import sag_precompensated
 from hmc_app.demos.scripted_expert import COMMAND_EVERY
 from hmc_app.errors import ConfigError, HmcError
+from hmc_app.robot.g1_description import build_g1_spec
 from hmc_app.robot.ik import ArmWaistIK, IKObstacle
 from hmc_app.robot.robot_model import RobotModel
+from hmc_app.robot.self_contact import SelfContactCheck
 from hmc_app.session import ControlSession, OperatorCommand
 from hmc_app.sim.simulation import Simulation
 from hmc_app.sim.whole_body import waist_joint_targets
@@ -156,7 +158,8 @@ class TeleopEngine:
 
             spec = load_robot_spec(self.robot_xml)
         else:
-            spec = None
+            spec = build_g1_spec()  # built once for the IK and the self-contact check
+        self.self_contact = SelfContactCheck(spec)  # the force label's "the arm touches the body"
         self.ik = ArmWaistIK(
             spec,
             dt=1.0 / OPERATOR_RATE,

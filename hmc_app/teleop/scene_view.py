@@ -286,11 +286,14 @@ class SceneView:
         force_estimate_world: np.ndarray,
         force_truth_world: np.ndarray,
         conditioning: np.ndarray | None = None,
+        self_contact: np.ndarray | None = None,
     ) -> None:
         """Arrows at the palms: forces (2, 3) [N] in the world frame, the environment's force on
         each hand. conditioning (2,): `MetaController.palm_wrench_conditioning`; below
         `WELL_CONDITIONED` the label says the estimate is unreliable instead of showing a
-        confident number."""
+        confident number; self_contact (2,) bools (`SelfContactCheck.touching`): that arm
+        touches the robot itself, a second contact the estimate cannot separate, and the
+        label says so too."""
         start = snap.palm_pos
         self.estimate_arrows.points = np.stack([start, start + FORCE_SCALE * force_estimate_world], axis=1).astype(
             np.float32
@@ -303,7 +306,9 @@ class SceneView:
         for h in range(2):
             est = float(np.linalg.norm(force_estimate_world[h]))
             text = f"{est:.1f} N"
-            if conditioning is not None and conditioning[h] < WELL_CONDITIONED:
+            if self_contact is not None and self_contact[h]:
+                text = f"~{est:.0f} N? unreliable: the arm touches the body"
+            elif conditioning is not None and conditioning[h] < WELL_CONDITIONED:
                 text = f"~{est:.0f} N? unreliable: arm near singular (sigma {conditioning[h]:.3f})"
             if self.show_truth:
                 err = float(np.linalg.norm(force_estimate_world[h] - force_truth_world[h]))
