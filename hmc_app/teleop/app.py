@@ -53,7 +53,13 @@ __all__ = ["TeleopApp", "RENDER_RATE", "SWITCH_INTERVAL"]
 
 RENDER_RATE = 40.0
 #: The interpreter's thread switch interval [s] while the page serves (`TeleopApp.start`).
-SWITCH_INTERVAL = 0.0005
+#: The loop gives the GIL up in every `mj_step` and every sleep; when it wants it back
+#: while the IK or the render thread runs Python, it waits up to this long before the
+#: holder is made to let go, so a tick's time has up to two such waits in it. Interleaved
+#: 8 s runs of the page with a hand target on a circle (no tab), five each: tick p99
+#: 1.12-1.85 ms (mean 1.57) at 0.5 ms, 0.84-1.52 (mean 1.21) at 0.1 ms, 0.94-1.60 (mean
+#: 1.29) at 0.05 ms.
+SWITCH_INTERVAL = 0.0001
 
 
 class TeleopApp:
@@ -184,7 +190,7 @@ class TeleopApp:
     # -- threads -------------------------------------------------------------------------------
     def start(self) -> None:
         """Start the simulation, operator and render threads. While the page serves, the
-        interpreter's thread switch interval is `SWITCH_INTERVAL` (0.5 ms instead of 5 ms):
+        interpreter's thread switch interval is `SWITCH_INTERVAL` (0.1 ms instead of 5 ms):
         a thread running Python code keeps the GIL up to that long, and the 500 Hz loop's
         budget is 2 ms a tick (`stop` puts the previous interval back)."""
         if self._switch_interval is None:
