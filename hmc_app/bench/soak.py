@@ -314,6 +314,8 @@ def format_soak(r: SoakReport) -> str:
         f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
         f"| the same, samples without a scene reset: worst, median | {_worst(steady):.2f} ms, "
         f"{np.median(steady) if steady else float('nan'):.2f} ms |",
+        f"| samples over the budget | {sum(1 for x in s if np.isfinite(x.tick_p99_ms) and x.tick_p99_ms > 1e3 * TICK_BUDGET)} "
+        f"of {len(s)} |",
         f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
         f"| re-anchors after a stall (> 0.1 s behind) | {sum(x.reanchors for x in s)} |",
         f"| scene resets: the loop stopped while the next scene was built (median, worst) | {len(r.pauses)}"

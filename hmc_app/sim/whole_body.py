@@ -83,6 +83,28 @@ def waist_joint_targets(cmd: WholeBodyCommand) -> np.ndarray:
     return np.array([cmd.waist_yaw, cmd.waist_roll, cmd.waist_pitch])
 
 
+#: Leg posture tables already solved, by `_leg_chain_key`: every scene (a new episode, a
+#: page reset) builds a stand-in, and the table depends on the legs alone.
+_LEG_TABLES: dict[bytes, np.ndarray] = {}
+
+
+def _leg_chain_key(model: mujoco.MjModel, heights: np.ndarray) -> bytes:
+    """What the leg table depends on: the pelvis-to-foot bodies' placements and the leg
+    joints' axes, positions and ranges (as stored in `model`), and the heights solved for."""
+    joints = [model.joint(j).id for j in LEG_JOINTS]
+    bodies = sorted({int(model.jnt_bodyid[j]) for j in joints} | {model.body("pelvis").id})
+    parts = [
+        model.body_pos[bodies],
+        model.body_quat[bodies],
+        model.body_parentid[bodies],
+        model.jnt_axis[joints],
+        model.jnt_pos[joints],
+        model.jnt_range[joints],
+        np.asarray(heights, dtype=float),
+    ]
+    return b"".join(np.ascontiguousarray(a).tobytes() for a in parts)
+
+
 class WholeBodyStandIn:
     """Turns `WholeBodyCommand`s into a pelvis target pose and leg PD commands.
 
@@ -100,7 +122,10 @@ class WholeBodyStandIn:
         self.kp_leg = np.tile(per_leg_kp, 2)
         self.kd_leg = np.tile(per_leg_kd, 2)
         self._heights = np.linspace(BASE_HEIGHT_RANGE[0], BASE_HEIGHT_RANGE[1], 15)
-        self._postures = self._solve_leg_table(model)
+        key = _leg_chain_key(model, self._heights)
+        if key not in _LEG_TABLES:  # the same legs give the same table: solved once per process
+            _LEG_TABLES[key] = self._solve_leg_table(model)
+        self._postures = _LEG_TABLES[key].copy()
         self.reset(WholeBodyCommand())
 
     # -- leg inverse kinematics, once ----------------------------------------------------

@@ -158,8 +158,9 @@ class TeleopEngine:
 
             spec = load_robot_spec(self.robot_xml)
         else:
-            spec = build_g1_spec()  # built once for the IK and the self-contact check
-        self.self_contact = SelfContactCheck(spec)  # the force label's "the arm touches the body"
+            spec = build_g1_spec()
+        if previous is None:  # the robot alone: one check serves every scene of this engine
+            self.self_contact = SelfContactCheck(spec)  # the force label's "the arm touches the body"
         self.ik = ArmWaistIK(
             spec,
             dt=1.0 / OPERATOR_RATE,
