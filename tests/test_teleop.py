@@ -519,7 +519,8 @@ def test_the_force_label_says_when_the_estimate_is_unreliable_and_not_in_the_def
         app.scene_view.update_forces(snap, forces, forces, np.array([0.1, 0.1]), np.array([False, True]))
         left, right = (label.text for label in app.scene_view.labels)
         assert left == "5.0 N" and "unreliable" in right and "touches the body" in right
-        assert not app.engine.self_contact.touching(app.engine.session.last.state.q).any()
+        last = app.engine.session.last
+        assert last is not None and not app.engine.self_contact.touching(last.state.q).any()
     finally:
         app.server.stop()
 

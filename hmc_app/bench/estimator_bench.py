@@ -48,7 +48,6 @@ import numpy as np
 
 from hmc_app.errors import ConfigError
 from hmc_app.geometry import quaternion_wxyz_to_matrix
-from hmc_app.robot.self_contact import SelfContactCheck
 from hmc_app.vocabulary import (
     DEFAULT_PALM_WRENCH_SOLVE,
     EXPERTS,
@@ -184,6 +183,8 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
     def on_session(session) -> None:
         holder["session"] = session
         holder["arms"] = _arm_geoms(session.sim.model)
+        from hmc_app.robot.self_contact import SelfContactCheck  # loads MuJoCo: not at the CLI's import
+
         holder["check"] = SelfContactCheck()
 
     def listener(rec) -> None:
