@@ -9,7 +9,10 @@ a task starts here; the `Literal` types let the type checker hold every other us
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Final, Literal, get_args
+
+from hmc_app.errors import ConfigError
 
 __all__ = [
     "ExpertName",
@@ -28,6 +31,8 @@ __all__ = [
     "DEFAULT_PALM_WRENCH_SOLVE",
     "UNNAMED_PALM_WRENCH_SOLVE",
     "UNNAMED_OBSERVER_GAIN",
+    "PalmEstimate",
+    "UNNAMED_ESTIMATE",
 ]
 
 #: An expert controller of the HMC-Controller (the paper's four modalities).
@@ -71,3 +76,28 @@ UNNAMED_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "arm"
 #: name one: made when 40 1/s was the controller's only gain. With the solve it defines what
 #: the recorded estimate means (the observer low-passes the contact torque at K_o).
 UNNAMED_OBSERVER_GAIN: Final[float] = 40.0
+
+
+@dataclass(frozen=True)
+class PalmEstimate:
+    """What a recorded or read palm-wrench estimate means: the solve that turns the joint
+    residual into palm wrenches and the momentum observer's gain K_o [1/s] that low-passes
+    the contact torque. Recordings, datasets, checkpoints and the controller carry it as
+    one value; two estimates are the same proprioception only when both parts agree."""
+
+    solve: PalmWrenchSolve
+    observer_gain: float
+
+    def __post_init__(self) -> None:
+        if self.solve not in PALM_WRENCH_SOLVES:
+            raise ConfigError(f"palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, got {self.solve!r}")
+        gain = self.observer_gain
+        if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not 0 < gain < float("inf"):
+            raise ConfigError(f"observer_gain must be a positive number [1/s], got {gain!r}")
+
+    def __str__(self) -> str:
+        return f"the {self.solve!r} solve at {self.observer_gain:g} 1/s"
+
+
+#: The estimate of a recording, dataset or checkpoint that names neither part.
+UNNAMED_ESTIMATE: Final[PalmEstimate] = PalmEstimate(UNNAMED_PALM_WRENCH_SOLVE, UNNAMED_OBSERVER_GAIN)

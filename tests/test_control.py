@@ -807,7 +807,7 @@ def test_changing_the_observer_gain_under_a_push_does_not_jump_the_estimate():
     push = rig.push_palm(np.array([0.0, 0.0, 15.0]))
     rig.run(1.0, command, push)
     before = rig.mc.palm_wrench[1, :3].copy()
-    rig.mc.set_observer_gain(80.0)
+    rig.mc.set_estimate(dataclasses.replace(rig.mc.config.estimate, observer_gain=80.0))
     rig.run(rig.sim.control_dt, command, push)
     after = rig.mc.palm_wrench[1, :3].copy()
     rig.run(0.5, command, push)

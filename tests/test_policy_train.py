@@ -790,5 +790,5 @@ def test_a_policy_carries_its_datasets_observer_gain_into_its_rollouts(dataset, 
     assert operator.session.controller.config.observer_gain == 40.0
     assert operator.session.controller.observer.gain == 40.0
     save_checkpoint(tmp_path / "slow", slow)
-    with pytest.raises(ConfigError, match="observer at 40 1/s"):
+    with pytest.raises(ConfigError, match="solve at 40 1/s, the dataset holds ones of"):
         train(_cfg(dataset, tmp_path / "ft", stage="finetune", init=str(tmp_path / "slow"), steps=1), None)

@@ -36,3 +36,23 @@ def test_the_vocabulary_imports_nothing_heavy():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_a_palm_estimate_is_one_checked_value_of_solve_and_gain():
+    """Recordings, datasets, checkpoints and the controller carry the estimate as one value:
+    equal only when both parts agree, and refused with a one-line error when either is bad."""
+    import pytest
+
+    from hmc_app.control.meta_controller import MetaControllerConfig
+    from hmc_app.errors import ConfigError
+    from hmc_app.vocabulary import UNNAMED_ESTIMATE, PalmEstimate
+
+    assert PalmEstimate("arm", 40.0) == UNNAMED_ESTIMATE != PalmEstimate("arm", 80.0)
+    assert str(PalmEstimate("joint", 80.0)) == "the 'joint' solve at 80 1/s"
+    for solve, gain in (("palm", 80.0), ("joint", 0.0), ("joint", float("nan")), ("joint", True)):
+        with pytest.raises(ConfigError):
+            PalmEstimate(solve, gain)  # type: ignore[arg-type]
+    config = MetaControllerConfig().reading(UNNAMED_ESTIMATE)
+    assert config.estimate == UNNAMED_ESTIMATE and config.palm_wrench_solve == "arm"
+    with pytest.raises(ConfigError):
+        MetaControllerConfig(observer_gain=-1.0)

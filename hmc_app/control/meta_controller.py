@@ -96,7 +96,14 @@ from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import IMU_IN_PELVIS, UPPER_BODY_JOINTS, torque_limits
 from hmc_app.robot.robot_interface import MotorCommand, RobotState
 from hmc_app.robot.robot_model import RobotModel
-from hmc_app.vocabulary import DEFAULT_PALM_WRENCH_SOLVE, EXPERTS, PALM_SITES, PALM_WRENCH_SOLVES, PalmWrenchSolve
+from hmc_app.vocabulary import (
+    DEFAULT_PALM_WRENCH_SOLVE,
+    EXPERTS,
+    PALM_SITES,
+    PALM_WRENCH_SOLVES,
+    PalmEstimate,
+    PalmWrenchSolve,
+)
 
 __all__ = [
     "EXPERTS",
@@ -166,17 +173,22 @@ class MetaControllerConfig:
     palm_wrench_solve: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 
     def __post_init__(self) -> None:
-        if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
-            raise ConfigError(
-                f"MetaControllerConfig.palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, "
-                f"got {self.palm_wrench_solve!r}"
-            )
-        for name in ("torque_cutoff_hz", "torque_rate_limit", "watchdog_timeout", "damping_kd", "observer_gain"):
+        self.estimate  # noqa: B018  (validates the solve and the gain)
+        for name in ("torque_cutoff_hz", "torque_rate_limit", "watchdog_timeout", "damping_kd"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
                 raise ConfigError(f"MetaControllerConfig.{name} must be positive")
         if not np.isfinite(self.parameter_time_constant) or self.parameter_time_constant < 0:
             raise ConfigError("MetaControllerConfig.parameter_time_constant must be >= 0")
+
+    @property
+    def estimate(self) -> PalmEstimate:
+        """The palm-wrench estimate this configuration makes (solve and observer gain)."""
+        return PalmEstimate(self.palm_wrench_solve, self.observer_gain)
+
+    def reading(self, estimate: PalmEstimate) -> MetaControllerConfig:
+        """This configuration making `estimate` (a policy's, a recording's)."""
+        return dataclasses.replace(self, palm_wrench_solve=estimate.solve, observer_gain=float(estimate.observer_gain))
 
 
 @dataclass(frozen=True)
@@ -849,17 +861,13 @@ class MetaController:
             c(targets.palm_velocity, dtype=float),
         )
 
-    def set_palm_wrench_solve(self, solve: PalmWrenchSolve) -> None:
-        """Solve the palm wrenches with `solve` ("joint" or "arm") from the next tick on.
-        The observer's residual carries over and neither solve keeps state, so the
-        estimate does not jump beyond the difference between the two solves."""
-        self.config = dataclasses.replace(self.config, palm_wrench_solve=solve)  # validates
-        self._params[_P_JOINT_WRENCH] = 1.0 if solve == "joint" else 0.0
-
-    def set_observer_gain(self, gain: float) -> None:
-        """The momentum observer's gain K_o [1/s] from the next tick on; the residual carries
-        over (`MomentumObserver.set_gain`), so the estimate does not jump."""
-        self.config = dataclasses.replace(self.config, observer_gain=float(gain))  # validates
+    def set_estimate(self, estimate: PalmEstimate) -> None:
+        """Estimate the palm wrenches as `estimate` says (its solve, "joint" or "arm", and
+        its observer gain K_o [1/s]) from the next tick on. The observer's residual carries
+        over (`MomentumObserver.set_gain`) and neither solve keeps state, so the estimate
+        does not jump beyond the difference between the two solves."""
+        self.config = self.config.reading(estimate)  # validates
+        self._params[_P_JOINT_WRENCH] = 1.0 if estimate.solve == "joint" else 0.0
         self.observer.set_gain(self.config.observer_gain)
         self._params[_P_OBSERVER_GAIN] = self.config.observer_gain
 

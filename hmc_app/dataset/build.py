@@ -30,7 +30,7 @@ from hmc_app.errors import ConfigError, DatasetError
 from hmc_app.record.curation import CURATION_FILE, discarded
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.episode_reader import episode_files
-from hmc_app.vocabulary import UNNAMED_OBSERVER_GAIN, UNNAMED_PALM_WRENCH_SOLVE
+from hmc_app.vocabulary import UNNAMED_ESTIMATE, PalmEstimate
 
 __all__ = ["build_dataset", "collect_recordings"]
 
@@ -61,17 +61,18 @@ def collect_recordings(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def _check_inputs(files: list[Path], recover: bool) -> tuple[str, float]:
+def _check_inputs(files: list[Path], recover: bool) -> PalmEstimate:
     """Fail on the first unusable file, or on recordings of two palm-wrench solves or two
-    observer gains, before any building starts; returns the recordings' one solve and gain."""
+    observer gains, before any building starts; returns the recordings' one estimate."""
     from hmc_app.record import check_recording
 
     solves: set[str] = set()
     gains: set[float] = set()
     for p in files:
         report = check_recording(p)  # RecordingError (an HmcError) for missing / not MCAP / foreign files
-        solves.add(_palm_wrench_solve(report.meta))
-        gains.add(_observer_gain(p, report.meta))
+        estimate = _estimate(p, report.meta)
+        solves.add(estimate.solve)
+        gains.add(estimate.observer_gain)
         if not report.closed_cleanly and not recover:
             raise DatasetError(
                 f"{p}: the recording was not closed cleanly ({report.problem or 'no result record'}); "
@@ -88,29 +89,23 @@ def _check_inputs(files: list[Path], recover: bool) -> tuple[str, float]:
             f"the recordings mix observer gains ({', '.join(f'{g:g} 1/s' for g in sorted(gains))}): their estimated "
             "palm wrenches, part of the proprioception, follow contact at different speeds; build one dataset per gain"
         )
-    return solves.pop(), gains.pop()
+    return estimate
 
 
-def _palm_wrench_solve(meta: dict) -> str:
-    """A recording's palm-wrench solve; recordings made before the key existed all used the
-    arm-only solve."""
-    return meta.get("palm_wrench_solve") or UNNAMED_PALM_WRENCH_SOLVE
-
-
-def _observer_gain(path: Path | None, meta: dict) -> float:
-    """A recording's momentum-observer gain K_o [1/s]; recordings made before the key existed
-    all used `UNNAMED_OBSERVER_GAIN`."""
+def _estimate(path: Path | None, meta: dict) -> PalmEstimate:
+    """A recording's palm-wrench estimate (solve and momentum-observer gain K_o [1/s]); a
+    part a recording made before its key does not name is `UNNAMED_ESTIMATE`'s."""
+    solve = meta.get("palm_wrench_solve") or UNNAMED_ESTIMATE.solve
     raw = meta.get("observer_gain")
-    if not raw:
-        return UNNAMED_OBSERVER_GAIN
     try:
-        gain = float(raw)
+        gain = float(raw) if raw else UNNAMED_ESTIMATE.observer_gain
     except ValueError:
         gain = float("nan")
-    if not (0 < gain < float("inf")):
+    try:
+        return PalmEstimate(solve, gain)
+    except ConfigError as exc:
         where = f"{path}: " if path is not None else ""
-        raise DatasetError(f"{where}its observer_gain metadata {raw!r} is not a positive number [1/s]")
-    return gain
+        raise DatasetError(f"{where}its palm-wrench estimate metadata is unusable: {exc}") from None
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -165,7 +160,7 @@ def build_dataset(
     files = collect_recordings(recordings)
     out = Path(out)
     _check_out(out, overwrite)
-    solve, gain = _check_inputs(files, recover)
+    estimate = _check_inputs(files, recover)
     settings = SampleSettings(
         float(rate),
         int(image_size),
@@ -183,7 +178,7 @@ def build_dataset(
 
     tmp = staging_folder(out)
     try:
-        _build_into(tmp, files, settings, solve, gain, log, workers)
+        _build_into(tmp, files, settings, estimate, log, workers)
         move_into_place(tmp, out, holds=is_dataset)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -226,6 +221,7 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
     tag = "" if ep.closed_cleanly else " (recovered)"
     if s.interventions_only:
         tag += f", {len(segments)} intervention(s)"
+    estimate = _estimate(p, meta)
     entry = {
         "file": str(p.resolve()),
         "name": p.stem,
@@ -241,8 +237,8 @@ def _read_part(job: tuple[int, Path, SampleSettings, Path]) -> dict[str, Any]:
         "stages": result.get("stages", {}),
         "closed_cleanly": ep.closed_cleanly,
         "position_only": s.position_only,
-        "palm_wrench_solve": _palm_wrench_solve(meta),
-        "observer_gain": _observer_gain(None, meta),
+        "palm_wrench_solve": estimate.solve,
+        "observer_gain": estimate.observer_gain,
         "duration": ep.duration,
         "phases": phases,
     }
@@ -292,8 +288,7 @@ def _build_into(
     tmp: Path,
     files: list[Path],
     s: SampleSettings,
-    solve: str,
-    gain: float,
+    estimate: PalmEstimate,
     log: Callable[[str], None],
     workers: int = 1,
 ) -> None:
@@ -355,8 +350,8 @@ def _build_into(
         "position_only": s.position_only,
         "interventions_only": s.interventions_only,
         "recover": s.recover,
-        "palm_wrench_solve": solve,
-        "observer_gain": gain,
+        "palm_wrench_solve": estimate.solve,
+        "observer_gain": estimate.observer_gain,
         "router_filter": {
             "kind": "first-order low-pass of the modality one-hot, run forward at the control rate",
             "time_constant_s": s.router_tau,

@@ -13,9 +13,9 @@ from typing import Literal, get_args
 from hmc_app.errors import ConfigError
 from hmc_app.vocabulary import (
     EXPERTS,
-    PALM_WRENCH_SOLVES,
     UNNAMED_OBSERVER_GAIN,
     UNNAMED_PALM_WRENCH_SOLVE,
+    PalmEstimate,
     PalmWrenchSolve,
 )
 
@@ -124,12 +124,7 @@ class HMCPolicyConfig:
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
-        if self.palm_wrench_solve not in PALM_WRENCH_SOLVES:
-            raise ConfigError(
-                f"palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, got {self.palm_wrench_solve!r}"
-            )
-        if not (isinstance(self.observer_gain, (int, float)) and 0 < self.observer_gain < float("inf")):
-            raise ConfigError(f"observer_gain must be a positive number [1/s], got {self.observer_gain!r}")
+        self.estimate  # noqa: B018  (validates the solve and the gain)
         positive = (
             "image_size",
             "vis_grid",
@@ -168,6 +163,11 @@ class HMCPolicyConfig:
         if self.lambda_action < 0 or self.lambda_router < 0:
             raise ConfigError("HMCPolicyConfig.lambda_action and lambda_router must be >= 0")
         object.__setattr__(self, "expert_masks", tuple(tuple(int(x) for x in m) for m in self.expert_masks))
+
+    @property
+    def estimate(self) -> PalmEstimate:
+        """The palm-wrench estimate the policy reads (its data's solve and observer gain)."""
+        return PalmEstimate(self.palm_wrench_solve, self.observer_gain)
 
     @property
     def n_experts(self) -> int:

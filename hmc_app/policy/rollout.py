@@ -297,11 +297,7 @@ def load_routed(checkpoint, routing: str | None = None) -> tuple[HMCPolicy, Meta
     if routing != "hard":
         return load_policy(checkpoint, router=routing), None
     policy = load_policy(checkpoint, router="argmax")
-    return policy, MetaControllerConfig(
-        hard_switch=True,
-        palm_wrench_solve=policy.config.palm_wrench_solve,
-        observer_gain=policy.config.observer_gain,
-    )
+    return policy, MetaControllerConfig(hard_switch=True).reading(policy.config.estimate)
 
 
 @dataclass(frozen=True)
@@ -337,9 +333,7 @@ def rollout_operator(
     its own tick, as a dataset sample does, at a fraction of the cost of rendering every
     action. controller: the HMC-Controller's configuration (default: its defaults, with the
     palm-wrench solve and the observer gain the policy was trained on)."""
-    config = controller or MetaControllerConfig(
-        palm_wrench_solve=policy.config.palm_wrench_solve, observer_gain=policy.config.observer_gain
-    )
+    config = controller or MetaControllerConfig().reading(policy.config.estimate)
     session = ControlSession(sim, config=config)
     return PolicyOperator(policy, session, rate=rate, execute=execute, ensemble=ensemble)
 

@@ -34,7 +34,7 @@ from hmc_app.errors import ConfigError
 from hmc_app.policy.checkpoint import load_policy, load_train_state, save_checkpoint
 from hmc_app.policy.config import LR_SCHEDULES, HMCPolicyConfig, TrainConfig
 from hmc_app.policy.hmc_policy import HMCPolicy
-from hmc_app.vocabulary import UNNAMED_OBSERVER_GAIN, UNNAMED_PALM_WRENCH_SOLVE
+from hmc_app.vocabulary import UNNAMED_ESTIMATE, PalmEstimate
 
 __all__ = [
     "TrainConfig",
@@ -81,21 +81,20 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
         image_size=int(image),
         wbc_dim=int(ds.arrays["whole_body"].shape[1]),
         action_names=tuple(layout.names),
-        palm_wrench_solve=dataset_palm_wrench_solve(ds),
-        observer_gain=dataset_observer_gain(ds),
+        palm_wrench_solve=dataset_estimate(ds).solve,
+        observer_gain=dataset_estimate(ds).observer_gain,
     )
 
 
-def dataset_palm_wrench_solve(ds) -> str:
-    """How the palm wrenches of dataset `ds`'s proprioception were solved (datasets built
-    before the key: the arm-only solve, the only one then)."""
-    return str(ds.meta.get("palm_wrench_solve", UNNAMED_PALM_WRENCH_SOLVE))
-
-
-def dataset_observer_gain(ds) -> float:
-    """The momentum-observer gain K_o [1/s] behind dataset `ds`'s palm wrenches (datasets
-    built before the key: `UNNAMED_OBSERVER_GAIN`, the only gain then)."""
-    return float(ds.meta.get("observer_gain", UNNAMED_OBSERVER_GAIN))
+def dataset_estimate(ds) -> PalmEstimate:
+    """What the palm wrenches of dataset `ds`'s proprioception are: their solve and the
+    momentum-observer gain K_o [1/s] behind them (a dataset built before a key names it:
+    `UNNAMED_ESTIMATE`'s part, the only one then)."""
+    meta = ds.meta
+    return PalmEstimate(
+        str(meta.get("palm_wrench_solve", UNNAMED_ESTIMATE.solve)),  # type: ignore[arg-type]  (checked there)
+        float(meta.get("observer_gain", UNNAMED_ESTIMATE.observer_gain)),
+    )
 
 
 def episode_time(ds, indices: np.ndarray) -> np.ndarray:
@@ -238,15 +237,10 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
         if cfg.lambda_router is not None:
             model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
-    if model.config.palm_wrench_solve != dataset_palm_wrench_solve(ds):
+    if model.config.estimate != dataset_estimate(ds):
         raise ConfigError(
-            f"the model reads palm wrenches of the {model.config.palm_wrench_solve!r} solve, the dataset holds "
-            f"{dataset_palm_wrench_solve(ds)!r} ones: train on a dataset recorded with the same solve"
-        )
-    if model.config.observer_gain != dataset_observer_gain(ds):
-        raise ConfigError(
-            f"the model reads palm wrenches of an observer at {model.config.observer_gain:g} 1/s, the dataset holds "
-            f"ones at {dataset_observer_gain(ds):g} 1/s: train on a dataset recorded with the same gain"
+            f"the model reads palm wrenches of {model.config.estimate}, the dataset holds ones of "
+            f"{dataset_estimate(ds)}: train on a dataset recorded with the same solve and observer gain"
         )
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(

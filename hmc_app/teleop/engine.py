@@ -63,7 +63,7 @@ from hmc_app.teleop.latency import LatencyTrace
 from hmc_app.teleop.loop_priority import LOOP_PRIORITY
 from hmc_app.teleop.operator_state import OperatorState
 from hmc_app.teleop.runner import RateMeter, SceneSnapshot, SimRunner
-from hmc_app.vocabulary import PalmWrenchSolve
+from hmc_app.vocabulary import PalmEstimate
 
 if TYPE_CHECKING:  # torch loads only when policy mode starts
     from hmc_app.demos.scripted_expert import PhaseChange, ScriptedExpert
@@ -128,7 +128,7 @@ class TeleopEngine:
         self._script_ticks = 0
         self._script_logged = 0
         # The controller's own palm-wrench solve and observer gain, while a policy's are in use.
-        self._page_estimate: tuple[PalmWrenchSolve, float] | None = None
+        self._page_estimate: PalmEstimate | None = None
         self._paused = True  # no operator tick since the start or the last page tick that did not drive
         self._policy_lock = threading.Lock()  # the loop thread's policy action against start/stop
         self.operator_inputs = 0  # hand-target moves so far (gizmo drags: `set_hand_target`)
@@ -276,24 +276,18 @@ class TeleopEngine:
         m = ensemble_coefficient(ensemble, None)  # a bad coefficient fails before the policy loads
         policy = load_policy(checkpoint)
         controller = self.session.controller
-        solve, gain = policy.config.palm_wrench_solve, policy.config.observer_gain
-        if solve != controller.config.palm_wrench_solve and recording:
+        estimate, page = policy.config.estimate, controller.config.estimate
+        if estimate != page and recording:
             raise ConfigError(
-                f"{Path(checkpoint).name} reads palm wrenches of the {solve!r} solve and this recording holds "
-                f"{controller.config.palm_wrench_solve!r} ones: stop the recording first"
-            )
-        if gain != controller.config.observer_gain and recording:
-            raise ConfigError(
-                f"{Path(checkpoint).name} reads palm wrenches of an observer at {gain:g} 1/s and this recording "
-                f"holds ones at {controller.config.observer_gain:g} 1/s: stop the recording first"
+                f"{Path(checkpoint).name} reads palm wrenches of {estimate} and this recording holds ones of "
+                f"{page}: stop the recording first"
             )
         with self.lock:
             self.stop_policy(snap=False)
             self.stop_script(snap=False)
-            # The policy's proprioception means what it meant in training: its own solve and gain.
-            self._page_estimate = (controller.config.palm_wrench_solve, controller.config.observer_gain)
-            controller.set_palm_wrench_solve(solve)
-            controller.set_observer_gain(gain)
+            # The policy's proprioception means what it meant in training: its own estimate.
+            self._page_estimate = page
+            controller.set_estimate(estimate)
             # The simulation thread renders (it owns EGL) a frame every action's period; the
             # first action waits for a tick with a frame, so every action has one of its own.
             op = PolicyOperator(
@@ -309,9 +303,7 @@ class TeleopEngine:
     def _restore_page_estimate(self) -> None:
         """The controller's own palm-wrench solve and observer gain again, after a policy's."""
         if self._page_estimate is not None:
-            solve, gain = self._page_estimate
-            self.session.controller.set_palm_wrench_solve(solve)
-            self.session.controller.set_observer_gain(gain)
+            self.session.controller.set_estimate(self._page_estimate)
             self._page_estimate = None
 
     def stop_policy(self, *, snap: bool = True) -> None:
