@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hmc_app.bench.estimator_bench import _arm_geoms, _self_contact
+from hmc_app.bench.estimator_bench import _self_contact
 from hmc_app.demos.demos import run_episode
-from hmc_app.robot.self_contact import SelfContactCheck
+from hmc_app.robot.self_contact import SelfContactCheck, arm_geoms
 from hmc_app.sim.simulation import Simulation
 
 
@@ -19,7 +19,7 @@ def test_the_robot_sees_its_elbow_pressed_into_its_torso_from_joint_angles_alone
     flags, truth = [], []
 
     def on_session(session) -> None:
-        holder["sim"], holder["arms"] = session.sim, _arm_geoms(session.sim.model)
+        holder["sim"], holder["arms"] = session.sim, arm_geoms(session.sim.model)
 
     def listener(rec) -> None:
         flags.append(check.touching(rec.state.q))

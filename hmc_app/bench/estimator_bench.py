@@ -137,19 +137,6 @@ class _Trace:
     true_normal: list[float] = field(default_factory=list)
 
 
-def _arm_geoms(model) -> np.ndarray:
-    """(2, ngeom) masks of the geoms of each arm, shoulder to hand."""
-    out = np.zeros((2, model.ngeom), dtype=bool)
-    for h, side in enumerate(HANDS):
-        root = model.body(f"{side}_shoulder_pitch_link").id
-        bodies = {root}
-        for b in range(root + 1, model.nbody):
-            if model.body_parentid[b] in bodies:
-                bodies.add(b)
-        out[h] = np.isin(model.geom_bodyid, list(bodies))
-    return out
-
-
 def _self_contact(sim, arm_geoms: np.ndarray) -> np.ndarray:
     """Per arm, the total normal force [N] of its contacts with other parts of the robot."""
     import mujoco
@@ -182,9 +169,9 @@ def _episode_rows(job: tuple) -> list[EstimatorRow]:
 
     def on_session(session) -> None:
         holder["session"] = session
-        holder["arms"] = _arm_geoms(session.sim.model)
-        from hmc_app.robot.self_contact import SelfContactCheck  # loads MuJoCo: not at the CLI's import
+        from hmc_app.robot.self_contact import SelfContactCheck, arm_geoms  # loads MuJoCo: not at the CLI's import
 
+        holder["arms"] = arm_geoms(session.sim.model)
         holder["check"] = SelfContactCheck()
 
     def listener(rec) -> None:

@@ -73,6 +73,7 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
     masks = tuple(tuple(int(x) for x in layout.head_mask(e)) for e in base.experts)
     image = ds.arrays["image"].shape[1]
     proprio = int(ds.arrays["proprio"].shape[1]) + (1 if base.time_input else 0)
+    estimate = dataset_estimate(ds)
     return base.replace(
         action_dim=layout.size,
         expert_masks=masks,
@@ -81,8 +82,8 @@ def policy_config_for(ds, base: HMCPolicyConfig | None = None) -> HMCPolicyConfi
         image_size=int(image),
         wbc_dim=int(ds.arrays["whole_body"].shape[1]),
         action_names=tuple(layout.names),
-        palm_wrench_solve=dataset_estimate(ds).solve,
-        observer_gain=dataset_estimate(ds).observer_gain,
+        palm_wrench_solve=estimate.solve,
+        observer_gain=estimate.observer_gain,
     )
 
 
@@ -237,10 +238,11 @@ def train(cfg: TrainConfig, model_config: HMCPolicyConfig | None = None, *, log=
         model.config = model.config.replace(router=cfg.router or ("position" if cfg.stage == "pretrain" else "soft"))
         if cfg.lambda_router is not None:
             model.config = model.config.replace(lambda_router=float(cfg.lambda_router))
-    if model.config.estimate != dataset_estimate(ds):
+    data_estimate = dataset_estimate(ds)
+    if model.config.estimate != data_estimate:
         raise ConfigError(
             f"the model reads palm wrenches of {model.config.estimate}, the dataset holds ones of "
-            f"{dataset_estimate(ds)}: train on a dataset recorded with the same solve and observer gain"
+            f"{data_estimate}: train on a dataset recorded with the same solve and observer gain"
         )
     if model.config.action_dim != ds.layout.size:
         raise ConfigError(

@@ -20,15 +20,27 @@ import numpy as np
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 from hmc_app.robot.ik import robot_only_spec
+from hmc_app.vocabulary import HANDS
 
-__all__ = ["SelfContactCheck", "SELF_CONTACT_MARGIN"]
+__all__ = ["SelfContactCheck", "SELF_CONTACT_MARGIN", "arm_geoms"]
 
 #: Geom distance [m] at or below which two robot parts count as touching: the arm's
 #: collision capsules are the links' outer hulls, so a few millimetres of margin covers
 #: the soft contact's penetration and the joint angles' small errors.
 SELF_CONTACT_MARGIN = 0.005
 
-_ARM_ROOTS = ("left_shoulder_pitch_link", "right_shoulder_pitch_link")
+
+def arm_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """(2, ngeom) masks, left and right (`HANDS` order), of the geoms of each arm: the bodies
+    from its shoulder pitch link out to the hand."""
+    out = np.zeros((2, model.ngeom), dtype=bool)
+    for h, side in enumerate(HANDS):
+        bodies = {model.body(f"{side}_shoulder_pitch_link").id}
+        for b in range(model.nbody):  # parents come before their children
+            if model.body_parentid[b] in bodies:
+                bodies.add(b)
+        out[h] = np.isin(model.geom_bodyid, list(bodies))
+    return out
 
 
 class SelfContactCheck:
@@ -47,13 +59,7 @@ class SelfContactCheck:
         self.margin = float(margin)
         self.data = mujoco.MjData(m)
         self._qadr = np.array([m.joint(j).qposadr[0] for j in UPPER_BODY_JOINTS])
-        self._arm = np.zeros((2, m.ngeom), dtype=bool)
-        for h, root in enumerate(_ARM_ROOTS):
-            bodies = {m.body(root).id}
-            for b in range(m.nbody):
-                if m.body_parentid[b] in bodies:
-                    bodies.add(b)
-            self._arm[h] = np.isin(m.geom_bodyid, list(bodies))
+        self._arm = arm_geoms(m)
 
     def touching(self, q: np.ndarray) -> np.ndarray:
         d = self.data
