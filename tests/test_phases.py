@@ -73,6 +73,40 @@ def test_a_phase_whose_event_never_comes_ends_at_its_timeout(monkeypatch):
     assert lift.time - squeeze.time == pytest.approx(3.5, abs=0.03)
 
 
+def test_a_soft_pull_cannot_break_the_drawer_s_latch_and_the_operator_gives_up_without_stepping_back():
+    # Unseen drawer, seed 1000: the compliant kind's 400 N/m spring, drawn back the same 5 cm
+    # as every kind, pulls short of the 27 N the latch holds; the multi kind's stiff unlatching
+    # profile on the same drawer breaks it. Ground truth: the slide joint and the pelvis.
+    def watch(log):
+        def on_session(session):
+            log["sim"] = session.sim
+            log["x0"] = float(session.sim.data.qpos[0])
+
+        def listener(rec):
+            sim = log["sim"]
+            log["opening"] = max(log.get("opening", 0.0), float(sim.data.joint("drawer_slide").qpos[0]))
+            log["retreat"] = max(log.get("retreat", 0.0), log["x0"] - float(sim.data.qpos[0]))
+
+        return on_session, listener
+
+    soft: dict = {}
+    on_session, listener = watch(soft)
+    result = run_episode("open_drawer", "compliant", "unseen", 1000, on_session=on_session, listener=listener)
+    assert not result.success
+    assert result.failure is not None and result.failure.startswith("script gave up: unlatch"), result.failure
+    assert "unlatch" in result.phases and "pull" not in result.phases
+    assert soft["opening"] < 0.01, soft  # never past the latch
+    assert soft["retreat"] < 0.02, soft  # the base did not step back with the hand hooked
+
+    stiff: dict = {}
+    on_session, listener = watch(stiff)
+    result = run_episode(
+        "open_drawer", "multi", "unseen", 1000, stop_on="pulled", on_session=on_session, listener=listener
+    )
+    assert result.stages["pulled"] and result.failure == "stopped: stage pulled reached", result
+    assert stiff["opening"] > 0.02
+
+
 @pytest.mark.skipif(not recorder_available(), reason="the MCAP recorder is not installed")
 def test_a_recording_carries_the_phase_plan_and_every_phase_change(tmp_path):
     from hmc_app.record import read_episode

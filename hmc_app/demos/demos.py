@@ -281,7 +281,10 @@ def run_episode(
         elif stopped and not status.success:
             failure = f"stopped: stage {stop_on} reached"
         elif not status.success:
-            failure = "timeout" if sim.time >= limit - 1e-9 else "script finished"
+            if expert.gave_up is not None:
+                failure = f"script gave up: {expert.gave_up}"
+            else:
+                failure = "timeout" if sim.time >= limit - 1e-9 else "script finished"
     success = failure is None and status.success
     late_frames = session.robot.finish_camera()  # the camera process's last frames
     if recorder is not None:

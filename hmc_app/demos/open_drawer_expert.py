@@ -24,20 +24,23 @@ Script (phases; multi's expert in brackets):
    face (`HOOK_FORCE` toward the robot, or `HOOK_TIMEOUT`).
 5. ``unlatch`` [Cartesian impedance stiff along the pull, `PULL_STIFFNESS` = 1500 N/m: the
    27 N that break the latch cost 2 cm of lag, and the preload it releases accelerates the
-   drawer to well under 1 m/s; soft across it (200-400 N/m, 5 N m/rad)]: the arm draws the
-   palm back `UNLATCH_TRAVEL`; ends once the palm has come back `UNLATCHED` = 2 cm (the
-   drawer past its 1 cm latch) or at `UNLATCH_TIMEOUT`.
+   drawer to well under 1 m/s; soft across it (200-400 N/m, 5 N m/rad)]: the arm alone
+   draws the palm back `UNLATCH_TRAVEL` = 5 cm; ends once the palm has come back
+   `UNLATCHED` = 2 cm (the drawer past its 1 cm latch). If that is not sensed within
+   `UNLATCH_TIMEOUT` the operator gives up (`Segment.give_up`): the base does not step
+   back with the hand hooked on a drawer that is still latched, which would load the arm
+   and the robot's balance with whatever the latch holds.
 6. ``pull`` [the same]: the rest of the `PULL` = 0.30 m, the base stepping back.
 7. ``release`` [the same]: hold.
 
-The position kind runs every phase on the stiff position expert, rigid in every direction,
-so a pull a few degrees off the drawer's axis (yaw noise, hand tilt) wedges the hand
-against a standoff. The compliant kind runs every phase on the one soft Cartesian
-impedance (`COMPLIANT_STIFFNESS` = 400 N/m on every axis) with the pull's targets led
-`COMPLIANT_PULL_LEAD` = `COMPLIANT_PULL_FORCE` / K = 7.5 cm further, so the spring can
-reach K d = 30 N, past the 27 N that break the latch (a soft operator must aim well beyond
-where the drawer should go; once the latch lets go, the hand catches up and the drawer
-runs toward its open stop).
+Every kind's operator moves the hand the same way (the same waypoints, the same 5 cm of
+unlatching travel); the kinds differ only in the controller. The position kind runs every
+phase on the position expert (the G1's joint gains, `STIFF_KP`); the compliant kind on
+the one soft Cartesian impedance (`COMPLIANT_STIFFNESS` = 400 N/m on every axis). Along
+the pull, in the hooked posture, both are springs of roughly 400 N/m at the palm (the
+position expert's 5 cm of unlatching lag pulls about 20 N, measured), short of the 27 N
+that break the latch: a soft pull cannot break it, which is what the unlatch phase's
+stiff Cartesian profile is for.
 
 """
 
@@ -50,7 +53,7 @@ import pinocchio as pin
 
 from hmc_app.control import CartesianImpedanceProfile, ControlTargets, ExpertProfiles, JointImpedanceProfile
 from hmc_app.control.position_controller import STIFF_KD, STIFF_KP
-from hmc_app.demos.scripted_expert import Phase, ScriptedExpert, Segment, compliant_depth
+from hmc_app.demos.scripted_expert import Phase, ScriptedExpert, Segment
 from hmc_app.demos.triggers import Arrived, Contact, Moved
 from hmc_app.session import ControlSession
 from hmc_app.sim.tasks.open_drawer import HANDLE_BAR_HEIGHT, HANDLE_HEIGHT, NOMINAL_FRONT_X, NOMINAL_Y, SLOT_DEPTH
@@ -62,8 +65,6 @@ __all__ = [
     "PULL",
     "PULL_SPEED",
     "PULL_STIFFNESS",
-    "COMPLIANT_PULL_FORCE",
-    "COMPLIANT_PULL_LEAD",
     "REACH_TOLERANCE",
     "RAISE_FRONT",
     "RAISE_BELOW",
@@ -87,10 +88,6 @@ PULL = 0.30  # [m]
 BASE_RETREAT = 0.28  # [m]
 PULL_SPEED = 0.1  # [m/s]
 PULL_STIFFNESS = 1500.0  # [N/m], along the pull
-#: Compliant kind: the pull force aimed for [N] (latch 25 N + friction 2 N + margin) and the
-#: lead [m] of the pull's end target that gives it on the one soft stiffness (F = K d).
-COMPLIANT_PULL_FORCE = 30.0
-COMPLIANT_PULL_LEAD = compliant_depth(COMPLIANT_PULL_FORCE)
 #: Insertion search: the target circles the slot centre (radius [m], points per circle)
 #: while it descends, as a teleoperator wiggles a hand into a tight slot. With compliance
 #: the hand slides off an edge into the slot; a stiff hand rams the edges instead.
@@ -118,7 +115,8 @@ IN_SLOT_BELOW_BAR = 0.02
 HOOK_FORCE = 2.0
 HOOK_TIMEOUT = 1.5  # [s]
 #: The unlatching pull: the arm alone draws the palm back by UNLATCH_TRAVEL [m]; it ends once
-#: the palm has come back UNLATCHED [m] (the drawer past its 1 cm latch), or at UNLATCH_TIMEOUT [s].
+#: the palm has come back UNLATCHED [m] (the drawer past its 1 cm latch); if that is not sensed
+#: within UNLATCH_TIMEOUT [s] the operator gives up.
 UNLATCH_TRAVEL = 0.05
 UNLATCHED = 0.02
 UNLATCH_TIMEOUT = 3.0
@@ -209,9 +207,6 @@ class OpenDrawerExpert(ScriptedExpert):
         # Pelvis-frame palm targets move with the base: stepping back pulls the drawer too.
         crouch = session.sim.task.initial_whole_body()
         retreat = dataclasses.replace(crouch, vx=-BASE_RETREAT / pull_time)
-        lead = {"cartesian_impedance": COMPLIANT_PULL_LEAD if self.kind == "compliant" else 0.0}
-        unlatch_lead = lead.get(self.expert_of("unlatch"), 0.0)
-        pull_lead = lead.get(self.expert_of("pull"), 0.0)
         unlatch_x = hook_x - UNLATCH_TRAVEL
         pull_end = hook_x - (PULL - BASE_RETREAT)
         # A rigid position hand cannot be pushed up and over the bar: it keeps the hook height.
@@ -278,18 +273,19 @@ class OpenDrawerExpert(ScriptedExpert):
             Segment(
                 "unlatch",
                 UNLATCH_TRAVEL / PULL_SPEED,
-                palm(unlatch_x - unlatch_lead, pull_z("unlatch")),
+                palm(unlatch_x, pull_z("unlatch")),
                 rot,
                 self.expert_of("unlatch"),
                 pulling,
                 correct=False,
                 until=Moved(hand=_HAND, direction=(-1.0, 0.0, 0.0), distance=UNLATCHED),
                 timeout=UNLATCH_TIMEOUT,
+                give_up=True,
             ),
             Segment(
                 "pull",
                 pull_time,
-                palm(pull_end - pull_lead, pull_z("pull")),
+                palm(pull_end, pull_z("pull")),
                 rot,
                 self.expert_of("pull"),
                 pulling,
@@ -299,7 +295,7 @@ class OpenDrawerExpert(ScriptedExpert):
             Segment(
                 "release",
                 1.0,
-                palm(pull_end - pull_lead, pull_z("pull")),
+                palm(pull_end, pull_z("pull")),
                 rot,
                 self.expert_of("release"),
                 pulling,

@@ -167,7 +167,10 @@ class Segment:
     operator's visual correction (True: all axes; a (x, y, z) mask of pelvis axes: only
     those, e.g. the height of a lifted object); until: the sensed event (`triggers.Trigger`)
     that ends the step (None: the step ends when its motion does); timeout [s]: the safety
-    net, the time after which a step with a trigger ends anyway (default: duration + 2 s).
+    net, the time after which a step with a trigger ends anyway (default: duration + 2 s);
+    give_up: when that timeout ends the step with its trigger unmet, the operator gives up:
+    the script finishes there, holding the step's targets, instead of going on to the next
+    step (a drawer that did not come out is not walked away from).
     """
 
     name: str
@@ -181,6 +184,7 @@ class Segment:
     correct: bool | tuple[bool, bool, bool] = True
     until: Trigger | None = None
     timeout: float | None = None
+    give_up: bool = False
     phase: str = ""
 
     def __post_init__(self) -> None:
@@ -286,6 +290,8 @@ class ScriptedExpert(ABC):
         #: Every phase change of the episode, in order (`PhaseChange`).
         self.transitions: list[PhaseChange] = []
         self.finished = False
+        #: Why the operator gave up (the phase and the event it waited for), or None.
+        self.gave_up: str | None = None
         self.estimate: dict[str, Any] = {}  # per task: arrays [m] (pelvis frame) and scalars, by name
 
     # -- the phase table -------------------------------------------------------------------
@@ -371,6 +377,7 @@ class ScriptedExpert(ABC):
         self._weights_to = self._weights_from.copy()
         self._correction = np.zeros((2, 3))
         self.finished = False
+        self.gave_up = None
         self.phases = []
         self.transitions = []
         self._advance(session, "start")
@@ -472,7 +479,9 @@ class ScriptedExpert(ABC):
             else:
                 self._held_since = None
             if self._last_of_phase[self._k]:
-                return ("timeout", False) if elapsed >= seg.deadline - 1e-9 else None
+                if elapsed < seg.deadline - 1e-9:
+                    return None
+                return ("gave up", False) if seg.give_up else ("timeout", False)
         return ("motion done", False) if elapsed >= seg.duration - 1e-9 else None
 
     def act(self, session: ControlSession) -> OperatorCommand:
@@ -481,6 +490,12 @@ class ScriptedExpert(ABC):
         while not self.finished:
             over = self._step_over(session)
             if over is None:
+                break
+            if over[0] == "gave up":
+                seg = self.segments[self._k]
+                assert seg.until is not None  # only a triggered step times out
+                self.gave_up = f"{seg.phase}: {seg.until.describe()} not sensed in {seg.deadline:.1f} s"
+                self.finished = True
                 break
             self._advance(session, *over)
         seg = self.segments[self._k]
