@@ -74,37 +74,45 @@ def test_a_phase_whose_event_never_comes_ends_at_its_timeout(monkeypatch):
 
 
 def test_a_soft_pull_cannot_break_the_drawer_s_latch_and_the_operator_gives_up_without_stepping_back():
-    # Unseen drawer, seed 1000: the compliant kind's 400 N/m spring, drawn back the same 5 cm
-    # as every kind, pulls short of the 27 N the latch holds; the multi kind's stiff unlatching
-    # profile on the same drawer breaks it. Ground truth: the slide joint and the pelvis.
+    # Seen drawer, seed 1000: the compliant kind's hook ends on its timeout a little short of
+    # the bar, and its 400 N/m spring, drawn back the same 5 cm as every kind, pulls short of
+    # the 27 N the latch holds. The palm's first 2 cm back are slack, not the drawer: the
+    # unlatching event counts from where the palm first pulls on the bar, so it does not
+    # fire, and the operator gives up instead of stepping back. Ground truth: the slide
+    # joint and the pelvis.
+    from hmc_app.sim.tasks.open_drawer import LATCH_RANGE
+
     def watch(log):
         def on_session(session):
             log["sim"] = session.sim
             log["x0"] = float(session.sim.data.qpos[0])
+            log["opening"] = []
 
         def listener(rec):
             sim = log["sim"]
-            log["opening"] = max(log.get("opening", 0.0), float(sim.data.joint("drawer_slide").qpos[0]))
+            log["opening"].append((sim.time, float(sim.data.joint("drawer_slide").qpos[0])))
             log["retreat"] = max(log.get("retreat", 0.0), log["x0"] - float(sim.data.qpos[0]))
 
         return on_session, listener
 
     soft: dict = {}
     on_session, listener = watch(soft)
-    result = run_episode("open_drawer", "compliant", "unseen", 1000, on_session=on_session, listener=listener)
+    result = run_episode("open_drawer", "compliant", "seen", 1000, on_session=on_session, listener=listener)
     assert not result.success
     assert result.failure is not None and result.failure.startswith("script gave up: unlatch"), result.failure
     assert "unlatch" in result.phases and "pull" not in result.phases
-    assert soft["opening"] < 0.01, soft  # never past the latch
-    assert soft["retreat"] < 0.02, soft  # the base did not step back with the hand hooked
+    assert max(o for _, o in soft["opening"]) < LATCH_RANGE  # never past the latch
+    assert soft["retreat"] < 0.02, soft["retreat"]  # the base did not step back with the hand hooked
 
+    # Unseen drawer, seed 1000: the multi kind's stiff unlatching profile breaks the latch,
+    # and its pull (the base stepping back) begins with the drawer truly past the latch.
     stiff: dict = {}
     on_session, listener = watch(stiff)
-    result = run_episode(
-        "open_drawer", "multi", "unseen", 1000, stop_on="pulled", on_session=on_session, listener=listener
-    )
-    assert result.stages["pulled"] and result.failure == "stopped: stage pulled reached", result
-    assert stiff["opening"] > 0.02
+    result = run_episode("open_drawer", "multi", "unseen", 1000, on_session=on_session, listener=listener, max_time=14)
+    (pull,) = [c for c in result.transitions if c.phase == "pull"]
+    assert pull.cause.startswith("moved"), pull
+    opening_then = next(o for t, o in stiff["opening"] if t >= pull.time - 1e-9)
+    assert opening_then >= LATCH_RANGE, (pull, opening_then)
 
 
 @pytest.mark.skipif(not recorder_available(), reason="the MCAP recorder is not installed")

@@ -26,7 +26,9 @@ Script (phases; multi's expert in brackets):
    27 N that break the latch cost 2 cm of lag, and the preload it releases accelerates the
    drawer to well under 1 m/s; soft across it (200-400 N/m, 5 N m/rad)]: the arm alone
    draws the palm back `UNLATCH_TRAVEL` = 5 cm; ends once the palm has come back
-   `UNLATCHED` = 2 cm (the drawer past its 1 cm latch). If that is not sensed within
+   `UNLATCHED` = 2 cm from where it first pulled on the bar (the drawer past its 1 cm
+   latch; a hand the hook left short of the bar first travels to it, and that travel does
+   not count). If that is not sensed within
    `UNLATCH_TIMEOUT` the operator gives up (`Segment.give_up`): the base does not step
    back with the hand hooked on a drawer that is still latched, which would load the arm
    and the robot's balance with whatever the latch holds.
@@ -115,8 +117,8 @@ IN_SLOT_BELOW_BAR = 0.02
 HOOK_FORCE = 2.0
 HOOK_TIMEOUT = 1.5  # [s]
 #: The unlatching pull: the arm alone draws the palm back by UNLATCH_TRAVEL [m]; it ends once
-#: the palm has come back UNLATCHED [m] (the drawer past its 1 cm latch); if that is not sensed
-#: within UNLATCH_TIMEOUT [s] the operator gives up.
+#: the palm has come back UNLATCHED [m] from where it first pulled on the bar (the drawer past
+#: its 1 cm latch); if that is not sensed within UNLATCH_TIMEOUT [s] the operator gives up.
 UNLATCH_TRAVEL = 0.05
 UNLATCHED = 0.02
 UNLATCH_TIMEOUT = 3.0
@@ -278,7 +280,7 @@ class OpenDrawerExpert(ScriptedExpert):
                 self.expert_of("unlatch"),
                 pulling,
                 correct=False,
-                until=Moved(hand=_HAND, direction=(-1.0, 0.0, 0.0), distance=UNLATCHED),
+                until=Moved(hand=_HAND, direction=(-1.0, 0.0, 0.0), distance=UNLATCHED, from_load=True),
                 timeout=UNLATCH_TIMEOUT,
                 give_up=True,
             ),

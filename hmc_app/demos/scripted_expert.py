@@ -77,7 +77,7 @@ from hmc_app.control import (
     PositionProfile,
 )
 from hmc_app.control.position_controller import sag_precompensated
-from hmc_app.demos.triggers import Sensed, Trigger
+from hmc_app.demos.triggers import LOADED_FORCE, Sensed, Trigger
 from hmc_app.errors import ConfigError
 from hmc_app.robot.g1_constants import COMPLIANT_CARTESIAN_ROT_STIFFNESS, COMPLIANT_CARTESIAN_STIFFNESS
 from hmc_app.robot.ik import ArmWaistIK
@@ -369,6 +369,7 @@ class ScriptedExpert(ABC):
         self._t0 = session.sim.time
         self._seg_start = self._t0
         self._phase_start_position = session.controller.hands.position.copy()
+        self._loaded_position = np.full((2, 3), np.nan)
         self._held_since: float | None = None
         self._from_pos = hold.targets.palm_position.copy()
         self._from_rot = hold.targets.palm_rotation.copy()
@@ -407,6 +408,7 @@ class ScriptedExpert(ABC):
         self.phases.append(seg.name)
         if seg.phase != previous:
             self._phase_start_position = session.controller.hands.position.copy()
+            self._loaded_position = np.full((2, 3), np.nan)
             self.transitions.append(PhaseChange(now, seg.phase, seg.expert, cause))
         self._weights_to = _one_hot(seg.expert)
         if seg.whole_body is not None:
@@ -453,15 +455,23 @@ class ScriptedExpert(ABC):
         return pos, rot
 
     def sensed(self, session: ControlSession) -> Sensed:
-        """What the robot senses now, for the current step's trigger (`triggers.Sensed`)."""
+        """What the robot senses now, for the current step's trigger (`triggers.Sensed`);
+        for a trigger that reads it, it also notes where each palm first bears its load in
+        the phase (`Sensed.loaded_position`), so call it at every command tick."""
         seg = self.segments[self._k]
         c = session.controller
+        force = c.palm_wrench[:, :3].copy()
+        d = seg.until.load_direction() if seg.until is not None else None
+        if d is not None:  # the palm pushes -F_env along d (the environment's force on it is F_env)
+            first = np.isnan(self._loaded_position[:, 0]) & (-force @ d >= LOADED_FORCE)
+            self._loaded_position[first] = c.hands.position[first]
         return Sensed(
             palm_position=c.hands.position.copy(),
-            palm_force=c.palm_wrench[:, :3].copy(),
+            palm_force=force,
             start_position=self._phase_start_position,
             target=seg.palm_position,
             motion_done=session.sim.time - self._seg_start >= seg.duration - 1e-9,
+            loaded_position=self._loaded_position.copy(),
         )
 
     def _step_over(self, session: ControlSession) -> tuple[str, bool] | None:

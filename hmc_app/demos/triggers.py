@@ -11,6 +11,9 @@ not on a clock. Each `Trigger` reads a `Sensed` snapshot, taken at every operato
   momentum observer's residual mapped through the palm Jacobian), the quantity the page's
   orange arrows show;
 * ``start_position`` (2, 3) [m]: the palms where the phase began;
+* ``loaded_position`` (2, 3) [m]: each palm where it first bore a load in this phase, for
+  a trigger that asks for it (`Trigger.load_direction`): the first command tick at which
+  the palm pushed `LOADED_FORCE` or more along that direction (estimated); NaN until then;
 * ``target`` (2, 3) [m]: the segment's end target; ``motion_done``: whether the segment's
   planned motion has reached its end (the target no longer moves).
 
@@ -24,13 +27,17 @@ Hands are 0 (left) and 1 (right), as everywhere (`hmc_app.vocabulary.HANDS`).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from hmc_app.errors import ConfigError
 
-__all__ = ["Sensed", "Trigger", "Arrived", "Contact", "Moved", "AllOf"]
+__all__ = ["Sensed", "Trigger", "Arrived", "Contact", "Moved", "AllOf", "LOADED_FORCE"]
+
+
+#: The estimated palm force [N] from which a palm counts as bearing a load (`Sensed.loaded_position`).
+LOADED_FORCE = 5.0
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,7 @@ class Sensed:
     start_position: np.ndarray
     target: np.ndarray
     motion_done: bool
+    loaded_position: np.ndarray = field(default_factory=lambda: np.full((2, 3), np.nan))
 
 
 def _hands(hand: int | None) -> tuple[int, ...]:
@@ -74,6 +82,11 @@ class Trigger(ABC):
     @abstractmethod
     def describe(self) -> str:
         """One line for the recording's phase table, e.g. ``"contact: right palm pushing 5 N along -z"``."""
+
+    def load_direction(self) -> np.ndarray | None:
+        """The unit direction (pelvis frame) along which `Sensed.loaded_position` is taken,
+        or None: the trigger does not read it."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -121,11 +134,15 @@ class Contact(Trigger):
 class Moved(Trigger):
     """The palm(s) have moved `distance` [m] along `direction` (pelvis frame) since the
     phase began: the hand is down in the slot, the drawer has come out past its latch,
-    the bottle has risen."""
+    the bottle has risen. from_load: measure from where the palm first pushed
+    `LOADED_FORCE` along `direction` in the phase (`Sensed.loaded_position`) instead, and
+    not before: a hand that still has to travel to the handle it will pull has not moved
+    the handle."""
 
     hand: int | None = None
     direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
     distance: float = 0.02
+    from_load: bool = False
 
     def __post_init__(self) -> None:
         _hands(self.hand)
@@ -133,12 +150,18 @@ class Moved(Trigger):
         if not (np.isfinite(self.distance) and self.distance > 0):
             raise ConfigError(f"Moved.distance must be a positive number of metres, got {self.distance!r}")
 
+    def load_direction(self) -> np.ndarray | None:
+        return _unit(self.direction) if self.from_load else None
+
     def condition(self, s: Sensed) -> bool:
         d = _unit(self.direction)
-        return all(float((s.palm_position[h] - s.start_position[h]) @ d) >= self.distance for h in _hands(self.hand))
+        start = s.loaded_position if self.from_load else s.start_position
+        # A NaN start (no load yet) compares False.
+        return all(float((s.palm_position[h] - start[h]) @ d) >= self.distance for h in _hands(self.hand))
 
     def describe(self) -> str:
-        return f"moved: {_name(self.hand)} {100 * self.distance:.1f} cm along {_axis(self.direction)}"
+        since = f" since it pushed {LOADED_FORCE:.0f} N that way" if self.from_load else ""
+        return f"moved: {_name(self.hand)} {100 * self.distance:.1f} cm along {_axis(self.direction)}{since}"
 
 
 @dataclass(frozen=True)
@@ -150,6 +173,9 @@ class AllOf(Trigger):
     def __post_init__(self) -> None:
         if not self.triggers:
             raise ConfigError("AllOf needs at least one trigger")
+
+    def load_direction(self) -> np.ndarray | None:
+        return next((d for t in self.triggers if (d := t.load_direction()) is not None), None)
 
     def condition(self, s: Sensed) -> bool:
         return all(t.condition(s) for t in self.triggers)
