@@ -238,3 +238,12 @@ def test_the_scripts_position_expert_tracks_free_space_as_the_page_s_does():
     soft = run_episode("lift_bottle", "multi", "seen", 1, max_time=1.5, phase_experts={"reach": "cartesian_impedance"})
     assert own.phase_tracking["reach"] < 0.01, own.phase_tracking
     assert own.phase_tracking["reach"] < soft.phase_tracking["reach"], (own.phase_tracking, soft.phase_tracking)
+
+
+def test_triggers_that_count_from_a_load_in_two_directions_cannot_be_combined():
+    from hmc_app.demos.triggers import AllOf, Moved
+
+    one = Moved(hand=1, direction=(-1.0, 0.0, 0.0), from_load=True)
+    AllOf(triggers=(one, Moved(hand=1, direction=(0.0, 0.0, 1.0))))  # one load direction: fine
+    with pytest.raises(ConfigError, match="one direction"):
+        AllOf(triggers=(one, Moved(hand=1, direction=(0.0, 0.0, 1.0), from_load=True)))

@@ -489,9 +489,7 @@ class ScriptedExpert(ABC):
             else:
                 self._held_since = None
             if self._last_of_phase[self._k]:
-                if elapsed < seg.deadline - 1e-9:
-                    return None
-                return ("gave up", False) if seg.give_up else ("timeout", False)
+                return ("timeout", False) if elapsed >= seg.deadline - 1e-9 else None
         return ("motion done", False) if elapsed >= seg.duration - 1e-9 else None
 
     def act(self, session: ControlSession) -> OperatorCommand:
@@ -501,9 +499,8 @@ class ScriptedExpert(ABC):
             over = self._step_over(session)
             if over is None:
                 break
-            if over[0] == "gave up":
-                seg = self.segments[self._k]
-                assert seg.until is not None  # only a triggered step times out
+            seg = self.segments[self._k]
+            if over[0] == "timeout" and seg.give_up and seg.until is not None:
                 self.gave_up = f"{seg.phase}: {seg.until.describe()} not sensed in {seg.deadline:.1f} s"
                 self.finished = True
                 break

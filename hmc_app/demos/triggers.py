@@ -173,6 +173,11 @@ class AllOf(Trigger):
     def __post_init__(self) -> None:
         if not self.triggers:
             raise ConfigError("AllOf needs at least one trigger")
+        loads = {tuple(d) for t in self.triggers if (d := t.load_direction()) is not None}
+        if len(loads) > 1:
+            raise ConfigError(
+                "AllOf: the script keeps one loaded position per phase, so its triggers' loads need one direction"
+            )
 
     def load_direction(self) -> np.ndarray | None:
         return next((d for t in self.triggers if (d := t.load_direction()) is not None), None)
