@@ -705,3 +705,23 @@ def test_a_scene_reset_resends_only_what_changed_and_leaves_nothing_behind():
         assert on_server == owned
     finally:
         app.server.stop()
+
+
+def test_the_page_says_why_a_script_gave_up():
+    """Seen drawer, seed 1011: the multi-expert script's hand ends on the bar instead of
+    behind it, its unlatching pull never bears on the bar and the operator gives up; the
+    status line says so, with the event it waited for, instead of "script done"."""
+    from hmc_app.teleop.address import free_port
+    from hmc_app.teleop.app import TeleopApp
+
+    app = TeleopApp("open_drawer", seed=1011, port=free_port())
+    try:
+        e = app.engine
+        e.start_script("multi")
+        e.advance(16.0)
+        assert e.script is not None and e.script.finished and e.script.gave_up, e.phase
+        assert not e.sim.task_status().stages["pulled"]  # ground truth: the drawer stayed shut
+        text = app.status_text(e.session.last)[0] + app.status_text(e.session.last)[1]
+        assert "script gave up (unlatch: moved" in text, text
+    finally:
+        app.stop()

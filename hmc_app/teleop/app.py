@@ -308,9 +308,11 @@ class TeleopApp:
         if phase is not None:
             change, finished = phase
             since = e.sim.time - change.time
+            gave_up = getattr(e.script, "gave_up", None)
+            end = f" | script gave up ({gave_up}), holding" if gave_up else " | script done, holding"
             lines.append(
                 f"script phase: **{change.phase}** ({change.expert}, {since:.1f} s; began on {change.cause})"
-                + (" | script done, holding" if finished else "")
+                + (end if finished else "")
             )
         lines.append(e.latency.text())
         rt = e.runner.sim_rate
