@@ -281,20 +281,32 @@ def test_record_tab_collects_numbered_episodes_with_save_and_next(app, page, tmp
 
 def test_head_camera_panel_shows_live_frames_on_the_page(app, page):
     """ "Show head camera" starts the panel's own renderer; the page's image changes with the
-    frames it is sent, and hiding the panel stops the renderer."""
+    frames it is sent, and hiding the panel stops the renderer (also when a check fails, so
+    the renderer does not load the tests after it)."""
     box = page.get_by_label("Show head camera")
     box.wait_for(timeout=30_000)
     box.dispatch_event("click")
-    assert wait_for(lambda: app.camera.frames >= 3, 60), app.camera.error
-    img = page.locator("xpath=//*[normalize-space()='head camera']/following::img[1]")
+    try:
+        assert wait_for(lambda: app.camera.frames >= 3, 60), app.camera.error
 
-    def source() -> str:
-        return img.get_attribute("src", timeout=30_000) or ""
+        def source() -> str:  # the src of the first image after the panel's label, '' while there is none
+            return page.evaluate(
+                """() => {
+                const label = [...document.querySelectorAll('*')].find(
+                    e => e.childElementCount === 0 && e.textContent.trim() === 'head camera');
+                if (!label) return '';
+                const it = document.evaluate('following::img[1]', label, null, XPathResult.FIRST_ORDERED_NODE_TYPE, null);
+                return (it.singleNodeValue && it.singleNodeValue.getAttribute('src')) || '';
+            }"""
+            )
 
-    assert wait_for(lambda: source().startswith(("blob:", "data:")), 30)
-    first = source()
-    assert wait_for(lambda: source() != first, 30), "the page's image did not change"
-    box.dispatch_event("click")
+        # a software-rendered page on a loaded machine lays a newly shown panel out late
+        assert wait_for(lambda: source().startswith(("blob:", "data:")), 90), "the page shows no camera image"
+        first = source()
+        assert wait_for(lambda: source() != first, 60), "the page's image did not change"
+    finally:
+        if app.camera.shown:
+            box.dispatch_event("click")
     assert wait_for(lambda: app.camera._thread is None, 30)
 
 

@@ -141,10 +141,12 @@ def drag_hand_arrow(
     app, page, *, client=None, hand: int = 1, release: bool = True, pixels: float = 60.0
 ) -> tuple[np.ndarray, float]:
     """Press on the hand gizmo's arrow that looks longest on screen, drag `pixels` along it
-    in ten mouse moves and (if `release`) let go, retrying further along the arrow as a
-    hand would. Returns the arrow's world axis and how far [m] the gizmo moved along it
-    (more than 1 cm, else AssertionError). With ``release=False`` the button stays down:
-    the drag is still going on."""
+    in ten mouse moves and (if `release`) let go, retrying as a hand would: each try finds
+    the arrow again from the gizmo's pose then (a grab that takes over from a policy snaps
+    the gizmo to the palm), presses at another point along it and waits longer for the
+    hover. Returns the arrow's world axis and how far [m] the gizmo moved along it in the
+    try that moved it (more than 1 cm, else AssertionError). With ``release=False`` the
+    button stays down: the drag is still going on."""
     from hmc_app.geometry import quaternion_wxyz_to_matrix
 
     client = client or tab_client(app)
@@ -152,20 +154,19 @@ def drag_hand_arrow(
     handle = app.gizmos.hands[hand]
     box = page.locator("canvas").first.bounding_box(timeout=60_000)
     assert box is not None
-    origin = np.array(handle.position)
-    axes = quaternion_wxyz_to_matrix(np.asarray(handle.wxyz)).T  # rows: the gizmo's x, y, z in the world
-    lengths = [
-        np.linalg.norm(np.diff(project(client.camera, box, np.stack([origin, origin + GIZMO_ARROW * a])), axis=0))
-        for a in axes
-    ]
-    k = int(np.argmax(lengths))
-    axis = axes[k]
-    ends = project(client.camera, box, np.stack([origin, origin + GIZMO_ARROW * axis]))
-    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
-    for frac in (0.75, 0.6, 0.9, 0.5):  # along the arrow's pickable length
+    tried = []
+    for frac, hover in ((0.75, 0.3), (0.6, 0.6), (0.9, 1.0), (0.5, 1.5)):  # along the arrow's pickable length
+        origin = np.array(handle.position)
+        axes = quaternion_wxyz_to_matrix(np.asarray(handle.wxyz)).T  # rows: the gizmo's x, y, z in the world
+        tips = [project(client.camera, box, np.stack([origin, origin + GIZMO_ARROW * a])) for a in axes]
+        lengths = [float(np.linalg.norm(t[1] - t[0])) for t in tips]
+        k = int(np.argmax(lengths))
+        axis, ends = axes[k], tips[k]
+        tried.append(f"arrow {k}, {lengths[k]:.0f} px")
+        along = (ends[1] - ends[0]) / lengths[k]
         start = ends[0] + frac * (ends[1] - ends[0])
         page.mouse.move(*start)
-        time.sleep(0.3)  # a page drawing a frame a second sees the hover before the press
+        time.sleep(hover)  # a page drawing a frame a second sees the hover before the press
         page.mouse.down()
         for step in range(1, 11):
             page.mouse.move(*(start + along * pixels / 10 * step))
@@ -177,4 +178,4 @@ def drag_hand_arrow(
             page.mouse.up()
         if moved:
             return axis, float((np.array(handle.position) - origin) @ axis)
-    raise AssertionError(f"the drag did not move the gizmo (arrow {k}, {lengths[k]:.0f} px on screen)")
+    raise AssertionError(f"the drag did not move the gizmo (tried {'; '.join(tried)} on screen)")
