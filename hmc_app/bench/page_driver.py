@@ -173,7 +173,7 @@ def drag_hand_arrow(
             time.sleep(0.05)
         if release:
             page.mouse.up()
-        moved = wait_for(lambda: (np.array(handle.position) - origin) @ axis > 0.01, 10)
+        moved = wait_for(lambda o=origin, a=axis: (np.array(handle.position) - o) @ a > 0.01, 10)
         if not (release or moved):
             page.mouse.up()
         if moved:
