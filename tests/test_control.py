@@ -473,6 +473,34 @@ def test_watchdog_falls_back_to_damping_and_resumes_without_a_jump():
     assert _max_step(rig.sent) <= RATE_STEP + 1e-9
 
 
+def test_damping_of_a_fast_swing_never_commands_more_than_the_torque_limits():
+    """The position expert swings the waist 1.5 rad (the upper body reaches ~20 rad/s on the
+    simulator), then the command stream stops mid-swing: on every damping tick the command's
+    own torque, tau_ff + kp (q_d - q) + kd (dq_d - dq) at the state it was computed from, stays
+    within each motor's limit (a fixed kd of 8 asks the wrists for ~20 times theirs), and the
+    damping still brings the upper body to rest."""
+    rig = Rig(ArmScene(REACH))
+    q_d = rig.start.q_d.copy()
+    q_d[UPPER_BODY_JOINTS.index("waist_yaw_joint")] += 1.5
+    swing = dataclasses.replace(rig.start, q_d=q_d)
+    worst, fastest, modes = 0.0, 0.0, set()
+    for k in range(int(1.5 / rig.sim.control_dt)):
+        state = rig.robot.read()
+        if k < 150:  # 0.3 s of commands, then none
+            rig.mc.set_command(swing, ExpertProfiles(), _weights("position"))
+        cmd = rig.mc.step(state)
+        tau = cmd.tau_ff + cmd.kp * (cmd.q_d - state.q) + cmd.kd * (cmd.dq_d - state.dq)
+        if rig.mc.status.mode == "damping: watchdog":
+            modes.add(rig.mc.status.mode)
+            worst = max(worst, float((np.abs(tau) / LIMITS).max()))
+            fastest = max(fastest, float(np.abs(state.dq).max()))
+        rig.robot.write(cmd)
+        rig.robot.step()
+    assert modes and fastest > 5.0, fastest  # the fallback met a fast swing
+    assert worst <= 1.0 + 1e-9, f"a damping command asked for {worst:.2f} times a motor's limit"
+    assert np.abs(rig.robot.read().dq).max() < 0.5  # at rest
+
+
 def test_estop_holds_damping_until_released():
     rig = Rig(ArmScene(REACH))
     command = lambda s: (rig.start, ExpertProfiles(), _weights("position"))  # noqa: E731

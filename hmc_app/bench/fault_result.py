@@ -42,6 +42,7 @@ class MotorWatch:
     def __init__(self, session) -> None:
         from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS, torque_limits
 
+        self.joints = UPPER_BODY_JOINTS
         self.limits = torque_limits(UPPER_BODY_JOINTS)
         self.step = session.controller.config.torque_rate_limit * session.sim.control_dt
         self.last: np.ndarray | None = None
@@ -54,8 +55,12 @@ class MotorWatch:
             self.violations.append("non-finite motor command")
             return
         tau = m.tau_ff + m.kp * (m.q_d - st.q) + m.kd * (m.dq_d - st.dq)
-        if (np.abs(tau) > self.limits * (1 + 1e-9) + 1e-9).any():
-            self.violations.append(f"torque over the limit ({np.abs(tau).max():.1f} N m)")
+        over = np.abs(tau) - (self.limits * (1 + 1e-9) + 1e-9)
+        if (over > 0).any():
+            j = int(np.argmax(over))
+            self.violations.append(
+                f"torque over the limit ({abs(tau[j]):.1f} N m on {self.joints[j]}, limit {self.limits[j]:g}, {rec.mode})"
+            )
         if self.last is not None and np.abs(m.tau_ff - self.last).max() > self.step * (1 + 1e-6) + 1e-9:
             self.violations.append(f"torque step {np.abs(m.tau_ff - self.last).max():.2f} N m in one tick")
         self.last = m.tau_ff.copy()

@@ -42,8 +42,10 @@ palm poses with a stiff, gravity-compensated joint impedance, and the filter and
 limiter start from the torque the motors are applying. Watchdog: if no
 `set_command` arrives for `watchdog_timeout` (default 0.5 s of robot time), the controller
 falls back to damping (kp = 0, kd = `damping_kd`, gravity compensation on) and says so in
-its status; the next command resumes from the current state. `estop()` forces the same
-damping mode until `release()`.
+its status; a joint moving so fast that kd |dq| would take its torque past the limit gets
+the largest kd that keeps it at the limit (`damping_gains`), so the command's torque at the
+state it was computed from stays within the limits in this mode too. The next command
+resumes from the current state. `estop()` forces the same damping mode until `release()`.
 """
 
 from __future__ import annotations
@@ -116,6 +118,7 @@ __all__ = [
     "PALM_WRENCH_SOLVES",
     "check_weights",
     "apply_safety",
+    "damping_gains",
 ]
 
 _N = len(UPPER_BODY_JOINTS)
@@ -645,6 +648,19 @@ def _safety(tau_in, last_tau, limits, max_step, tau, saturated, rate_limited):
     return bad
 
 
+def damping_gains(kd: float, tau_ff: np.ndarray, dq: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """Per-joint damping gains [N m s/rad] for the fallback's law tau = tau_ff - kd_j dq_j:
+    `kd` wherever that stays within +/- limits [N m], else the largest gain that does,
+    kd_j = (limit_j + sign(dq_j) tau_ff_j) / |dq_j| (tau_ff within its limits, so kd_j >= 0):
+    a fast joint is braked at its torque limit, as its driver would saturate it, and the
+    command never asks for more."""
+    speed = np.abs(dq)
+    room = limits + np.sign(dq) * tau_ff  # [N m] braking torque left before the limit
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cap = np.where(speed > 0.0, np.maximum(room, 0.0) / speed, np.inf)
+    return np.minimum(float(kd), cap)
+
+
 @njit(cache=True)
 def apply_safety(tau_in, last_tau, limits, max_step):
     """Safety, in order: non-finite guard (keep the last sent torque), per-motor clamp to
@@ -941,9 +957,8 @@ class MetaController:
         if damping:
             self._mode = "damping: e-stop" if self._estop else "damping: watchdog"
             self._publish(bool(code & _BAD))
-            return MotorCommand(
-                state.q.copy(), np.zeros(_N), np.zeros(_N), np.full(_N, self.config.damping_kd), self._tau_out.copy()
-            )
+            kd = damping_gains(self.config.damping_kd, self._tau_out, state.dq, self._limits)
+            return MotorCommand(state.q.copy(), np.zeros(_N), np.zeros(_N), kd, self._tau_out.copy())
         self._mode = "active" if self._has_command else "hold"
         self._publish(bool(code & _BAD))
         return MotorCommand.torque(self._tau_out)
