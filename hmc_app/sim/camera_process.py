@@ -311,6 +311,9 @@ class CameraProcess:
 
         def reap() -> None:
             starter.join()
+            if process.pid is None:  # it never started (`error` says why)
+                conn.close()
+                return
             process.join(10)
             if process.is_alive():
                 process.kill()

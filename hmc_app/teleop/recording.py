@@ -130,7 +130,9 @@ class RecordingControl:
     def _on_tick(self, record) -> None:
         """The session's listener: one tick into the recorder. A recorder that fails (its
         writer gone, a full disk) stops the recording, not the simulation: the loop thread
-        must never die of a log. While `stop` waits for the camera's last frames, only the
+        must never die of a log. While `stop` waits for the camera's last frames, ticks up
+        to the stop's robot time are still recorded whole (the stop may read the time of a
+        tick the loop has stepped but not yet handed over), and of later ticks only the
         frames of ticks up to the stop are taken."""
         from hmc_app.record import RecordingError
 
@@ -138,9 +140,10 @@ class RecordingControl:
         if rec is None:
             return
         try:
-            if self._stopped_at is not None:
+            stopped = self._stopped_at
+            if stopped is not None and record.state.time > stopped:
                 st = record.state
-                if st.rgb is not None and st.rgb_time is not None and st.rgb_time <= self._stopped_at:
+                if st.rgb is not None and st.rgb_time is not None and st.rgb_time <= stopped:
                     rec.add_image(st.rgb_time, st.rgb)
                 proc = self.engine.session.robot.camera_process
                 if proc is None or not proc.pending or not proc.alive:
