@@ -707,21 +707,42 @@ def test_a_scene_reset_resends_only_what_changed_and_leaves_nothing_behind():
         app.server.stop()
 
 
-def test_the_page_says_why_a_script_gave_up():
+def test_the_page_says_why_a_script_gave_up(tmp_path):
     """Seen drawer, seed 1011: the multi-expert script's hand ends on the bar instead of
     behind it, its unlatching pull never bears on the bar and the operator gives up; the
-    status line says so, with the event it waited for, instead of "script done"."""
+    status line says so, with the event it waited for, instead of "script done". The page's
+    recording holds one ``gave_up`` event after the unlatch's phase event, and its replay
+    says the script gave up from that time on."""
+    from hmc_app.record import read_episode
     from hmc_app.teleop.address import free_port
     from hmc_app.teleop.app import TeleopApp
+    from hmc_app.teleop.replay import ReplayPage, replay_files
 
     app = TeleopApp("open_drawer", seed=1011, port=free_port())
     try:
         e = app.engine
+        app.recording.folder = tmp_path.resolve()
         e.start_script("multi")
+        app.recording.start("gives up")
         e.advance(16.0)
         assert e.script is not None and e.script.finished and e.script.gave_up, e.phase
         assert not e.sim.task_status().stages["pulled"]  # ground truth: the drawer stayed shut
         text = app.status_text(e.session.last)[0] + app.status_text(e.session.last)[1]
         assert "script gave up (unlatch: moved" in text, text
+        path = app.recording.stop()
     finally:
         app.stop()
+    assert path is not None
+    ep = read_episode(path)
+    gave = [ev for ev in ep.events if ev.kind == "gave_up"]
+    unlatch = [ev for ev in ep.events if ev.kind == "phase" and ev.data.get("phase") == "unlatch"]
+    assert len(gave) == 1 and gave[0].data["phase"] == "unlatch" and "not sensed" in gave[0].data["why"]
+    assert len(unlatch) == 1 and unlatch[0].time + 2.9 < gave[0].time  # after the 3 s the pull had
+    page = ReplayPage(replay_files([path]), port=free_port())
+    try:
+        page.seek(gave[0].time - 0.5)
+        assert "phase **unlatch** ·" in page.now.content, page.now.content
+        page.seek(float(ep.time[-1]))
+        assert "phase **unlatch** (the script gave up)" in page.now.content, page.now.content
+    finally:
+        page.stop()

@@ -226,6 +226,7 @@ def run_episode(
     stopped = False
     last_modality = -1
     logged = 0  # phase changes written as events
+    gave_up_logged = False
     tracking: dict[str, list[float]] = {}  # phase -> [sum of errors, count]
     tick = 0
     try:
@@ -236,6 +237,9 @@ def run_episode(
                     for change in expert.transitions[logged:]:
                         recorder.event("phase", phase=change.phase, expert=change.expert, cause=change.cause)
                 logged = len(expert.transitions)
+                if recorder is not None and expert.gave_up is not None and not gave_up_logged:
+                    recorder.event("gave_up", phase=expert.phase, why=expert.gave_up)
+                    gave_up_logged = True
                 if recorder is not None and cmd.modality != last_modality:
                     recorder.event("mode", expert=EXPERTS[cmd.modality], phase=expert.phase)
                 last_modality = cmd.modality

@@ -117,6 +117,7 @@ class TeleopApp:
         # moves the gizmos and the waist sliders with it.
         self.engine.on_snap += [self.gizmos.snap, self.dashboard.sync_waist]
         self.engine.on_phase.append(self.recording.phase_event)
+        self.engine.on_give_up.append(self.recording.give_up_event)
         self.engine.on_control.append(self.recording.control_event)
         self.engine.on_control.append(lambda owner, cause: self.dashboard.sync_policy_buttons())
         self.server.on_client_connect(self._on_connect)

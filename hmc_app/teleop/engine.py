@@ -30,7 +30,8 @@ Script mode (`start_script`): the task's scripted expert (`hmc_app.demos`) drive
 from the loop's thread, an operator command every `COMMAND_EVERY` ticks, as `hmc demos` runs
 it; `phase` tells the page which phase of its phase table runs now, by which expert, and
 what sensed event began it, and `on_phase` callbacks hear every phase change (the page's
-recorder writes them as ``phase`` events).
+recorder writes them as ``phase`` events); `on_give_up` callbacks hear, once, that the
+script's operator gave up (a ``gave_up`` event).
 
 The 500 Hz loop runs in `SimRunner`'s thread; nothing here writes MjData. The IK also keeps
 the hands out of the static furniture: every static box of the scene becomes an IK obstacle,
@@ -124,6 +125,8 @@ class TeleopEngine:
         self.policy: PolicyOperator | None = None  # while policy mode is on
         self.script: ScriptedExpert | None = None  # while script mode is on
         self.on_phase: list = []  # callbacks(PhaseChange) on each phase change of a script
+        self.on_give_up: list = []  # callbacks(phase, why) once a script's operator gives up
+        self._script_gave_up = False
         self._script_started = False
         self._script_ticks = 0
         self._script_logged = 0
@@ -375,6 +378,7 @@ class TeleopEngine:
             self._script_started = False
             self._script_ticks = 0
             self._script_logged = 0
+            self._script_gave_up = False
         self._announce("script", "script started")
         return f"{type(expert).__name__} ({kind})"
 
@@ -411,6 +415,10 @@ class TeleopEngine:
                 for cb in self.on_phase:
                     cb(change)
             self._script_logged = len(script.transitions)
+            if script.gave_up is not None and not self._script_gave_up:
+                self._script_gave_up = True
+                for cb in self.on_give_up:
+                    cb(script.phase, script.gave_up)
         self._script_ticks += 1
 
     def operator_tick(self, dt: float = 1.0 / OPERATOR_RATE) -> OperatorCommand | None:

@@ -127,6 +127,13 @@ class RecordingControl:
         if rec is not None:
             rec.event("phase", phase=change.phase, expert=change.expert, cause=change.cause)
 
+    def give_up_event(self, phase: str | None, why: str) -> None:
+        """The script's operator gave up (`ScriptedExpert.gave_up`) as a ``gave_up`` event, as
+        `hmc demos` records it."""
+        rec = self.recorder
+        if rec is not None:
+            rec.event("gave_up", phase=phase, why=str(why))
+
     def _on_tick(self, record) -> None:
         """The session's listener: one tick into the recorder. A recorder that fails (its
         writer gone, a full disk) stops the recording, not the simulation: the loop thread

@@ -316,9 +316,11 @@ class ReplayPage:
         phase = "-"
         for e in ep.events:
             if e.kind == "phase" and e.time <= t:
-                phase = str(e.data.get("phase", "-"))
+                phase = f"**{e.data.get('phase', '-')}**"
+            elif e.kind == "gave_up" and e.time <= t:
+                phase += " (the script gave up)"
         weights = ", ".join(f"{name} {w:.2f}" for name, w in zip(EXPERTS, ep.status.weights[k]))
-        return f"t = {ep.time[k]:.2f} s · phase **{phase}** · mode {ep.status.mode[k]}\n\nweights: {weights}"
+        return f"t = {ep.time[k]:.2f} s · phase {phase} · mode {ep.status.mode[k]}\n\nweights: {weights}"
 
     # -- plots ------------------------------------------------------------------------------
     def _make_plots(self) -> dict[str, viser.GuiUplotHandle]:
