@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -429,7 +430,8 @@ def _interrupt(signum, frame) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run one command. SIGTERM (`kill`, a service manager's stop) ends it as Ctrl-C does, so
     its clean-up runs: a page stops its server and closes its recording, shared memory is
-    freed. An interrupted command exits with status 130 and one line, without a traceback."""
+    freed. An interrupted command exits with status 130 and one line, without a traceback;
+    one whose output's reader went away (`| head`) exits with status 141, silently."""
     args = build_parser().parse_args(argv)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
@@ -444,6 +446,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hmc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of the output went away (`hmc ... | head`): stop quietly, as other
+        # command-line tools do, with the rest of the output (and the flush at exit) discarded.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141  # 128 + SIGPIPE
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

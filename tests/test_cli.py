@@ -47,6 +47,25 @@ def test_user_mistakes_get_one_line_errors_not_tracebacks(args, message):
     assert len(result.stderr.strip().splitlines()) == 1
 
 
+def test_output_to_a_reader_that_went_away_ends_quietly():
+    """`hmc ... | head`: the reader closes the pipe before the command prints; the command
+    ends with status 141 (128 + SIGPIPE) and nothing on stderr, not a BrokenPipeError."""
+    read, write = os.pipe()
+    os.close(read)  # nobody reads: the command's first write fails
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "hmc_app.cli", "info"],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=300,
+        )
+    finally:
+        os.close(write)
+    assert result.returncode == 141, result.stderr
+    assert result.stderr == ""
+
+
 def test_teleop_runs_the_simulation_in_real_time_and_reports_status():
     result = _hmc("teleop", "--task", "lift_bottle", "--duration", "1.2")
     assert result.returncode == 0, result.stderr
