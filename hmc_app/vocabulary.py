@@ -9,6 +9,7 @@ a task starts here; the `Literal` types let the type checker hold every other us
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Final, Literal, get_args
 
@@ -27,6 +28,7 @@ __all__ = [
     "ExpertKind",
     "EXPERT_KINDS",
     "PalmWrenchSolve",
+    "observer_gain",
     "PALM_WRENCH_SOLVES",
     "DEFAULT_PALM_WRENCH_SOLVE",
     "UNNAMED_PALM_WRENCH_SOLVE",
@@ -78,6 +80,14 @@ UNNAMED_PALM_WRENCH_SOLVE: Final[PalmWrenchSolve] = "arm"
 UNNAMED_OBSERVER_GAIN: Final[float] = 40.0
 
 
+def observer_gain(gain: object) -> float:
+    """A momentum observer's gain K_o [1/s] as a float: a finite positive number, else
+    `ConfigError` (a bool is not a number here)."""
+    if isinstance(gain, bool) or not isinstance(gain, numbers.Real) or not 0 < float(gain) < float("inf"):
+        raise ConfigError(f"observer_gain must be a positive number [1/s], got {gain!r}")
+    return float(gain)
+
+
 @dataclass(frozen=True)
 class PalmEstimate:
     """What a recorded or read palm-wrench estimate means: the solve that turns the joint
@@ -91,9 +101,7 @@ class PalmEstimate:
     def __post_init__(self) -> None:
         if self.solve not in PALM_WRENCH_SOLVES:
             raise ConfigError(f"palm_wrench_solve must be one of {', '.join(PALM_WRENCH_SOLVES)}, got {self.solve!r}")
-        gain = self.observer_gain
-        if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not 0 < gain < float("inf"):
-            raise ConfigError(f"observer_gain must be a positive number [1/s], got {gain!r}")
+        observer_gain(self.observer_gain)
 
     def __str__(self) -> str:
         return f"the {self.solve!r} solve at {self.observer_gain:g} 1/s"

@@ -84,8 +84,8 @@ import numpy as np
 from numba import njit
 
 from hmc_app.control.hand_kinematics import ARM_START, HandKinematics
-from hmc_app.errors import ConfigError
 from hmc_app.robot.robot_model import RobotModel
+from hmc_app.vocabulary import observer_gain
 
 __all__ = [
     "MomentumObserver",
@@ -114,13 +114,6 @@ __all__ = [
 OBSERVER_GAIN = 80.0
 
 
-def _positive_gain(gain: float) -> float:
-    """gain as a float, or `ConfigError` unless it is a finite positive K_o [1/s]."""
-    if not np.isfinite(gain) or gain <= 0:
-        raise ConfigError("MomentumObserver.gain must be positive [1/s]")
-    return float(gain)
-
-
 class MomentumObserver:
     """External joint torque estimate r [N m] for the 17 upper-body joints.
 
@@ -131,7 +124,7 @@ class MomentumObserver:
     """
 
     def __init__(self, n: int, *, gain: float = OBSERVER_GAIN) -> None:
-        self.gain = _positive_gain(gain)
+        self.gain = observer_gain(gain)
         self.residual = np.zeros(n)
         self._integral = np.zeros(n)
         self._p0 = np.zeros(n)
@@ -148,7 +141,7 @@ class MomentumObserver:
         """K_o [1/s] from the next update on, without a jump: r = K_o e with
         e = p - p0 - integral, so the integral takes up the difference, e' = r / K_o',
         and the residual carries over."""
-        gain = _positive_gain(gain)
+        gain = observer_gain(gain)
         self._integral += self.residual / self.gain - self.residual / gain
         self.gain = gain
 

@@ -176,7 +176,7 @@ class MetaControllerConfig:
     palm_wrench_solve: PalmWrenchSolve = DEFAULT_PALM_WRENCH_SOLVE
 
     def __post_init__(self) -> None:
-        self.estimate  # noqa: B018  (validates the solve and the gain)
+        PalmEstimate(self.palm_wrench_solve, self.observer_gain)  # refuses an unknown solve or a bad gain
         for name in ("torque_cutoff_hz", "torque_rate_limit", "watchdog_timeout", "damping_kd"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:

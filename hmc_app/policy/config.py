@@ -124,7 +124,7 @@ class HMCPolicyConfig:
     action_names: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
-        self.estimate  # noqa: B018  (validates the solve and the gain)
+        PalmEstimate(self.palm_wrench_solve, self.observer_gain)  # refuses an unknown solve or a bad gain
         positive = (
             "image_size",
             "vis_grid",

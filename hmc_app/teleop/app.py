@@ -241,7 +241,7 @@ class TeleopApp:
                 try:
                     self.engine.page_tick(self.drive_without_client or self.link.driving(), 1.0 / OPERATOR_RATE)
                 except Exception as exc:  # a bad input must not kill the loop; shown in the status
-                    self.engine.last_error = f"operator tick: {exc}"
+                    self.engine.last_error = f"operator tick: {exc}{_where(exc)}"
 
         self._paced(OPERATOR_RATE, tick)
 
@@ -252,7 +252,7 @@ class TeleopApp:
                 if n % 4 == 0:
                     self.dashboard.follow()
             except Exception as exc:  # keep rendering; say what went wrong
-                self.engine.last_error = f"render: {exc}"
+                self.engine.last_error = f"render: {exc}{_where(exc)}"
 
         self._paced(RENDER_RATE, frame)
 
@@ -345,6 +345,19 @@ class TeleopApp:
         if getattr(e, "last_error", None):
             warn.append(f"⚠️ {e.last_error}")
         return "  \n".join(lines), "  \n".join(warn)
+
+
+def _where(exc: BaseException) -> str:
+    """Where `exc` was raised, as " (at file:line in function)" for the status line (the
+    innermost frame of its traceback; "" without one)."""
+    import os
+    import traceback
+
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return ""
+    f = frames[-1]
+    return f" (at {os.path.basename(f.filename)}:{f.lineno} in {f.name})"
 
 
 def serve(
