@@ -65,7 +65,8 @@ class RecordingControl:
         #: writer process gone), or None. The simulation runs on; the file keeps what was
         #: written (`hmc record check` reads its complete chunks).
         self.failure: str | None = None
-        self._stopped_at: float | None = None  # robot time of a stop waiting for its last frames
+        self._stop_requested = False  # a stop waits for the recording's last tick and frames
+        self._stopped_at: float | None = None  # robot time of the recording's last tick, once stopping
         self._frames_in = threading.Event()  # set by the loop once a stopping recording has them
 
     def path_for(self, name: str, folder: str | None = None) -> Path:
@@ -96,6 +97,7 @@ class RecordingControl:
         # Head-camera images go into the recording at the policy rate, whoever else wants
         # images too (policy mode); the metadata carries the scene and robot hashes.
         session.request_camera(CAMERA_OWNER, RECORD_CAMERA_EVERY)
+        self._stop_requested, self._stopped_at = False, None
         self.recorder = EpisodeRecorder(path, meta=EpisodeMeta.from_session(session, source="teleop"))
         session.listeners.append(self._on_tick)
         self.failure = None
@@ -137,10 +139,11 @@ class RecordingControl:
     def _on_tick(self, record) -> None:
         """The session's listener: one tick into the recorder. A recorder that fails (its
         writer gone, a full disk) stops the recording, not the simulation: the loop thread
-        must never die of a log. While `stop` waits for the camera's last frames, ticks up
-        to the stop's robot time are still recorded whole (the stop may read the time of a
-        tick the loop has stepped but not yet handed over), and of later ticks only the
-        frames of ticks up to the stop are taken."""
+        must never die of a log. When `stop` asks for the camera's last frames, the first
+        tick this listener then hears is the recording's last, recorded whole; the
+        recording's camera request is withdrawn right after it (on this thread, so no
+        later tick's read can make a frame for it), and of the ticks after it only the
+        frames of ticks up to it are taken, until none is still rendering."""
         from hmc_app.record import RecordingError
 
         rec = self.recorder
@@ -148,13 +151,17 @@ class RecordingControl:
             return
         try:
             stopped = self._stopped_at
-            if stopped is not None and record.state.time > stopped:
+            if stopped is None and self._stop_requested:
+                rec.on_tick(record)
+                self._stopped_at = record.state.time
+                self.engine.session.release_camera(CAMERA_OWNER)
+                self._note_frames_in()
+                return
+            if stopped is not None:
                 st = record.state
                 if st.rgb is not None and st.rgb_time is not None and st.rgb_time <= stopped:
                     rec.add_image(st.rgb_time, st.rgb)
-                proc = self.engine.session.robot.camera_process
-                if proc is None or not proc.pending or not proc.alive:
-                    self._frames_in.set()
+                self._note_frames_in()
                 return
             rec.on_tick(record)
         except RecordingError as exc:
@@ -197,22 +204,29 @@ class RecordingControl:
 
     def _last_frames(self, timeout: float = FRAME_GRACE) -> None:
         """Wait (at most `timeout` [s] of wall time) for the head-camera frames still
-        rendering in the camera process when the recording stops: the loop, ticking on,
-        hands them to the recorder (`_on_tick`) and says when it has them all, so the
-        recording has every frame up to its last tick. Not on the loop's own thread, nor
-        with the loop paused: it would wait for itself."""
+        rendering in the camera process when the recording stops: the loop's next tick is
+        the recording's last, and the loop, ticking on, hands the frames still rendering to
+        the recorder (`_on_tick`) and says when it has them all, so the recording has every
+        frame up to its last tick and none past it. Not on the loop's own thread, nor with
+        the loop paused: it would wait for itself (the last tick is then the last one
+        heard)."""
         engine = self.engine
         runner = engine.runner
         proc = engine.session.robot.camera_process
         self._frames_in.clear()
-        self._stopped_at = engine.sim.time
-        try:
-            engine.session.release_camera(CAMERA_OWNER)  # no new frames for the recording
-            if proc is None or not runner.running or runner.paused.is_set() or runner.on_loop_thread():
-                return
-            self._frames_in.wait(timeout)
-        finally:
-            self._stopped_at = None
+        if proc is None or not runner.running or runner.paused.is_set() or runner.on_loop_thread():
+            last = engine.session.last
+            self._stopped_at = last.state.time if last is not None else engine.sim.time
+            engine.session.release_camera(CAMERA_OWNER)
+            return
+        self._stop_requested = True
+        self._frames_in.wait(timeout)
+
+    def _note_frames_in(self) -> None:
+        """Tell a waiting `stop` the frames are in once none is still rendering."""
+        proc = self.engine.session.robot.camera_process
+        if proc is None or not proc.pending or not proc.alive:
+            self._frames_in.set()
 
     def discard(self) -> None:
         rec = self._detach()
