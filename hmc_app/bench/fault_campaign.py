@@ -9,7 +9,9 @@ checked against what the app promises:
   either the command is refused when it is made (`HmcError`), or the controller takes it
   and every motor command that follows is finite, within the motors' torque limits and
   within the torque rate limit; commands that stop: damping within the watchdog's 0.5 s,
-  and a resumption without a torque step over the rate limit;
+  and a resumption without a torque step over the rate limit; commands that stop in the
+  middle of a fast waist swing: damping on time, no motor commanded past its limit, the
+  upper body brought to rest;
 * files: the recorder's faults (`hmc_app.bench.recorder_faults`: its writer killed, a full
   disk, the recording process killed, recordings of other schema versions), truncated,
   non-safetensors and wrong-model checkpoints, datasets with an array missing or of the
@@ -48,6 +50,8 @@ BAD_VALUES = (float("nan"), float("inf"), float("-inf"), 1e9)
 #: The campaign's areas, in the table's order.
 AREAS = ("control", "files", "server", "page", "browser")
 _TICKS_AFTER = 40  # control ticks stepped after each injected command (80 ms)
+#: [rad] the waist swing the operator goes silent in (the arms, flung by it, pass 30 rad/s).
+SWING = 1.5
 
 
 # -- control ------------------------------------------------------------------------------------
@@ -126,6 +130,7 @@ def _command_faults(repeats: int) -> list[FaultResult]:
         fields = ", ".join(".".join(p[1:] if group.startswith("profiles") else p) for p in paths)
         results.append(FaultResult("control", f"NaN, ±inf, 1e9 in {group} ({fields})", n, outcome, ok))
     results.append(_silence(session, watch, repeats))
+    results.append(_silence_mid_swing(repeats))
     results += _policy_faults(repeats)
     return results
 
@@ -195,6 +200,62 @@ def _silence(session, watch: MotorWatch, repeats: int) -> FaultResult:
     if watch.violations:
         outcome = f"{watch.violations[0]}"
     return FaultResult("control", "operator commands stop (watchdog), then resume", repeats, outcome, ok)
+
+
+def _silence_mid_swing(repeats: int) -> FaultResult:
+    """Commands stop while the upper body moves fast: the position expert swings the waist
+    `SWING` rad, and 0.3 s into the swing the operator goes silent. The damping must come
+    within the watchdog's timeout, command no motor past its limit however fast the joints
+    move (`damping_gains`), and bring the upper body to rest."""
+    from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+
+    peaks, rests, late = [], [], []
+    ok = True
+    first = ""
+    for _ in range(repeats):
+        session = _control_session()
+        watch = MotorWatch(session)
+        hold = session.hold_command()
+        q_d = hold.targets.q_d.copy()
+        q_d[UPPER_BODY_JOINTS.index("waist_yaw_joint")] += SWING
+        swing = dataclasses.replace(
+            hold, targets=dataclasses.replace(hold.targets, q_d=q_d), weights=np.eye(4)[0], modality=0
+        )
+        timeout = session.controller.config.watchdog_timeout
+        t0 = session.sim.time
+        while session.sim.time - t0 < 0.3:  # the operator streams the swing's target, then goes silent
+            session.command(swing)
+            watch.check(session.step())
+        t_quiet = session.sim.time
+        damped_at = rest_at = None
+        peak = 0.0
+        while session.sim.time - t_quiet < timeout + 1.5:
+            rec = session.step()  # no new command: the operator went silent mid-swing
+            watch.check(rec)
+            speed = float(np.abs(rec.state.dq).max())
+            if damped_at is None and rec.mode.startswith("damping"):
+                damped_at = session.sim.time - t_quiet
+                peak = speed
+            if damped_at is not None and rest_at is None and speed < 0.5:
+                rest_at = session.sim.time - t_quiet - damped_at
+        late.append(damped_at)
+        peaks.append(peak)
+        rests.append(rest_at)
+        good = damped_at is not None and damped_at <= timeout + 2 * session.sim.control_dt and rest_at is not None
+        if watch.violations and not first:
+            first = watch.violations[0]
+        ok = ok and good and not watch.violations
+    when = ", ".join("never" if d is None else f"{d:.3f} s" for d in late)
+    braked = ", ".join("not" if r is None else f"{r:.2f} s" for r in rests)
+    outcome = (
+        f"damping after {when}, the fastest joint then at {', '.join(f'{p:.0f}' for p in peaks)} rad/s; "
+        f"at rest (every joint under 0.5 rad/s) {braked} later; every motor command within limits and rate"
+    )
+    if first:
+        outcome = first
+    return FaultResult(
+        "control", f"operator commands stop 0.3 s into a {SWING} rad waist swing (watchdog)", repeats, outcome, ok
+    )
 
 
 # -- files --------------------------------------------------------------------------------------
