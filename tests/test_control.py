@@ -602,6 +602,9 @@ def test_weights_must_lie_on_the_simplex():
         (lambda: HybridForcePositionProfile.pressing("right", [0, 0, 2.0], 10.0), "unit"),
         (lambda: HybridForcePositionProfile(task_frame=np.tile(np.diag([1, 1, 2.0]), (2, 1, 1))), "task_frame"),
         (lambda: HybridForcePositionProfile(force_selection=np.full((2, 3), 0.5)), "force_selection"),
+        (lambda: HybridForcePositionProfile(joint_damping=-np.ones(7)), "joint_damping"),
+        (lambda: HybridForcePositionProfile(joint_damping=np.full(7, np.nan)), "joint_damping"),
+        (lambda: CartesianImpedanceProfile(joint_damping=-np.ones(7)), "joint_damping"),
     ],
 )
 def test_out_of_range_profiles_name_the_bad_field(build, field):

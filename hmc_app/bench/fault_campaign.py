@@ -5,7 +5,9 @@ HMC-Controller, checkpoints and datasets on disk, a listening port), and the out
 checked against what the app promises:
 
 * control: a NaN, +inf, -inf or 1e9 in each entry group of every field of an operator
-  command (targets, every expert's profile, the blend weights, the lower-body command):
+  command (targets, every expert's profile, the blend weights, the lower-body command), and
+  finite values out of range (weights off the simplex, negative gains, forces and limits in
+  every profile field, joint targets past every limit and palm targets metres away):
   either the command is refused when it is made (`HmcError`), or the controller takes it
   and every motor command that follows is finite, within the motors' torque limits and
   within the torque rate limit; commands that stop: damping within the watchdog's 0.5 s,
@@ -91,9 +93,45 @@ def _control_session():
     return session
 
 
-def _command_faults(repeats: int) -> list[FaultResult]:
+def _inject(session, watch: MotorWatch, commands, *, must_refuse=lambda label: False) -> tuple[int, int]:
+    """Send each command that `commands` ((label, callable) pairs, the callable raising
+    `HmcError` when the command is refused as it is made) makes, `_TICKS_AFTER` ticks each,
+    then a good command for as many: (refused, taken). A refusal by another exception, or a
+    command taken whose label `must_refuse`, is the app's fault and is recorded in `watch`."""
     from hmc_app.errors import HmcError
 
+    refused = taken = 0
+    for label, make in commands:
+        try:
+            cmd = make()
+        except HmcError:
+            refused += 1
+            continue
+        except (ValueError, TypeError) as exc:  # not a typed refusal: a fault of the app
+            watch.violations.append(f"{label}: {type(exc).__name__}")
+            continue
+        taken += 1
+        if must_refuse(label):
+            watch.violations.append(f"{label}: taken, must be refused")
+        session.command(cmd)
+        for _ in range(_TICKS_AFTER):
+            watch.check(session.step())
+        session.command(session.hold_command())  # back to a good command
+        for _ in range(_TICKS_AFTER):
+            watch.check(session.step())
+    return refused, taken
+
+
+def _injected(what: str, refused: int, taken: int, watch: MotorWatch) -> FaultResult:
+    outcome = f"{refused} refused when made, {taken} taken: every motor command finite, within limits and rate"
+    ok = not watch.violations
+    if not ok:
+        outcome = f"{len(watch.violations)} violations, first: {watch.violations[0]}"
+        watch.violations.clear()
+    return FaultResult("control", what, refused + taken, outcome, ok)
+
+
+def _command_faults(repeats: int) -> list[FaultResult]:
     session = _control_session()
     watch = MotorWatch(session)
     hold = session.hold_command()
@@ -102,36 +140,75 @@ def _command_faults(repeats: int) -> list[FaultResult]:
         groups.setdefault(path[0] if path[0] != "profiles" else f"profiles.{path[1]}", []).append(path)
     results = []
     for group, paths in groups.items():
-        refused = taken = 0
-        for _ in range(repeats):
-            for path in paths:
-                for bad in BAD_VALUES:
-                    try:
-                        cmd = _replaced(hold, path, bad)
-                    except HmcError:
-                        refused += 1
-                        continue
-                    except (ValueError, TypeError) as exc:  # not a typed refusal: a fault of the app
-                        watch.violations.append(f"{'.'.join(path)}={bad}: {type(exc).__name__}")
-                        continue
-                    taken += 1
-                    session.command(cmd)
-                    for _ in range(_TICKS_AFTER):
-                        watch.check(session.step())
-                    session.command(session.hold_command())  # back to a good command
-                    for _ in range(_TICKS_AFTER):
-                        watch.check(session.step())
-        n = refused + taken
-        outcome = f"{refused} refused when made, {taken} taken: every motor command finite, within limits and rate"
-        ok = not watch.violations
-        if not ok:
-            outcome = f"{len(watch.violations)} violations, first: {watch.violations[0]}"
-            watch.violations.clear()
+        commands = [
+            (f"{'.'.join(path)}={bad}", lambda path=path, bad=bad: _replaced(hold, path, bad))
+            for _ in range(repeats)
+            for path in paths
+            for bad in BAD_VALUES
+        ]
         fields = ", ".join(".".join(p[1:] if group.startswith("profiles") else p) for p in paths)
-        results.append(FaultResult("control", f"NaN, ±inf, 1e9 in {group} ({fields})", n, outcome, ok))
+        what = f"NaN, ±inf, 1e9 in {group} ({fields})"
+        results.append(_injected(what, *_inject(session, watch, commands), watch))
+    results += _out_of_range(session, watch, hold, groups, repeats)
     results.append(_silence(session, watch, repeats))
     results.append(_silence_mid_swing(repeats))
     results += _policy_faults(repeats)
+    return results
+
+
+#: Blend weights off the simplex: above 1, negative, summing to 2, all zero.
+OFF_SIMPLEX = ((2.0, -1.0, 0.0, 0.0), (-0.25, 0.5, 0.5, 0.25), (0.5, 0.5, 0.5, 0.5), (0.0, 0.0, 0.0, 0.0))
+#: Out-of-range profile values: negative gains, forces and limits, in every entry of a field.
+NEGATIVE_VALUES = (-1.0, -1e9)
+#: Profile fields whose sign is a direction (the hybrid expert's force set-point), where a
+#: negative value is a command; in every other field it is refused.
+SIGNED_FIELDS = frozenset({"force"})
+#: Finite targets out of the robot's reach: joint targets [rad] past every limit and palm
+#: targets [m] metres away, in every entry of a field.
+FAR_TARGETS = (10.0, -10.0)
+
+
+def _out_of_range(session, watch: MotorWatch, hold, groups: dict, repeats: int) -> list[FaultResult]:
+    """Finite values outside what a field means: weights off the simplex, negative entries in
+    every profile field, and targets far beyond the joint limits and the workspace (every
+    entry of the field at once). The profile and target faults are sent with all four
+    experts blended equally, so every field is in force."""
+
+    def whole(obj, path: tuple[str, ...], value: float):
+        name, rest = path[0], path[1:]
+        current = getattr(obj, name)
+        if rest:
+            return dataclasses.replace(obj, **{name: whole(current, rest, value)})
+        if isinstance(current, np.ndarray):
+            return dataclasses.replace(obj, **{name: np.full_like(current, value, dtype=float)})
+        return dataclasses.replace(obj, **{name: value})
+
+    def weights(g):
+        return lambda: dataclasses.replace(hold, weights=np.array(g))
+
+    blend = dataclasses.replace(hold, weights=np.full(4, 0.25))
+    results = []
+    commands = [(f"weights={g}", weights(g)) for _ in range(repeats) for g in OFF_SIMPLEX]
+    results.append(_injected("weights off the simplex", *_inject(session, watch, commands), watch))
+
+    def every_entry(paths, values, what: str, must_refuse=lambda label: False) -> FaultResult:
+        commands = [
+            (f"{'.'.join(path)}={v}", lambda path=path, v=v: whole(blend, path, v))
+            for _ in range(repeats)
+            for path in paths
+            for v in values
+        ]
+        return _injected(what, *_inject(session, watch, commands, must_refuse=must_refuse), watch)
+
+    def unsigned(label: str) -> bool:  # a negative gain, damping or limit must be refused
+        return label.split("=")[0].rsplit(".", 1)[-1] not in SIGNED_FIELDS
+
+    profile_paths = [p for g, paths in groups.items() if g.startswith("profiles") for p in paths]
+    what = "negative values in every profile field (-1, -1e9)"
+    results.append(every_entry(profile_paths, NEGATIVE_VALUES, what, unsigned))
+    target_paths = [p for p in groups.get("targets", []) if p[-1] in ("q_d", "palm_position")]
+    what = "targets out of reach: every joint target at ±10 rad, both palms 10 m away"
+    results.append(every_entry(target_paths, FAR_TARGETS, what))
     return results
 
 

@@ -78,6 +78,7 @@ class HybridForcePositionProfile:
             ("waist_damping", (3,)),
             ("nullspace_stiffness", (7,)),
             ("nullspace_damping", (7,)),
+            ("joint_damping", (7,)),
         ):
             object.__setattr__(self, name, non_negative(owner, name, getattr(self, name), shape))
         for name in ("force_gain", "force_integral_gain", "force_damping", "integral_limit"):

@@ -12,7 +12,7 @@ if why := browser_missing():
 def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loop():
     from hmc_app.bench.soak import MEMORY_GROWTH, format_soak, run_soak
 
-    r = run_soak(seconds=75.0, sample_every=3.0, baseline=20.0, reload_every=2)
+    r = run_soak(seconds=120.0, sample_every=4.0, baseline=20.0, reload_every=2)
     text = format_soak(r)
     print(text)
     assert not r.problems, text
