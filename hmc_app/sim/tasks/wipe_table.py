@@ -276,6 +276,7 @@ class WipeTable(Task):
         self._hand_bodies = tuple(int(model.geom_bodyid[g]) for g in self._hand_geoms)
         self.marker_geom_ids = np.array([model.geom(f"marker_{i}").id for i in range(len(self.cell_centers))])
         self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
         self._is_hand = tuple(np.arange(model.ngeom) == g for g in self._hand_geoms)
 
     def _clear_state(self) -> None:
@@ -310,12 +311,13 @@ class WipeTable(Task):
         # side +1: the table is geom2, the other geom is geom1
         return [(int(geom[r, 0] if s > 0 else geom[r, 1]), pos[r].copy(), force[r].copy()) for r, s in zip(rows, signs)]
 
-    def _point_speed_tangential(
-        self, model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray
-    ) -> float:
-        mujoco.mj_jac(model, data, self._jacp, None, point, body)
-        v = self._jacp @ data.qvel
-        return float(np.hypot(v[0], v[1]))  # the table top's normal is +z
+    def _contact_speed(self, model: mujoco.MjModel, data: mujoco.MjData, body: int, pos, rows) -> float:
+        """The largest tangential speed [m/s] (in the table's plane, its normal +z) of `body`
+        at the contact points `pos[rows]`: each point's velocity as a point of the body,
+        v(p) = v(o) + w x (p - o), from one Jacobian at the body's origin o."""
+        origin = data.xpos[body]
+        mujoco.mj_jac(model, data, self._jacp, self._jacr, origin, body)
+        return float(_max_tangential_speed(self._jacp @ data.qvel, self._jacr @ data.qvel, origin, pos, rows))
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData, ctx: TaskContext) -> None:
         table = ctx.contacts
@@ -332,11 +334,9 @@ class WipeTable(Task):
             if len(rows) == 0:
                 self._band_ticks[h] = 0
                 continue
-            normal = 0.0
-            for r in rows:  # in contact order, as the sum of the contacts' normal forces
-                normal += float(table.force[r, 0])
+            normal = float(_normal_sum(table.force, rows))
             hand_normal += normal
-            v = max(self._point_speed_tangential(model, data, body, table.pos[r]) for r in rows)
+            v = self._contact_speed(model, data, body, table.pos, rows)
             speed = max(speed, v)
             if normal >= _TOUCH_FORCE:
                 self._stages["contact"] = True
@@ -384,6 +384,27 @@ class WipeTable(Task):
         return TaskStatus(
             success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure, stages=stages, metrics=metrics
         )
+
+
+@njit(cache=True)
+def _normal_sum(force, rows):
+    """Sum of the normal forces force[r, 0] [N] over `rows`, in contact order."""
+    total = 0.0
+    for r in rows:
+        total += force[r, 0]
+    return total
+
+
+@njit(cache=True)
+def _max_tangential_speed(v_origin, omega, origin, pos, rows):
+    """max over r in `rows` of |(v_origin + omega x (pos[r] - origin))_xy| [m/s]."""
+    best = 0.0
+    for r in rows:
+        dx, dy, dz = pos[r, 0] - origin[0], pos[r, 1] - origin[1], pos[r, 2] - origin[2]
+        vx = v_origin[0] + omega[1] * dz - omega[2] * dy
+        vy = v_origin[1] + omega[2] * dx - omega[0] * dz
+        best = max(best, np.hypot(vx, vy))
+    return best
 
 
 @njit(cache=True)
