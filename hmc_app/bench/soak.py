@@ -42,7 +42,7 @@ _MODES = ("Cartesian impedance", "Joint impedance", "Hybrid force-position", "Po
 class SoakSample:
     """t [s] since the start; rss_mb [MiB]; sim_hz [Hz] over the interval; tick_p99_ms [ms]
     of the interval's ticks; late, reanchors: counts in the interval; clients: tabs
-    connected."""
+    connected; wait_p99_ms [ms] of the part of each tick not spent on the loop's CPU."""
 
     t: float
     rss_mb: float
@@ -52,6 +52,9 @@ class SoakSample:
     reanchors: int
     clients: int
     reset: bool = False  # the scene was reset in the interval (its rate includes the reset's pause)
+    #: [ms] 99th percentile of the interval's tick waits: a tick's compute time less the loop
+    #: thread's CPU time in it (waiting for a core, or for the interpreter lock)
+    wait_p99_ms: float = float("nan")
 
 
 @dataclass
@@ -137,6 +140,7 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
         started, fresh[:] = list(fresh), []
         n = runner.ticks_run - ticks0
         times = runner.recent_tick_seconds(n)
+        waits = runner.recent_tick_waits(n)
         late, reanchors = runner.late_ticks - late0, runner.reanchors - re0
         previous = runner
         for new in started:
@@ -146,6 +150,7 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
                 report.pauses.append(new.first_tick_at - previous.last_tick_at)
             n += new.ticks_run
             times += new.recent_tick_seconds(new.ticks_run)
+            waits += new.recent_tick_waits(new.ticks_run)
             late, reanchors = late + new.late_ticks, reanchors + new.reanchors
             previous = new
         reset = previous is not runner
@@ -160,6 +165,7 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
                 reanchors,
                 len(app.server.get_clients()),
                 reset,
+                1e3 * float(np.percentile(waits, 99)) if waits else float("nan"),
             )
         )
         report.ticks += n
@@ -291,6 +297,10 @@ def _worst(values: list[float]) -> float:
     return max(values, default=float("nan"))
 
 
+def _median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
+
+
 def format_soak(r: SoakReport) -> str:
     """The soak's figures as Markdown: the summary line and a table of samples (every one
     for a short soak, about 20 spread over a long one)."""
@@ -298,6 +308,7 @@ def format_soak(r: SoakReport) -> str:
     growth = r.memory_growth
     late = sum(x.late for x in s)
     steady = [x.tick_p99_ms for x in s if not x.reset and np.isfinite(x.tick_p99_ms)]
+    waits = [x.wait_p99_ms for x in s if not x.reset and np.isfinite(x.wait_p99_ms)]
     lines = [
         f"Soak: {r.seconds / 60:.1f} min, {', '.join(f'{v} {k}' for k, v in r.actions.items()) or 'no actions'}.",
         "",
@@ -313,7 +324,9 @@ def format_soak(r: SoakReport) -> str:
         f"| loop tick compute time, 99th percentile (worst sample) | {r.tick_p99_ms:.2f} ms "
         f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
         f"| the same, samples without a scene reset: worst, median | {_worst(steady):.2f} ms, "
-        f"{np.median(steady) if steady else float('nan'):.2f} ms |",
+        f"{_median(steady):.2f} ms |",
+        f"| the same, the part spent waiting (compute time less the loop thread's CPU time): median, worst | "
+        f"{_median(waits):.2f} ms, {_worst(waits):.2f} ms |",
         f"| samples over the budget | {sum(1 for x in s if np.isfinite(x.tick_p99_ms) and x.tick_p99_ms > 1e3 * TICK_BUDGET)} "
         f"of {len(s)} |",
         f"| late ticks (begun > 2 ms behind the wall clock) | {late} of {r.ticks} ({100 * late / max(1, r.ticks):.2f} %) |",
@@ -332,11 +345,12 @@ def format_soak(r: SoakReport) -> str:
         step = max(1, len(s) // 20)
         lines += [
             "",
-            "| t [s] | RSS [MiB] | sim [Hz] | tick p99 [ms] | late | re-anchors | tabs |",
-            "|---|---|---|---|---|---|---|",
+            "| t [s] | RSS [MiB] | sim [Hz] | tick p99 [ms] | of it waiting, p99 [ms] | late | re-anchors | tabs |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for x in s[::step]:
             lines.append(
-                f"| {x.t:.0f} | {x.rss_mb:.0f} | {x.sim_hz:.0f}{' (reset)' if x.reset else ''} | {x.tick_p99_ms:.2f} | {x.late} | {x.reanchors} | {x.clients} |"
+                f"| {x.t:.0f} | {x.rss_mb:.0f} | {x.sim_hz:.0f}{' (reset)' if x.reset else ''} | {x.tick_p99_ms:.2f} | "
+                f"{x.wait_p99_ms:.2f} | {x.late} | {x.reanchors} | {x.clients} |"
             )
     return "\n".join(lines)

@@ -115,6 +115,9 @@ class SimRunner:
         # Loop health (`hmc bench soak`): the last ticks' compute times [s], the ticks begun
         # more than one control period behind the wall clock, the re-anchors after a stall.
         self.tick_seconds: collections.deque[float] = collections.deque(maxlen=TICK_HISTORY)
+        # ... and the loop thread's CPU time in each [s]: what a tick's compute time has beyond
+        # it, the tick spent waiting (for a core, or for the interpreter lock another thread held).
+        self.tick_cpu_seconds: collections.deque[float] = collections.deque(maxlen=TICK_HISTORY)
         self.late_ticks = 0
         self.reanchors = 0
         self.ticks_run = 0
@@ -150,6 +153,15 @@ class SimRunner:
         """The compute times [s] of the `last` ticks kept (oldest first)."""
         return list(self.tick_seconds)[-last:] if last > 0 else []
 
+    def recent_tick_waits(self, last: int) -> list[float]:
+        """Of the `last` ticks kept (oldest first), the time [s] each spent not running on
+        the loop's thread: its compute time less its thread CPU time."""
+        if last <= 0:
+            return []
+        walls, cpus = list(self.tick_seconds)[-last:], list(self.tick_cpu_seconds)[-last:]
+        n = min(len(walls), len(cpus))
+        return [max(0.0, w - c) for w, c in zip(walls[len(walls) - n :], cpus[len(cpus) - n :])]
+
     def tick_p99_ms(self, last: int) -> float:
         """The 99th percentile [ms] of the compute time of the `last` ticks kept (nan with
         none)."""
@@ -163,12 +175,14 @@ class SimRunner:
     # -- stepping ----------------------------------------------------------------------------
     def _one_tick(self) -> None:
         start = time.perf_counter()
+        cpu = time.thread_time()
         for hook in self.before_tick:
             hook()
         rec = self.session.step()
         self._take_snapshot(rec.tick)
         self._tick_count += 1
         now = time.perf_counter()
+        self.tick_cpu_seconds.append(time.thread_time() - cpu)
         self.tick_seconds.append(now - start)
         self.ticks_run += 1
         self.last_tick_at = now

@@ -1,6 +1,7 @@
 """The soak, short (`hmc bench soak --minutes 60` is the long setting): the page served
 with a real headless Chromium tab doing what operators do, its figures sampled."""
 
+import numpy as np
 import pytest
 
 from hmc_app.bench.page_driver import browser_missing
@@ -27,3 +28,6 @@ def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loo
     assert all(s.sim_hz > 100 for s in r.samples), text
     assert r.pauses and max(r.pauses) < 1.5, text
     assert r.ticks > 100 * r.seconds, text
+    # what each tick spent waiting (not on the loop thread's CPU) is part of its compute time
+    for x in r.samples:
+        assert np.isfinite(x.wait_p99_ms) and 0.0 <= x.wait_p99_ms <= x.tick_p99_ms + 1e-9, text
