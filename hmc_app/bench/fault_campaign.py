@@ -57,16 +57,17 @@ SWING = 1.5
 
 
 # -- control ------------------------------------------------------------------------------------
-def _replaced(obj, path: tuple[str, ...], bad: float):
-    """A copy of dataclass `obj` with the first entry of the field at `path` set to `bad`,
-    made through the dataclass constructors (their checks run, as for any caller)."""
+def _replaced(obj, path: tuple[str, ...], bad: float, *, every: bool = False):
+    """A copy of dataclass `obj` with the first entry (`every`: every entry) of the field at
+    `path` set to `bad`, made through the dataclass constructors (their checks run, as for
+    any caller)."""
     name, rest = path[0], path[1:]
     value = getattr(obj, name)
     if rest:
-        return dataclasses.replace(obj, **{name: _replaced(value, rest, bad)})
+        return dataclasses.replace(obj, **{name: _replaced(value, rest, bad, every=every)})
     if isinstance(value, np.ndarray):
         new = np.array(value, dtype=float, copy=True)
-        new.flat[0] = bad
+        new.flat[: new.size if every else 1] = bad
     else:
         new = bad
     return dataclasses.replace(obj, **{name: new})
@@ -93,11 +94,12 @@ def _control_session():
     return session
 
 
-def _inject(session, watch: MotorWatch, commands, *, must_refuse=lambda label: False) -> tuple[int, int]:
+def _inject(session, watch: MotorWatch, commands, *, must_refuse: frozenset[str] = frozenset()) -> tuple[int, int]:
     """Send each command that `commands` ((label, callable) pairs, the callable raising
     `HmcError` when the command is refused as it is made) makes, `_TICKS_AFTER` ticks each,
     then a good command for as many: (refused, taken). A refusal by another exception, or a
-    command taken whose label `must_refuse`, is the app's fault and is recorded in `watch`."""
+    command taken whose label is in `must_refuse`, is the app's fault and is recorded in
+    `watch`."""
     from hmc_app.errors import HmcError
 
     refused = taken = 0
@@ -111,7 +113,7 @@ def _inject(session, watch: MotorWatch, commands, *, must_refuse=lambda label: F
             watch.violations.append(f"{label}: {type(exc).__name__}")
             continue
         taken += 1
-        if must_refuse(label):
+        if label in must_refuse:
             watch.violations.append(f"{label}: taken, must be refused")
         session.command(cmd)
         for _ in range(_TICKS_AFTER):
@@ -174,15 +176,6 @@ def _out_of_range(session, watch: MotorWatch, hold, groups: dict, repeats: int) 
     entry of the field at once). The profile and target faults are sent with all four
     experts blended equally, so every field is in force."""
 
-    def whole(obj, path: tuple[str, ...], value: float):
-        name, rest = path[0], path[1:]
-        current = getattr(obj, name)
-        if rest:
-            return dataclasses.replace(obj, **{name: whole(current, rest, value)})
-        if isinstance(current, np.ndarray):
-            return dataclasses.replace(obj, **{name: np.full_like(current, value, dtype=float)})
-        return dataclasses.replace(obj, **{name: value})
-
     def weights(g):
         return lambda: dataclasses.replace(hold, weights=np.array(g))
 
@@ -191,21 +184,22 @@ def _out_of_range(session, watch: MotorWatch, hold, groups: dict, repeats: int) 
     commands = [(f"weights={g}", weights(g)) for _ in range(repeats) for g in OFF_SIMPLEX]
     results.append(_injected("weights off the simplex", *_inject(session, watch, commands), watch))
 
-    def every_entry(paths, values, what: str, must_refuse=lambda label: False) -> FaultResult:
+    def every_entry(paths, values, what: str, *, refused_unless_signed: bool = False) -> FaultResult:
+        labelled = [(f"{'.'.join(path)}={v}", path, v) for path in paths for v in values]
         commands = [
-            (f"{'.'.join(path)}={v}", lambda path=path, v=v: whole(blend, path, v))
+            (label, lambda path=path, v=v: _replaced(blend, path, v, every=True))
             for _ in range(repeats)
-            for path in paths
-            for v in values
+            for label, path, v in labelled
         ]
-        return _injected(what, *_inject(session, watch, commands, must_refuse=must_refuse), watch)
-
-    def unsigned(label: str) -> bool:  # a negative gain, damping or limit must be refused
-        return label.split("=")[0].rsplit(".", 1)[-1] not in SIGNED_FIELDS
+        # a negative gain, damping or limit must be refused; a signed set-point is a command
+        must = frozenset(label for label, path, _ in labelled if path[-1] not in SIGNED_FIELDS)
+        return _injected(
+            what, *_inject(session, watch, commands, must_refuse=must if refused_unless_signed else frozenset()), watch
+        )
 
     profile_paths = [p for g, paths in groups.items() if g.startswith("profiles") for p in paths]
     what = "negative values in every profile field (-1, -1e9)"
-    results.append(every_entry(profile_paths, NEGATIVE_VALUES, what, unsigned))
+    results.append(every_entry(profile_paths, NEGATIVE_VALUES, what, refused_unless_signed=True))
     target_paths = [p for p in groups.get("targets", []) if p[-1] in ("q_d", "palm_position")]
     what = "targets out of reach: every joint target at ±10 rad, both palms 10 m away"
     results.append(every_entry(target_paths, FAR_TARGETS, what))
@@ -286,7 +280,7 @@ def _silence_mid_swing(repeats: int) -> FaultResult:
     move (`damping_gains`), and bring the upper body to rest."""
     from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
 
-    peaks, rests, late = [], [], []
+    peaks, rests, damped = [], [], []
     ok = True
     first = ""
     for _ in range(repeats):
@@ -315,14 +309,14 @@ def _silence_mid_swing(repeats: int) -> FaultResult:
                 peak = speed
             if damped_at is not None and rest_at is None and speed < 0.5:
                 rest_at = session.sim.time - t_quiet - damped_at
-        late.append(damped_at)
+        damped.append(damped_at)
         peaks.append(peak)
         rests.append(rest_at)
         good = damped_at is not None and damped_at <= timeout + 2 * session.sim.control_dt and rest_at is not None
         if watch.violations and not first:
             first = watch.violations[0]
         ok = ok and good and not watch.violations
-    when = ", ".join("never" if d is None else f"{d:.3f} s" for d in late)
+    when = ", ".join("never" if d is None else f"{d:.3f} s" for d in damped)
     braked = ", ".join("not" if r is None else f"{r:.2f} s" for r in rests)
     outcome = (
         f"damping after {when}, the fastest joint then at {', '.join(f'{p:.0f}' for p in peaks)} rad/s; "

@@ -26,7 +26,7 @@ from hmc_app.teleop.loop_priority import BEHIND_TICKS, LOOP_PRIORITY, drop_loop_
 
 __all__ = ["SceneSnapshot", "SimRunner", "RateMeter", "TICK_HISTORY"]
 
-#: Ticks whose compute time `SimRunner.tick_seconds` keeps (10 s at 500 Hz).
+#: Ticks whose compute time `SimRunner.tick_times` keeps (10 s at 500 Hz).
 TICK_HISTORY = 5000
 
 
@@ -112,12 +112,12 @@ class SimRunner:
         self.hooks: list[Callable[[int], None]] = []
         self.before_tick: list[Callable[[], None]] = []
         self.hook_every = 10
-        # Loop health (`hmc bench soak`): the last ticks' compute times [s], the ticks begun
-        # more than one control period behind the wall clock, the re-anchors after a stall.
-        self.tick_seconds: collections.deque[float] = collections.deque(maxlen=TICK_HISTORY)
-        # ... and the loop thread's CPU time in each [s]: what a tick's compute time has beyond
-        # it, the tick spent waiting (for a core, or for the interpreter lock another thread held).
-        self.tick_cpu_seconds: collections.deque[float] = collections.deque(maxlen=TICK_HISTORY)
+        # Loop health (`hmc bench soak`): the last ticks' (compute time, the loop thread's CPU
+        # time in it) [s], one pair per tick (what the first has beyond the second, the tick
+        # spent waiting: for a core, or for the interpreter lock another thread held); the
+        # ticks begun more than one control period behind the wall clock; the re-anchors
+        # after a stall.
+        self.tick_times: collections.deque[tuple[float, float]] = collections.deque(maxlen=TICK_HISTORY)
         self.late_ticks = 0
         self.reanchors = 0
         self.ticks_run = 0
@@ -151,16 +151,15 @@ class SimRunner:
 
     def recent_tick_seconds(self, last: int) -> list[float]:
         """The compute times [s] of the `last` ticks kept (oldest first)."""
-        return list(self.tick_seconds)[-last:] if last > 0 else []
+        return [wall for wall, _ in self._recent(last)]
 
     def recent_tick_waits(self, last: int) -> list[float]:
         """Of the `last` ticks kept (oldest first), the time [s] each spent not running on
         the loop's thread: its compute time less its thread CPU time."""
-        if last <= 0:
-            return []
-        walls, cpus = list(self.tick_seconds)[-last:], list(self.tick_cpu_seconds)[-last:]
-        n = min(len(walls), len(cpus))
-        return [max(0.0, w - c) for w, c in zip(walls[len(walls) - n :], cpus[len(cpus) - n :])]
+        return [max(0.0, wall - cpu) for wall, cpu in self._recent(last)]
+
+    def _recent(self, last: int) -> list[tuple[float, float]]:
+        return list(self.tick_times)[-last:] if last > 0 else []
 
     def tick_p99_ms(self, last: int) -> float:
         """The 99th percentile [ms] of the compute time of the `last` ticks kept (nan with
@@ -182,8 +181,7 @@ class SimRunner:
         self._take_snapshot(rec.tick)
         self._tick_count += 1
         now = time.perf_counter()
-        self.tick_cpu_seconds.append(time.thread_time() - cpu)
-        self.tick_seconds.append(now - start)
+        self.tick_times.append((now - start, time.thread_time() - cpu))
         self.ticks_run += 1
         self.last_tick_at = now
         if self.first_tick_at is None:
