@@ -206,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="One recorded scripted episode per task (seed 0, seen): each part of the loop (controller, "
         "whole body, task, ground truth, robot read, head camera, recorder, operator) per control tick and as a "
         "ratio to mj_step in the same run; the episode's real-time factor without and with the head camera at "
-        "25 Hz; the recording's size and read time per robot-second.",
+        "25 Hz; the recording's size and read time per robot-second. An untimed run of the same episode comes "
+        "first, so compiled kernels are ready before anything is timed.",
     )
     bpl.add_argument("--tasks", default=",".join(TASK_NAMES), help="comma-separated task names (default: all)")
     bpl.add_argument("--kind", default=default_of(bench_pipeline, "kind"), help="expert kind (default %(default)s)")

@@ -198,6 +198,10 @@ def _bench_task(task: str, kind: str, max_time: float | None) -> PipelineRow:
         session.listeners.append(lambda rec: ticks.append(rec.tick))
 
     with tempfile.TemporaryDirectory(prefix="hmc-bench-pipeline-") as tmp:
+        # An untimed run of the same episode first: the compiled kernels (numba, compiled on
+        # a clone's first call, then loaded from its cache) are ready before anything is
+        # timed, so a fresh clone's first bench measures the loop, not the compiler.
+        run_episode(task, kind, "seen", 0, out=Path(tmp) / "warm-up", max_time=max_time, camera_every=0)
         # clock.totals starts at the session's creation, inside run_episode: the set-up
         # before it (building the scene) is not counted.
         timed = run_episode(

@@ -7,12 +7,14 @@ with the mouse (found on screen, `hmc_app.bench.page_driver`), press a mode butt
 a recording and save it a few seconds later, and now and then reload the page (a
 reconnect). Every `sample_every` seconds a sample is taken of this process's resident
 memory, the simulation's rate, the 99th percentile of the loop's tick compute time since
-the last sample, the late ticks (begun more than one 2 ms period behind the wall clock)
+the last sample (and every tick's compute time goes into one histogram of the whole soak,
+`TICK_BIN` wide, which holds no more memory after an hour than after a minute), the late ticks (begun more than one 2 ms period behind the wall clock)
 and the re-anchors after a stall (`SimRunner`).
 
 The promises checked (`SoakReport.ok`): the resident memory grows by at most
 `MEMORY_GROWTH` over its value at `baseline` seconds (default: the first minute); the
-tick's 99th percentile stays within the 2 ms budget; the loop never stopped and no
+99th percentile of all the soak's ticks (`SoakReport.tick_p99_all_ms`) stays within the
+2 ms budget; the loop never stopped and no
 operator-tick or render error was left standing. A loaded machine (the browser on the same
 cores) shows up as late ticks, not as a broken promise: the table says how many.
 """
@@ -29,12 +31,16 @@ import numpy as np
 
 from hmc_app.teleop.address import free_port
 
-__all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH", "TICK_BUDGET"]
+__all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH", "TICK_BUDGET", "TICK_BIN"]
 
 #: Largest allowed growth of resident memory after the baseline (10 %).
 MEMORY_GROWTH = 0.10
 #: The loop's tick budget [s] (one 500 Hz control period).
 TICK_BUDGET = 0.002
+#: Width [s] of the bins of the soak's histogram of tick compute times (10 us); the last of
+#: `_TICK_BINS` bins holds every tick from 20 ms up.
+TICK_BIN = 1e-5
+_TICK_BINS = 2001
 _MODES = ("Cartesian impedance", "Joint impedance", "Hybrid force-position", "Position")
 
 
@@ -73,6 +79,24 @@ class SoakReport:
     missed: list[str] = field(default_factory=list)  # actions the page was too slow for (what and when)
     priorities: list[str] = field(default_factory=list)  # the loop thread's scheduling, each one seen
     pauses: list[float] = field(default_factory=list)  # [s] each scene reset's stop of the loop
+    #: Every tick's compute time, counted in bins `TICK_BIN` wide (bin k: [k, k + 1) bins).
+    tick_histogram: np.ndarray = field(default_factory=lambda: np.zeros(_TICK_BINS, dtype=np.int64))
+
+    def count_ticks(self, seconds) -> None:
+        """Add tick compute times [s] to `tick_histogram`."""
+        k = np.minimum(np.asarray(seconds, dtype=float) / TICK_BIN, _TICK_BINS - 1).astype(np.int64)
+        self.tick_histogram += np.bincount(k, minlength=_TICK_BINS)
+
+    @property
+    def tick_p99_all_ms(self) -> float:
+        """The 99th percentile [ms] of every tick of the soak: the upper edge of the
+        histogram bin in which 99 % of the ticks are reached (exact to one `TICK_BIN`, never
+        an underestimate); NaN without ticks."""
+        counts = np.cumsum(self.tick_histogram)
+        if counts[-1] == 0:
+            return float("nan")
+        k = int(np.searchsorted(counts, 0.99 * counts[-1]))
+        return 1e3 * TICK_BIN * (k + 1)
 
     @property
     def start(self) -> float:
@@ -99,7 +123,8 @@ class SoakReport:
 
     @property
     def tick_p99_ms(self) -> float:
-        """The worst sample's tick p99 [ms] (a sample without ticks has none: it counts as
+        """The worst sample's tick p99 [ms] (a figure reported beside the promise, which is
+        `tick_p99_all_ms`) (a sample without ticks has none: it counts as
         a stalled loop in `stalled`)."""
         return max((s.tick_p99_ms for s in self.samples if np.isfinite(s.tick_p99_ms)), default=float("nan"))
 
@@ -115,7 +140,7 @@ class SoakReport:
             not self.problems
             and np.isfinite(growth)
             and growth <= MEMORY_GROWTH
-            and self.tick_p99_ms <= 1e3 * TICK_BUDGET
+            and self.tick_p99_all_ms <= 1e3 * TICK_BUDGET
         )
 
 
@@ -169,6 +194,7 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
             )
         )
         report.ticks += n
+        report.count_ticks(times)
         if runner.priority_status not in (*report.priorities, "not started"):
             report.priorities.append(runner.priority_status)
         ticks0, late0, re0, last_wall = runner.ticks_run, runner.late_ticks, runner.reanchors, now
@@ -321,8 +347,9 @@ def format_soak(r: SoakReport) -> str:
         f"({min((x.sim_hz for x in s if not x.reset), default=float('nan')):.0f} Hz) |"
         if s
         else "| simulation rate | - |",
-        f"| loop tick compute time, 99th percentile (worst sample) | {r.tick_p99_ms:.2f} ms "
+        f"| loop tick compute time, 99th percentile of every tick | {r.tick_p99_all_ms:.2f} ms "
         f"(budget {1e3 * TICK_BUDGET:.0f} ms) |",
+        f"| the same, per sample: worst | {r.tick_p99_ms:.2f} ms |",
         f"| the same, samples without a scene reset: worst, median | {_worst(steady):.2f} ms, "
         f"{_median(steady):.2f} ms |",
         f"| the same, the part spent waiting (compute time less the loop thread's CPU time): median, worst | "

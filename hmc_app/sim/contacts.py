@@ -121,6 +121,11 @@ class ContactTable:
         finds them), added in contact order."""
         return float(_sum_between(self._geom, self.n, geoms_a, geoms_b, self._force, False))
 
+    def normal_sum_of(self, rows: np.ndarray) -> float:
+        """Sum of the normal forces [N] of the contacts at `rows` (as `between` returns
+        them), added in the order given."""
+        return float(_sum_rows(self._force, rows))
+
     def touches(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> bool:
         """Whether any contact is between a geom of set A and a geom of set B."""
         return bool(_touches(self._geom, self.n, geoms_a, geoms_b))
@@ -212,6 +217,14 @@ def _sum_between(geom, n, geoms_a, geoms_b, force, magnitude):
                 total += np.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
             else:
                 total += abs(f0)
+    return total
+
+
+@njit(cache=True)
+def _sum_rows(force, rows):
+    total = 0.0
+    for r in rows:
+        total += force[r, 0]
     return total
 
 

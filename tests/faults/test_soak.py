@@ -31,3 +31,21 @@ def test_a_short_soak_drives_the_page_without_growing_memory_or_stopping_the_loo
     # what each tick spent waiting (not on the loop thread's CPU) is part of its compute time
     for x in r.samples:
         assert np.isfinite(x.wait_p99_ms) and 0.0 <= x.wait_p99_ms <= x.tick_p99_ms + 1e-9, text
+    # every tick went into the soak's histogram, and its 99th percentile lies between the
+    # best and the worst interval's (a quantile of a mixture lies between its parts')
+    assert r.tick_histogram.sum() == r.ticks, text
+    p99s = [x.tick_p99_ms for x in r.samples]
+    assert min(p99s) - 0.011 <= r.tick_p99_all_ms <= max(p99s) + 0.011, text
+
+
+def test_the_soaks_tick_percentile_counts_every_tick_to_ten_microseconds():
+    from hmc_app.bench.soak import SoakReport
+
+    r = SoakReport(seconds=1.0, baseline=0.0)
+    assert np.isnan(r.tick_p99_all_ms)
+    r.count_ticks([0.000425] * 985)
+    r.count_ticks([0.003105] * 15 + [0.5])  # 1.5 % slow, one beyond the histogram's range
+    assert r.tick_histogram.sum() == 1001 and r.tick_histogram[-1] == 1
+    assert r.tick_p99_all_ms == pytest.approx(3.11)  # the slow ticks' bin, [3.10, 3.11) ms
+    r.count_ticks([0.000425] * 1000)
+    assert r.tick_p99_all_ms == pytest.approx(0.43)

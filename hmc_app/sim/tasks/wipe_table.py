@@ -334,7 +334,7 @@ class WipeTable(Task):
             if len(rows) == 0:
                 self._band_ticks[h] = 0
                 continue
-            normal = float(_normal_sum(table.force, rows))
+            normal = table.normal_sum_of(rows)
             hand_normal += normal
             v = self._contact_speed(model, data, body, table.pos, rows)
             speed = max(speed, v)
@@ -384,15 +384,6 @@ class WipeTable(Task):
         return TaskStatus(
             success=failure is None and fraction >= SUCCESS_FRACTION, failure=failure, stages=stages, metrics=metrics
         )
-
-
-@njit(cache=True)
-def _normal_sum(force, rows):
-    """Sum of the normal forces force[r, 0] [N] over `rows`, in contact order."""
-    total = 0.0
-    for r in rows:
-        total += force[r, 0]
-    return total
 
 
 @njit(cache=True)
