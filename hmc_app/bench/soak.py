@@ -14,7 +14,7 @@ and the re-anchors after a stall (`SimRunner`).
 The promises checked (`SoakReport.ok`): the resident memory grows by at most
 `MEMORY_GROWTH` over its value at `baseline` seconds (default: the first minute); the
 99th percentile of all the soak's ticks (`SoakReport.tick_p99_all_ms`) stays within the
-2 ms budget; the loop never stopped and no
+2 ms budget; the loop never stopped (every interval ran ticks) and no
 operator-tick or render error was left standing. A loaded machine (the browser on the same
 cores) shows up as late ticks, not as a broken promise: the table says how many.
 """
@@ -141,6 +141,7 @@ class SoakReport:
             and np.isfinite(growth)
             and growth <= MEMORY_GROWTH
             and self.tick_p99_all_ms <= 1e3 * TICK_BUDGET
+            and self.stalled == 0
         )
 
 

@@ -36,6 +36,7 @@ import numpy as np
 import viser
 
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.teleop import loop_safe_event
 from hmc_app.teleop.address import DEFAULT_HOST, DEFAULT_PORT, check_port_free
 from hmc_app.teleop.camera_panel import CameraPanel
 from hmc_app.teleop.collection import EpisodeCollection
@@ -98,6 +99,7 @@ class TeleopApp:
             driven=lambda: self.engine.driven,
         )
         self.drive_without_client = drive_without_client
+        loop_safe_event.install()  # before the server makes its message buffers
         self.server = viser.ViserServer(host=host, port=port, label=self.assets.theme.panel_label, verbose=False)
         apply_web_assets(self.server, self.assets)
         self.render_rate = RateMeter()

@@ -34,6 +34,7 @@ from hmc_app.record import Episode, read_episode
 from hmc_app.record.episode_meta import RecordingError
 from hmc_app.record.episode_reader import episode_files
 from hmc_app.robot.g1_constants import UPPER_BODY_JOINTS
+from hmc_app.teleop import loop_safe_event
 from hmc_app.teleop.address import DEFAULT_HOST, check_port_free
 from hmc_app.teleop.runner import SceneSnapshot
 from hmc_app.teleop.scene_view import SceneView
@@ -114,6 +115,7 @@ class ReplayPage:
     ) -> None:
         check_port_free(host, port)
         self.files = list(files)
+        loop_safe_event.install()  # before the server makes its message buffers
         self.server = viser.ViserServer(host=host, port=port, label="hmc replay", verbose=False)
         self.url = f"http://{host}:{port}"
         self._lock = threading.Lock()
