@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmc_app.teleop.address import free_port
+from hmc_app.teleop.runner import tick_wait
 
 __all__ = ["SoakSample", "SoakReport", "run_soak", "format_soak", "MEMORY_GROWTH", "TICK_BUDGET", "TICK_BIN"]
 
@@ -165,8 +166,7 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
         now = time.perf_counter()
         started, fresh[:] = list(fresh), []
         n = runner.ticks_run - ticks0
-        times = runner.recent_tick_seconds(n)
-        waits = runner.recent_tick_waits(n)
+        ticks = runner.recent_ticks(n)
         late, reanchors = runner.late_ticks - late0, runner.reanchors - re0
         previous = runner
         for new in started:
@@ -175,11 +175,12 @@ def _sampler(app, report: SoakReport, stop: threading.Event, every: float, t0: f
             if new.first_tick_at is not None and previous.last_tick_at is not None:
                 report.pauses.append(new.first_tick_at - previous.last_tick_at)
             n += new.ticks_run
-            times += new.recent_tick_seconds(new.ticks_run)
-            waits += new.recent_tick_waits(new.ticks_run)
+            ticks += new.recent_ticks(new.ticks_run)
             late, reanchors = late + new.late_ticks, reanchors + new.reanchors
             previous = new
         reset = previous is not runner
+        times = [wall for wall, _ in ticks]
+        waits = [tick_wait(wall, cpu) for wall, cpu in ticks]
         runner = previous
         report.samples.append(
             SoakSample(

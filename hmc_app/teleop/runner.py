@@ -24,7 +24,7 @@ from hmc_app.robot.g1_constants import PALM_SITES
 from hmc_app.session import ControlSession
 from hmc_app.teleop.loop_priority import BEHIND_TICKS, LOOP_PRIORITY, drop_loop_priority, raise_loop_priority
 
-__all__ = ["SceneSnapshot", "SimRunner", "RateMeter", "TICK_HISTORY"]
+__all__ = ["SceneSnapshot", "SimRunner", "RateMeter", "TICK_HISTORY", "tick_wait"]
 
 #: Ticks whose compute time `SimRunner.tick_times` keeps (10 s at 500 Hz).
 TICK_HISTORY = 5000
@@ -78,6 +78,12 @@ class RateMeter:
             return 0.0
         span = times[-1] - times[0]
         return (len(times) - 1) / span if span > 0 else 0.0
+
+
+def tick_wait(wall: float, cpu: float) -> float:
+    """The part [s] of a tick of compute time `wall` not spent on the loop thread's CPU
+    (`cpu`): waiting for a core or for the interpreter lock."""
+    return max(0.0, wall - cpu)
 
 
 class SimRunner:
@@ -151,14 +157,16 @@ class SimRunner:
 
     def recent_tick_seconds(self, last: int) -> list[float]:
         """The compute times [s] of the `last` ticks kept (oldest first)."""
-        return [wall for wall, _ in self._recent(last)]
+        return [wall for wall, _ in self.recent_ticks(last)]
 
     def recent_tick_waits(self, last: int) -> list[float]:
         """Of the `last` ticks kept (oldest first), the time [s] each spent not running on
         the loop's thread: its compute time less its thread CPU time."""
-        return [max(0.0, wall - cpu) for wall, cpu in self._recent(last)]
+        return [tick_wait(wall, cpu) for wall, cpu in self.recent_ticks(last)]
 
-    def _recent(self, last: int) -> list[tuple[float, float]]:
+    def recent_ticks(self, last: int) -> list[tuple[float, float]]:
+        """The `last` ticks kept (oldest first): (compute time, loop thread CPU time) [s],
+        read in one copy, so the two always belong to the same ticks."""
         return list(self.tick_times)[-last:] if last > 0 else []
 
     def tick_p99_ms(self, last: int) -> float:
